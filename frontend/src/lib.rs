@@ -1,0 +1,1 @@
+//! The browser console. It renders the gateway's state and sends START and STOP.

@@ -1,0 +1,8 @@
+//! The gateway: the imperative shell around the `shared` cleaning core.
+//!
+//! # Layout
+//! - [`simulate`]: `ddr simulate`, the cleaner against a text room, instantly.
+//! - [`room`]: the virtual room, a robot that speaks the virtual robot's TCP protocol.
+
+pub mod room;
+pub mod simulate;

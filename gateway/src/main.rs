@@ -1,0 +1,41 @@
+//! `ddr`: the gateway binary. It parses arguments and hands each subcommand to its module.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "ddr", version, about = "Runs an autonomous cleaning robot from a browser")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the cleaner against a room described as text, instantly, and report.
+    Simulate(gateway::simulate::Args),
+    /// Run the virtual room: a robot reached over TCP with the virtual robot's protocol.
+    Room(gateway::room::Args),
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Simulate(args) => gateway::simulate::run(args),
+        Command::Room(args) => gateway::room::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("ddr: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
