@@ -1,12 +1,62 @@
-//! The virtual room.
+//! The virtual room: a robot in a simulated room, reached over TCP with the virtual robot's
+//! protocol, so it can stand in for the original three.js environment.
+//!
+//! # Layout
+//! - [`config`]: the room as JSON, in the original scene config's terms.
+//! - [`world`]: the physics, a pure world stepped one frame at a time.
+//! - [`snapshot`]: the ground truth as data, for the console's "true room" overlay.
+//! - [`server`]: the TCP server that runs a world against the clock for any number of clients.
+//!
+//! `ddr room` runs one on its own; [`spawn`] starts one inside another program (`ddr serve`
+//! uses it when no robot is configured).
 
+pub mod config;
+pub mod server;
+pub mod snapshot;
+pub mod world;
+
+pub use config::{ConfigError, RoomConfig};
+pub use server::{spawn, RoomError, RoomHandle};
+pub use snapshot::RoomSnapshot;
+pub use world::World;
+
+use anyhow::Context;
+use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Arguments of `ddr room`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// The room to simulate, as JSON; the shipped default room when absent.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Where to listen for clients.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:8999")]
+    pub listen: SocketAddr,
+    /// How much faster than real time the room runs (1 is real time).
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
+    pub time_scale: f64,
+}
 
-/// Runs `ddr room`.
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("the virtual room is not built yet")
+/// Runs `ddr room` until interrupted.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            RoomConfig::from_json(&text).with_context(|| format!("in {}", path.display()))?
+        }
+        None => RoomConfig::default_room().context("the shipped default room")?,
+    };
+    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    runtime.block_on(async {
+        let room = spawn(config, args.listen, args.time_scale).await?;
+        eprintln!("virtual room listening on {}", room.local_addr());
+        tokio::signal::ctrl_c()
+            .await
+            .context("cannot wait for Ctrl-C")?;
+        room.shutdown().await;
+        Ok(ExitCode::SUCCESS)
+    })
 }
