@@ -1,1 +1,25 @@
-//! The cleaning core.
+//! The cleaning core that the gateway and the browser share.
+//!
+//! Everything here is pure: no I/O, no clocks, no threads. It compiles to
+//! `wasm32-unknown-unknown`, so the console previews a run with the very planner the gateway
+//! drives the robot with.
+//!
+//! # Layout
+//! - [`geom`]: tile positions, headings, poses and the robot's actions.
+//! - [`map`]: the tile map the cleaner learns (`0`, `1`, `t`, `p`, `x`).
+//! - [`mapfile`]: the text format of a saved map, with typed parse errors.
+//! - [`planner`]: A* over (tile, heading), with buffers reused from one plan to the next.
+//! - [`cleaner`]: the cleaner as a state machine: events in, robot actions and map changes out.
+//! - [`sim`]: a ground-truth room in memory that answers the cleaner's actions, for tests and
+//!   `ddr simulate`.
+
+pub mod cleaner;
+pub mod geom;
+pub mod map;
+pub mod mapfile;
+pub mod planner;
+pub mod sim;
+
+pub use cleaner::{Cleaner, CleanerError, Input, Outcome, Output};
+pub use geom::{Action, Heading, Pos, Pose};
+pub use map::{Tile, TileMap};

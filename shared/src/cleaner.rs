@@ -1,0 +1,387 @@
+//! The cleaner: a state machine that turns what happened to the robot into what it does next.
+//!
+//! It owns the learned map, the robot's pose and the current plan. [`Cleaner::handle`] takes one
+//! [`Input`] (start, the last action completed, the last forward move was blocked, stop) and
+//! returns the [`Output`]s it causes: map changes, pose changes, the next robot action, or the
+//! end of the run. It never waits and never does I/O, so a test or the browser can step it one
+//! action at a time.
+//!
+//! # How it cleans
+//!
+//! 1. **Sweep.** While a `0` tile is next to the robot it takes it, preferring east or west
+//!    (along the current lane), then south, then north: the robot sweeps the room in horizontal
+//!    lanes from the top. With no `0` neighbour it drives to the nearest `0` tile it can reach.
+//! 2. **Bumps.** A blocked forward move marks the tile ahead `t` (a `p` tile becomes `x`), the
+//!    robot backs up to realign with the grid, drops its plan and plans again.
+//! 3. **Recheck.** When no `0` tile can be reached, every `t` becomes `p` and the robot tries
+//!    each `p` it can reach, nearest first: a free one is cleaned (`1`), a blocked one becomes
+//!    `x`. Any `0` tiles a freed `p` opens up are swept as in step 1.
+//! 4. **Finish.** Then it drives to the end-point and finishes [`Outcome::Completed`], with the
+//!    map to save; if the end-point cannot be reached, it finishes
+//!    [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
+//!
+//! A tile that blocks a third time in one run becomes `x` at once, so a robot among obstacles
+//! that keep moving still finishes.
+//!
+//! # Saved maps
+//!
+//! A run may start from the map saved by the last completed one. Its obstacles start as `t`:
+//! the sweep plans around them without bumping into them, and the recheck round tries each one
+//! it can reach once. An obstacle that is still there costs one bump and becomes `x`; one that
+//! has gone costs nothing more, and its tile is cleaned. So a stale saved map can never make a
+//! tile uncleanable or the end-point unreachable.
+
+use crate::geom::{Action, Heading, Pos, Pose};
+use crate::map::{SizeError, Tile, TileMap};
+use crate::planner::{Goal, Planner};
+use serde::{Deserialize, Serialize};
+
+/// What happened, as the cleaner is told.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Input {
+    /// Start a run, from the map saved by the last completed run if there is one.
+    Start { saved: Option<TileMap> },
+    /// The action last sent has completed.
+    Done,
+    /// The forward move last sent was blocked: the robot did not move.
+    Blocked,
+    /// End the run now.
+    Stop,
+}
+
+/// What the cleaner decided.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Output {
+    /// Send this action to the robot, then report [`Input::Done`] or [`Input::Blocked`].
+    Act(Action),
+    /// A tile changed. At [`Input::Start`] the map begins all `0`, and the changes that follow
+    /// describe the saved obstacles and the cleaned start tile.
+    Tile { pos: Pos, tile: Tile },
+    /// The robot's pose after a move or a turn.
+    Pose(Pose),
+    /// The run is over. `saved` is the map to save, present only when it completed.
+    Finished {
+        outcome: Outcome,
+        saved: Option<TileMap>,
+    },
+}
+
+/// How a run ended, as far as the cleaner can tell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// Everything reachable is clean and the robot is on the end-point.
+    Completed,
+    /// Stopped from outside (the user, the sensors, a lost link).
+    Stopped,
+    /// Everything reachable is clean, but the end-point cannot be reached.
+    EndUnreachable,
+}
+
+/// An input that makes no sense in the cleaner's state. The state is left unchanged.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum CleanerError {
+    #[error("a run is already going")]
+    AlreadyRunning,
+    #[error("no run is going")]
+    NotRunning,
+    #[error("no action is waiting for its result")]
+    NothingPending,
+    #[error("only a forward move can be blocked, but the pending action is {0:?}")]
+    NotAForwardMove(Action),
+    #[error("the saved map is {found_width}×{found_height}, the room is {width}×{height}")]
+    MapSize {
+        width: u16,
+        height: u16,
+        found_width: u16,
+        found_height: u16,
+    },
+}
+
+/// Blocks of one tile after which it is taken for an obstacle without a recheck.
+const BLOCKS_TO_OBSTACLE: u8 = 3;
+
+/// The cleaner. See the [module documentation](self) for how it cleans.
+#[derive(Clone, Debug)]
+pub struct Cleaner {
+    map: TileMap,
+    pose: Pose,
+    planner: Planner,
+    /// The rest of the current plan, last action first, so the next one pops off the end.
+    plan: Vec<Action>,
+    pending: Option<Action>,
+    running: bool,
+    /// Blocked forward moves into each tile during this run.
+    blocks: Vec<u8>,
+    /// How many tiles are `t`, so deciding whether to recheck costs nothing.
+    detected: usize,
+}
+
+impl Cleaner {
+    /// A cleaner for a `width`×`height` room, idle, with an all-`0` map.
+    pub fn new(width: usize, height: usize) -> Result<Self, SizeError> {
+        let map = TileMap::new(width, height)?;
+        let blocks = vec![0; map.len()];
+        Ok(Cleaner {
+            pose: Pose {
+                pos: map.start(),
+                heading: Heading::North,
+            },
+            map,
+            planner: Planner::new(),
+            plan: Vec::new(),
+            pending: None,
+            running: false,
+            blocks,
+            detected: 0,
+        })
+    }
+
+    /// The learned map.
+    pub fn map(&self) -> &TileMap {
+        &self.map
+    }
+
+    /// Where the robot is, as far as the cleaner knows.
+    pub fn pose(&self) -> Pose {
+        self.pose
+    }
+
+    pub fn is_running(&self) -> bool {
+        self.running
+    }
+
+    /// The action sent and not yet reported on.
+    pub fn pending(&self) -> Option<Action> {
+        self.pending
+    }
+
+    /// The actions planned after the pending one, in order.
+    pub fn planned(&self) -> impl Iterator<Item = Action> + '_ {
+        self.plan.iter().rev().copied()
+    }
+
+    /// The tiles the robot will drive over: after the pending action, then along the plan.
+    pub fn planned_tiles(&self) -> Vec<Pos> {
+        let (w, h) = (self.map.width(), self.map.height());
+        let mut pose = self.pose;
+        let mut tiles = Vec::new();
+        for action in self.pending.into_iter().chain(self.planned()) {
+            let Some(next) = pose.after(action, w, h) else {
+                break;
+            };
+            if next.pos != pose.pos {
+                tiles.push(next.pos);
+            }
+            pose = next;
+        }
+        tiles
+    }
+
+    /// Handles one input. On an error nothing has changed.
+    pub fn handle(&mut self, input: Input) -> Result<Vec<Output>, CleanerError> {
+        let mut out = Vec::new();
+        match input {
+            Input::Start { saved } => self.start(saved, &mut out)?,
+            Input::Done => {
+                let action = self.take_pending()?;
+                self.completed(action, &mut out);
+                self.next(&mut out);
+            }
+            Input::Blocked => {
+                match self.pending {
+                    None => return Err(CleanerError::NothingPending),
+                    Some(Action::Forward) => {}
+                    Some(other) => return Err(CleanerError::NotAForwardMove(other)),
+                }
+                self.pending = None;
+                self.blocked(&mut out);
+            }
+            Input::Stop => {
+                if !self.running {
+                    return Err(CleanerError::NotRunning);
+                }
+                self.finish(Outcome::Stopped, &mut out);
+            }
+        }
+        Ok(out)
+    }
+
+    fn start(&mut self, saved: Option<TileMap>, out: &mut Vec<Output>) -> Result<(), CleanerError> {
+        if self.running {
+            return Err(CleanerError::AlreadyRunning);
+        }
+        let (width, height) = (self.map.width(), self.map.height());
+        if let Some(saved) = &saved {
+            if saved.width() != width || saved.height() != height {
+                return Err(CleanerError::MapSize {
+                    width,
+                    height,
+                    found_width: saved.width(),
+                    found_height: saved.height(),
+                });
+            }
+        }
+        self.map.fill(Tile::Uncleaned);
+        self.blocks.fill(0);
+        self.detected = 0;
+        self.plan.clear();
+        self.pending = None;
+        self.running = true;
+        self.pose = Pose {
+            pos: self.map.start(),
+            heading: Heading::North,
+        };
+        let (start, end) = (self.map.start(), self.map.end());
+        if let Some(saved) = saved {
+            // No obstacle stands on the start- or end-point; a map that says so is ignored there.
+            for (pos, tile) in saved.iter() {
+                if tile.is_blocked() && pos != start && pos != end {
+                    self.set(pos, Tile::Detected, out);
+                }
+            }
+        }
+        self.set(start, Tile::Cleaned, out);
+        self.next(out);
+        Ok(())
+    }
+
+    fn take_pending(&mut self) -> Result<Action, CleanerError> {
+        if !self.running {
+            return Err(CleanerError::NotRunning);
+        }
+        self.pending.take().ok_or(CleanerError::NothingPending)
+    }
+
+    /// Applies a completed action to the pose and the map.
+    fn completed(&mut self, action: Action, out: &mut Vec<Output>) {
+        if action == Action::BackUp {
+            return;
+        }
+        let Some(pose) = self.pose.after(action, self.map.width(), self.map.height()) else {
+            return; // the planner never leaves the grid
+        };
+        self.pose = pose;
+        if action == Action::Forward && self.map.get(pose.pos) != Some(Tile::Cleaned) {
+            self.set(pose.pos, Tile::Cleaned, out);
+        }
+        out.push(Output::Pose(pose));
+    }
+
+    /// Marks the tile ahead and backs up to realign.
+    fn blocked(&mut self, out: &mut Vec<Output>) {
+        self.plan.clear();
+        if let Some(ahead) = self.map.neighbor(self.pose.pos, self.pose.heading) {
+            let i = self.map.index(ahead);
+            self.blocks[i] = self.blocks[i].saturating_add(1);
+            let was = self.map.get(ahead);
+            let tile = if was == Some(Tile::Rechecking) || self.blocks[i] >= BLOCKS_TO_OBSTACLE {
+                Tile::Obstacle
+            } else {
+                Tile::Detected
+            };
+            self.set(ahead, tile, out);
+        }
+        self.send(Action::BackUp, out);
+    }
+
+    /// Decides what to do now that nothing is pending, and does it.
+    fn next(&mut self, out: &mut Vec<Output>) {
+        loop {
+            if let Some(action) = self.plan.pop() {
+                self.send(action, out);
+                return;
+            }
+            if self.plan_lane_step() || self.plan_to(Goal::Nearest(Tile::Uncleaned)) {
+                continue;
+            }
+            if self.detected > 0 {
+                let detected: Vec<Pos> = self
+                    .map
+                    .iter()
+                    .filter(|&(_, t)| t == Tile::Detected)
+                    .map(|(p, _)| p)
+                    .collect();
+                for pos in detected {
+                    self.set(pos, Tile::Rechecking, out);
+                }
+                continue;
+            }
+            if self.plan_to(Goal::Nearest(Tile::Rechecking)) {
+                continue;
+            }
+            let end = self.map.end();
+            if self.pose.pos == end {
+                self.finish(Outcome::Completed, out);
+                return;
+            }
+            if self.plan_to(Goal::Tile(end)) {
+                continue;
+            }
+            self.finish(Outcome::EndUnreachable, out);
+            return;
+        }
+    }
+
+    /// Plans one step to a `0` neighbour, in lane order: east or west, then south, then north.
+    fn plan_lane_step(&mut self) -> bool {
+        for heading in [Heading::East, Heading::West, Heading::South, Heading::North] {
+            let Some(next) = self.map.neighbor(self.pose.pos, heading) else {
+                continue;
+            };
+            if self.map.get(next) != Some(Tile::Uncleaned) {
+                continue;
+            }
+            // The plan is kept last action first.
+            self.plan.push(Action::Forward);
+            match self.pose.heading.turns_to(heading) {
+                0 => {}
+                2 => self.plan.extend([Action::TurnRight, Action::TurnRight]),
+                _ if self.pose.heading.left() == heading => self.plan.push(Action::TurnLeft),
+                _ => self.plan.push(Action::TurnRight),
+            }
+            return true;
+        }
+        false
+    }
+
+    /// Plans with A* to `goal` through tiles that are free or being rechecked.
+    fn plan_to(&mut self, goal: Goal) -> bool {
+        let passable = |t: Tile| matches!(t, Tile::Uncleaned | Tile::Cleaned | Tile::Rechecking);
+        match self.planner.plan(&self.map, self.pose, goal, passable) {
+            Some((_, path)) if !path.is_empty() => {
+                self.plan.extend(path.iter().rev());
+                true
+            }
+            _ => false,
+        }
+    }
+
+    fn send(&mut self, action: Action, out: &mut Vec<Output>) {
+        self.pending = Some(action);
+        out.push(Output::Act(action));
+    }
+
+    fn set(&mut self, pos: Pos, tile: Tile, out: &mut Vec<Output>) {
+        if let Some(was) = self.map.set(pos, tile) {
+            if was == tile {
+                return;
+            }
+            if was == Tile::Detected {
+                self.detected -= 1;
+            }
+            if tile == Tile::Detected {
+                self.detected += 1;
+            }
+            out.push(Output::Tile { pos, tile });
+        }
+    }
+
+    fn finish(&mut self, outcome: Outcome, out: &mut Vec<Output>) {
+        self.running = false;
+        self.pending = None;
+        self.plan.clear();
+        let saved = (outcome == Outcome::Completed).then(|| self.map.to_saved());
+        out.push(Output::Finished { outcome, saved });
+    }
+}

@@ -1,0 +1,416 @@
+//! A room whose truth is known, to run the cleaner against without a robot.
+//!
+//! A room is text: one line per row, top row first; `.` a free tile, `#` a fixed obstacle,
+//! `m` a mobile obstacle that blocks the first forward move into it and is then gone. The
+//! start (top-left) and end (bottom-right) tiles must be free.
+//!
+//! ```text
+//! ....
+//! .#m.
+//! ....
+//! ```
+//!
+//! [`run`] steps a [`Cleaner`] through a whole run against such a room, the way the 2018 tests
+//! stepped theirs, but instantly, and reports what happened.
+
+use crate::cleaner::{Cleaner, CleanerError, Input, Outcome, Output};
+use crate::geom::{Action, Heading, Pos, Pose};
+use crate::map::{SizeError, Tile, TileMap, MAX_SIDE};
+use crate::mapfile::numbered_lines;
+use serde::Serialize;
+use std::collections::VecDeque;
+
+/// What really stands on a tile.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Cell {
+    Free,
+    Fixed,
+    /// A mobile obstacle; `present` until it has blocked one move.
+    Mobile { present: bool },
+}
+
+/// The ground truth of a room.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Room {
+    width: u16,
+    height: u16,
+    cells: Vec<Cell>,
+}
+
+/// Why a room's text does not parse, and where: `line` and `column` count from 1.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("line {line}, column {column}: {kind}")]
+pub struct RoomError {
+    pub line: usize,
+    pub column: usize,
+    pub kind: RoomErrorKind,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum RoomErrorKind {
+    #[error("the room is empty")]
+    Empty,
+    #[error("{0:?} is not a tile (`.` free, `#` obstacle, `m` mobile obstacle)")]
+    BadTile(char),
+    #[error("the row has {found} tiles, the first row has {expected}")]
+    RowLength { expected: usize, found: usize },
+    #[error(transparent)]
+    Size(#[from] SizeError),
+    #[error("the start tile (top-left) must be free")]
+    StartBlocked,
+    #[error("the end tile (bottom-right) must be free")]
+    EndBlocked,
+}
+
+impl Room {
+    /// Parses a room from its text.
+    pub fn parse(text: &str) -> Result<Room, RoomError> {
+        let err = |line, column, kind| RoomError { line, column, kind };
+        let lines = numbered_lines(text);
+        let Some(&(first_line, first)) = lines.first() else {
+            return Err(err(1, 1, RoomErrorKind::Empty));
+        };
+        let width = first.chars().count();
+        if width == 0 || width > usize::from(MAX_SIDE) || lines.len() > usize::from(MAX_SIDE) {
+            let size = SizeError {
+                width,
+                height: lines.len(),
+            };
+            return Err(err(first_line, 1, size.into()));
+        }
+        let mut cells = Vec::with_capacity(width * lines.len());
+        for &(line, row) in &lines {
+            let mut found = 0;
+            for (x, c) in row.chars().enumerate() {
+                let cell = match c {
+                    '.' => Cell::Free,
+                    '#' => Cell::Fixed,
+                    'm' => Cell::Mobile { present: true },
+                    other => return Err(err(line, x + 1, RoomErrorKind::BadTile(other))),
+                };
+                if x < width {
+                    cells.push(cell);
+                }
+                found += 1;
+            }
+            if found != width {
+                return Err(err(
+                    line,
+                    found.min(width) + 1,
+                    RoomErrorKind::RowLength {
+                        expected: width,
+                        found,
+                    },
+                ));
+            }
+        }
+        let room = Room {
+            width: width as u16,
+            height: lines.len() as u16,
+            cells,
+        };
+        if room.cell(room.start()) != Cell::Free {
+            return Err(err(first_line, 1, RoomErrorKind::StartBlocked));
+        }
+        if room.cell(room.end()) != Cell::Free {
+            let (line, _) = lines[lines.len() - 1];
+            return Err(err(line, width, RoomErrorKind::EndBlocked));
+        }
+        Ok(room)
+    }
+
+    /// A room from its cells in row-major order. The start and end cells are made free.
+    pub fn from_cells(width: usize, height: usize, mut cells: Vec<Cell>) -> Result<Room, SizeError> {
+        TileMap::new(width, height)?;
+        cells.resize(width * height, Cell::Free);
+        cells[0] = Cell::Free;
+        cells[width * height - 1] = Cell::Free;
+        Ok(Room {
+            width: width as u16,
+            height: height as u16,
+            cells,
+        })
+    }
+
+    pub fn width(&self) -> u16 {
+        self.width
+    }
+
+    pub fn height(&self) -> u16 {
+        self.height
+    }
+
+    pub fn start(&self) -> Pos {
+        Pos::new(0, 0)
+    }
+
+    pub fn end(&self) -> Pos {
+        Pos::new(self.width - 1, self.height - 1)
+    }
+
+    fn index(&self, pos: Pos) -> usize {
+        usize::from(pos.y) * usize::from(self.width) + usize::from(pos.x)
+    }
+
+    pub fn cell(&self, pos: Pos) -> Cell {
+        self.cells[self.index(pos)]
+    }
+
+    /// The tiles a robot could ever stand on: reachable from the start through every tile that
+    /// is not a fixed obstacle (mobile obstacles go away), by flood fill.
+    pub fn reachable(&self) -> Vec<bool> {
+        let mut seen = vec![false; self.cells.len()];
+        let mut queue = VecDeque::from([self.start()]);
+        seen[0] = true;
+        while let Some(pos) = queue.pop_front() {
+            for h in Heading::ALL {
+                if let Some(next) = pos.step(h, self.width, self.height) {
+                    let i = self.index(next);
+                    if !seen[i] && self.cells[i] != Cell::Fixed {
+                        seen[i] = true;
+                        queue.push_back(next);
+                    }
+                }
+            }
+        }
+        seen
+    }
+
+    /// Tries a forward move from `from`: whether the robot moved. A mobile obstacle blocks
+    /// once, then leaves.
+    fn forward(&mut self, from: Pose) -> Option<Pos> {
+        let next = from.pos.step(from.heading, self.width, self.height)?;
+        let i = self.index(next);
+        match self.cells[i] {
+            Cell::Free | Cell::Mobile { present: false } => Some(next),
+            Cell::Fixed => None,
+            Cell::Mobile { present: true } => {
+                self.cells[i] = Cell::Mobile { present: false };
+                None
+            }
+        }
+    }
+
+    /// The room as text, in the format [`Room::parse`] reads.
+    pub fn render(&self) -> String {
+        let mut out = String::new();
+        for row in self.cells.chunks(usize::from(self.width)) {
+            for c in row {
+                out.push(match c {
+                    Cell::Free | Cell::Mobile { present: false } => '.',
+                    Cell::Fixed => '#',
+                    Cell::Mobile { present: true } => 'm',
+                });
+            }
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// What a simulated run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub width: u16,
+    pub height: u16,
+    /// Tiles reachable from the start in the ground truth.
+    pub reachable_tiles: usize,
+    pub cleaned_tiles: usize,
+    /// Every action sent to the robot, in order.
+    pub actions: Vec<Action>,
+    pub forward: usize,
+    pub turns: usize,
+    pub backups: usize,
+    /// Forward moves that were blocked.
+    pub bumps: usize,
+    pub outcome: Outcome,
+    /// Where the robot stopped, as `[x, y]`.
+    pub end_tile: [u16; 2],
+    /// Whether the end-point is reachable in the ground truth.
+    pub end_reachable: bool,
+    /// Cleaned tiles that the ground truth says cannot be reached: always 0 for a sound cleaner.
+    pub cleaned_unreachable: usize,
+    /// The learned map at the end.
+    #[serde(skip)]
+    pub map: TileMap,
+    /// The map to save, when the run completed.
+    #[serde(skip)]
+    pub saved: Option<TileMap>,
+}
+
+/// A run that went wrong.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Size(#[from] SizeError),
+    #[error("the cleaner refused an input: {0}")]
+    Cleaner(#[from] CleanerError),
+    #[error("the run did not finish within {0} actions")]
+    TooLong(usize),
+    #[error("the cleaner drove the robot off the grid at {0:?}")]
+    OffGrid(Pose),
+    #[error("the cleaner's pose {cleaner:?} differs from the robot's {robot:?}")]
+    PoseMismatch { cleaner: Pose, robot: Pose },
+}
+
+/// Runs a cleaner over `room` from start to finish, starting from `saved` if given. `handle`
+/// passes each input to the cleaner (the binary wraps it to time the planning). The run fails
+/// if it takes more than `max_actions` actions.
+pub fn run(
+    room: &Room,
+    saved: Option<TileMap>,
+    max_actions: usize,
+    mut handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
+) -> Result<Report, SimError> {
+    let mut room = room.clone();
+    let (w, h) = (room.width, room.height);
+    let mut cleaner = Cleaner::new(usize::from(w), usize::from(h))?;
+    let mut robot = Pose::new(0, 0, Heading::North);
+    let mut actions = Vec::new();
+    let mut bumps = 0;
+    let mut outputs = handle(&mut cleaner, Input::Start { saved })?;
+    let (outcome, saved) = loop {
+        let mut next = None;
+        let mut finished = None;
+        for output in outputs.drain(..) {
+            match output {
+                Output::Act(action) => next = Some(action),
+                Output::Finished { outcome, saved } => finished = Some((outcome, saved)),
+                Output::Tile { .. } | Output::Pose(_) => {}
+            }
+        }
+        if let Some(done) = finished {
+            break done;
+        }
+        let Some(action) = next else {
+            // A running cleaner always asks for an action or finishes.
+            return Err(SimError::TooLong(actions.len()));
+        };
+        if actions.len() >= max_actions {
+            return Err(SimError::TooLong(max_actions));
+        }
+        actions.push(action);
+        let input = match action {
+            Action::Forward => match room.forward(robot) {
+                Some(pos) => {
+                    robot.pos = pos;
+                    Input::Done
+                }
+                None if robot.pos.step(robot.heading, w, h).is_none() => {
+                    return Err(SimError::OffGrid(robot))
+                }
+                None => {
+                    bumps += 1;
+                    Input::Blocked
+                }
+            },
+            other => {
+                robot = robot.after(other, w, h).unwrap_or(robot);
+                Input::Done
+            }
+        };
+        outputs = handle(&mut cleaner, input)?;
+        if cleaner.pose() != robot {
+            return Err(SimError::PoseMismatch {
+                cleaner: cleaner.pose(),
+                robot,
+            });
+        }
+    };
+    let reachable = room.reachable();
+    let map = cleaner.map().clone();
+    let count = |a: Action| actions.iter().filter(|&&x| x == a).count();
+    let cleaned_unreachable = map
+        .tiles()
+        .iter()
+        .zip(&reachable)
+        .filter(|&(&t, &r)| t == Tile::Cleaned && !r)
+        .count();
+    Ok(Report {
+        width: w,
+        height: h,
+        reachable_tiles: reachable.iter().filter(|&&r| r).count(),
+        cleaned_tiles: map.count(Tile::Cleaned),
+        forward: count(Action::Forward),
+        turns: count(Action::TurnLeft) + count(Action::TurnRight),
+        backups: count(Action::BackUp),
+        bumps,
+        outcome,
+        end_tile: [robot.pos.x, robot.pos.y],
+        end_reachable: reachable[room.index(room.end())],
+        cleaned_unreachable,
+        actions,
+        map,
+        saved,
+    })
+}
+
+/// A generous bound on the actions of any run in a `width`×`height` room, for tests and the
+/// simulator to tell a run that never ends from a long one.
+pub fn action_limit(width: u16, height: u16) -> usize {
+    let tiles = usize::from(width) * usize::from(height);
+    64 * tiles + 1024
+}
+
+/// The actions of a back-and-forth sweep of an empty room in horizontal lanes, from the start
+/// facing north to the end-point: the yardstick for coverage.
+pub fn sweep_actions(width: u16, height: u16) -> usize {
+    let (w, h) = (usize::from(width), usize::from(height));
+    if w == 1 {
+        // One column: turn round, drive down.
+        return if h == 1 { 0 } else { 2 + (h - 1) };
+    }
+    // Turn east, first lane; then per lane: turn, down, turn, across.
+    let lanes = 1 + (w - 1) + (h - 1) * (3 + (w - 1));
+    // An even number of lanes ends on the left: turn round and drive to the end-point.
+    if h % 2 == 0 {
+        lanes + 2 + (w - 1)
+    } else {
+        lanes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_and_renders() {
+        let room = Room::parse("....\n.#m.\n....\n").unwrap();
+        assert_eq!((room.width(), room.height()), (4, 3));
+        assert_eq!(room.cell(Pos::new(1, 1)), Cell::Fixed);
+        assert_eq!(room.cell(Pos::new(2, 1)), Cell::Mobile { present: true });
+        assert_eq!(room.render(), "....\n.#m.\n....\n");
+    }
+
+    #[test]
+    fn errors_point_at_the_fault() {
+        let e = |t: &str| {
+            let e = Room::parse(t).unwrap_err();
+            (e.line, e.column, e.kind)
+        };
+        assert_eq!(e(""), (1, 1, RoomErrorKind::Empty));
+        assert_eq!(e("...\n.?.\n"), (2, 2, RoomErrorKind::BadTile('?')));
+        assert_eq!(
+            e("...\n..\n"),
+            (
+                2,
+                3,
+                RoomErrorKind::RowLength {
+                    expected: 3,
+                    found: 2
+                }
+            )
+        );
+        assert_eq!(e("#..\n...\n"), (1, 1, RoomErrorKind::StartBlocked));
+        assert_eq!(e("...\n..m\n"), (2, 3, RoomErrorKind::EndBlocked));
+        assert!(matches!(e(&".".repeat(300)), (1, 1, RoomErrorKind::Size(_))));
+    }
+
+    #[test]
+    fn sweep_yardstick() {
+        assert_eq!(sweep_actions(8, 8), 87);
+        assert_eq!(sweep_actions(1, 1), 0);
+        assert_eq!(sweep_actions(3, 1), 3);
+    }
+}
