@@ -278,8 +278,8 @@ mod tests {
     #[test]
     fn the_default_room_loads() {
         let room = RoomConfig::default_room().unwrap();
-        assert_eq!(room.floor.size, Vec2 { x: 16.0, y: 16.0 });
-        assert_eq!(room.footprint(), 2.0);
+        assert_eq!(room.floor.size, Vec2 { x: 24.0, y: 24.0 });
+        assert_eq!(room.footprint(), 3.0);
         assert_eq!(room.player.heading, Heading::North);
         let names: Vec<_> = room.sonars.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(names, ["sonar1", "sonar2"]);

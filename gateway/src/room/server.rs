@@ -32,6 +32,10 @@ const COMMAND_BACKLOG: usize = 64;
 /// A client whose socket accepts nothing for this long is disconnected.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// The kernel's send buffer for each client, fixed so it cannot grow to megabytes for a client
+/// that never reads; a few hundred events.
+const SEND_BUFFER: usize = 32 * 1024;
+
 /// Clients served at once; more are turned away, which bounds the server's memory.
 pub const MAX_CLIENTS: usize = 128;
 
@@ -249,6 +253,9 @@ async fn accept(listener: TcpListener, shared: Shared) {
 async fn serve(stream: TcpStream, client: SocketAddr, shared: Shared) {
     if let Err(error) = stream.set_nodelay(true) {
         debug!(%client, %error, "cannot disable Nagle's algorithm");
+    }
+    if let Err(error) = socket2::SockRef::from(&stream).set_send_buffer_size(SEND_BUFFER) {
+        debug!(%client, %error, "cannot bound the send buffer");
     }
     info!(%client, "client connected");
     // Subscribe before greeting, so no event after the greeting is missed.
