@@ -190,11 +190,29 @@ fn a_lane_beside_a_static_obstacle_is_free() {
 }
 
 #[test]
-fn the_bar_cannot_be_passed() {
-    let mut world = World::new(&room_with_robot("bar", 1.5, 1.5, Heading::South)).unwrap();
-    world.command(Command::MoveForward(-1));
-    assert_eq!(collisions(&run_until_idle(&mut world)), ["bar"]);
-    assert!(world.robot_position().y < 12.0);
+fn the_bar_cannot_be_passed_in_any_column() {
+    for column in 0..8 {
+        let x = 1.5 + 3.0 * column as f64;
+        let mut world = World::new(&room_with_robot("bar", x, 1.5, Heading::South)).unwrap();
+        world.command(Command::MoveForward(-1));
+        assert_eq!(
+            collisions(&run_until_idle(&mut world)),
+            ["bar"],
+            "column {column}"
+        );
+        assert!(world.robot_position().y < 12.0);
+    }
+}
+
+#[test]
+fn the_cut_off_corner_cannot_be_entered() {
+    // From below (tile (7,3) facing north) and from the left (tile (4,0) facing east).
+    let mut world = World::new(&room_with_robot("cut-off", 22.5, 10.5, Heading::North)).unwrap();
+    world.command(Command::MoveForward(250));
+    assert_eq!(collisions(&run_until_idle(&mut world)), ["wardrobe-front"]);
+    let mut world = World::new(&room_with_robot("cut-off", 13.5, 1.5, Heading::East)).unwrap();
+    world.command(Command::MoveForward(250));
+    assert_eq!(collisions(&run_until_idle(&mut world)), ["wardrobe-side"]);
 }
 
 #[test]

@@ -7,8 +7,9 @@
 //! - [`snapshot`]: the ground truth as data, for the console's "true room" overlay.
 //! - [`server`]: the TCP server that runs a world against the clock for any number of clients.
 //!
-//! `ddr room` runs one on its own; [`spawn`] starts one inside another program (`ddr serve`
-//! uses it when no robot is configured).
+//! `ddr room` runs one on its own; [`spawn`] starts one inside another program, such as the
+//! gateway when no external robot is configured. Nothing but the TCP protocol drives the robot;
+//! [`RoomHandle::snapshot`] only reads.
 
 pub mod config;
 pub mod server;
