@@ -2,11 +2,17 @@
 //! set of rooms. Run with `cargo bench -p shared --bench coverage`.
 //!
 //! - Empty rooms of many sizes, against a back-and-forth sweep in horizontal lanes.
-//! - Rooms with 10–20% random furniture (rectangles of 1×1 to 4×3 tiles), 40 of each size.
+//! - Rooms with 10–20% random furniture, 40 of each size and share, in two kinds: small pieces
+//!   (1×1 to 4×3 tiles: chairs, stools, bins) and large ones (2×2 to 6×4: tables, beds, sofas).
 //!
-//! Every run must clean 100% of the reachable tiles; the report says so or fails.
+//! Every run must clean 100% of the reachable tiles; the report says so or fails. Beside the
+//! actions per cleaned tile it shows where they go: the sweep (until the first recheck round)
+//! and the recheck rounds that R-AvoidMobile asks for, and the ratio to a floor no cleaner
+//! that senses obstacles only by bumping can beat: one forward move per cleaned tile but the
+//! start, plus a forward move and a back-up per bump.
 
 use shared::sim::{self, Cell, Room};
+use shared::{Output, Tile};
 
 struct Rng(u64);
 
@@ -23,16 +29,29 @@ impl Rng {
     }
 }
 
+#[derive(Clone, Copy)]
+enum Furniture {
+    Small,
+    Large,
+}
+
 /// A room with furniture covering `share` (0..1) of its floor, never on the start or end.
-fn furnished(w: usize, h: usize, share: f64, rng: &mut Rng) -> Room {
+fn furnished(w: usize, h: usize, share: f64, kind: Furniture, rng: &mut Rng) -> Room {
     let mut cells = vec![Cell::Free; w * h];
     let target = (share * (w * h) as f64).round() as usize;
     let mut covered = 0;
     let mut tries = 0;
     while covered < target && tries < 10_000 {
         tries += 1;
-        let (fw, fh) = (1 + rng.below(4), 1 + rng.below(3));
-        let (fw, fh) = if rng.below(2) == 0 { (fw, fh) } else { (fh, fw) };
+        let (fw, fh) = match kind {
+            Furniture::Small => (1 + rng.below(4), 1 + rng.below(3)),
+            Furniture::Large => (2 + rng.below(5), 2 + rng.below(3)),
+        };
+        let (fw, fh) = if rng.below(2) == 0 {
+            (fw, fh)
+        } else {
+            (fh, fw)
+        };
         if fw > w || fh > h {
             continue;
         }
@@ -53,20 +72,48 @@ fn furnished(w: usize, h: usize, share: f64, rng: &mut Rng) -> Room {
     Room::from_cells(w, h, cells).expect("sizes are in range")
 }
 
-fn run(room: &Room) -> sim::Report {
-    let report = sim::run(room, None, sim::action_limit(room.width(), room.height()), |c, i| {
-        c.handle(i)
-    })
+/// A run, with the actions spent before the first recheck round.
+fn run(room: &Room) -> (sim::Report, usize) {
+    let mut sweep_actions = None;
+    let mut actions = 0;
+    let report = sim::run(
+        room,
+        None,
+        sim::action_limit(room.width(), room.height()),
+        |c, i| {
+            let out = c.handle(i)?;
+            for o in &out {
+                match o {
+                    Output::Act(_) => actions += 1,
+                    Output::Tile {
+                        tile: Tile::Rechecking,
+                        ..
+                    } if sweep_actions.is_none() => sweep_actions = Some(actions),
+                    _ => {}
+                }
+            }
+            Ok(out)
+        },
+    )
     .expect("the run finishes");
-    assert_eq!(report.cleaned_tiles, report.reachable_tiles, "\n{}", room.render());
-    report
+    assert_eq!(
+        report.cleaned_tiles,
+        report.reachable_tiles,
+        "\n{}",
+        room.render()
+    );
+    let sweep = sweep_actions.unwrap_or(report.actions.len());
+    (report, sweep)
 }
 
 fn main() {
     // `cargo test --benches` runs benches once with --bench absent; keep that quick.
     let quick = !std::env::args().any(|a| a == "--bench");
     println!("Empty rooms: actions against a back-and-forth sweep");
-    println!("{:>8} {:>8} {:>8} {:>7}", "room", "actions", "sweep", "ratio");
+    println!(
+        "{:>8} {:>8} {:>8} {:>7}",
+        "room", "actions", "sweep", "ratio"
+    );
     let mut worst: f64 = 0.0;
     let sizes: &[(usize, usize)] = if quick {
         &[(8, 8), (5, 3)]
@@ -92,7 +139,7 @@ fn main() {
     };
     for &(w, h) in sizes {
         let room = Room::from_cells(w, h, vec![Cell::Free; w * h]).expect("sizes are in range");
-        let report = run(&room);
+        let (report, _) = run(&room);
         let sweep = sim::sweep_actions(w as u16, h as u16);
         let ratio = if sweep == 0 {
             1.0
@@ -110,49 +157,60 @@ fn main() {
     }
     println!("worst ratio to the sweep: {worst:.3}\n");
 
-    println!("Rooms with random furniture: actions per cleaned tile");
+    println!("Rooms with random furniture: per cleaned tile");
     println!(
-        "{:>8} {:>6} {:>6} {:>9} {:>7} {:>7} {:>7}",
-        "room", "share", "rooms", "act/tile", "fwd", "turns", "bumps"
+        "{:>6} {:>8} {:>6} {:>9} {:>7} {:>8} {:>7} {:>7} {:>9}",
+        "kind", "room", "share", "act/tile", "sweep", "recheck", "turns", "bumps", "vs floor"
     );
     let mut rng = Rng(0x2018_5eed);
-    let (mut all_actions, mut all_cleaned) = (0usize, 0usize);
-    let mut per_room = Vec::new();
     let sizes: &[usize] = if quick { &[12] } else { &[10, 20, 30, 40] };
     let rooms_each = if quick { 4 } else { 40 };
-    for &side in sizes {
-        for share in [0.10, 0.15, 0.20] {
-            let (mut actions, mut cleaned, mut fwd, mut turns, mut bumps) = (0, 0, 0, 0, 0);
-            for _ in 0..rooms_each {
-                let room = furnished(side, side, share, &mut rng);
-                let r = run(&room);
-                actions += r.actions.len();
-                cleaned += r.cleaned_tiles;
-                fwd += r.forward;
-                turns += r.turns;
-                bumps += r.bumps;
-                per_room.push(r.actions.len() as f64 / r.cleaned_tiles as f64);
+    for kind in [Furniture::Small, Furniture::Large] {
+        let (mut all_actions, mut all_cleaned, mut all_floor) = (0usize, 0usize, 0usize);
+        let mut per_room = Vec::new();
+        for &side in sizes {
+            for share in [0.10, 0.15, 0.20] {
+                let (mut actions, mut cleaned, mut sweep, mut turns, mut bumps, mut floor) =
+                    (0, 0, 0, 0, 0, 0);
+                for _ in 0..rooms_each {
+                    let room = furnished(side, side, share, kind, &mut rng);
+                    let (r, s) = run(&room);
+                    actions += r.actions.len();
+                    cleaned += r.cleaned_tiles;
+                    sweep += s;
+                    turns += r.turns;
+                    bumps += r.bumps;
+                    floor += r.cleaned_tiles - 1 + 2 * r.bumps;
+                    per_room.push(r.actions.len() as f64 / r.cleaned_tiles as f64);
+                }
+                all_actions += actions;
+                all_cleaned += cleaned;
+                all_floor += floor;
+                let per = |n: usize| n as f64 / cleaned as f64;
+                println!(
+                    "{:>6} {:>8} {:>5.0}% {:>9.3} {:>7.3} {:>8.3} {:>7.3} {:>7.3} {:>9.3}",
+                    match kind {
+                        Furniture::Small => "small",
+                        Furniture::Large => "large",
+                    },
+                    format!("{side}x{side}"),
+                    share * 100.0,
+                    per(actions),
+                    per(sweep),
+                    per(actions - sweep),
+                    per(turns),
+                    per(bumps),
+                    actions as f64 / floor as f64,
+                );
             }
-            all_actions += actions;
-            all_cleaned += cleaned;
-            let per = |n: usize| n as f64 / cleaned as f64;
-            println!(
-                "{:>8} {:>5.0}% {:>6} {:>9.3} {:>7.3} {:>7.3} {:>7.3}",
-                format!("{side}x{side}"),
-                share * 100.0,
-                rooms_each,
-                per(actions),
-                per(fwd),
-                per(turns),
-                per(bumps)
-            );
         }
+        per_room.sort_by(f64::total_cmp);
+        println!(
+            "  all: {:.3} actions per cleaned tile (median room {:.3}, worst {:.3}), {:.3} × the floor; 100% of reachable tiles cleaned",
+            all_actions as f64 / all_cleaned as f64,
+            per_room[per_room.len() / 2],
+            per_room[per_room.len() - 1],
+            all_actions as f64 / all_floor as f64,
+        );
     }
-    per_room.sort_by(f64::total_cmp);
-    println!(
-        "all furnished rooms: {:.3} actions per cleaned tile (median room {:.3}, worst {:.3}); 100% of reachable tiles cleaned",
-        all_actions as f64 / all_cleaned as f64,
-        per_room[per_room.len() / 2],
-        per_room[per_room.len() - 1],
-    );
 }

@@ -345,9 +345,11 @@ impl Cleaner {
         false
     }
 
-    /// Plans with A* to `goal` through tiles that are free or being rechecked.
+    /// Plans with A* to `goal` through free tiles. A `p` tile is only ever a goal, never a way
+    /// through: driving through one would try it again on the way to somewhere else, and a
+    /// robot chasing `0` tiles walled in by `p` tiles bumps into every one of them.
     fn plan_to(&mut self, goal: Goal) -> bool {
-        let passable = |t: Tile| matches!(t, Tile::Uncleaned | Tile::Cleaned | Tile::Rechecking);
+        let passable = |t: Tile| matches!(t, Tile::Uncleaned | Tile::Cleaned);
         match self.planner.plan(&self.map, self.pose, goal, passable) {
             Some((_, path)) if !path.is_empty() => {
                 self.plan.extend(path.iter().rev());

@@ -85,8 +85,8 @@ pub fn parse(text: &str) -> Result<TileMap, ParseError> {
         }
         let mut found = 0;
         for (x, c) in text.chars().enumerate() {
-            let tile =
-                Tile::from_letter(c).ok_or_else(|| error(line, x + 1, ParseErrorKind::BadTile(c)))?;
+            let tile = Tile::from_letter(c)
+                .ok_or_else(|| error(line, x + 1, ParseErrorKind::BadTile(c)))?;
             if x < width {
                 map.set(crate::Pos::new(x as u16, y as u16), tile);
             }

@@ -149,8 +149,7 @@ impl Planner {
     /// costs need no clearing.
     fn prepare(&mut self, map: &TileMap) {
         let states = map.len() * 4;
-        if self.width != map.width() || self.height != map.height() || self.cost.len() != states
-        {
+        if self.width != map.width() || self.height != map.height() || self.cost.len() != states {
             self.width = map.width();
             self.height = map.height();
             self.cost = vec![0; states];
@@ -177,8 +176,9 @@ impl Planner {
         self.parent[i] = parent;
         let f = u64::from(g + h);
         let inverted_g = STATE_MASK - u64::from(g);
-        self.open
-            .push(Reverse((f << (2 * STATE_BITS)) | (inverted_g << STATE_BITS) | u64::from(s)));
+        self.open.push(Reverse(
+            (f << (2 * STATE_BITS)) | (inverted_g << STATE_BITS) | u64::from(s),
+        ));
     }
 
     /// Rebuilds the actions that lead to state `end` into `self.path`.
@@ -189,7 +189,8 @@ impl Planner {
             let p = self.parent[s as usize];
             let action = if p / 4 != s / 4 {
                 Action::Forward
-            } else if Heading::from_index(p as usize % 4).left() == Heading::from_index(s as usize % 4)
+            } else if Heading::from_index(p as usize % 4).left()
+                == Heading::from_index(s as usize % 4)
             {
                 Action::TurnLeft
             } else {
@@ -251,7 +252,12 @@ mod tests {
         let map = TileMap::new(5, 5).unwrap();
         let mut planner = Planner::new();
         let (pos, path) = planner
-            .plan(&map, Pose::new(0, 4, Heading::North), Goal::Tile(Pos::new(0, 0)), free)
+            .plan(
+                &map,
+                Pose::new(0, 4, Heading::North),
+                Goal::Tile(Pos::new(0, 0)),
+                free,
+            )
             .unwrap();
         assert_eq!(pos, Pos::new(0, 0));
         assert_eq!(path, &[Action::Forward; 4]);
@@ -262,7 +268,12 @@ mod tests {
         let map = TileMap::new(5, 5).unwrap();
         let mut planner = Planner::new();
         let (_, path) = planner
-            .plan(&map, Pose::new(0, 0, Heading::North), Goal::Tile(Pos::new(4, 4)), free)
+            .plan(
+                &map,
+                Pose::new(0, 0, Heading::North),
+                Goal::Tile(Pos::new(4, 4)),
+                free,
+            )
             .unwrap();
         // One turn to face east, four forward, one turn south, four forward.
         assert_eq!(path.len(), 10);
@@ -276,13 +287,23 @@ mod tests {
         map.set(Pos::new(1, 1), Tile::Obstacle);
         let mut planner = Planner::new();
         let (_, path) = planner
-            .plan(&map, Pose::new(0, 0, Heading::East), Goal::Tile(Pos::new(2, 0)), free)
+            .plan(
+                &map,
+                Pose::new(0, 0, Heading::East),
+                Goal::Tile(Pos::new(2, 0)),
+                free,
+            )
             .unwrap();
         // Down two, across two, up two, with the turns: R F F L F F L F F.
         assert_eq!(path.len(), 9);
         map.set(Pos::new(1, 2), Tile::Detected);
         assert!(planner
-            .plan(&map, Pose::new(0, 0, Heading::East), Goal::Tile(Pos::new(2, 0)), free)
+            .plan(
+                &map,
+                Pose::new(0, 0, Heading::East),
+                Goal::Tile(Pos::new(2, 0)),
+                free
+            )
             .is_none());
     }
 
@@ -314,7 +335,10 @@ mod tests {
         let mut cost = std::collections::HashMap::new();
         let mut queue = std::collections::VecDeque::new();
         for heading in Heading::ALL {
-            let pose = Pose { pos: target, heading };
+            let pose = Pose {
+                pos: target,
+                heading,
+            };
             cost.insert(pose, 0);
             queue.push_back(pose);
         }
@@ -322,12 +346,21 @@ mod tests {
             let c = cost[&pose];
             // Predecessors: the same tile turned either way, or the tile behind.
             let mut before = vec![
-                Pose { heading: pose.heading.left(), ..pose },
-                Pose { heading: pose.heading.right(), ..pose },
+                Pose {
+                    heading: pose.heading.left(),
+                    ..pose
+                },
+                Pose {
+                    heading: pose.heading.right(),
+                    ..pose
+                },
             ];
             if let Some(back) = map.neighbor(pose.pos, pose.heading.opposite()) {
                 if free(map.get(back).unwrap()) {
-                    before.push(Pose { pos: back, heading: pose.heading });
+                    before.push(Pose {
+                        pos: back,
+                        heading: pose.heading,
+                    });
                 }
             }
             for b in before {

@@ -26,7 +26,9 @@ pub enum Cell {
     Free,
     Fixed,
     /// A mobile obstacle; `present` until it has blocked one move.
-    Mobile { present: bool },
+    Mobile {
+        present: bool,
+    },
 }
 
 /// The ground truth of a room.
@@ -120,7 +122,11 @@ impl Room {
     }
 
     /// A room from its cells in row-major order. The start and end cells are made free.
-    pub fn from_cells(width: usize, height: usize, mut cells: Vec<Cell>) -> Result<Room, SizeError> {
+    pub fn from_cells(
+        width: usize,
+        height: usize,
+        mut cells: Vec<Cell>,
+    ) -> Result<Room, SizeError> {
         TileMap::new(width, height)?;
         cells.resize(width * height, Cell::Free);
         cells[0] = Cell::Free;
@@ -404,7 +410,10 @@ mod tests {
         );
         assert_eq!(e("#..\n...\n"), (1, 1, RoomErrorKind::StartBlocked));
         assert_eq!(e("...\n..m\n"), (2, 3, RoomErrorKind::EndBlocked));
-        assert!(matches!(e(&".".repeat(300)), (1, 1, RoomErrorKind::Size(_))));
+        assert!(matches!(
+            e(&".".repeat(300)),
+            (1, 1, RoomErrorKind::Size(_))
+        ));
     }
 
     #[test]

@@ -4,15 +4,22 @@
 
 use shared::planner::{Goal, Planner};
 use shared::sim::{self, Room};
-use shared::{Action, Cleaner, CleanerError, Heading, Input, Outcome, Output, Pos, Pose, Tile, TileMap};
+use shared::{
+    Action, Cleaner, CleanerError, Heading, Input, Outcome, Output, Pos, Pose, Tile, TileMap,
+};
 
 fn room(text: &str) -> Room {
     Room::parse(text).unwrap()
 }
 
 fn simulate(room: &Room, saved: Option<TileMap>) -> sim::Report {
-    sim::run(room, saved, sim::action_limit(room.width(), room.height()), |c, i| c.handle(i))
-        .unwrap()
+    sim::run(
+        room,
+        saved,
+        sim::action_limit(room.width(), room.height()),
+        |c, i| c.handle(i),
+    )
+    .unwrap()
 }
 
 fn acts(outputs: &[Output]) -> Vec<Action> {
@@ -105,23 +112,40 @@ fn r_floor_clean_every_reachable_tile_and_pockets_are_skipped() {
     assert_eq!(report.reachable_tiles, 40 - 5);
     assert_eq!(report.cleaned_tiles, report.reachable_tiles);
     assert_eq!(report.cleaned_unreachable, 0);
-    assert_eq!(report.map.get(Pos::new(3, 2)), Some(Tile::Uncleaned), "the pocket");
+    assert_eq!(
+        report.map.get(Pos::new(3, 2)),
+        Some(Tile::Uncleaned),
+        "the pocket"
+    );
     assert_eq!(report.end_tile, [7, 4]);
 }
 
 #[test]
 fn r_avoid_fix_blocked_move_marks_the_tile_and_replans_around_it() {
     let mut cleaner = Cleaner::new(3, 3).unwrap();
-    assert_eq!(acts(&cleaner.handle(Input::Start { saved: None }).unwrap()), [Action::TurnRight]);
-    assert_eq!(acts(&cleaner.handle(Input::Done).unwrap()), [Action::Forward]);
+    assert_eq!(
+        acts(&cleaner.handle(Input::Start { saved: None }).unwrap()),
+        [Action::TurnRight]
+    );
+    assert_eq!(
+        acts(&cleaner.handle(Input::Done).unwrap()),
+        [Action::Forward]
+    );
     let out = cleaner.handle(Input::Blocked).unwrap();
     assert_eq!(tiles(&out), vec![(Pos::new(1, 0), Tile::Detected)]);
-    assert_eq!(acts(&out), [Action::BackUp], "back up to realign after a bump");
+    assert_eq!(
+        acts(&out),
+        [Action::BackUp],
+        "back up to realign after a bump"
+    );
     assert_eq!(cleaner.pose(), Pose::new(0, 0, Heading::East));
     cleaner.handle(Input::Done).unwrap();
     let ahead = cleaner.planned_tiles();
     assert!(!ahead.is_empty());
-    assert!(!ahead.contains(&Pos::new(1, 0)), "the new plan avoids the tile: {ahead:?}");
+    assert!(
+        !ahead.contains(&Pos::new(1, 0)),
+        "the new plan avoids the tile: {ahead:?}"
+    );
 }
 
 #[test]
@@ -136,7 +160,11 @@ fn r_avoid_fix_fixed_obstacles_end_as_x_and_are_avoided() {
     assert_eq!(report.outcome, Outcome::Completed);
     assert_eq!(report.cleaned_tiles, report.reachable_tiles);
     for (x, y) in [(1, 1), (2, 1), (1, 2), (2, 2), (5, 2)] {
-        assert_eq!(report.map.get(Pos::new(x, y)), Some(Tile::Obstacle), "({x},{y})");
+        assert_eq!(
+            report.map.get(Pos::new(x, y)),
+            Some(Tile::Obstacle),
+            "({x},{y})"
+        );
     }
     // Each bumped obstacle is bumped once when found and once when rechecked, never more.
     assert!(report.bumps <= 2 * 5, "{} bumps", report.bumps);
@@ -155,7 +183,11 @@ fn r_avoid_mobile_first_block_marks_t_and_a_free_recheck_cleans_it() {
     assert_eq!(report.map.get(Pos::new(1, 0)), Some(Tile::Cleaned));
     assert_eq!(report.cleaned_tiles, 8);
     assert_eq!(report.bumps, 1);
-    assert_eq!(report.saved.unwrap().count(Tile::Obstacle), 0, "it was not an obstacle");
+    assert_eq!(
+        report.saved.unwrap().count(Tile::Obstacle),
+        0,
+        "it was not an obstacle"
+    );
 }
 
 #[test]
@@ -176,8 +208,15 @@ fn r_avoid_mobile_t_becomes_p_only_when_no_0_tile_is_reachable() {
             .collect();
         if !to_p.is_empty() {
             rechecks += 1;
-            assert!(!uncleaned_reachable(&before, c.pose()), "a 0 tile was still reachable");
-            assert_eq!(to_p.len(), before.count(Tile::Detected), "every t becomes p at once");
+            assert!(
+                !uncleaned_reachable(&before, c.pose()),
+                "a 0 tile was still reachable"
+            );
+            assert_eq!(
+                to_p.len(),
+                before.count(Tile::Detected),
+                "every t becomes p at once"
+            );
         }
         Ok(out)
     })
@@ -223,7 +262,10 @@ fn r_obstacle_a_bar_across_the_room_ends_with_end_point_unreachable() {
     let report = simulate(&r, None);
     assert_eq!(report.outcome, Outcome::EndUnreachable);
     assert_eq!(report.reachable_tiles, 12);
-    assert_eq!(report.cleaned_tiles, 12, "everything it could reach is cleaned first");
+    assert_eq!(
+        report.cleaned_tiles, 12,
+        "everything it could reach is cleaned first"
+    );
     assert!(report.saved.is_none());
     assert_eq!(rows(&report.map)[2], "xxxxxx");
 }
@@ -337,9 +379,18 @@ fn r_map_the_saved_map_spares_the_bumps_of_finding_obstacles_again() {
     let second = simulate(&r, Some(saved.clone()));
     assert_eq!(second.outcome, Outcome::Completed);
     assert_eq!(second.cleaned_tiles, second.reachable_tiles);
-    assert_eq!(second.saved.as_ref(), Some(&saved), "the same map is learned");
+    assert_eq!(
+        second.saved.as_ref(),
+        Some(&saved),
+        "the same map is learned"
+    );
     // Known obstacles are bumped only when rechecked, at most once each, never found again.
-    assert!(second.bumps < first.bumps, "{} vs {}", second.bumps, first.bumps);
+    assert!(
+        second.bumps < first.bumps,
+        "{} vs {}",
+        second.bumps,
+        first.bumps
+    );
     assert!(second.bumps <= saved.count(Tile::Obstacle));
     assert!(second.actions.len() < first.actions.len());
 }
@@ -378,7 +429,10 @@ fn r_map_a_saved_map_of_another_size_is_refused() {
 fn inputs_out_of_turn_are_refused_and_change_nothing() {
     let mut cleaner = Cleaner::new(4, 4).unwrap();
     assert_eq!(cleaner.handle(Input::Done), Err(CleanerError::NotRunning));
-    assert_eq!(cleaner.handle(Input::Blocked), Err(CleanerError::NothingPending));
+    assert_eq!(
+        cleaner.handle(Input::Blocked),
+        Err(CleanerError::NothingPending)
+    );
     cleaner.handle(Input::Start { saved: None }).unwrap();
     assert_eq!(
         cleaner.handle(Input::Start { saved: None }),
