@@ -16,6 +16,8 @@ enum Command {
     Simulate(gateway::simulate::Args),
     /// Run the virtual room: a robot reached over TCP with the virtual robot's protocol.
     Room(gateway::room::Args),
+    /// Publish one sensor value (`temperature 30`, `time 10:59:30`) for the system to react to.
+    Sensor(gateway::sensor_cmd::Args),
 }
 
 fn main() -> ExitCode {
@@ -30,6 +32,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(args) => gateway::simulate::run(args),
         Command::Room(args) => gateway::room::run(args),
+        Command::Sensor(args) => gateway::sensor_cmd::run(args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,150 @@
+//! The blinker (R-BlinkHue): while cleaning, the lamp goes on, off, on, ... every period.
+//!
+//! Its own task, owning the lamp's state, as the 2018 blinker actor was: the application logic
+//! sends [`BlinkerCommand`]s and never waits for a lamp. Every change is published on the
+//! control topic and handed to the Hue adapter; neither can hold the blinker up, since the MQTT
+//! publication never waits and the adapter takes only the latest state.
+
+use super::{hue, CtrlEvent, LampConfig};
+use crate::clock::Clock;
+use crate::mqtt::{Mqtt, Publisher};
+use std::time::Duration;
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+
+/// What the application logic tells the blinker.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BlinkerCommand {
+    /// Cleaning started: blink, starting with the lamp on. Ignored while already blinking.
+    Start,
+    /// Cleaning ended: stop blinking and switch the lamp off.
+    Stop,
+}
+
+/// The handle of a running blinker.
+#[derive(Debug)]
+pub struct Blinker {
+    pub commands: mpsc::Sender<BlinkerCommand>,
+    /// The lamp as the blinker last set it: `true` is on.
+    pub lamp: watch::Receiver<bool>,
+}
+
+/// Starts the blinker, and the Hue adapter when `config.hue` is set. The lamp starts off. On
+/// `shutdown` (or when every command sender is gone) the blinker switches the lamp off and ends,
+/// and the Hue adapter after it, once it has passed that last change on.
+pub fn spawn_blinker(
+    config: LampConfig,
+    mqtt: &Mqtt,
+    clock: Clock,
+    shutdown: CancellationToken,
+) -> Blinker {
+    let (commands_tx, commands_rx) = mpsc::channel(16);
+    let (lamp_tx, lamp_rx) = watch::channel(false);
+    // A session without subscriptions: the blinker only publishes. The blinker ends it itself,
+    // after its last "off", so that one still goes out at shutdown.
+    let session_end = CancellationToken::new();
+    let session = mqtt.session("blinker", Vec::new(), session_end.clone());
+    let hue = config
+        .hue
+        .clone()
+        .and_then(|hue_config| match hue::spawn_hue(hue_config) {
+            Ok(hue) => Some(hue),
+            Err(err) => {
+                tracing::error!(%err, "the Hue adapter cannot start; blinking without it");
+                None
+            }
+        });
+    let task = BlinkerTask {
+        period: Duration::from_millis(config.period_ms.max(1)),
+        control_topic: config.control_topic,
+        publisher: session.publisher,
+        hue,
+        lamp: lamp_tx,
+        clock,
+    };
+    // The session's messages receiver must live as long as the blinker, or the session ends.
+    let messages = session.messages;
+    tokio::spawn(async move {
+        let _messages = messages;
+        task.run(commands_rx, shutdown).await;
+        session_end.cancel();
+    });
+    Blinker {
+        commands: commands_tx,
+        lamp: lamp_rx,
+    }
+}
+
+struct BlinkerTask {
+    period: Duration,
+    control_topic: String,
+    publisher: Publisher,
+    hue: Option<watch::Sender<Option<bool>>>,
+    lamp: watch::Sender<bool>,
+    clock: Clock,
+}
+
+impl BlinkerTask {
+    async fn run(self, mut commands: mpsc::Receiver<BlinkerCommand>, shutdown: CancellationToken) {
+        // When blinking, the simulated time of the next change.
+        let mut next: Option<Duration> = None;
+        loop {
+            let tick = async {
+                match next {
+                    Some(at) => self.clock.sleep_until(at).await,
+                    None => std::future::pending().await,
+                }
+            };
+            tokio::select! {
+                _ = shutdown.cancelled() => break,
+                command = commands.recv() => match command {
+                    Some(BlinkerCommand::Start) => {
+                        if next.is_none() {
+                            tracing::debug!("blinking");
+                            self.set(true);
+                            next = Some(self.clock.now() + self.period);
+                        }
+                    }
+                    Some(BlinkerCommand::Stop) => {
+                        if next.take().is_some() {
+                            tracing::debug!("blinking stopped");
+                        }
+                        // Always say off: a lamp someone switched on meanwhile goes off too.
+                        self.set(false);
+                    }
+                    None => break,
+                },
+                _ = tick => {
+                    let on = !*self.lamp.borrow();
+                    self.set(on);
+                    // Keep to the schedule, so the period holds on average; after a stall,
+                    // start it again from now rather than flicker to catch up.
+                    let now = self.clock.now();
+                    let mut at = next.unwrap_or(now) + self.period;
+                    if at <= now {
+                        at = now + self.period;
+                    }
+                    next = Some(at);
+                }
+            }
+        }
+        if *self.lamp.borrow() {
+            self.set(false);
+        }
+    }
+
+    /// Sets the lamp and tells every target.
+    fn set(&self, on: bool) {
+        self.lamp.send_replace(on);
+        let event = CtrlEvent::lamp(on);
+        match serde_json::to_vec(&event) {
+            Ok(payload) => {
+                self.publisher.publish(&self.control_topic, payload);
+            }
+            Err(err) => tracing::error!(%err, "cannot encode a control event"),
+        }
+        if let Some(hue) = &self.hue {
+            hue.send_replace(Some(on));
+        }
+    }
+}

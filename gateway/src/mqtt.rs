@@ -1,0 +1,690 @@
+//! MQTT: the embedded broker and the clients every device task uses.
+//!
+//! The sensors and the lamp talk over MQTT, as in the 2018 design. With no broker configured the
+//! gateway starts its own ([`start_embedded_broker`], rumqttd, MQTT 3.1.1) on loopback, so a new
+//! user needs nothing else installed; a real deployment points [`MqttConfig::broker`] at
+//! mosquitto or any MQTT 3.1.1/5 broker, with a user name, a password and TLS if it wants them.
+//!
+//! Every device task gets its own connection through [`Mqtt::session`]: a task that polls the
+//! client's event loop, reconnects with backoff, and subscribes again after every CONNACK, since a
+//! restarted broker has forgotten every subscription (sessions are clean). Publishing never waits:
+//! a publication made while the broker is away is dropped, because every device message here is
+//! periodic or a "latest state", and a stale burst after a reconnect would be worse than a gap.
+
+use bytes::Bytes;
+use rumqttc::{
+    AsyncClient, Event, EventLoop, MqttOptions, Packet, QoS, TlsConfiguration, Transport,
+};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::net::{SocketAddr, TcpListener};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio_util::sync::CancellationToken;
+
+/// The largest packet a client accepts or sends. A sensor payload is a few bytes; anything bigger
+/// than this is a mistake, and the client drops the connection and reconnects rather than buffer it.
+pub const MAX_PACKET_SIZE: usize = 64 * 1024;
+
+/// How many incoming messages wait for a slow task before newer ones are dropped.
+const INCOMING_CAPACITY: usize = 64;
+
+/// How many requests (publications, subscriptions) wait for the event loop.
+const REQUEST_CAPACITY: usize = 64;
+
+/// Reconnection backoff. Real time, not the scaled clock: a broker comes back at its own pace.
+const BACKOFF_MIN: Duration = Duration::from_millis(50);
+const BACKOFF_MAX: Duration = Duration::from_secs(2);
+
+/// The `[mqtt]` table of the configuration.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct MqttConfig {
+    /// An external broker, `mqtt://host:port` or `mqtts://host:port` (TLS). Unset: the gateway
+    /// starts its own broker on `embedded_listen`.
+    pub broker: Option<String>,
+    /// Where the embedded broker listens (MQTT 3.1.1, no authentication: keep it on loopback).
+    pub embedded_listen: SocketAddr,
+    /// The user name to log in to the broker with, if it wants one.
+    pub username: Option<String>,
+    /// The password that goes with `username`.
+    pub password: Option<String>,
+    /// A PEM file of the certificate authorities to trust for `mqtts://`; unset: the usual
+    /// public roots.
+    pub ca_file: Option<PathBuf>,
+    /// The start of every MQTT client id the gateway uses (`ddr-sensors-...`), so a shared broker's
+    /// logs tell its clients apart.
+    pub client_prefix: String,
+}
+
+impl Default for MqttConfig {
+    fn default() -> Self {
+        MqttConfig {
+            broker: None,
+            embedded_listen: SocketAddr::from(([127, 0, 0, 1], 1883)),
+            username: None,
+            password: None,
+            ca_file: None,
+            client_prefix: "ddr".to_owned(),
+        }
+    }
+}
+
+/// What can go wrong setting up MQTT.
+#[derive(Debug, thiserror::Error)]
+pub enum MqttError {
+    #[error("`{0}` is not a broker address: expected mqtt://host:port or mqtts://host:port")]
+    BadAddress(String),
+    #[error("the embedded broker cannot listen on {addr}: {source}")]
+    Listen {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("the embedded broker's thread did not start: {0}")]
+    Thread(std::io::Error),
+    #[error("cannot read the CA file {path}: {source}")]
+    CaFile {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("the CA file {0} holds no usable certificate")]
+    NoCertificate(PathBuf),
+    #[error("TLS setup failed: {0}")]
+    Tls(#[from] rustls::Error),
+}
+
+/// Where clients reach a broker.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct BrokerAddress {
+    pub host: String,
+    pub port: u16,
+    /// `mqtts://`: TLS over TCP.
+    pub tls: bool,
+}
+
+impl BrokerAddress {
+    /// Plain MQTT at a socket address, as the embedded broker offers.
+    pub fn tcp(addr: SocketAddr) -> Self {
+        BrokerAddress {
+            host: addr.ip().to_string(),
+            port: addr.port(),
+            tls: false,
+        }
+    }
+
+    /// Parses `mqtt://host:port` or `mqtts://host:port`; the port defaults to 1883 or 8883.
+    pub fn parse(url: &str) -> Result<Self, MqttError> {
+        let bad = || MqttError::BadAddress(url.to_owned());
+        let (tls, rest) = if let Some(rest) = url.strip_prefix("mqtt://") {
+            (false, rest)
+        } else if let Some(rest) = url.strip_prefix("mqtts://") {
+            (true, rest)
+        } else {
+            return Err(bad());
+        };
+        let rest = rest.strip_suffix('/').unwrap_or(rest);
+        if rest.is_empty() || rest.contains('/') || rest.contains('@') {
+            return Err(bad());
+        }
+        let default_port = if tls { 8883 } else { 1883 };
+        // An IPv6 literal is bracketed: [::1]:1883.
+        let (host, port) = if let Some(v6) = rest.strip_prefix('[') {
+            let (host, after) = v6.split_once(']').ok_or_else(bad)?;
+            match after {
+                "" => (host, default_port),
+                _ => {
+                    let port = after.strip_prefix(':').ok_or_else(bad)?;
+                    (host, port.parse().map_err(|_| bad())?)
+                }
+            }
+        } else {
+            match rest.rsplit_once(':') {
+                Some((host, port)) => (host, port.parse().map_err(|_| bad())?),
+                None => (rest, default_port),
+            }
+        };
+        if host.is_empty() || port == 0 {
+            return Err(bad());
+        }
+        Ok(BrokerAddress {
+            host: host.to_owned(),
+            port,
+            tls,
+        })
+    }
+}
+
+impl fmt::Display for BrokerAddress {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let scheme = if self.tls { "mqtts" } else { "mqtt" };
+        if self.host.contains(':') {
+            write!(f, "{scheme}://[{}]:{}", self.host, self.port)
+        } else {
+            write!(f, "{scheme}://{}:{}", self.host, self.port)
+        }
+    }
+}
+
+/// The embedded broker, running on threads of its own until [`EmbeddedBroker::stop`] or drop.
+///
+/// rumqttd's `Broker::start` cannot be stopped, so this runs rumqttd's router and its MQTT 3.1.1
+/// server directly, the server on a runtime of its own: stopping drops that runtime, which closes
+/// the listener and every client connection, as a broker that goes away would. The router's
+/// thread (subscriptions, queues) cannot be stopped; it stays idle, and a broker started again
+/// gets a fresh one, forgetting every subscription like a restarted broker.
+pub struct EmbeddedBroker {
+    addr: SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// Starts the embedded broker on `listen`. Port 0 picks a free port; [`EmbeddedBroker::address`]
+/// tells which. Fails if something already listens there (say, a mosquitto already running).
+pub fn start_embedded_broker(listen: SocketAddr) -> Result<EmbeddedBroker, MqttError> {
+    // rumqttd binds inside its server task and reports a failure only in its log, so bind here
+    // first: this learns the port when 0 was asked for and fails early if the port is taken.
+    let addr = TcpListener::bind(listen)
+        .and_then(|probe| probe.local_addr())
+        .map_err(|source| MqttError::Listen {
+            addr: listen,
+            source,
+        })?;
+
+    let connections = rumqttd::ConnectionSettings {
+        connection_timeout_ms: 5_000,
+        max_payload_size: MAX_PACKET_SIZE,
+        max_inflight_count: 100,
+        auth: None,
+        external_auth: None,
+        dynamic_filters: true,
+    };
+    let server = rumqttd::ServerSettings {
+        name: "ddr-embedded-v4".to_owned(),
+        listen: addr,
+        tls: None,
+        next_connection_delay_ms: 1,
+        connections,
+    };
+    let router = rumqttd::RouterConfig {
+        max_connections: 1_000,
+        max_outgoing_packet_count: 200,
+        max_segment_size: 1 << 20,
+        max_segment_count: 10,
+        ..Default::default()
+    };
+
+    let (stop_tx, stop_rx) = oneshot::channel();
+    let thread = std::thread::Builder::new()
+        .name("mqtt-broker".to_owned())
+        .spawn(move || run_embedded_broker(router, server, stop_rx))
+        .map_err(MqttError::Thread)?;
+    tracing::info!(%addr, "embedded MQTT broker started");
+    Ok(EmbeddedBroker {
+        addr,
+        stop: Some(stop_tx),
+        thread: Some(thread),
+    })
+}
+
+fn run_embedded_broker(
+    router: rumqttd::RouterConfig,
+    server: rumqttd::ServerSettings,
+    stop: oneshot::Receiver<()>,
+) {
+    let addr = server.listen;
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(runtime) => runtime,
+        Err(err) => {
+            tracing::error!(%err, "the embedded MQTT broker has no runtime");
+            return;
+        }
+    };
+    let router_tx = rumqttd::Router::new(0, router).spawn();
+    let mut server = rumqttd::Server::new(server, router_tx, rumqttd::protocol::v4::V4);
+    runtime.block_on(async move {
+        tokio::select! {
+            result = server.start(rumqttd::LinkType::Remote) => {
+                if let Err(err) = result {
+                    tracing::error!(%addr, error = ?err, "the embedded MQTT broker stopped");
+                }
+            }
+            _ = stop => {}
+        }
+    });
+    // Dropping the runtime ends every connection task it still runs.
+    drop(runtime);
+}
+
+impl EmbeddedBroker {
+    /// The socket address the broker listens on.
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The address clients use to reach it.
+    pub fn address(&self) -> BrokerAddress {
+        BrokerAddress::tcp(self.addr)
+    }
+
+    /// Stops the broker: closes its listener and drops every client. Blocks (briefly) until the
+    /// port is free again, so the same address can be started again right after.
+    pub fn stop(mut self) {
+        self.shut_down();
+    }
+
+    fn shut_down(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(thread) = self.thread.take() {
+            if thread.join().is_err() {
+                tracing::error!(addr = %self.addr, "the embedded MQTT broker's thread panicked");
+            }
+            tracing::info!(addr = %self.addr, "embedded MQTT broker stopped");
+        }
+    }
+}
+
+impl Drop for EmbeddedBroker {
+    fn drop(&mut self) {
+        self.shut_down();
+    }
+}
+
+impl fmt::Debug for EmbeddedBroker {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("EmbeddedBroker")
+            .field("addr", &self.addr)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Starts what `config` asks for: the embedded broker when no broker is configured, and the
+/// [`Mqtt`] connector for the chosen broker. Keep the broker alive as long as the gateway runs.
+pub fn start(config: &MqttConfig) -> Result<(Mqtt, Option<EmbeddedBroker>), MqttError> {
+    match &config.broker {
+        Some(url) => Ok((Mqtt::new(config, BrokerAddress::parse(url)?)?, None)),
+        None => {
+            let broker = start_embedded_broker(config.embedded_listen)?;
+            Ok((Mqtt::new(config, broker.address())?, Some(broker)))
+        }
+    }
+}
+
+/// Makes clients for one broker. Cheap to clone; the TLS setup is done once, in [`Mqtt::new`].
+#[derive(Clone)]
+pub struct Mqtt {
+    broker: BrokerAddress,
+    client_prefix: String,
+    credentials: Option<(String, String)>,
+    tls: Option<Arc<rustls::ClientConfig>>,
+}
+
+impl fmt::Debug for Mqtt {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Mqtt")
+            .field("broker", &self.broker)
+            .field("client_prefix", &self.client_prefix)
+            .field("tls", &self.tls.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+/// Tells client ids of one process apart (several tasks, several test systems).
+static CLIENT_SERIAL: AtomicU32 = AtomicU32::new(0);
+
+impl Mqtt {
+    /// A connector for `broker` with the credentials and TLS settings of `config` (its `broker`
+    /// field is not read: `broker` is where to go).
+    pub fn new(config: &MqttConfig, broker: BrokerAddress) -> Result<Self, MqttError> {
+        let tls = if broker.tls {
+            Some(Arc::new(tls_config(config.ca_file.as_ref())?))
+        } else {
+            None
+        };
+        let credentials = config
+            .username
+            .as_ref()
+            .map(|user| (user.clone(), config.password.clone().unwrap_or_default()));
+        Ok(Mqtt {
+            broker,
+            client_prefix: config.client_prefix.clone(),
+            credentials,
+            tls,
+        })
+    }
+
+    pub fn broker(&self) -> &BrokerAddress {
+        &self.broker
+    }
+
+    /// The client options for one connection, named `{prefix}-{suffix}-{pid}-{serial}`: unique, so
+    /// two gateways (or two tasks) never kick each other off a shared broker.
+    pub fn options(&self, client_id_suffix: &str) -> MqttOptions {
+        let serial = CLIENT_SERIAL.fetch_add(1, Ordering::Relaxed);
+        let id = format!(
+            "{}-{}-{}-{}",
+            self.client_prefix,
+            client_id_suffix,
+            std::process::id(),
+            serial
+        );
+        let mut options = MqttOptions::new(id, self.broker.host.clone(), self.broker.port);
+        options
+            .set_keep_alive(Duration::from_secs(5))
+            .set_clean_session(true)
+            .set_max_packet_size(MAX_PACKET_SIZE, MAX_PACKET_SIZE)
+            .set_request_channel_capacity(REQUEST_CAPACITY);
+        if let Some((user, password)) = &self.credentials {
+            options.set_credentials(user.clone(), password.clone());
+        }
+        if let Some(tls) = &self.tls {
+            options.set_transport(Transport::tls_with_config(TlsConfiguration::Rustls(
+                tls.clone(),
+            )));
+        }
+        options
+    }
+
+    /// A bare rumqttc client and its event loop; the caller polls the loop.
+    pub fn client(&self, client_id_suffix: &str) -> (AsyncClient, EventLoop) {
+        AsyncClient::new(self.options(client_id_suffix), REQUEST_CAPACITY)
+    }
+
+    /// A connection kept up by a task of its own: it reconnects with backoff, subscribes to
+    /// `topics` after every CONNACK, and hands on every message it receives. It ends when
+    /// `shutdown` is cancelled or when the [`MqttSession::messages`] receiver is dropped.
+    pub fn session(
+        &self,
+        client_id_suffix: &str,
+        topics: Vec<String>,
+        shutdown: CancellationToken,
+    ) -> MqttSession {
+        let (client, eventloop) = self.client(client_id_suffix);
+        let (messages_tx, messages_rx) = mpsc::channel(INCOMING_CAPACITY);
+        let (connected_tx, connected_rx) = watch::channel(false);
+        let name = client_id_suffix.to_owned();
+        let broker = self.broker.clone();
+        tokio::spawn(run_session(Session {
+            name,
+            broker,
+            client: client.clone(),
+            eventloop,
+            topics,
+            messages: messages_tx,
+            connected: connected_tx,
+            shutdown,
+        }));
+        MqttSession {
+            publisher: Publisher {
+                client,
+                connected: connected_rx.clone(),
+            },
+            messages: messages_rx,
+            connected: connected_rx,
+        }
+    }
+}
+
+/// The TLS client settings: the CAs of `ca_file`, or the public web roots.
+fn tls_config(ca_file: Option<&PathBuf>) -> Result<rustls::ClientConfig, MqttError> {
+    use rustls::pki_types::pem::PemObject;
+    use rustls::pki_types::CertificateDer;
+
+    let mut roots = rustls::RootCertStore::empty();
+    match ca_file {
+        Some(path) => {
+            let pem = std::fs::read(path).map_err(|source| MqttError::CaFile {
+                path: path.clone(),
+                source,
+            })?;
+            let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_slice_iter(&pem)
+                .filter_map(Result::ok)
+                .collect();
+            let (added, _ignored) = roots.add_parsable_certificates(certs);
+            if added == 0 {
+                return Err(MqttError::NoCertificate(path.clone()));
+            }
+        }
+        None => roots.extend(webpki_roots::TLS_SERVER_ROOTS.iter().cloned()),
+    }
+    // ring, not aws-lc-rs: it builds without cmake, and the Hue client uses it too. rustls marks
+    // it deprecated for lacking post-quantum key exchange, which MQTT brokers do not offer yet.
+    #[allow(deprecated)]
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    Ok(rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()?
+        .with_root_certificates(roots)
+        .with_no_client_auth())
+}
+
+/// A message received on a subscribed topic.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Message {
+    pub topic: String,
+    pub payload: Bytes,
+}
+
+/// One connection kept up by its own task; see [`Mqtt::session`].
+#[derive(Debug)]
+pub struct MqttSession {
+    pub publisher: Publisher,
+    /// Every message received on the session's topics, in order.
+    pub messages: mpsc::Receiver<Message>,
+    /// Whether the connection is up (set at CONNACK, cleared at the first error).
+    pub connected: watch::Receiver<bool>,
+}
+
+/// Publishes on a session's connection without ever waiting.
+#[derive(Clone, Debug)]
+pub struct Publisher {
+    client: AsyncClient,
+    connected: watch::Receiver<bool>,
+}
+
+impl Publisher {
+    /// Publishes at QoS 0, not retained. Returns false when the message was dropped: the broker
+    /// is away or the connection is backed up. Device messages are periodic or "latest state", so
+    /// the next one makes up for it.
+    pub fn publish(&self, topic: &str, payload: impl Into<Vec<u8>>) -> bool {
+        if !*self.connected.borrow() {
+            tracing::debug!(topic, "not connected to the broker; message dropped");
+            return false;
+        }
+        match self
+            .client
+            .try_publish(topic, QoS::AtMostOnce, false, payload.into())
+        {
+            Ok(()) => true,
+            Err(err) => {
+                tracing::debug!(topic, %err, "message dropped");
+                false
+            }
+        }
+    }
+
+    /// Whether the connection is up now.
+    pub fn is_connected(&self) -> bool {
+        *self.connected.borrow()
+    }
+}
+
+struct Session {
+    name: String,
+    broker: BrokerAddress,
+    client: AsyncClient,
+    eventloop: EventLoop,
+    topics: Vec<String>,
+    messages: mpsc::Sender<Message>,
+    connected: watch::Sender<bool>,
+    shutdown: CancellationToken,
+}
+
+async fn run_session(mut s: Session) {
+    let mut backoff = BACKOFF_MIN;
+    // Warn once per outage, not at every attempt.
+    let mut outage_reported = false;
+    loop {
+        let event = tokio::select! {
+            _ = s.shutdown.cancelled() => break,
+            _ = s.messages.closed() => break,
+            event = s.eventloop.poll() => event,
+        };
+        match event {
+            Ok(Event::Incoming(Packet::ConnAck(_))) => {
+                backoff = BACKOFF_MIN;
+                if outage_reported {
+                    tracing::info!(session = %s.name, broker = %s.broker, "reconnected to the MQTT broker");
+                } else {
+                    tracing::debug!(session = %s.name, broker = %s.broker, "connected to the MQTT broker");
+                }
+                outage_reported = false;
+                s.connected.send_replace(true);
+                // Sessions are clean: subscribe again every time. Through a task, because the
+                // request goes through the event loop this task must keep polling.
+                if !s.topics.is_empty() {
+                    let client = s.client.clone();
+                    let filters: Vec<_> = s
+                        .topics
+                        .iter()
+                        .map(|topic| rumqttc::SubscribeFilter::new(topic.clone(), QoS::AtMostOnce))
+                        .collect();
+                    let name = s.name.clone();
+                    tokio::spawn(async move {
+                        if let Err(err) = client.subscribe_many(filters).await {
+                            tracing::warn!(session = %name, %err, "cannot subscribe");
+                        }
+                    });
+                }
+            }
+            Ok(Event::Incoming(Packet::Publish(publish))) => {
+                let message = Message {
+                    topic: publish.topic,
+                    payload: publish.payload,
+                };
+                if let Err(mpsc::error::TrySendError::Full(message)) = s.messages.try_send(message)
+                {
+                    tracing::warn!(session = %s.name, topic = %message.topic, "too many messages waiting; one dropped");
+                }
+            }
+            Ok(_) => {}
+            Err(err) => {
+                s.connected.send_replace(false);
+                if outage_reported {
+                    tracing::debug!(session = %s.name, broker = %s.broker, %err, "MQTT broker still unreachable");
+                } else {
+                    tracing::warn!(session = %s.name, broker = %s.broker, %err, "MQTT connection lost or refused; retrying");
+                    outage_reported = true;
+                }
+                tokio::select! {
+                    _ = s.shutdown.cancelled() => break,
+                    _ = tokio::time::sleep(backoff) => {}
+                }
+                backoff = (backoff * 2).min(BACKOFF_MAX);
+            }
+        }
+    }
+    s.connected.send_replace(false);
+    // Say goodbye when still connected; a broker that is away needs no DISCONNECT.
+    if s.client.try_disconnect().is_ok() {
+        let _ = tokio::time::timeout(Duration::from_millis(200), async {
+            while let Ok(event) = s.eventloop.poll().await {
+                if matches!(event, Event::Outgoing(rumqttc::Outgoing::Disconnect)) {
+                    break;
+                }
+            }
+        })
+        .await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn broker_addresses_parse() {
+        assert_eq!(
+            BrokerAddress::parse("mqtt://127.0.0.1:1884").unwrap(),
+            BrokerAddress {
+                host: "127.0.0.1".into(),
+                port: 1884,
+                tls: false
+            }
+        );
+        let tls = BrokerAddress::parse("mqtts://broker.example").unwrap();
+        assert_eq!(
+            (tls.host.as_str(), tls.port, tls.tls),
+            ("broker.example", 8883, true)
+        );
+        let v6 = BrokerAddress::parse("mqtt://[::1]:1999").unwrap();
+        assert_eq!((v6.host.as_str(), v6.port), ("::1", 1999));
+        assert_eq!(v6.to_string(), "mqtt://[::1]:1999");
+        assert_eq!(BrokerAddress::parse("mqtt://h").unwrap().port, 1883);
+        for bad in [
+            "",
+            "tcp://h:1",
+            "mqtt://",
+            "mqtt://h:x",
+            "mqtt://h:0",
+            "mqtt://u@h",
+            "h:1883",
+            "mqtt://h:1/a",
+        ] {
+            assert!(BrokerAddress::parse(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_default_config_starts_the_embedded_broker_on_loopback() {
+        let config = MqttConfig::default();
+        assert_eq!(config.broker, None);
+        assert_eq!(
+            config.embedded_listen,
+            SocketAddr::from(([127, 0, 0, 1], 1883))
+        );
+        assert_eq!(config.client_prefix, "ddr");
+        let parsed: MqttConfig = toml::from_str("broker = \"mqtt://h:1\"").unwrap();
+        assert_eq!(parsed.broker.as_deref(), Some("mqtt://h:1"));
+        assert!(toml::from_str::<MqttConfig>("brokr = \"x\"").is_err());
+    }
+
+    #[test]
+    fn tls_uses_the_public_roots_or_the_ca_file() {
+        assert!(tls_config(None).is_ok());
+        let missing = PathBuf::from("/nonexistent/ca.pem");
+        assert!(matches!(
+            tls_config(Some(&missing)),
+            Err(MqttError::CaFile { .. })
+        ));
+        let dir = std::env::temp_dir().join(format!("ddr-ca-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let empty = dir.join("empty.pem");
+        std::fs::write(&empty, "not a certificate").unwrap();
+        assert!(matches!(
+            tls_config(Some(&empty)),
+            Err(MqttError::NoCertificate(_))
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn client_ids_are_unique() {
+        let mqtt = Mqtt::new(
+            &MqttConfig::default(),
+            BrokerAddress::parse("mqtt://h:1").unwrap(),
+        )
+        .unwrap();
+        let a = mqtt.options("sensors").client_id();
+        let b = mqtt.options("sensors").client_id();
+        assert!(a.starts_with("ddr-sensors-"), "{a}");
+        assert_ne!(a, b);
+    }
+}

@@ -1,0 +1,185 @@
+//! `ddr sensor`: publishes one sensor value, to watch the system react (R-TempKo, R-TimeKo).
+//!
+//! `ddr sensor temperature 30` makes the virtual thermometer read 30 °C from then on;
+//! `ddr sensor time 10:59:30` sets the virtual clock, which goes on advancing from there. The
+//! value is checked the way the sensors task will check it, and published (QoS 1, so the broker
+//! has it before the command exits) in the format the virtual sensors use.
+
+use crate::mqtt::{BrokerAddress, Mqtt, MqttConfig};
+use crate::sensors::{
+    parse_temperature, parse_time_of_day, temperature_payload, time_of_day_payload, SensorsConfig,
+};
+use anyhow::{bail, Context};
+use rumqttc::{Event, Outgoing, Packet, QoS};
+use serde::Deserialize;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// How long to try to reach the broker and have the value acknowledged.
+const DEADLINE: Duration = Duration::from_secs(5);
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Which sensor to set.
+    #[arg(value_enum)]
+    pub sensor: SensorKind,
+    /// The value: °C for the temperature (`30`, `21.5`); `HH:MM`, `HH:MM:SS` or seconds since
+    /// midnight for the time.
+    #[arg(allow_negative_numbers = true)]
+    pub value: String,
+    /// The broker, `mqtt://host:port` or `mqtts://host:port`. Default: the configuration's
+    /// broker, or the embedded broker's address.
+    #[arg(long)]
+    pub broker: Option<String>,
+    /// The configuration file, for its [mqtt] and [sensors] tables (topics, fields, credentials).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SensorKind {
+    /// The thermometer, in °C.
+    Temperature,
+    /// The clock's time of day.
+    Time,
+}
+
+/// The two tables of the configuration file this command reads; the rest is not its business.
+#[derive(Deserialize, Default)]
+struct Tables {
+    #[serde(default)]
+    mqtt: MqttConfig,
+    #[serde(default)]
+    sensors: SensorsConfig,
+}
+
+fn read_tables(path: Option<&PathBuf>) -> anyhow::Result<Tables> {
+    let Some(path) = path else {
+        return Ok(Tables::default());
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the configuration {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("in the configuration {}", path.display()))
+}
+
+/// The topic and payload to publish, once the value is known to be good.
+fn publication(
+    sensor: SensorKind,
+    value: &str,
+    sensors: &SensorsConfig,
+) -> anyhow::Result<(String, String)> {
+    match sensor {
+        SensorKind::Temperature => {
+            let celsius = parse_temperature(value.as_bytes(), None)
+                .with_context(|| format!("`{value}` is not a temperature to send"))?;
+            Ok((
+                sensors.temperature_topic.clone(),
+                temperature_payload(celsius, sensors.temperature_field.as_deref()),
+            ))
+        }
+        SensorKind::Time => {
+            let seconds = parse_time_of_day(value.as_bytes(), None)
+                .with_context(|| format!("`{value}` is not a time of day to send"))?;
+            Ok((
+                sensors.clock_topic.clone(),
+                time_of_day_payload(seconds, sensors.clock_field.as_deref()),
+            ))
+        }
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let tables = read_tables(args.config.as_ref())?;
+    let (topic, payload) = publication(args.sensor, &args.value, &tables.sensors)?;
+    let broker = match args.broker.as_ref().or(tables.mqtt.broker.as_ref()) {
+        Some(url) => BrokerAddress::parse(url)?,
+        None => BrokerAddress::tcp(tables.mqtt.embedded_listen),
+    };
+    let mqtt = Mqtt::new(&tables.mqtt, broker.clone())?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the runtime")?;
+    runtime.block_on(async {
+        tokio::time::timeout(DEADLINE, publish_once(&mqtt, &topic, payload.clone()))
+            .await
+            .with_context(|| format!("no answer from the MQTT broker at {broker} in time"))?
+            .with_context(|| format!("cannot publish to the MQTT broker at {broker}"))
+    })?;
+    println!("published {payload} on {topic}");
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Connects, publishes at QoS 1, waits for the broker's PUBACK, and disconnects.
+async fn publish_once(mqtt: &Mqtt, topic: &str, payload: String) -> anyhow::Result<()> {
+    let (client, mut eventloop) = mqtt.client("sensor-cmd");
+    client
+        .publish(topic, QoS::AtLeastOnce, false, payload.into_bytes())
+        .await?;
+    loop {
+        match eventloop.poll().await {
+            Ok(Event::Incoming(Packet::ConnAck(ack))) => {
+                if ack.code != rumqttc::ConnectReturnCode::Success {
+                    bail!("the broker refused the connection: {:?}", ack.code);
+                }
+            }
+            Ok(Event::Incoming(Packet::PubAck(_))) => break,
+            Ok(_) => {}
+            // The first failure is the answer; a command line does not retry for long.
+            Err(err) => return Err(err.into()),
+        }
+    }
+    client.disconnect().await?;
+    while let Ok(event) = eventloop.poll().await {
+        if matches!(event, Event::Outgoing(Outgoing::Disconnect)) {
+            break;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn values_are_checked_and_formatted_like_the_virtual_sensors() {
+        let sensors = SensorsConfig::default();
+        let (topic, payload) = publication(SensorKind::Temperature, "30", &sensors).unwrap();
+        assert_eq!(topic, "ddr/sensors/thermometer");
+        assert_eq!(payload, r#"{"temperature":30.0}"#);
+        let (topic, payload) = publication(SensorKind::Time, "10:59:30", &sensors).unwrap();
+        assert_eq!(topic, "ddr/sensors/clock");
+        assert_eq!(payload, r#"{"time":"10:59:30"}"#);
+        let plain = SensorsConfig {
+            temperature_field: None,
+            clock_field: None,
+            ..SensorsConfig::default()
+        };
+        assert_eq!(
+            publication(SensorKind::Temperature, "-5", &plain)
+                .unwrap()
+                .1,
+            "-5.0"
+        );
+        assert_eq!(
+            publication(SensorKind::Time, "36000", &plain).unwrap().1,
+            "10:00:00"
+        );
+        assert!(publication(SensorKind::Temperature, "hot", &sensors).is_err());
+        assert!(publication(SensorKind::Temperature, "150", &sensors).is_err());
+        assert!(publication(SensorKind::Time, "25:00", &sensors).is_err());
+    }
+
+    #[test]
+    fn the_config_file_gives_topics_and_broker_and_ignores_other_tables() {
+        let tables: Tables = toml::from_str(
+            "[mqtt]\nbroker = \"mqtt://10.0.0.1:1999\"\n[sensors]\nclock_topic = \"c\"\n[robot]\naddress = \"x\"\n",
+        )
+        .unwrap();
+        assert_eq!(tables.mqtt.broker.as_deref(), Some("mqtt://10.0.0.1:1999"));
+        assert_eq!(tables.sensors.clock_topic, "c");
+        assert!(toml::from_str::<Tables>("[sensors]\nclok_topic = \"c\"\n").is_err());
+    }
+}
