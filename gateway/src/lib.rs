@@ -4,16 +4,20 @@
 //! - [`simulate`]: `ddr simulate`, the cleaner against a text room, instantly.
 //! - [`room`]: the virtual room, a robot that speaks the virtual robot's TCP protocol.
 //! - [`protocol`]: that protocol's messages and its `;`-delimited JSON framing, for both ends.
+//! - [`robot`]: the robot link, the task that turns cleaner actions into timed protocol commands.
+//! - [`calibrate`]: `ddr calibrate`, measuring how long one tile forward takes with sonar1.
 //! - [`clock`]: the scaled clock every task reads time from.
 //! - [`mqtt`]: the embedded MQTT broker and the reconnecting clients the device tasks use.
 //! - [`sensors`]: the thermometer and the clock over MQTT, their payloads, the virtual sensors.
 //! - [`sensor_cmd`]: `ddr sensor`, publishing one sensor value to watch the system react.
 //! - [`lamp`]: the blinker, the `ctrlEvent` control topic, the mock lamp and the Hue adapter.
 
+pub mod calibrate;
 pub mod clock;
 pub mod lamp;
 pub mod mqtt;
 pub mod protocol;
+pub mod robot;
 pub mod room;
 pub mod sensor_cmd;
 pub mod sensors;

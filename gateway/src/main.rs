@@ -16,6 +16,8 @@ enum Command {
     Simulate(gateway::simulate::Args),
     /// Run the virtual room: a robot reached over TCP with the virtual robot's protocol.
     Room(gateway::room::Args),
+    /// Measure how long one tile forward takes, with sonar1, and optionally store it.
+    Calibrate(gateway::calibrate::Args),
     /// Publish one sensor value (`temperature 30`, `time 10:59:30`) for the system to react to.
     Sensor(gateway::sensor_cmd::Args),
 }
@@ -32,6 +34,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(args) => gateway::simulate::run(args),
         Command::Room(args) => gateway::room::run(args),
+        Command::Calibrate(args) => gateway::calibrate::run(args),
         Command::Sensor(args) => gateway::sensor_cmd::run(args),
     };
     match result {

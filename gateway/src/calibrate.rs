@@ -1,0 +1,639 @@
+//! `ddr calibrate`: measures how long one tile forward takes, with sonar1 as the ruler.
+//!
+//! The robot's speed depends on its environment (the original's on the browser's frame rate),
+//! so `tile_ms` cannot be known in advance. From the start-point, facing north, the robot turns
+//! around and drives south along sonar1's axis in forward moves of a known duration, stopping
+//! after each one until sonar1 reports the same distance twice in a row (so a report sent while
+//! it still moved is not taken). A least-squares line through distance against forward time so
+//! far gives the speed, and `tile_ms` = tile size / speed. Then the robot drives back and turns
+//! north again.
+//!
+//! Why this works in the virtual room: sonar1 sees the robot while its centre is within 1.5
+//! units of sonar1's column, and driving straight south keeps the centre exactly on column 0's
+//! centre line, so sonar1 keeps reporting all the way, with a distance growing by one tile per
+//! tile. Its distances are truncated to whole units; the fit over a whole column averages that
+//! out. A move that is blocked (the robot is faster than assumed and reaches the bottom wall)
+//! is backed up and ends the measurement; the moves before it are enough.
+
+use crate::clock::Clock;
+use crate::robot::{self, RobotConfig, RobotEvent, RobotLink, RobotRequest, Sonar};
+use crate::room::{self, RoomConfig};
+use anyhow::Context;
+use serde::Deserialize;
+use shared::Action;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+use tracing::{info, warn};
+
+/// Arguments of `ddr calibrate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The robot's host:port. Default: `[robot] address` from --config, else a built-in virtual
+    /// room started on loopback (a demo).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub robot: Option<String>,
+    /// Tiles along one side of the room's grid.
+    #[arg(long, default_value_t = 8)]
+    pub tiles: u32,
+    /// The room's side in floor units (the unit sonar distances are reported in).
+    #[arg(long, default_value_t = 24.0)]
+    pub floor_size: f64,
+    /// The configuration file: its `[robot]` table gives the timing to start from and the sonar
+    /// names, and `--write` stores the result there.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Write the measured `tile_ms` into the `[robot]` table of --config (created if missing).
+    #[arg(long, requires = "config")]
+    pub write: bool,
+    /// How many times faster than real time the robot runs: 1 for a real robot or the original
+    /// environment; the built-in virtual room runs at this scale too.
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
+    pub time_scale: f64,
+}
+
+/// One stop on the way: the forward time driven so far and what sonar1 reported there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Milliseconds of forward moves since the start-point.
+    pub moved_ms: f64,
+    /// sonar1's distance, in floor units.
+    pub distance: i64,
+}
+
+/// What a calibration measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    /// The readings the fit went through.
+    pub samples: Vec<Sample>,
+    /// Floor units per millisecond of forward move.
+    pub speed: f64,
+    /// Root mean square distance of the readings from the fitted line, in floor units.
+    pub residual: f64,
+    /// The side of one tile, in floor units.
+    pub tile_size: f64,
+    /// How long one tile forward takes at that speed.
+    pub tile_ms: u64,
+    /// What sonar1 reported once the robot was back, if it saw it.
+    pub back_at: Option<i64>,
+}
+
+/// How to drive the robot while measuring.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    /// The most forward moves to make (one tile each at the assumed speed).
+    pub steps: u32,
+    /// The side of one tile, in floor units.
+    pub tile_size: f64,
+}
+
+impl Plan {
+    /// Drives the whole column of a room `tiles` tiles long, `floor_size` units deep.
+    pub fn for_room(tiles: u32, floor_size: f64) -> Self {
+        Plan {
+            steps: tiles.saturating_sub(1),
+            tile_size: floor_size / f64::from(tiles.max(1)),
+        }
+    }
+}
+
+/// Why a calibration failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    /// The robot could not be reached.
+    #[error("cannot reach the robot: {0}")]
+    Unreachable(String),
+    /// The link dropped during the measurement.
+    #[error("robot link lost: {0}")]
+    LinkLost(String),
+    /// The start sonar reported nothing stable.
+    #[error(
+        "sonar `{sonar}` does not see the robot; put it on the start-point facing north, and check robot.sonar_start"
+    )]
+    NotSeen {
+        /// The configured name of the start sonar.
+        sonar: String,
+    },
+    /// The robot did something it was not asked to, or nothing at all.
+    #[error("the robot did not finish {0:?} in time")]
+    Stuck(Action),
+    /// Too few readings for a line.
+    #[error("the first forward move was blocked: nothing to measure (is the robot facing north at the start-point?)")]
+    TooFewSamples,
+    /// The readings do not change with the distance driven.
+    #[error(
+        "sonar distances do not change as the robot moves: it does not move along sonar1's axis"
+    )]
+    NoMotion,
+    /// The arguments describe no room.
+    #[error("{0}")]
+    Arguments(&'static str),
+    /// The configuration file cannot be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// The configuration file is not TOML or has a `[robot]` that is not a table.
+    #[error("{path}: {problem}")]
+    ConfigFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: String,
+    },
+}
+
+/// How long, in simulated time, a stable sonar reading may take: a report comes at most every
+/// 0.8 s, and two are needed.
+const READING_PATIENCE: Duration = Duration::from_secs(5);
+
+/// Real time the robot may take beyond an action's own duration before it counts as stuck.
+const ACTION_PATIENCE: Duration = Duration::from_secs(10);
+
+/// Real time to wait for the first connection.
+const CONNECT_PATIENCE: Duration = Duration::from_secs(10);
+
+/// Drives the measurement over `link`, whose config's `tile_ms` is the duration of each forward
+/// move, and returns what it found. The robot must stand on the start-point facing north.
+pub async fn measure(
+    link: &mut RobotLink,
+    clock: Clock,
+    config: &RobotConfig,
+    plan: Plan,
+) -> Result<Calibration, CalibrateError> {
+    if !(plan.tile_size.is_finite() && plan.tile_size > 0.0) || plan.steps == 0 {
+        return Err(CalibrateError::Arguments(
+            "the room needs at least 2 tiles and a floor size above 0",
+        ));
+    }
+    let mut robot = Driving {
+        link,
+        clock,
+        config,
+    };
+    robot.connected().await?;
+    let mut samples = vec![Sample {
+        moved_ms: 0.0,
+        distance: robot.stable_reading().await?,
+    }];
+    robot.turn_around().await?;
+    let mut forwards = 0;
+    while forwards < plan.steps {
+        if !robot.forward().await? {
+            info!(after = forwards, "blocked: the end of sonar1's column");
+            robot.act(Action::BackUp).await?;
+            break;
+        }
+        forwards += 1;
+        samples.push(Sample {
+            moved_ms: f64::from(forwards) * config.tile_ms as f64,
+            distance: robot.stable_reading().await?,
+        });
+        info!(sample = ?samples.last(), "sonar reading");
+    }
+    if samples.len() < 2 {
+        robot.turn_around().await?;
+        return Err(CalibrateError::TooFewSamples);
+    }
+    let line = fit(&samples).ok_or(CalibrateError::NoMotion)?;
+    let speed = line.slope.abs();
+    if speed < f64::EPSILON {
+        return Err(CalibrateError::NoMotion);
+    }
+    robot.turn_around().await?;
+    for _ in 0..forwards {
+        if !robot.forward().await? {
+            warn!("blocked on the way back: the robot is not at the start-point");
+            robot.act(Action::BackUp).await?;
+            break;
+        }
+    }
+    robot.turn_around().await?;
+    let back_at = robot.stable_reading().await.ok();
+    Ok(Calibration {
+        samples,
+        speed,
+        residual: line.residual,
+        tile_size: plan.tile_size,
+        tile_ms: (plan.tile_size / speed).round() as u64,
+        back_at,
+    })
+}
+
+/// A least-squares line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Line {
+    /// Floor units per millisecond (signed as the sonar's distances).
+    pub slope: f64,
+    /// The distance at time zero.
+    pub intercept: f64,
+    /// Root mean square distance of the points from the line.
+    pub residual: f64,
+}
+
+/// Fits distance against forward time; `None` without two different times.
+pub fn fit(samples: &[Sample]) -> Option<Line> {
+    let n = samples.len() as f64;
+    if samples.len() < 2 {
+        return None;
+    }
+    let mean_x = samples.iter().map(|s| s.moved_ms).sum::<f64>() / n;
+    let mean_y = samples.iter().map(|s| s.distance as f64).sum::<f64>() / n;
+    let sxx: f64 = samples.iter().map(|s| (s.moved_ms - mean_x).powi(2)).sum();
+    if sxx <= f64::EPSILON {
+        return None;
+    }
+    let sxy: f64 = samples
+        .iter()
+        .map(|s| (s.moved_ms - mean_x) * (s.distance as f64 - mean_y))
+        .sum();
+    let slope = sxy / sxx;
+    let intercept = mean_y - slope * mean_x;
+    let squares: f64 = samples
+        .iter()
+        .map(|s| (s.distance as f64 - (intercept + slope * s.moved_ms)).powi(2))
+        .sum();
+    Some(Line {
+        slope,
+        intercept,
+        residual: (squares / n).sqrt(),
+    })
+}
+
+/// The robot link, driven one action at a time.
+struct Driving<'a> {
+    link: &'a mut RobotLink,
+    clock: Clock,
+    config: &'a RobotConfig,
+}
+
+impl Driving<'_> {
+    async fn connected(&mut self) -> Result<(), CalibrateError> {
+        let first = tokio::time::timeout(CONNECT_PATIENCE, self.link.events.recv()).await;
+        match first {
+            Ok(Some(RobotEvent::Connected)) => Ok(()),
+            Ok(Some(RobotEvent::Disconnected { reason })) => {
+                Err(CalibrateError::Unreachable(reason))
+            }
+            Ok(Some(other)) => Err(CalibrateError::Unreachable(format!(
+                "unexpected {other:?} before connecting"
+            ))),
+            Ok(None) => Err(CalibrateError::Unreachable("the link stopped".into())),
+            Err(_) => Err(CalibrateError::Unreachable(format!(
+                "no connection in {CONNECT_PATIENCE:?}"
+            ))),
+        }
+    }
+
+    /// The next event, failing if the link is lost.
+    async fn event(&mut self) -> Result<RobotEvent, CalibrateError> {
+        match self.link.events.recv().await {
+            Some(RobotEvent::Disconnected { reason }) => Err(CalibrateError::LinkLost(reason)),
+            Some(event) => Ok(event),
+            None => Err(CalibrateError::LinkLost("the link stopped".into())),
+        }
+    }
+
+    /// Carries out `action`; `false` if it was a forward move that was blocked.
+    async fn act(&mut self, action: Action) -> Result<bool, CalibrateError> {
+        self.link
+            .requests
+            .send(RobotRequest::Act(action))
+            .await
+            .map_err(|_| CalibrateError::LinkLost("the link stopped".into()))?;
+        let longest = Duration::from_millis(self.config.tile_ms.max(self.config.turn_ms));
+        let patience = ACTION_PATIENCE + self.clock.to_real(longest);
+        let outcome = tokio::time::timeout(patience, async {
+            loop {
+                match self.event().await? {
+                    RobotEvent::Done(done) if done == action => return Ok(true),
+                    RobotEvent::Blocked if action == Action::Forward => return Ok(false),
+                    _ => {}
+                }
+            }
+        })
+        .await;
+        outcome.unwrap_or(Err(CalibrateError::Stuck(action)))
+    }
+
+    async fn forward(&mut self) -> Result<bool, CalibrateError> {
+        self.act(Action::Forward).await
+    }
+
+    /// Two right turns: from north to south, or back.
+    async fn turn_around(&mut self) -> Result<(), CalibrateError> {
+        for _ in 0..2 {
+            self.act(Action::TurnRight).await?;
+        }
+        Ok(())
+    }
+
+    /// The start sonar's distance once it reports the same twice in a row.
+    async fn stable_reading(&mut self) -> Result<i64, CalibrateError> {
+        let patience = self.clock.to_real(READING_PATIENCE);
+        let reading = tokio::time::timeout(patience, async {
+            let mut last = None;
+            loop {
+                if let RobotEvent::Sonar(reading) = self.event().await? {
+                    if reading.sonar != Sonar::Start {
+                        continue;
+                    }
+                    if last == Some(reading.distance) {
+                        return Ok(reading.distance);
+                    }
+                    last = Some(reading.distance);
+                }
+            }
+        })
+        .await;
+        reading.unwrap_or_else(|_| {
+            Err(CalibrateError::NotSeen {
+                sonar: self.config.sonar_start.clone(),
+            })
+        })
+    }
+}
+
+/// The part of the configuration file calibration reads; every other table is left alone.
+#[derive(Deserialize, Default)]
+struct ConfigFile {
+    #[serde(default)]
+    robot: RobotConfig,
+}
+
+/// The `[robot]` table of the configuration file at `path`; defaults if the file is missing.
+pub fn read_robot_config(path: &Path) -> Result<RobotConfig, CalibrateError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+            return Ok(RobotConfig::default())
+        }
+        Err(source) => {
+            return Err(CalibrateError::Io {
+                path: path.into(),
+                source,
+            })
+        }
+    };
+    let file: ConfigFile =
+        toml_edit::de::from_str(&text).map_err(|error| CalibrateError::ConfigFile {
+            path: path.into(),
+            problem: error.to_string(),
+        })?;
+    Ok(file.robot)
+}
+
+/// Sets `tile_ms` in the `[robot]` table of the TOML file at `path`, keeping everything else
+/// as it was, comments included. A missing file is created.
+///
+/// Written atomically: a temporary file in the same folder, synced, then renamed over the old
+/// one, so a crash leaves the old file or the new one, never half of one.
+pub fn write_tile_ms(path: &Path, tile_ms: u64) -> Result<(), CalibrateError> {
+    let io = |source| CalibrateError::Io {
+        path: path.into(),
+        source,
+    };
+    let (text, permissions) = match std::fs::read_to_string(path) {
+        Ok(text) => (text, std::fs::metadata(path).ok().map(|m| m.permissions())),
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => (String::new(), None),
+        Err(error) => return Err(io(error)),
+    };
+    let mut document: toml_edit::DocumentMut =
+        text.parse()
+            .map_err(|error: toml_edit::TomlError| CalibrateError::ConfigFile {
+                path: path.into(),
+                problem: error.to_string(),
+            })?;
+    let robot = document
+        .entry("robot")
+        .or_insert_with(toml_edit::table)
+        .as_table_like_mut()
+        .ok_or_else(|| CalibrateError::ConfigFile {
+            path: path.into(),
+            problem: "`robot` must be a table".into(),
+        })?;
+    let value = i64::try_from(tile_ms).unwrap_or(i64::MAX);
+    match robot
+        .get_mut("tile_ms")
+        .and_then(|item| item.as_value_mut())
+    {
+        // Replace only the number, so a comment after it on its line stays.
+        Some(old) => {
+            let decor = old.decor().clone();
+            *old = toml_edit::Value::from(value);
+            *old.decor_mut() = decor;
+        }
+        None => {
+            robot.insert("tile_ms", toml_edit::value(value));
+        }
+    }
+    let folder = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    let mut temporary = tempfile::NamedTempFile::new_in(folder).map_err(io)?;
+    temporary
+        .write_all(document.to_string().as_bytes())
+        .map_err(io)?;
+    if let Some(permissions) = permissions {
+        temporary
+            .as_file()
+            .set_permissions(permissions)
+            .map_err(io)?;
+    }
+    temporary.as_file().sync_all().map_err(io)?;
+    temporary.persist(path).map_err(|error| io(error.error))?;
+    // The rename is durable once the folder is synced; not every platform can open one.
+    if let Ok(dir) = std::fs::File::open(folder) {
+        let _ = dir.sync_all();
+    }
+    Ok(())
+}
+
+/// Runs `ddr calibrate`.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    if args.tiles < 2 || !(args.floor_size.is_finite() && args.floor_size > 0.0) {
+        anyhow::bail!("--tiles must be at least 2 and --floor-size above 0");
+    }
+    let config = match &args.config {
+        Some(path) => read_robot_config(path)?,
+        None => RobotConfig::default(),
+    };
+    config.validate()?;
+    let clock = Clock::scaled(args.time_scale)?;
+    let plan = Plan::for_room(args.tiles, args.floor_size);
+    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    let calibration = runtime.block_on(async {
+        let address = args.robot.clone().or_else(|| config.address.clone());
+        let room = match address {
+            Some(_) => None,
+            None => {
+                let room_config = RoomConfig::default_room().context("the shipped default room")?;
+                let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+                Some(room::spawn(room_config, loopback, args.time_scale).await?)
+            }
+        };
+        let address = match (&address, &room) {
+            (Some(address), _) => address.clone(),
+            (None, Some(room)) => room.local_addr().to_string(),
+            (None, None) => anyhow::bail!("no robot to calibrate"),
+        };
+        eprintln!(
+            "calibrating the robot at {address}{}",
+            if room.is_some() {
+                " (built-in virtual room)"
+            } else {
+                ""
+            }
+        );
+        let shutdown = CancellationToken::new();
+        let mut link = robot::spawn(config.clone(), address, clock, shutdown.clone());
+        let measured = measure(&mut link, clock, &config, plan).await;
+        shutdown.cancel();
+        if let Some(room) = room {
+            room.shutdown().await;
+        }
+        Ok::<_, anyhow::Error>(measured?)
+    })?;
+    print_report(&calibration, &config, &args);
+    if args.write {
+        if let Some(path) = &args.config {
+            write_tile_ms(path, calibration.tile_ms)?;
+            println!(
+                "wrote tile_ms = {} to {}",
+                calibration.tile_ms,
+                path.display()
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_report(calibration: &Calibration, config: &RobotConfig, args: &Args) {
+    println!(
+        "{} readings of sonar `{}` (forward time → distance):",
+        calibration.samples.len(),
+        config.sonar_start
+    );
+    for sample in &calibration.samples {
+        println!("  {:>7.0} ms  {:>4}", sample.moved_ms, sample.distance);
+    }
+    println!(
+        "speed: {:.5} floor units per ms (fit residual {:.2} units)",
+        calibration.speed, calibration.residual
+    );
+    println!(
+        "tile: {:.3} floor units ({} / {} tiles)",
+        calibration.tile_size, args.floor_size, args.tiles
+    );
+    println!("tile_ms = {} (was {})", calibration.tile_ms, config.tile_ms);
+    let start = calibration.samples.first().map(|s| s.distance);
+    match calibration.back_at {
+        Some(back) if Some(back) == start => {
+            println!("back at the start-point (sonar reads {back})")
+        }
+        Some(back) => println!(
+            "warning: back, but sonar reads {back} instead of {}",
+            start.unwrap_or_default()
+        ),
+        None => println!("warning: the sonar does not see the robot after driving back"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn samples(points: &[(f64, i64)]) -> Vec<Sample> {
+        points
+            .iter()
+            .map(|&(moved_ms, distance)| Sample { moved_ms, distance })
+            .collect()
+    }
+
+    #[test]
+    fn the_fit_recovers_the_speed_of_truncated_readings() {
+        // The default room: 0.012 units per ms, distances truncated towards zero.
+        let points: Vec<(f64, i64)> = (0..8)
+            .map(|k| {
+                let moved = 250.0 * f64::from(k);
+                (moved, -(1.5 + 0.012 * moved).trunc() as i64)
+            })
+            .collect();
+        let line = fit(&samples(&points)).unwrap();
+        assert!((line.slope + 0.012).abs() < 1e-9, "{line:?}");
+        assert!(line.residual < 1e-9);
+        let line = fit(&samples(&[(0.0, 0), (100.0, 3), (200.0, 4), (300.0, 7)])).unwrap();
+        assert!((line.slope - 0.022).abs() < 1e-9, "{line:?}");
+        assert!(line.residual > 0.1);
+    }
+
+    #[test]
+    fn no_line_without_two_different_times() {
+        assert_eq!(fit(&samples(&[(0.0, 1)])), None);
+        assert_eq!(fit(&samples(&[(250.0, 1), (250.0, 4)])), None);
+    }
+
+    #[test]
+    fn a_plan_covers_the_column_below_the_start() {
+        assert_eq!(
+            Plan::for_room(8, 24.0),
+            Plan {
+                steps: 7,
+                tile_size: 3.0
+            }
+        );
+    }
+
+    #[test]
+    fn writing_keeps_comments_and_other_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ddr.toml");
+        let original = "# My gateway.\n[robot]\n# measured on the lab PC\ntile_ms = 400 # old\nturn_ms = 300\n\n[mqtt]\nurl = \"mqtt://localhost\"\n";
+        std::fs::write(&path, original).unwrap();
+        write_tile_ms(&path, 251).unwrap();
+        let written = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(written, original.replace("tile_ms = 400", "tile_ms = 251"));
+        assert_eq!(read_robot_config(&path).unwrap().tile_ms, 251);
+    }
+
+    #[test]
+    fn writing_creates_a_missing_file_and_a_missing_table() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("new.toml");
+        write_tile_ms(&path, 260).unwrap();
+        assert_eq!(read_robot_config(&path).unwrap().tile_ms, 260);
+        let other = dir.path().join("other.toml");
+        std::fs::write(&other, "[lamp]\nperiod_ms = 1000\n").unwrap();
+        write_tile_ms(&other, 270).unwrap();
+        let text = std::fs::read_to_string(&other).unwrap();
+        assert!(text.starts_with("[lamp]\nperiod_ms = 1000\n"), "{text}");
+        assert_eq!(read_robot_config(&other).unwrap().tile_ms, 270);
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            2,
+            "no temporary file left behind"
+        );
+    }
+
+    #[test]
+    fn a_robot_key_that_is_not_a_table_is_refused_and_the_file_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.toml");
+        std::fs::write(&path, "robot = 3\n").unwrap();
+        let error = write_tile_ms(&path, 250).unwrap_err().to_string();
+        assert!(error.contains("`robot` must be a table"), "{error}");
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "robot = 3\n");
+        std::fs::write(&path, "robot = { tile_ms = 300 }\n").unwrap();
+        write_tile_ms(&path, 250).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            "robot = { tile_ms = 250 }\n"
+        );
+    }
+}

@@ -1,0 +1,345 @@
+//! The connection to the robot: connects with backoff, then runs one [`Driver`] per connection,
+//! writing its commands and feeding it the robot's events and the clock.
+//!
+//! Backoff waits run on the link's [`Clock`], like every other wait, so a test at a time scale
+//! of 50 reconnects fifty times sooner. They double from `reconnect_min_ms` up to
+//! `reconnect_max_ms` while attempts fail, and start again from the minimum once a connection
+//! was made.
+
+use super::config::RobotConfig;
+use super::driver::{Driver, Output, Timing};
+use super::{RobotEvent, RobotRequest, Sonar, SonarReading};
+use crate::clock::Clock;
+use crate::protocol::{Axis, Command, Event, JsonFrames, SonarReport};
+use futures_util::{SinkExt, StreamExt};
+use std::future::Future;
+use std::time::Duration;
+use tokio::net::tcp::OwnedWriteHalf;
+use tokio::net::TcpStream;
+use tokio::sync::mpsc;
+use tokio::sync::mpsc::error::TrySendError;
+use tokio_util::codec::{FramedRead, FramedWrite};
+use tokio_util::sync::CancellationToken;
+use tracing::{debug, info, warn};
+
+/// The longest frame read from the robot: its events are under 200 bytes, so this only bounds
+/// what a broken robot can make the link buffer.
+pub const MAX_FRAME_LEN: usize = 4 * 1024;
+
+/// Real time a connection attempt may take before it counts as failed.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Real time a robot may take to accept a command before the connection counts as lost.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Runs the link until shutdown or until the application drops its end.
+pub async fn run(
+    config: RobotConfig,
+    address: String,
+    clock: Clock,
+    shutdown: CancellationToken,
+    mut requests: mpsc::Receiver<RobotRequest>,
+    events: mpsc::Sender<RobotEvent>,
+) {
+    let timing = Timing::new(&config, clock.scale());
+    let names = SonarNames {
+        start: config.sonar_start.clone(),
+        end: config.sonar_end.clone(),
+    };
+    let mut backoff = Backoff::new(config.reconnect_min_ms, config.reconnect_max_ms);
+    // `None` until the first attempt, so the first failure is reported too.
+    let mut connected: Option<bool> = None;
+    loop {
+        let attempt = tokio::time::timeout(CONNECT_TIMEOUT, TcpStream::connect(address.as_str()));
+        let Some(attempt) = disconnected(attempt, &mut requests, &shutdown).await else {
+            return;
+        };
+        let reason = match attempt {
+            Ok(Ok(stream)) => {
+                backoff.reset();
+                if let Err(error) = stream.set_nodelay(true) {
+                    debug!(%error, "cannot disable Nagle's algorithm");
+                }
+                info!(%address, "robot connected");
+                connected = Some(true);
+                if events.send(RobotEvent::Connected).await.is_err() {
+                    return;
+                }
+                let session = Session {
+                    driver: Driver::new(timing),
+                    names: &names,
+                    clock,
+                    events: &events,
+                };
+                match session.run(stream, &mut requests, &shutdown).await {
+                    End::Lost(reason) => reason,
+                    End::Stopped => return,
+                }
+            }
+            Ok(Err(error)) => format!("cannot connect to {address}: {error}"),
+            Err(_) => format!("cannot connect to {address}: no answer in {CONNECT_TIMEOUT:?}"),
+        };
+        if connected != Some(false) {
+            warn!(%reason, "robot disconnected");
+            connected = Some(false);
+            if events
+                .send(RobotEvent::Disconnected { reason })
+                .await
+                .is_err()
+            {
+                return;
+            }
+        } else {
+            debug!(%reason, "robot still unreachable");
+        }
+        let wait = backoff.next_wait();
+        if disconnected(clock.sleep(wait), &mut requests, &shutdown)
+            .await
+            .is_none()
+        {
+            return;
+        }
+    }
+}
+
+/// Runs `work` while no robot is connected, dropping the requests that arrive meanwhile (so a
+/// stale action never runs on the next connection). `None` if the link is to stop.
+async fn disconnected<T>(
+    work: impl Future<Output = T>,
+    requests: &mut mpsc::Receiver<RobotRequest>,
+    shutdown: &CancellationToken,
+) -> Option<T> {
+    tokio::pin!(work);
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => return None,
+            done = &mut work => return Some(done),
+            request = requests.recv() => match request {
+                Some(request) => info!(?request, "robot not connected: request dropped"),
+                None => return None,
+            },
+        }
+    }
+}
+
+/// Doubling waits between connection attempts.
+#[derive(Debug)]
+struct Backoff {
+    min: Duration,
+    max: Duration,
+    next: Duration,
+}
+
+impl Backoff {
+    fn new(min_ms: u64, max_ms: u64) -> Self {
+        let min = Duration::from_millis(min_ms.max(1));
+        let max = Duration::from_millis(max_ms).max(min);
+        Backoff {
+            min,
+            max,
+            next: min,
+        }
+    }
+
+    fn next_wait(&mut self) -> Duration {
+        let wait = self.next;
+        self.next = (self.next * 2).min(self.max);
+        wait
+    }
+
+    fn reset(&mut self) {
+        self.next = self.min;
+    }
+}
+
+/// How a connection ended.
+enum End {
+    /// The robot is gone, for this reason; try again.
+    Lost(String),
+    /// The link is to stop.
+    Stopped,
+}
+
+/// The configured sonar names, to tell the start's sonar from the end's.
+struct SonarNames {
+    start: String,
+    end: String,
+}
+
+impl SonarNames {
+    fn reading(&self, report: SonarReport) -> SonarReading {
+        let sonar = if report.sonar_name == self.start {
+            Sonar::Start
+        } else if report.sonar_name == self.end {
+            Sonar::End
+        } else {
+            Sonar::Other(report.sonar_name)
+        };
+        SonarReading {
+            sonar,
+            distance: report.distance,
+            axis: match report.axis {
+                Axis::X => "x".into(),
+                Axis::Y => "y".into(),
+            },
+        }
+    }
+}
+
+/// One connection's state.
+struct Session<'a> {
+    driver: Driver,
+    names: &'a SonarNames,
+    clock: Clock,
+    events: &'a mpsc::Sender<RobotEvent>,
+}
+
+impl Session<'_> {
+    async fn run(
+        mut self,
+        stream: TcpStream,
+        requests: &mut mpsc::Receiver<RobotRequest>,
+        shutdown: &CancellationToken,
+    ) -> End {
+        let (reader, writer) = stream.into_split();
+        let mut incoming = FramedRead::new(
+            reader,
+            JsonFrames::<Event>::with_max_frame_len(MAX_FRAME_LEN),
+        );
+        let mut outgoing = FramedWrite::new(writer, JsonFrames::<Event>::new());
+        if let Err(reason) = send(&mut outgoing, Command::Alarm).await {
+            return End::Lost(reason);
+        }
+        let mut out = Vec::new();
+        loop {
+            let deadline = self.driver.deadline();
+            tokio::select! {
+                _ = shutdown.cancelled() => {
+                    if !self.driver.is_turning() {
+                        // Best effort: leave the robot standing when the gateway stops.
+                        let _ = send(&mut outgoing, Command::Alarm).await;
+                    }
+                    return End::Stopped;
+                }
+                request = requests.recv() => match request {
+                    Some(request) => self.driver.request(self.clock.now(), request, &mut out),
+                    None => return End::Stopped,
+                },
+                item = incoming.next() => match item {
+                    Some(Ok(Ok(event))) => {
+                        if !self.robot_event(event, &mut out) {
+                            return End::Stopped;
+                        }
+                    }
+                    Some(Ok(Err(error))) => warn!(%error, "frame from the robot dropped"),
+                    Some(Err(error)) => return End::Lost(format!("read failed: {error}")),
+                    None => return End::Lost("the robot closed the connection".into()),
+                },
+                _ = until(self.clock, deadline) => {
+                    let now = self.clock.now().max(deadline.unwrap_or_default());
+                    self.driver.tick(now, &mut out);
+                }
+            }
+            for output in out.drain(..) {
+                match output {
+                    Output::Send(command) => {
+                        if let Err(reason) = send(&mut outgoing, command).await {
+                            return End::Lost(reason);
+                        }
+                    }
+                    Output::Emit(event) => {
+                        if self.events.send(event).await.is_err() {
+                            return End::Stopped;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Handles one event from the robot; `false` if the application has gone.
+    fn robot_event(&mut self, event: Event, out: &mut Vec<Output>) -> bool {
+        match event {
+            Event::Collision(collision) => {
+                self.driver
+                    .collision(self.clock.now(), &collision.object_name, out);
+            }
+            Event::SonarActivated(report) => {
+                let reading = self.names.reading(report);
+                match self.events.try_send(RobotEvent::Sonar(reading)) {
+                    Ok(()) => {}
+                    Err(TrySendError::Full(_)) => {
+                        debug!("application behind: sonar report dropped")
+                    }
+                    Err(TrySendError::Closed(_)) => return false,
+                }
+            }
+            Event::WebpageReady(_) => debug!("robot's room ready"),
+        }
+        true
+    }
+}
+
+/// Writes one command as one whole frame (the codec encodes it into one buffer, flushed in one
+/// write), so the original, which does not join partial reads, never sees half a frame.
+async fn send(
+    outgoing: &mut FramedWrite<OwnedWriteHalf, JsonFrames<Event>>,
+    command: Command,
+) -> Result<(), String> {
+    debug!(?command, "to the robot");
+    match tokio::time::timeout(WRITE_TIMEOUT, outgoing.send(command)).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(error)) => Err(format!("write failed: {error}")),
+        Err(_) => Err(format!("the robot read nothing for {WRITE_TIMEOUT:?}")),
+    }
+}
+
+/// Waits until the simulated time `deadline`, or forever without one.
+async fn until(clock: Clock, deadline: Option<Duration>) {
+    match deadline {
+        Some(at) => clock.sleep_until(at).await,
+        None => std::future::pending().await,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_doubles_up_to_the_maximum_and_starts_over_after_a_connection() {
+        let mut backoff = Backoff::new(200, 1000);
+        let waits: Vec<u64> = (0..5)
+            .map(|_| backoff.next_wait().as_millis() as u64)
+            .collect();
+        assert_eq!(waits, [200, 400, 800, 1000, 1000]);
+        backoff.reset();
+        assert_eq!(backoff.next_wait(), Duration::from_millis(200));
+    }
+
+    #[test]
+    fn sonars_are_told_apart_by_their_configured_names() {
+        let names = SonarNames {
+            start: "sonar-1".into(),
+            end: "sonar-2".into(),
+        };
+        let report = |name: &str, axis| SonarReport {
+            sonar_name: name.into(),
+            distance: -4,
+            axis,
+        };
+        assert_eq!(
+            names.reading(report("sonar-1", Axis::Y)),
+            SonarReading {
+                sonar: Sonar::Start,
+                distance: -4,
+                axis: "y".into()
+            }
+        );
+        assert_eq!(names.reading(report("sonar-2", Axis::X)).sonar, Sonar::End);
+        assert_eq!(
+            names.reading(report("sonar1", Axis::X)).sonar,
+            Sonar::Other("sonar1".into())
+        );
+    }
+}

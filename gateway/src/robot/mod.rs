@@ -1,0 +1,120 @@
+//! The robot link: the one task that owns the TCP connection to the robot.
+//!
+//! The application asks for cleaner actions ([`RobotRequest`]); the link turns each into timed
+//! protocol commands and reports, as [`RobotEvent`]s, when the action is done, when a forward
+//! move was blocked, what the sonars see, and whether the robot is reachable. It must drive the
+//! original three.js environment unchanged, so it keeps to what that environment survives:
+//! whole frames in one write, no turn under 50 ms, nothing sent while a turn runs, and only a
+//! collision during a forward move counts.
+//!
+//! # Layout
+//! - [`config`]: the `[robot]` settings.
+//! - [`driver`]: the actions as a pure state machine (commands, timing, collisions).
+//! - [`link`]: the connection: connect with backoff, frames in and out, the driver against the
+//!   clock.
+//!
+//! # Contract
+//! - One action at a time: wait for `Done`, or for `Blocked` (then send `Act(BackUp)`), before
+//!   the next. An action requested while one runs is logged and rejected.
+//! - `Alarm` stops the robot at once and cancels the action under way, which then reports
+//!   nothing. During a turn it is sent when the turn ends.
+//! - The link starts disconnected. It reports `Connected` on every connection and
+//!   `Disconnected` when one is lost (or the first attempt fails); an action under way when the
+//!   connection drops is forgotten, and requests while disconnected are dropped.
+//! - Every (re)connection begins with an `alarm`, so a robot left moving by an earlier run
+//!   stops.
+
+pub mod config;
+pub mod driver;
+pub mod link;
+
+pub use config::{RobotConfig, RobotConfigError};
+
+use crate::clock::Clock;
+use shared::Action;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+/// Requests waiting for the link; the application sends one action at a time, so a few suffice.
+pub const REQUEST_BACKLOG: usize = 16;
+
+/// Events waiting for the application. Sonar reports beyond this are dropped (each sonar
+/// repeats itself every 0.8 s); the other events wait for room.
+pub const EVENT_BACKLOG: usize = 64;
+
+/// What the application asks of the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotRequest {
+    /// Carry out one cleaner action.
+    Act(Action),
+    /// Stop now.
+    Alarm,
+}
+
+/// What the link reports.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RobotEvent {
+    /// The robot is reachable; nothing is under way.
+    Connected,
+    /// The robot is unreachable; any action under way is lost.
+    Disconnected {
+        /// Why, for the user.
+        reason: String,
+    },
+    /// The action's time has passed: it is complete.
+    Done(Action),
+    /// The forward move hit something; the robot stands where it stopped. Send
+    /// `Act(BackUp)` to return to the tile it left.
+    Blocked,
+    /// A sonar sees the robot.
+    Sonar(SonarReading),
+}
+
+/// A sonar's report.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SonarReading {
+    /// Which sonar.
+    pub sonar: Sonar,
+    /// Signed distance in whole floor units along `axis`, as the sonar reports it.
+    pub distance: i64,
+    /// The axis it measures along, `x` or `y`.
+    pub axis: String,
+}
+
+/// A sonar, told apart by the names configured in [`RobotConfig`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Sonar {
+    /// The one at the start-point (`sonar_start`, sonar1).
+    Start,
+    /// The one at the end-point (`sonar_end`, sonar2).
+    End,
+    /// Any other, by name.
+    Other(String),
+}
+
+/// The application's end of a running link.
+#[derive(Debug)]
+pub struct RobotLink {
+    /// Where requests go.
+    pub requests: mpsc::Sender<RobotRequest>,
+    /// Where events come from.
+    pub events: mpsc::Receiver<RobotEvent>,
+}
+
+/// Starts the link to the robot at `address` (`host:port`), timed by `clock`.
+///
+/// It runs until `shutdown` is cancelled (it then sends a last `alarm` unless a turn runs), or
+/// until the application drops its end. Must be called inside a tokio runtime.
+pub fn spawn(
+    config: RobotConfig,
+    address: String,
+    clock: Clock,
+    shutdown: CancellationToken,
+) -> RobotLink {
+    let (requests, request_rx) = mpsc::channel(REQUEST_BACKLOG);
+    let (event_tx, events) = mpsc::channel(EVENT_BACKLOG);
+    tokio::spawn(link::run(
+        config, address, clock, shutdown, request_rx, event_tx,
+    ));
+    RobotLink { requests, events }
+}
