@@ -1,24 +1,32 @@
 //! The gateway: the imperative shell around the `shared` cleaning core.
 //!
 //! # Layout
+//! - [`clock`]: the scaled clock every task reads time from.
 //! - [`simulate`]: `ddr simulate`, the cleaner against a text room, instantly.
 //! - [`room`]: the virtual room, a robot that speaks the virtual robot's TCP protocol.
 //! - [`protocol`]: that protocol's messages and its `;`-delimited JSON framing, for both ends.
 //! - [`robot`]: the robot link, the task that turns cleaner actions into timed protocol commands.
 //! - [`calibrate`]: `ddr calibrate`, measuring how long one tile forward takes with sonar1.
-//! - [`clock`]: the scaled clock every task reads time from.
 //! - [`mqtt`]: the embedded MQTT broker and the reconnecting clients the device tasks use.
 //! - [`sensors`]: the thermometer and the clock over MQTT, their payloads, the virtual sensors.
 //! - [`sensor_cmd`]: `ddr sensor`, publishing one sensor value to watch the system react.
 //! - [`lamp`]: the blinker, the `ctrlEvent` control topic, the mock lamp and the Hue adapter.
+//! - [`config`]: the configuration, from a TOML file, the environment and flags.
+//! - [`maps`]: the saved map on disk, written atomically.
+//! - [`app`]: the application logic: START/STOP, the conditions, the run and the state.
+//! - [`serve`]: `ddr serve`, every part wired together.
 
+pub mod app;
 pub mod calibrate;
 pub mod clock;
+pub mod config;
 pub mod lamp;
+pub mod maps;
 pub mod mqtt;
 pub mod protocol;
 pub mod robot;
 pub mod room;
 pub mod sensor_cmd;
+pub mod serve;
 pub mod sensors;
 pub mod simulate;

@@ -4,14 +4,24 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "ddr", version, about = "Runs an autonomous cleaning robot from a browser")]
+#[command(
+    name = "ddr",
+    version,
+    about = "Runs an autonomous cleaning robot from a browser"
+)]
+#[command(args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    /// With no subcommand, `ddr` serves: these are `ddr serve`'s flags.
+    #[command(flatten)]
+    serve: gateway::serve::Args,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the gateway: the cleaner, the robot link, the sensors, the lamp (the default).
+    Serve(gateway::serve::Args),
     /// Run the cleaner against a room described as text, instantly, and report.
     Simulate(gateway::simulate::Args),
     /// Run the virtual room: a robot reached over TCP with the virtual robot's protocol.
@@ -31,7 +41,8 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let result = match cli.command {
+    let result = match cli.command.unwrap_or(Command::Serve(cli.serve)) {
+        Command::Serve(args) => gateway::serve::run(args),
         Command::Simulate(args) => gateway::simulate::run(args),
         Command::Room(args) => gateway::room::run(args),
         Command::Calibrate(args) => gateway::calibrate::run(args),

@@ -10,6 +10,7 @@
 //! - [`mapfile`]: the text format of a saved map, with typed parse errors.
 //! - [`planner`]: A* over (tile, heading), with buffers reused from one plan to the next.
 //! - [`cleaner`]: the cleaner as a state machine: events in, robot actions and map changes out.
+//! - [`state`]: the state the gateway publishes and the updates to it, for every view.
 //! - [`sim`]: a ground-truth room in memory that answers the cleaner's actions, for tests and
 //!   `ddr simulate`.
 
@@ -19,6 +20,7 @@ pub mod map;
 pub mod mapfile;
 pub mod planner;
 pub mod sim;
+pub mod state;
 
 pub use cleaner::{Cleaner, CleanerError, Input, Outcome, Output};
 pub use geom::{Action, Heading, Pos, Pose};

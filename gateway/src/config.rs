@@ -1,0 +1,321 @@
+//! The gateway's configuration: a TOML file, then environment variables, then flags.
+//!
+//! Every key has a default, so `ddr serve` with no file at all runs the whole system on
+//! loopback. Environment variables are `DDR_` and the key path joined by `__`, e.g.
+//! `DDR_CLEANING__MAX_TEMPERATURE=28` or `DDR_ROBOT__ADDRESS=10.0.0.5:8999`. `ddr.example.toml`
+//! at the repository's root documents every key.
+
+use crate::lamp::LampConfig;
+use crate::mqtt::MqttConfig;
+use crate::robot::RobotConfig;
+use crate::sensors::SensorsConfig;
+use figment::providers::{Env, Format, Serialized, Toml};
+use figment::Figment;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+/// The whole configuration.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Simulated time runs this many times faster than real time: 1 with a real robot; more
+    /// for a quick demo against the built-in room (which then runs at the same scale).
+    pub time_scale: f64,
+    /// The folder the learned map is saved in (one file per grid size).
+    pub maps_dir: PathBuf,
+    pub cleaning: CleaningConfig,
+    pub room: RoomConfigSection,
+    pub robot: RobotConfig,
+    pub mqtt: MqttConfig,
+    pub sensors: SensorsConfig,
+    pub lamp: LampConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            time_scale: 1.0,
+            maps_dir: PathBuf::from("maps"),
+            cleaning: CleaningConfig::default(),
+            room: RoomConfigSection::default(),
+            robot: RobotConfig::default(),
+            mqtt: MqttConfig::default(),
+            sensors: SensorsConfig::default(),
+            lamp: LampConfig::default(),
+        }
+    }
+}
+
+/// What the cleaning needs and when it may work.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct CleaningConfig {
+    /// Tiles across the room (1 to 256); the robot's footprint is one tile.
+    pub width: u16,
+    /// Tiles down the room (1 to 256).
+    pub height: u16,
+    /// The robot works only while the temperature is at most this, in °C (R-TempOk).
+    pub max_temperature: f64,
+    /// The working window's start, `HH:MM` or `HH:MM:SS` (R-TimeOk). A window whose start is
+    /// after its end runs across midnight.
+    pub window_start: String,
+    /// The working window's end (exclusive).
+    pub window_end: String,
+    /// START needs sonar1 to have seen the robot within this distance (floor units) (R-Start).
+    pub sonar_distance: i64,
+    /// ...and that recently, in milliseconds (the sonar reports every 0.8 s while it sees it).
+    pub start_seen_within_ms: u64,
+    /// A sensor reading older than this (milliseconds) counts as unknown, and unknown is not
+    /// OK: START is refused and a run ends.
+    pub stale_after_ms: u64,
+    /// How long to wait for sonar2 to confirm the robot is on the end-point, in milliseconds.
+    pub end_confirm_ms: u64,
+    /// The retained MQTT topic the state is published on for other consumers.
+    pub state_topic: String,
+    /// How many events the log keeps.
+    pub events_kept: usize,
+}
+
+impl Default for CleaningConfig {
+    fn default() -> Self {
+        CleaningConfig {
+            width: 8,
+            height: 8,
+            max_temperature: 25.0,
+            window_start: "09:00".into(),
+            window_end: "11:00".into(),
+            sonar_distance: 5,
+            start_seen_within_ms: 3000,
+            stale_after_ms: 10_000,
+            end_confirm_ms: 3000,
+            state_topic: "ddr/state".into(),
+            events_kept: 200,
+        }
+    }
+}
+
+/// The built-in virtual room, used when `[robot] address` is not set.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RoomConfigSection {
+    /// A room file (the original environment's scene JSON); unset: the shipped default room.
+    pub config: Option<PathBuf>,
+    /// Where the built-in room listens; unset: a free port on 127.0.0.1.
+    pub listen: Option<SocketAddr>,
+}
+
+/// Flags that override the file and the environment.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Overrides {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub time_scale: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub maps_dir: Option<PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robot: Option<RobotOverride>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mqtt: Option<MqttOverride>,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RobotOverride {
+    pub address: String,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct MqttOverride {
+    pub broker: String,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("configuration: {0}")]
+    Load(#[from] Box<figment::Error>),
+    #[error("configuration: {key}: {problem}")]
+    Invalid { key: &'static str, problem: String },
+}
+
+/// The file read when `--config` is not given, if it exists.
+pub const DEFAULT_FILE: &str = "ddr.toml";
+
+impl Config {
+    /// Loads the configuration: defaults, then `file` (or `ddr.toml` if it exists), then the
+    /// `DDR_` environment, then `overrides`. A named file that is missing is an error.
+    pub fn load(file: Option<&Path>, overrides: &Overrides) -> Result<Config, ConfigError> {
+        let mut figment = Figment::from(Serialized::defaults(Config::default()));
+        match file {
+            Some(path) => figment = figment.merge(Toml::file_exact(path)),
+            None => figment = figment.merge(Toml::file(DEFAULT_FILE)),
+        }
+        let config: Config = figment
+            .merge(Env::prefixed("DDR_").split("__"))
+            .merge(Serialized::defaults(overrides))
+            .extract()
+            .map_err(Box::new)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks what serde cannot.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let invalid = |key, problem: String| Err(ConfigError::Invalid { key, problem });
+        if !(self.time_scale.is_finite() && self.time_scale > 0.0) {
+            return invalid(
+                "time_scale",
+                format!("{} is not above zero", self.time_scale),
+            );
+        }
+        let c = &self.cleaning;
+        if !(1..=256).contains(&c.width) || !(1..=256).contains(&c.height) {
+            return invalid(
+                "cleaning.width/height",
+                format!("{}×{} is not 1 to 256 tiles a side", c.width, c.height),
+            );
+        }
+        if !c.max_temperature.is_finite() {
+            return invalid("cleaning.max_temperature", "not a number".into());
+        }
+        for (key, value) in [
+            ("cleaning.window_start", &c.window_start),
+            ("cleaning.window_end", &c.window_end),
+        ] {
+            if parse_time_of_day(value).is_none() {
+                return invalid(key, format!("{value:?} is not HH:MM or HH:MM:SS"));
+            }
+        }
+        if c.sonar_distance < 0 {
+            return invalid("cleaning.sonar_distance", "below zero".into());
+        }
+        if c.stale_after_ms == 0 {
+            return invalid("cleaning.stale_after_ms", "zero".into());
+        }
+        if let Err(e) = self.robot.validate() {
+            return invalid("robot", e.to_string());
+        }
+        Ok(())
+    }
+}
+
+/// Seconds since midnight from `HH:MM` or `HH:MM:SS`.
+pub fn parse_time_of_day(text: &str) -> Option<u32> {
+    let mut parts = text.trim().split(':');
+    let field = |p: Option<&str>, max: u32| {
+        p.filter(|s| (1..=2).contains(&s.len()) && s.bytes().all(|b| b.is_ascii_digit()))
+            .and_then(|s| s.parse::<u32>().ok())
+            .filter(|&v| v < max)
+    };
+    let h = field(parts.next(), 24)?;
+    let m = field(parts.next(), 60)?;
+    let s = match parts.next() {
+        None => 0,
+        some => field(some, 60)?,
+    };
+    if parts.next().is_some() {
+        return None;
+    }
+    Some(h * 3600 + m * 60 + s)
+}
+
+/// `HH:MM:SS` from seconds since midnight.
+pub fn format_time_of_day(secs: u32) -> String {
+    let secs = secs % 86_400;
+    format!("{:02}:{:02}:{:02}", secs / 3600, secs / 60 % 60, secs % 60)
+}
+
+/// Whether `t` is inside the window `[start, end)`, which may run across midnight.
+pub fn in_window(t: u32, start: u32, end: u32) -> bool {
+    if start <= end {
+        start <= t && t < end
+    } else {
+        t >= start || t < end
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_of_day() {
+        assert_eq!(parse_time_of_day("09:00"), Some(9 * 3600));
+        assert_eq!(parse_time_of_day("23:59:59"), Some(86_399));
+        assert_eq!(parse_time_of_day("9:05"), Some(9 * 3600 + 300));
+        for bad in [
+            "24:00",
+            "12:60",
+            "12",
+            "12:00:00:00",
+            "ab:cd",
+            "",
+            "-1:00",
+            "123:00",
+        ] {
+            assert_eq!(parse_time_of_day(bad), None, "{bad}");
+        }
+        assert_eq!(format_time_of_day(9 * 3600 + 61), "09:01:01");
+    }
+
+    #[test]
+    fn windows_may_cross_midnight() {
+        let (nine, eleven) = (9 * 3600, 11 * 3600);
+        assert!(in_window(nine, nine, eleven));
+        assert!(!in_window(eleven, nine, eleven));
+        assert!(!in_window(8 * 3600, nine, eleven));
+        assert!(in_window(23 * 3600, 22 * 3600, 2 * 3600));
+        assert!(in_window(3600, 22 * 3600, 2 * 3600));
+        assert!(!in_window(12 * 3600, 22 * 3600, 2 * 3600));
+    }
+
+    #[test]
+    fn defaults_follow_the_2018_design() {
+        let c = Config::default();
+        assert_eq!((c.cleaning.width, c.cleaning.height), (8, 8));
+        assert_eq!(c.cleaning.max_temperature, 25.0);
+        assert_eq!(c.cleaning.window_start, "09:00");
+        assert_eq!(c.cleaning.window_end, "11:00");
+        assert_eq!(c.lamp.period_ms, 1000);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn the_example_file_parses_and_matches_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../ddr.example.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let parsed: Config = toml::from_str(&text).unwrap();
+        assert_eq!(
+            parsed,
+            Config::default(),
+            "keep ddr.example.toml in step with the defaults"
+        );
+    }
+
+    #[test]
+    fn a_file_then_the_environment_then_flags() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file(
+                "mine.toml",
+                "time_scale = 2.0\n[cleaning]\nmax_temperature = 30.0\nwidth = 10\n",
+            )?;
+            jail.set_env("DDR_CLEANING__WIDTH", "12");
+            let overrides = Overrides {
+                time_scale: Some(5.0),
+                ..Overrides::default()
+            };
+            let c = Config::load(Some(Path::new("mine.toml")), &overrides)
+                .map_err(|e| e.to_string())?;
+            assert_eq!(c.cleaning.max_temperature, 30.0);
+            assert_eq!(c.cleaning.width, 12);
+            assert_eq!(c.time_scale, 5.0);
+            jail.create_file("bad.toml", "[cleaning]\nwindow_start = \"25:00\"\n")?;
+            let err = Config::load(Some(Path::new("bad.toml")), &Overrides::default())
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("window_start"), "{err}");
+            jail.create_file("typo.toml", "[cleaning]\nmax_temprature = 3\n")?;
+            assert!(Config::load(Some(Path::new("typo.toml")), &Overrides::default()).is_err());
+            assert!(Config::load(Some(Path::new("missing.toml")), &Overrides::default()).is_err());
+            Ok(())
+        });
+    }
+}

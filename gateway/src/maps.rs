@@ -1,0 +1,218 @@
+//! The saved map on disk (R-Map): written atomically after a completed run, read at the next.
+//!
+//! A crash in the middle of a save must never lose the map already there, so a save writes a
+//! temporary file beside it, syncs it, and renames it over the old one (a rename within one
+//! folder is atomic), then syncs the folder. A file that does not parse or is for another grid
+//! is reported and moved aside, and the run starts from an empty map.
+
+use shared::{mapfile, TileMap};
+use std::fs::{self, File};
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+
+/// Where the map of a `width`×`height` grid lives.
+#[derive(Clone, Debug)]
+pub struct MapStore {
+    dir: PathBuf,
+    width: u16,
+    height: u16,
+}
+
+/// What loading found.
+#[derive(Debug)]
+pub enum Loaded {
+    /// No map saved yet.
+    None,
+    Map(TileMap),
+    /// The file was unusable and has been moved to `moved_to`.
+    Corrupt {
+        problem: String,
+        moved_to: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum MapStoreError {
+    #[error("cannot write the map to {path}: {source}")]
+    Write { path: PathBuf, source: io::Error },
+}
+
+impl MapStore {
+    pub fn new(dir: impl Into<PathBuf>, width: u16, height: u16) -> Self {
+        MapStore {
+            dir: dir.into(),
+            width,
+            height,
+        }
+    }
+
+    /// The saved map's path: one file per grid size, so changing the grid never loads a map
+    /// for another one.
+    pub fn path(&self) -> PathBuf {
+        self.dir
+            .join(format!("map-{}x{}.map", self.width, self.height))
+    }
+
+    /// Reads the saved map. Never fails: a missing file is [`Loaded::None`], an unusable one is
+    /// moved aside and reported.
+    pub fn load(&self) -> Loaded {
+        let path = self.path();
+        let text = match fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => return Loaded::None,
+            Err(e) => {
+                return Loaded::Corrupt {
+                    problem: format!("cannot read {}: {e}", path.display()),
+                    moved_to: None,
+                }
+            }
+        };
+        let problem = match std::str::from_utf8(&text) {
+            Err(e) => format!("{}: not text: {e}", path.display()),
+            Ok(text) => match mapfile::parse(text) {
+                Ok(map) if map.width() == self.width && map.height() == self.height => {
+                    return Loaded::Map(map)
+                }
+                Ok(map) => format!(
+                    "{}: the map is {}×{}, the grid is {}×{}",
+                    path.display(),
+                    map.width(),
+                    map.height(),
+                    self.width,
+                    self.height
+                ),
+                Err(e) => format!("{}: {e}", path.display()),
+            },
+        };
+        let moved_to = self.move_aside(&path);
+        Loaded::Corrupt { problem, moved_to }
+    }
+
+    /// Renames an unusable file to `NAME.corrupt-N`, the first N free, so nothing is lost.
+    fn move_aside(&self, path: &Path) -> Option<PathBuf> {
+        for n in 1..1000 {
+            let aside = path.with_extension(format!("map.corrupt-{n}"));
+            if !aside.exists() {
+                return fs::rename(path, &aside).ok().map(|_| aside);
+            }
+        }
+        None
+    }
+
+    /// Writes `map` atomically.
+    pub fn save(&self, map: &TileMap) -> Result<PathBuf, MapStoreError> {
+        let path = self.path();
+        let err = |source| MapStoreError::Write {
+            path: path.clone(),
+            source,
+        };
+        fs::create_dir_all(&self.dir).map_err(err)?;
+        let tmp = self.dir.join(format!(
+            ".map-{}x{}.map.tmp-{}",
+            self.width,
+            self.height,
+            std::process::id()
+        ));
+        let result = (|| {
+            let mut file = File::create(&tmp)?;
+            file.write_all(mapfile::render(map).as_bytes())?;
+            file.sync_all()?;
+            drop(file);
+            fs::rename(&tmp, &path)?;
+            // The rename is durable once the folder is synced.
+            if let Ok(dir) = File::open(&self.dir) {
+                dir.sync_all().ok();
+            }
+            Ok(())
+        })();
+        if result.is_err() {
+            fs::remove_file(&tmp).ok();
+        }
+        result.map_err(err)?;
+        Ok(path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::{Pos, Tile};
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("ddr-maps-{name}-{}", std::process::id()));
+        fs::remove_dir_all(&dir).ok();
+        dir
+    }
+
+    #[test]
+    fn r_map_saves_atomically_and_loads_back() {
+        let dir = temp_dir("roundtrip");
+        let store = MapStore::new(&dir, 4, 3);
+        assert!(matches!(store.load(), Loaded::None));
+        let mut map = TileMap::new(4, 3).unwrap();
+        map.set(Pos::new(2, 1), Tile::Obstacle);
+        let path = store.save(&map).unwrap();
+        assert_eq!(path, dir.join("map-4x3.map"));
+        match store.load() {
+            Loaded::Map(loaded) => assert_eq!(loaded, map),
+            other => panic!("{other:?}"),
+        }
+        // No temporary file is left behind.
+        let names: Vec<_> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+        fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn r_map_a_corrupt_or_mismatched_file_is_moved_aside() {
+        let dir = temp_dir("corrupt");
+        let store = MapStore::new(&dir, 4, 3);
+        fs::create_dir_all(&dir).unwrap();
+        fs::write(store.path(), "ddr-map v1 4x3\n0000\n00q0\n0000\n").unwrap();
+        match store.load() {
+            Loaded::Corrupt { problem, moved_to } => {
+                assert!(problem.contains("line 3, column 3"), "{problem}");
+                let moved = moved_to.unwrap();
+                assert!(moved.exists());
+                assert!(moved.to_string_lossy().ends_with(".corrupt-1"));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(!store.path().exists());
+        assert!(matches!(store.load(), Loaded::None));
+        // A map for another grid size counts as unusable too.
+        fs::write(store.path(), "ddr-map v1 2x2\n00\n00\n").unwrap();
+        match store.load() {
+            Loaded::Corrupt { problem, moved_to } => {
+                assert!(problem.contains("2×2"), "{problem}");
+                assert!(moved_to.unwrap().to_string_lossy().ends_with(".corrupt-2"));
+            }
+            other => panic!("{other:?}"),
+        }
+        fs::write(store.path(), [0xff, 0xfe, 0x00]).unwrap();
+        assert!(matches!(store.load(), Loaded::Corrupt { .. }));
+        fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn r_map_a_failed_save_keeps_the_old_map() {
+        let dir = temp_dir("failed");
+        let store = MapStore::new(&dir, 2, 2);
+        let map = TileMap::new(2, 2).unwrap();
+        store.save(&map).unwrap();
+        // Make the temporary file's name a folder, so writing it fails.
+        let tmp = dir.join(format!(".map-2x2.map.tmp-{}", std::process::id()));
+        fs::create_dir_all(&tmp).unwrap();
+        let mut other = map.clone();
+        other.set(Pos::new(1, 0), Tile::Obstacle);
+        assert!(store.save(&other).is_err());
+        match store.load() {
+            Loaded::Map(loaded) => assert_eq!(loaded, map),
+            l => panic!("{l:?}"),
+        }
+        fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,235 @@
+//! `ddr serve`: the whole system, wired together.
+//!
+//! With no configuration everything runs on loopback: the embedded MQTT broker, the built-in
+//! virtual room, the virtual thermometer and clock, and the mock lamp. Each can be swapped for
+//! the real thing in the configuration. [`System::start`] does the wiring and is what the
+//! system tests and the web layer build on.
+
+use crate::app::{self, AppHandle};
+use crate::clock::Clock;
+use crate::config::{Config, MqttOverride, Overrides, RobotOverride};
+use crate::lamp;
+use crate::maps::MapStore;
+use crate::mqtt::{self, EmbeddedBroker};
+use crate::robot;
+use crate::room::{self, RoomConfig, RoomHandle};
+use crate::sensors;
+use anyhow::Context;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+/// Arguments of `ddr serve`; each overrides the configuration file and the environment.
+#[derive(clap::Args, Debug, Default)]
+pub struct Args {
+    /// The configuration file (default: ddr.toml in the current folder, if there is one).
+    #[arg(long, env = "DDR_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Run this many times faster than real time (only sensible with the built-in room).
+    #[arg(long)]
+    pub time_scale: Option<f64>,
+    /// Drive the robot at HOST:PORT instead of the built-in virtual room.
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// Use the MQTT broker at this URL (mqtt://host:port or mqtts://host:port) instead of the
+    /// embedded one.
+    #[arg(long)]
+    pub broker: Option<String>,
+    /// The folder the learned map is saved in.
+    #[arg(long)]
+    pub maps_dir: Option<PathBuf>,
+}
+
+impl Args {
+    fn overrides(&self) -> Overrides {
+        Overrides {
+            time_scale: self.time_scale,
+            maps_dir: self.maps_dir.clone(),
+            robot: self.robot.clone().map(|address| RobotOverride { address }),
+            mqtt: self.broker.clone().map(|broker| MqttOverride { broker }),
+        }
+    }
+}
+
+/// Runs `ddr serve` until Ctrl-C.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let config = Config::load(args.config.as_deref(), &args.overrides())?;
+    let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    runtime.block_on(async {
+        let system = System::start(config).await?;
+        tracing::info!(
+            robot = %system.robot_address,
+            broker = %system.broker_address,
+            "the gateway is running; Ctrl-C stops it"
+        );
+        tokio::signal::ctrl_c()
+            .await
+            .context("cannot listen for Ctrl-C")?;
+        tracing::info!("shutting down");
+        system.shutdown().await;
+        Ok(ExitCode::SUCCESS)
+    })
+}
+
+/// A running system.
+pub struct System {
+    pub app: AppHandle,
+    pub clock: Clock,
+    pub config: Config,
+    /// Where the robot link connects: the built-in room or the configured robot.
+    pub robot_address: String,
+    /// The MQTT broker everything uses.
+    pub broker_address: String,
+    /// The built-in virtual room, when no robot is configured.
+    pub room: Option<RoomHandle>,
+    broker: Option<EmbeddedBroker>,
+    shutdown: CancellationToken,
+}
+
+impl System {
+    /// Starts every part the configuration asks for. Must run inside a tokio runtime.
+    pub async fn start(config: Config) -> anyhow::Result<System> {
+        config.validate()?;
+        let clock = Clock::scaled(config.time_scale)?;
+        let shutdown = CancellationToken::new();
+        let (mqtt, broker) = mqtt::start(&config.mqtt).context("cannot start MQTT")?;
+        let broker_address = match &broker {
+            Some(b) => format!("embedded broker on {}", b.local_addr()),
+            None => config.mqtt.broker.clone().unwrap_or_default(),
+        };
+
+        let (robot_address, room) = match &config.robot.address {
+            Some(address) => (address.clone(), None),
+            None => {
+                let room_config = match &config.room.config {
+                    Some(path) => {
+                        let text = std::fs::read_to_string(path)
+                            .with_context(|| format!("cannot read the room {}", path.display()))?;
+                        RoomConfig::from_json(&text)
+                            .with_context(|| format!("the room {}", path.display()))?
+                    }
+                    None => RoomConfig::default_room()?,
+                };
+                let listen = config
+                    .room
+                    .listen
+                    .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 0)));
+                let room = room::spawn(room_config, listen, config.time_scale)
+                    .await
+                    .context("cannot start the built-in virtual room")?;
+                (room.local_addr().to_string(), Some(room))
+            }
+        };
+
+        let link = robot::spawn(
+            config.robot.clone(),
+            robot_address.clone(),
+            clock,
+            shutdown.child_token(),
+        );
+        let readings =
+            sensors::spawn_sensors(&mqtt, config.sensors.clone(), clock, shutdown.child_token());
+        sensors::spawn_virtual_sensors(
+            &mqtt,
+            config.sensors.clone(),
+            clock,
+            shutdown.child_token(),
+        )?;
+        let lamps = lamp::spawn_lamps(config.lamp.clone(), &mqtt, clock, shutdown.child_token());
+        let store = MapStore::new(
+            &config.maps_dir,
+            config.cleaning.width,
+            config.cleaning.height,
+        );
+        let app = app::spawn(
+            config.cleaning.clone(),
+            config.lamp.period_ms,
+            store,
+            app::Parts {
+                robot_requests: link.requests,
+                robot_events: link.events,
+                sensors: readings,
+                blinker: lamps.blinker.commands,
+                lamp: lamps.blinker.lamp,
+            },
+            clock,
+            shutdown.child_token(),
+        )?;
+        spawn_state_topic(
+            &mqtt,
+            config.cleaning.state_topic.clone(),
+            app.clone(),
+            shutdown.child_token(),
+        );
+        Ok(System {
+            app,
+            clock,
+            config,
+            robot_address,
+            broker_address,
+            room,
+            broker,
+            shutdown,
+        })
+    }
+
+    /// Stops every task: a run going ends, the robot gets its alarm, the lamp goes off.
+    pub async fn shutdown(self) {
+        self.shutdown.cancel();
+        // Give the tasks a moment to send their last words (alarm, lamp off, state).
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        if let Some(room) = self.room {
+            room.shutdown().await;
+        }
+        if let Some(broker) = self.broker {
+            broker.stop();
+        }
+    }
+}
+
+/// Publishes the state, retained, on `topic` for other consumers: at most four times a second,
+/// and always the latest.
+fn spawn_state_topic(
+    mqtt: &mqtt::Mqtt,
+    topic: String,
+    app: AppHandle,
+    shutdown: CancellationToken,
+) {
+    let (client, mut eventloop) = mqtt.client("state");
+    let end = shutdown.clone();
+    tokio::spawn(async move {
+        // The event loop must be polled for anything to go out; it reconnects by itself.
+        loop {
+            tokio::select! {
+                _ = end.cancelled() => break,
+                event = eventloop.poll() => if let Err(e) = event {
+                    tracing::debug!("state topic: {e}");
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                },
+            }
+        }
+    });
+    tokio::spawn(async move {
+        let mut watch = app.watch();
+        loop {
+            tokio::select! {
+                _ = shutdown.cancelled() => break,
+                changed = watch.changed() => if changed.is_err() { break },
+            }
+            let published = watch.borrow_and_update().clone();
+            match serde_json::to_vec(&published.state) {
+                Ok(json) => {
+                    if let Err(e) =
+                        client.try_publish(&topic, rumqttc::QoS::AtLeastOnce, true, json)
+                    {
+                        tracing::debug!("state not published: {e}");
+                    }
+                }
+                Err(e) => tracing::warn!("cannot encode the state: {e}"),
+            }
+            tokio::time::sleep(Duration::from_millis(250)).await;
+        }
+    });
+}

@@ -1,0 +1,407 @@
+//! The state the gateway publishes, and the updates that keep a copy of it current.
+//!
+//! One type, three views: the WebSocket sends a [`State`] snapshot and then [`Update`]s, the
+//! REST API answers with parts of it, and the MQTT state topic carries it for other consumers.
+//! The browser decodes the same types, so both ends agree by construction.
+
+use crate::geom::{Pos, Pose};
+use crate::map::{Tile, TileMap};
+use serde::{Deserialize, Serialize};
+
+/// Everything a console shows.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    /// The learned map of the current or last run.
+    pub map: TileMap,
+    /// Where the robot is, as far as the cleaner knows.
+    pub pose: Pose,
+    /// The tiles the cleaner plans to drive over next.
+    pub planned: Vec<Pos>,
+    pub run: Run,
+    pub conditions: Conditions,
+    pub settings: Settings,
+    /// Whether the lamp is lit right now (it blinks while cleaning).
+    pub lamp_on: bool,
+    /// The most recent events, oldest first.
+    pub events: Vec<LogEntry>,
+}
+
+/// The cleaning run: going, or how the last one ended.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Run {
+    pub phase: Phase,
+    /// Who started the current or last run.
+    pub started_by: Option<String>,
+    /// Gateway time (ms) when it started and ended.
+    pub started_at_ms: Option<u64>,
+    pub ended_at_ms: Option<u64>,
+    /// Why it ended, once it has.
+    pub reason: Option<EndReason>,
+    /// Actions sent to the robot in this run.
+    pub actions: u64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// No run yet since the gateway started.
+    Idle,
+    Cleaning,
+    /// The last run has ended; `Run::reason` says why.
+    Ended,
+}
+
+/// Why a run ended. Every end has one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EndReason {
+    /// Everything reachable is clean and the robot is on the end-point (R-End).
+    Completed {
+        /// Whether sonar2 saw the robot at the end-point.
+        confirmed_by_sonar: bool,
+    },
+    /// An operator pressed STOP (R-Stop).
+    Stopped { by: String },
+    /// The temperature rose above the threshold (R-TempKo).
+    TooHot { celsius: f64 },
+    /// The time left the working window (R-TimeKo).
+    OutOfHours { time: String },
+    /// A sensor went quiet for longer than its staleness limit: unknown is not OK.
+    SensorLost { sensor: String },
+    /// The end-point cannot be reached past the obstacles (R-Obstacle).
+    EndUnreachable,
+    /// The TCP link to the robot dropped.
+    RobotLinkLost { reason: String },
+    /// The gateway is shutting down.
+    Shutdown,
+}
+
+impl EndReason {
+    /// A sentence for people.
+    pub fn describe(&self) -> String {
+        match self {
+            EndReason::Completed { .. } => "finished: everything reachable is clean".into(),
+            EndReason::Stopped { by } => format!("stopped by {by}"),
+            EndReason::TooHot { celsius } => format!("too hot: {celsius:.1} °C"),
+            EndReason::OutOfHours { time } => format!("out of hours at {time}"),
+            EndReason::SensorLost { sensor } => format!("the {sensor} stopped reporting"),
+            EndReason::EndUnreachable => "the end-point cannot be reached".into(),
+            EndReason::RobotLinkLost { reason } => format!("robot link lost: {reason}"),
+            EndReason::Shutdown => "the gateway shut down".into(),
+        }
+    }
+}
+
+/// What START needs, each with whether it holds now.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Conditions {
+    /// The last temperature, if it is fresh.
+    pub temperature: Option<f64>,
+    pub temperature_ok: bool,
+    /// The last time of day, as `HH:MM:SS`, if it is fresh.
+    pub time: Option<String>,
+    pub time_ok: bool,
+    /// sonar1 has seen the robot within the start distance recently.
+    pub at_start: bool,
+    pub robot_connected: bool,
+}
+
+impl Conditions {
+    /// Every reason START would be refused now; empty when it would be accepted.
+    pub fn refusals(&self, settings: &Settings) -> Vec<Refusal> {
+        let mut why = Vec::new();
+        match self.temperature {
+            None => why.push(Refusal::TemperatureUnknown),
+            Some(c) if !self.temperature_ok => why.push(Refusal::TooHot {
+                celsius: c,
+                max: settings.max_temperature,
+            }),
+            Some(_) => {}
+        }
+        match &self.time {
+            None => why.push(Refusal::TimeUnknown),
+            Some(t) if !self.time_ok => why.push(Refusal::OutOfHours {
+                time: t.clone(),
+                from: settings.window_start.clone(),
+                to: settings.window_end.clone(),
+            }),
+            Some(_) => {}
+        }
+        if !self.robot_connected {
+            why.push(Refusal::RobotUnreachable);
+        } else if !self.at_start {
+            why.push(Refusal::NotAtStart {
+                distance: settings.sonar_distance,
+            });
+        }
+        why
+    }
+}
+
+/// Why START was refused (R-Start, R-TempOk, R-TimeOk).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Refusal {
+    TemperatureUnknown,
+    TooHot {
+        celsius: f64,
+        max: f64,
+    },
+    TimeUnknown,
+    OutOfHours {
+        time: String,
+        from: String,
+        to: String,
+    },
+    /// sonar1 has not seen the robot within this distance recently.
+    NotAtStart {
+        distance: i64,
+    },
+    RobotUnreachable,
+}
+
+impl Refusal {
+    pub fn describe(&self) -> String {
+        match self {
+            Refusal::TemperatureUnknown => "the temperature is unknown".into(),
+            Refusal::TooHot { celsius, max } => {
+                format!("too hot: {celsius:.1} °C is above {max:.1} °C")
+            }
+            Refusal::TimeUnknown => "the time is unknown".into(),
+            Refusal::OutOfHours { time, from, to } => {
+                format!("{time} is outside the working hours {from}–{to}")
+            }
+            Refusal::NotAtStart { distance } => {
+                format!("sonar1 does not see the robot at the start-point (within {distance})")
+            }
+            Refusal::RobotUnreachable => "the robot is not connected".into(),
+        }
+    }
+}
+
+/// The settings a console shows beside the conditions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    pub width: u16,
+    pub height: u16,
+    pub max_temperature: f64,
+    /// The working window, `HH:MM` or `HH:MM:SS`.
+    pub window_start: String,
+    pub window_end: String,
+    pub sonar_distance: i64,
+    pub lamp_period_ms: u64,
+}
+
+/// One line of the event log.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LogEntry {
+    /// Gateway time in milliseconds.
+    pub at_ms: u64,
+    pub level: Level,
+    pub text: String,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Level {
+    Info,
+    Warning,
+}
+
+/// A change to the [`State`], in the order it happened.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Update {
+    /// The whole state: the first message, and the cure for a client that fell behind.
+    Snapshot {
+        state: Box<State>,
+    },
+    /// A new run began with this map (all `0` but the saved obstacles and the start).
+    Map {
+        map: TileMap,
+    },
+    Tile {
+        pos: Pos,
+        tile: Tile,
+    },
+    Pose {
+        pose: Pose,
+    },
+    Planned {
+        tiles: Vec<Pos>,
+    },
+    Run {
+        run: Run,
+    },
+    Conditions {
+        conditions: Conditions,
+    },
+    Lamp {
+        on: bool,
+    },
+    Event {
+        entry: LogEntry,
+    },
+}
+
+impl State {
+    /// Applies an update, as a console does to its copy.
+    pub fn apply(&mut self, update: &Update, max_events: usize) {
+        match update {
+            Update::Snapshot { state } => *self = (**state).clone(),
+            Update::Map { map } => self.map = map.clone(),
+            Update::Tile { pos, tile } => {
+                self.map.set(*pos, *tile);
+            }
+            Update::Pose { pose } => self.pose = *pose,
+            Update::Planned { tiles } => self.planned = tiles.clone(),
+            Update::Run { run } => self.run = run.clone(),
+            Update::Conditions { conditions } => self.conditions = conditions.clone(),
+            Update::Lamp { on } => self.lamp_on = *on,
+            Update::Event { entry } => {
+                self.events.push(entry.clone());
+                if self.events.len() > max_events {
+                    let extra = self.events.len() - max_events;
+                    self.events.drain(..extra);
+                }
+            }
+        }
+    }
+
+    /// Cleaned tiles, and the tiles known to be reachable so far (cleaned or not yet cleaned
+    /// but not cut off by known obstacles), for a progress bar.
+    pub fn progress(&self) -> (usize, usize) {
+        let cleaned = self.map.count(Tile::Cleaned);
+        let reachable = reachable_so_far(&self.map);
+        (cleaned, reachable.max(cleaned))
+    }
+}
+
+/// Tiles reachable from the start over tiles not known to be blocked.
+fn reachable_so_far(map: &TileMap) -> usize {
+    let mut seen = vec![false; map.len()];
+    let mut stack = vec![map.start()];
+    seen[0] = true;
+    let mut count = 0;
+    while let Some(pos) = stack.pop() {
+        count += 1;
+        for h in crate::Heading::ALL {
+            if let Some(next) = map.neighbor(pos, h) {
+                let i = map.index(next);
+                let free = map.get(next).is_some_and(|t| !t.is_blocked());
+                if !seen[i] && free {
+                    seen[i] = true;
+                    stack.push(next);
+                }
+            }
+        }
+    }
+    count
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Heading;
+
+    fn settings() -> Settings {
+        Settings {
+            width: 4,
+            height: 4,
+            max_temperature: 25.0,
+            window_start: "09:00".into(),
+            window_end: "11:00".into(),
+            sonar_distance: 5,
+            lamp_period_ms: 1000,
+        }
+    }
+
+    #[test]
+    fn refusals_list_every_reason() {
+        let c = Conditions {
+            temperature: Some(30.0),
+            temperature_ok: false,
+            time: None,
+            time_ok: false,
+            at_start: false,
+            robot_connected: true,
+        };
+        let why = c.refusals(&settings());
+        assert_eq!(
+            why,
+            vec![
+                Refusal::TooHot {
+                    celsius: 30.0,
+                    max: 25.0
+                },
+                Refusal::TimeUnknown,
+                Refusal::NotAtStart { distance: 5 }
+            ]
+        );
+        let json = serde_json::to_string(&why[0]).unwrap();
+        assert_eq!(json, r#"{"kind":"too_hot","celsius":30.0,"max":25.0}"#);
+    }
+
+    #[test]
+    fn updates_keep_a_copy_current() {
+        let mut state = State {
+            map: TileMap::new(4, 4).unwrap(),
+            pose: Pose::new(0, 0, Heading::North),
+            planned: vec![],
+            run: Run {
+                phase: Phase::Idle,
+                started_by: None,
+                started_at_ms: None,
+                ended_at_ms: None,
+                reason: None,
+                actions: 0,
+            },
+            conditions: Conditions {
+                temperature: None,
+                temperature_ok: false,
+                time: None,
+                time_ok: false,
+                at_start: false,
+                robot_connected: false,
+            },
+            settings: settings(),
+            lamp_on: false,
+            events: vec![],
+        };
+        let mut copy = state.clone();
+        state.map.set(Pos::new(1, 0), Tile::Cleaned);
+        copy.apply(
+            &Update::Tile {
+                pos: Pos::new(1, 0),
+                tile: Tile::Cleaned,
+            },
+            10,
+        );
+        for i in 0..12 {
+            copy.apply(
+                &Update::Event {
+                    entry: LogEntry {
+                        at_ms: i,
+                        level: Level::Info,
+                        text: format!("{i}"),
+                    },
+                },
+                10,
+            );
+        }
+        assert_eq!(copy.map, state.map);
+        assert_eq!(copy.events.len(), 10);
+        assert_eq!(copy.events[0].at_ms, 2);
+        let json = serde_json::to_string(&Update::Lamp { on: true }).unwrap();
+        assert_eq!(json, r#"{"type":"lamp","on":true}"#);
+        let back: Update = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, Update::Lamp { on: true });
+        // Progress: 1 cleaned of 16 reachable; a wall of t cuts the right column off.
+        copy.map.set(Pos::new(0, 0), Tile::Cleaned);
+        assert_eq!(copy.progress(), (2, 16));
+        for y in 0..4 {
+            copy.map.set(Pos::new(2, y), Tile::Detected);
+        }
+        assert_eq!(copy.progress(), (2, 8));
+    }
+}
