@@ -5,8 +5,8 @@
 //! around and drives south along sonar1's axis in forward moves of a known duration, stopping
 //! after each one until sonar1 reports the same distance twice in a row (so a report sent while
 //! it still moved is not taken). A least-squares line through distance against forward time so
-//! far gives the speed, and `tile_ms` = tile size / speed. Then the robot drives back and turns
-//! north again.
+//! far gives the speed, and `tile_ms` = tile size / speed. Then the robot turns north and
+//! drives back until the top wall stops it, which is where the start tile ends.
 //!
 //! Why this works in the virtual room: sonar1 sees the robot while its centre is within 1.5
 //! units of sonar1's column, and driving straight south keeps the centre exactly on column 0's
@@ -205,15 +205,19 @@ pub async fn measure(
     if speed < f64::EPSILON {
         return Err(CalibrateError::NoMotion);
     }
+    // The start tile lies against the top wall: driving back until the wall stops the robot
+    // puts it exactly on the start tile again, whatever the moves and the back-up drifted.
     robot.turn_around().await?;
-    for _ in 0..forwards {
+    let mut home = false;
+    for _ in 0..=forwards {
         if !robot.forward().await? {
-            warn!("blocked on the way back: the robot is not at the start-point");
-            robot.act(Action::BackUp).await?;
+            home = true;
             break;
         }
     }
-    robot.turn_around().await?;
+    if !home {
+        warn!("the top wall was not reached on the way back");
+    }
     let back_at = robot.stable_reading().await.ok();
     Ok(Calibration {
         samples,
