@@ -291,6 +291,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::result_large_err)] // figment's Jail decides the closure's error type
     fn a_file_then_the_environment_then_flags() {
         figment::Jail::expect_with(|jail| {
             jail.create_file(

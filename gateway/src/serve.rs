@@ -84,6 +84,8 @@ pub struct System {
     pub broker_address: String,
     /// The built-in virtual room, when no robot is configured.
     pub room: Option<RoomHandle>,
+    /// Makes clients of the broker everything uses.
+    pub mqtt: mqtt::Mqtt,
     broker: Option<EmbeddedBroker>,
     shutdown: CancellationToken,
 }
@@ -170,6 +172,7 @@ impl System {
             robot_address,
             broker_address,
             room,
+            mqtt,
             broker,
             shutdown,
         })

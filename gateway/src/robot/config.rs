@@ -22,6 +22,11 @@ pub struct RobotConfig {
     /// A margin waited after each move or turn before it counts as done, in milliseconds, so the
     /// next command never lands on a move or turn that is still running.
     pub settle_ms: u64,
+    /// The real time, in milliseconds, that a command and the collision it causes spend
+    /// travelling and waiting to be handled. A blocked forward move is timed from sending the
+    /// command to hearing of the collision, so this much is taken off before backing up;
+    /// otherwise every bump would leave the robot a little further back than it started.
+    pub latency_ms: u64,
     /// The name the sonar at the start-point (top-left, sonar1) reports with. The original's
     /// default scene calls it `sonar-1`.
     pub sonar_start: String,
@@ -41,6 +46,7 @@ impl Default for RobotConfig {
             tile_ms: 250,
             turn_ms: 300,
             settle_ms: 30,
+            latency_ms: 2,
             sonar_start: "sonar1".into(),
             sonar_end: "sonar2".into(),
             reconnect_min_ms: 200,

@@ -32,6 +32,8 @@ pub struct Timing {
     pub turn: Duration,
     /// The margin after each action.
     pub settle: Duration,
+    /// The round trip of a command and its collision report (see `RobotConfig::latency_ms`).
+    pub latency: Duration,
 }
 
 impl Timing {
@@ -47,6 +49,8 @@ impl Timing {
             tile: Duration::from_millis(config.tile_ms),
             turn: Duration::from_millis(config.turn_ms.max(MIN_TURN_MS)),
             settle: Duration::from_millis(config.settle_ms).max(MIN_SETTLE_REAL.mul_f64(scale)),
+            // Latency is real time: on a faster clock it covers more simulated time.
+            latency: Duration::from_millis(config.latency_ms).mul_f64(scale),
         }
     }
 }
@@ -178,7 +182,10 @@ impl Driver {
     pub fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
         match self.running {
             Some(running) if running.action == Action::Forward => {
-                let moved = now.saturating_sub(running.started).min(self.timing.tile);
+                let moved = now
+                    .saturating_sub(running.started)
+                    .saturating_sub(self.timing.latency)
+                    .min(self.timing.tile);
                 info!(object, ?moved, "forward move blocked");
                 self.running = None;
                 self.blocked_after = Some(moved);
@@ -216,6 +223,7 @@ mod tests {
         tile: Duration::from_millis(250),
         turn: Duration::from_millis(300),
         settle: Duration::from_millis(30),
+        latency: Duration::ZERO,
     };
 
     fn ms(n: u64) -> Duration {
