@@ -222,12 +222,67 @@ pub fn start_embedded_broker(listen: SocketAddr) -> Result<EmbeddedBroker, MqttE
         .name("mqtt-broker".to_owned())
         .spawn(move || run_embedded_broker(router, server, stop_rx))
         .map_err(MqttError::Thread)?;
-    tracing::info!(%addr, "embedded MQTT broker started");
-    Ok(EmbeddedBroker {
+    let mut broker = EmbeddedBroker {
         addr,
         stop: Some(stop_tx),
         thread: Some(thread),
-    })
+    };
+    if let Err(source) = wait_until_ready(&broker) {
+        broker.shut_down();
+        return Err(MqttError::Listen { addr, source });
+    }
+    tracing::info!(%addr, "embedded MQTT broker started");
+    Ok(broker)
+}
+
+/// How long the embedded broker may take to start listening.
+const READY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Waits until the broker answers an MQTT CONNECT, so that it is listening when
+/// [`start_embedded_broker`] returns (and a second broker on the same port is refused). rumqttd
+/// says nothing when it is ready, so this asks it, every few milliseconds, with a real MQTT
+/// handshake: a bare TCP probe would show up in its log as a failed connection.
+fn wait_until_ready(broker: &EmbeddedBroker) -> std::io::Result<()> {
+    use std::io::{Error, ErrorKind, Read, Write};
+
+    // CONNECT, MQTT 3.1.1, clean session, keep-alive 10 s, client id "ddr-ready".
+    const CONNECT: &[u8] = &[
+        0x10, 21, 0, 4, b'M', b'Q', b'T', b'T', 4, 0x02, 0, 10, 0, 9, b'd', b'd', b'r', b'-', b'r',
+        b'e', b'a', b'd', b'y',
+    ];
+    const CONNACK: [u8; 4] = [0x20, 2, 0, 0];
+    const PINGREQ: &[u8] = &[0xc0, 0];
+    const DISCONNECT: &[u8] = &[0xe0, 0];
+
+    let started = std::time::Instant::now();
+    loop {
+        if broker.thread.as_ref().is_none_or(|t| t.is_finished()) {
+            return Err(Error::other("the broker stopped at start (see its log)"));
+        }
+        if started.elapsed() > READY_TIMEOUT {
+            return Err(Error::new(
+                ErrorKind::TimedOut,
+                "the broker did not start listening",
+            ));
+        }
+        if let Ok(mut stream) = std::net::TcpStream::connect_timeout(&broker.addr, READY_TIMEOUT) {
+            stream.set_read_timeout(Some(READY_TIMEOUT))?;
+            stream.write_all(CONNECT)?;
+            let mut answer = [0u8; 4];
+            stream.read_exact(&mut answer)?;
+            if answer != CONNACK {
+                return Err(Error::other(format!("unexpected answer {answer:?}")));
+            }
+            // A ping round trip before leaving: the router has then registered the connection,
+            // and the goodbye does not race it (which rumqttd would log as an error).
+            stream.write_all(PINGREQ)?;
+            let mut pong = [0u8; 2];
+            stream.read_exact(&mut pong)?;
+            let _ = stream.write_all(DISCONNECT);
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
 }
 
 fn run_embedded_broker(
@@ -410,6 +465,7 @@ impl Mqtt {
         let (client, eventloop) = self.client(client_id_suffix);
         let (messages_tx, messages_rx) = mpsc::channel(INCOMING_CAPACITY);
         let (connected_tx, connected_rx) = watch::channel(false);
+        let (subscribed_tx, subscribed_rx) = watch::channel(false);
         let name = client_id_suffix.to_owned();
         let broker = self.broker.clone();
         tokio::spawn(run_session(Session {
@@ -420,6 +476,7 @@ impl Mqtt {
             topics,
             messages: messages_tx,
             connected: connected_tx,
+            subscribed: subscribed_tx,
             shutdown,
         }));
         MqttSession {
@@ -429,6 +486,7 @@ impl Mqtt {
             },
             messages: messages_rx,
             connected: connected_rx,
+            subscribed: subscribed_rx,
         }
     }
 }
@@ -480,6 +538,9 @@ pub struct MqttSession {
     pub messages: mpsc::Receiver<Message>,
     /// Whether the connection is up (set at CONNACK, cleared at the first error).
     pub connected: watch::Receiver<bool>,
+    /// Whether the broker has acknowledged the subscriptions of this connection (at CONNACK for
+    /// a session without topics): from then on, nothing published on them is missed.
+    pub subscribed: watch::Receiver<bool>,
 }
 
 /// Publishes on a session's connection without ever waiting.
@@ -524,6 +585,7 @@ struct Session {
     topics: Vec<String>,
     messages: mpsc::Sender<Message>,
     connected: watch::Sender<bool>,
+    subscribed: watch::Sender<bool>,
     shutdown: CancellationToken,
 }
 
@@ -547,6 +609,9 @@ async fn run_session(mut s: Session) {
                 }
                 outage_reported = false;
                 s.connected.send_replace(true);
+                if s.topics.is_empty() {
+                    s.subscribed.send_replace(true);
+                }
                 // Sessions are clean: subscribe again every time. Through a task, because the
                 // request goes through the event loop this task must keep polling.
                 if !s.topics.is_empty() {
@@ -574,9 +639,21 @@ async fn run_session(mut s: Session) {
                     tracing::warn!(session = %s.name, topic = %message.topic, "too many messages waiting; one dropped");
                 }
             }
+            Ok(Event::Incoming(Packet::SubAck(ack))) => {
+                let refused = ack
+                    .return_codes
+                    .iter()
+                    .any(|code| matches!(code, rumqttc::SubscribeReasonCode::Failure));
+                if refused {
+                    tracing::warn!(session = %s.name, topics = ?s.topics, "the broker refused a subscription");
+                } else {
+                    s.subscribed.send_replace(true);
+                }
+            }
             Ok(_) => {}
             Err(err) => {
                 s.connected.send_replace(false);
+                s.subscribed.send_replace(false);
                 if outage_reported {
                     tracing::debug!(session = %s.name, broker = %s.broker, %err, "MQTT broker still unreachable");
                 } else {
@@ -592,6 +669,7 @@ async fn run_session(mut s: Session) {
         }
     }
     s.connected.send_replace(false);
+    s.subscribed.send_replace(false);
     // Say goodbye when still connected; a broker that is away needs no DISCONNECT.
     if s.client.try_disconnect().is_ok() {
         let _ = tokio::time::timeout(Duration::from_millis(200), async {

@@ -548,12 +548,16 @@ async fn run_virtual<S: VirtualSensor>(
     let topic = S::SENSOR.topic(&config).to_owned();
     let mut sent = RecentlySent::<S::Value>::default();
     let mut next = clock.now();
-    let mut connected = session.connected.clone();
+    // Publish only once subscribed: whoever sees a publication may answer with a value of their
+    // own at once, and that one must not be missed.
+    let mut subscribed = session.subscribed.clone();
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => break,
             _ = clock.sleep_until(next) => {
-                publish_current(&sensor, &session.publisher, &topic, &config, &clock, &mut sent);
+                if *subscribed.borrow() {
+                    publish_current(&sensor, &session.publisher, &topic, &config, &clock, &mut sent);
+                }
                 next += period;
                 // After a long stall (a suspended laptop), start the schedule again from now
                 // rather than publish a burst.
@@ -563,11 +567,11 @@ async fn run_virtual<S: VirtualSensor>(
                 }
             }
             // Publish as soon as the connection is (again) up, not a period later.
-            changed = connected.changed() => {
+            changed = subscribed.changed() => {
                 if changed.is_err() {
                     break;
                 }
-                if *connected.borrow_and_update() {
+                if *subscribed.borrow_and_update() {
                     publish_current(&sensor, &session.publisher, &topic, &config, &clock, &mut sent);
                 }
             }

@@ -54,6 +54,7 @@ pub fn spawn_blinker(
                 None
             }
         });
+    let connected = session.connected.clone();
     let task = BlinkerTask {
         period: Duration::from_millis(config.period_ms.max(1)),
         control_topic: config.control_topic,
@@ -66,7 +67,7 @@ pub fn spawn_blinker(
     let messages = session.messages;
     tokio::spawn(async move {
         let _messages = messages;
-        task.run(commands_rx, shutdown).await;
+        task.run(commands_rx, connected, shutdown).await;
         session_end.cancel();
     });
     Blinker {
@@ -85,7 +86,12 @@ struct BlinkerTask {
 }
 
 impl BlinkerTask {
-    async fn run(self, mut commands: mpsc::Receiver<BlinkerCommand>, shutdown: CancellationToken) {
+    async fn run(
+        self,
+        mut commands: mpsc::Receiver<BlinkerCommand>,
+        mut connected: watch::Receiver<bool>,
+        shutdown: CancellationToken,
+    ) {
         // When blinking, the simulated time of the next change.
         let mut next: Option<Duration> = None;
         loop {
@@ -114,6 +120,13 @@ impl BlinkerTask {
                     }
                     None => break,
                 },
+                // After a broker restart (or a late start) the lamps on the control topic may have
+                // missed changes: tell them the current state.
+                changed = connected.changed(), if !connected.is_closed() => {
+                    if changed.is_ok() && *connected.borrow_and_update() {
+                        self.publish(*self.lamp.borrow());
+                    }
+                }
                 _ = tick => {
                     let on = !*self.lamp.borrow();
                     self.set(on);
@@ -136,15 +149,20 @@ impl BlinkerTask {
     /// Sets the lamp and tells every target.
     fn set(&self, on: bool) {
         self.lamp.send_replace(on);
+        self.publish(on);
+        if let Some(hue) = &self.hue {
+            hue.send_replace(Some(on));
+        }
+    }
+
+    /// Publishes the state as a ctrlEvent on the control topic.
+    fn publish(&self, on: bool) {
         let event = CtrlEvent::lamp(on);
         match serde_json::to_vec(&event) {
             Ok(payload) => {
                 self.publisher.publish(&self.control_topic, payload);
             }
             Err(err) => tracing::error!(%err, "cannot encode a control event"),
-        }
-        if let Some(hue) = &self.hue {
-            hue.send_replace(Some(on));
         }
     }
 }

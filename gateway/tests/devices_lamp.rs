@@ -1,0 +1,370 @@
+//! The blinker, the mock lamp and the Hue adapter, in scaled time, on the embedded broker.
+
+mod devices_support;
+
+use devices_support::*;
+use gateway::lamp::{spawn_lamps, BlinkerCommand, HueApi, HueConfig, LampConfig};
+use std::time::Duration;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+
+const PERIOD_MS: u64 = 2000;
+
+fn lamp_config(hue: Option<HueConfig>) -> LampConfig {
+    LampConfig {
+        period_ms: PERIOD_MS,
+        hue,
+        ..LampConfig::default()
+    }
+}
+
+fn hue_config(bridge: String, api: HueApi, lights: &[&str]) -> HueConfig {
+    HueConfig {
+        bridge,
+        user: "testuser".into(),
+        lights: lights.iter().map(|l| l.to_string()).collect(),
+        api,
+        timeout_ms: 500,
+        ..HueConfig::default()
+    }
+}
+
+/// The next `n` changes of the blinker's lamp, each with the simulated time it happened.
+async fn changes(
+    lamp: &mut watch::Receiver<bool>,
+    clock: gateway::clock::Clock,
+    n: usize,
+) -> Vec<(bool, Duration)> {
+    let mut out = Vec::new();
+    while out.len() < n {
+        within("the lamp changes", lamp.changed()).await.unwrap();
+        out.push((*lamp.borrow_and_update(), clock.now()));
+    }
+    out
+}
+
+/// Asserts on, off, on, ... changing every period on average.
+fn assert_blinks(changes: &[(bool, Duration)]) {
+    for (i, (on, _)) in changes.iter().enumerate() {
+        assert_eq!(*on, i % 2 == 0, "change {i} of {changes:?}");
+    }
+    let span = changes[changes.len() - 1].1 - changes[0].1;
+    let mean = span / (changes.len() as u32 - 1);
+    let period = Duration::from_millis(PERIOD_MS);
+    assert!(
+        mean >= period.mul_f64(0.8) && mean <= period.mul_f64(1.3),
+        "the lamp changes every {mean:?}, not every {period:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_blinker_alternates_at_the_period_and_ends_off_and_the_mock_lamp_follows() {
+    let broker = broker();
+    let mqtt = mqtt(broker.address());
+    let clock = clock();
+    let shutdown = CancellationToken::new();
+    let lamps = spawn_lamps(lamp_config(None), &mqtt, clock, shutdown.clone());
+    let mut mock = lamps.mock.expect("the mock lamp runs by default");
+    let mut lamp = lamps.blinker.lamp.clone();
+    assert!(!*lamp.borrow(), "the lamp starts off");
+    // The mock lamp's subscription must be up before the first change, or it misses it.
+    let mut control = TestClient::new(&mqtt, &["ddr/lamp/ctrl"]);
+    within(
+        "the test client subscribes",
+        control.session.subscribed.wait_for(|s| *s),
+    )
+    .await
+    .unwrap();
+    // Let the mock lamp come up too: it shows a state only after an event, so use one.
+    control
+        .publish("ddr/lamp/ctrl", r#"{"target":"lamp","on":false}"#)
+        .await;
+    within(
+        "the mock lamp hears the control topic",
+        mock.wait_for(|s| *s == Some(false)),
+    )
+    .await
+    .unwrap();
+    control.next_message().await;
+
+    lamps
+        .blinker
+        .commands
+        .send(BlinkerCommand::Start)
+        .await
+        .unwrap();
+    // A second Start while blinking changes nothing.
+    lamps
+        .blinker
+        .commands
+        .send(BlinkerCommand::Start)
+        .await
+        .unwrap();
+    let seen = changes(&mut lamp, clock, 7).await;
+    assert_blinks(&seen);
+    // Every change went out on the control topic as a ctrlEvent, in order. Before the first
+    // "on" there may be an "off": the blinker tells its state when its connection comes up.
+    let mut events = Vec::new();
+    while events.len() < seen.len() {
+        let message = control.next_message().await;
+        let event: serde_json::Value = serde_json::from_slice(&message.payload).unwrap();
+        if events.is_empty() && event == serde_json::json!({"target": "lamp", "on": false}) {
+            continue;
+        }
+        events.push(event);
+    }
+    for (i, (on, _)) in seen.iter().enumerate() {
+        assert_eq!(
+            events[i],
+            serde_json::json!({"target": "lamp", "on": on}),
+            "event {i}"
+        );
+    }
+    // The mock lamp follows: it is on now, as the blinker is after seven changes.
+    within("the mock lamp is on", mock.wait_for(|s| *s == Some(true)))
+        .await
+        .unwrap();
+
+    lamps
+        .blinker
+        .commands
+        .send(BlinkerCommand::Stop)
+        .await
+        .unwrap();
+    within("the lamp goes off", lamp.wait_for(|on| !*on))
+        .await
+        .unwrap();
+    within(
+        "the mock lamp goes off",
+        mock.wait_for(|s| *s == Some(false)),
+    )
+    .await
+    .unwrap();
+    // And it stays off: three periods without a change.
+    lamp.borrow_and_update();
+    clock.sleep(Duration::from_millis(3 * PERIOD_MS)).await;
+    assert!(
+        !lamp.has_changed().unwrap(),
+        "the blinker changed the lamp after Stop"
+    );
+    assert_eq!(*mock.borrow(), Some(false));
+
+    // It starts again with on.
+    lamps
+        .blinker
+        .commands
+        .send(BlinkerCommand::Start)
+        .await
+        .unwrap();
+    let again = changes(&mut lamp, clock, 3).await;
+    assert_blinks(&again);
+    shutdown.cancel();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_mock_lamp_ignores_malformed_and_foreign_events() {
+    let broker = broker();
+    let mqtt = mqtt(broker.address());
+    let shutdown = CancellationToken::new();
+    let mut mock = gateway::lamp::spawn_mock_lamp(&mqtt, "ddr/lamp/ctrl".into(), shutdown.clone());
+    let mut client = TestClient::new(&mqtt, &[]);
+    // Repeat until the mock lamp's subscription is up (QoS 0 before it is lost by design).
+    within("the mock lamp turns on", async {
+        loop {
+            client
+                .publish("ddr/lamp/ctrl", r#"{"target":"lamp","on":true}"#)
+                .await;
+            if tokio::time::timeout(
+                Duration::from_millis(100),
+                mock.wait_for(|s| *s == Some(true)),
+            )
+            .await
+            .is_ok()
+            {
+                return;
+            }
+        }
+    })
+    .await;
+    for ignored in [
+        "on",
+        "{\"on\":false}",
+        "{\"target\":\"fan\",\"on\":false}",
+        "[]",
+    ] {
+        client.publish("ddr/lamp/ctrl", ignored).await;
+    }
+    client
+        .publish("ddr/lamp/ctrl", r#"{"target":"lamp","on":false}"#)
+        .await;
+    // The first change after the ignored events is the good one, off.
+    within("the mock lamp changes", mock.changed())
+        .await
+        .unwrap();
+    assert_eq!(*mock.borrow(), Some(false));
+    shutdown.cancel();
+}
+
+/// Blinks `changes` times with a Hue bridge configured, then stops; returns the blinker's changes.
+async fn blink_with_hue(hue: HueConfig, n: usize) -> Vec<(bool, Duration)> {
+    let broker = broker();
+    let mqtt = mqtt(broker.address());
+    let clock = clock();
+    let shutdown = CancellationToken::new();
+    let lamps = spawn_lamps(lamp_config(Some(hue)), &mqtt, clock, shutdown.clone());
+    let mut lamp = lamps.blinker.lamp.clone();
+    lamps
+        .blinker
+        .commands
+        .send(BlinkerCommand::Start)
+        .await
+        .unwrap();
+    let mut seen = changes(&mut lamp, clock, n).await;
+    lamps
+        .blinker
+        .commands
+        .send(BlinkerCommand::Stop)
+        .await
+        .unwrap();
+    if seen.len() % 2 == 1 {
+        seen.extend(changes(&mut lamp, clock, 1).await);
+    }
+    shutdown.cancel();
+    seen
+}
+
+/// Collects the bridge's requests until every light's last one is `off` after `min` requests.
+async fn requests_until_off(
+    bridge: &mut FakeBridge,
+    lights: &[&str],
+    min: usize,
+) -> Vec<HueRequest> {
+    let mut requests = Vec::new();
+    within("the bridge sees every light switched off", async {
+        loop {
+            requests.push(bridge.next_request().await);
+            if requests.len() < min {
+                continue;
+            }
+            let all_off = lights.iter().all(|light| {
+                requests
+                    .iter()
+                    .rev()
+                    .find(|r| r.path.contains(light))
+                    .is_some_and(|r| !r.on())
+            });
+            if all_off {
+                return;
+            }
+        }
+    })
+    .await;
+    requests
+}
+
+fn assert_alternate(requests: &[HueRequest], light: &str) -> usize {
+    let mine: Vec<bool> = requests
+        .iter()
+        .filter(|r| r.path.contains(light))
+        .map(|r| r.on())
+        .collect();
+    assert!(mine.len() >= 4, "light {light}: {mine:?}");
+    for (i, on) in mine.iter().enumerate() {
+        assert_eq!(*on, i % 2 == 0, "light {light}: request {i} of {mine:?}");
+    }
+    assert!(!mine[mine.len() - 1], "light {light} ends off");
+    mine.len()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_hue_adapter_puts_alternating_v1_states() {
+    let mut bridge = FakeBridge::start(BridgeAnswer::Success).await;
+    let mut hue = hue_config(bridge.url(), HueApi::V1, &["1", "2"]);
+    hue.brightness = Some(50);
+    hue.color = Some(gateway::lamp::HueColor { x: 0.6, y: 0.3 });
+    let seen = blink_with_hue(hue, 6).await;
+    assert_blinks(&seen[..6]);
+    let requests = requests_until_off(&mut bridge, &["/lights/1/", "/lights/2/"], 12).await;
+    for request in &requests {
+        assert_eq!(request.method, "PUT");
+        assert!(
+            request.path == "/api/testuser/lights/1/state"
+                || request.path == "/api/testuser/lights/2/state",
+            "{}",
+            request.path
+        );
+        if request.on() {
+            assert_eq!(
+                request.body,
+                serde_json::json!({"on": true, "bri": 127, "xy": [0.6, 0.3]})
+            );
+        } else {
+            assert_eq!(request.body, serde_json::json!({"on": false}));
+        }
+    }
+    // Each change reached the bridge (one could be coalesced only if the machine stalled).
+    assert!(assert_alternate(&requests, "/lights/1/") >= seen.len() - 2);
+    assert!(assert_alternate(&requests, "/lights/2/") >= seen.len() - 2);
+    // The bridge heard the changes at the blinker's pace (real time: period / scale).
+    let light1: Vec<_> = requests
+        .iter()
+        .filter(|r| r.path.contains("/lights/1/"))
+        .collect();
+    let span = light1[light1.len() - 2].at - light1[0].at;
+    let mean = span / (light1.len() as u32 - 2);
+    let real_period = Duration::from_millis(PERIOD_MS).div_f64(SCALE);
+    assert!(
+        mean >= real_period.mul_f64(0.7) && mean <= real_period.mul_f64(1.5),
+        "requests every {mean:?}, blinking every {real_period:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_hue_adapter_puts_alternating_v2_states_with_the_application_key() {
+    let mut bridge = FakeBridge::start(BridgeAnswer::Success).await;
+    let light = "3f9c1b2a-0000-4000-8000-00000000abcd";
+    let mut hue = hue_config(bridge.url(), HueApi::V2, &[light]);
+    hue.brightness = Some(80);
+    let seen = blink_with_hue(hue, 6).await;
+    let requests = requests_until_off(&mut bridge, &[light], 6).await;
+    for request in &requests {
+        assert_eq!(request.method, "PUT");
+        assert_eq!(request.path, format!("/clip/v2/resource/light/{light}"));
+        assert_eq!(request.header("hue-application-key"), Some("testuser"));
+        if request.on() {
+            assert_eq!(
+                request.body,
+                serde_json::json!({"on": {"on": true}, "dimming": {"brightness": 80.0}})
+            );
+        } else {
+            assert_eq!(request.body, serde_json::json!({"on": {"on": false}}));
+        }
+    }
+    assert!(assert_alternate(&requests, light) >= seen.len() - 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bridge_that_is_down_does_not_stop_the_blinker() {
+    let port = free_port();
+    let hue = hue_config(format!("http://127.0.0.1:{port}"), HueApi::V1, &["1"]);
+    let seen = blink_with_hue(hue, 7).await;
+    assert_blinks(&seen[..7]);
+    assert!(!seen[seen.len() - 1].0, "ends off");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bridge_that_answers_errors_is_tried_again_at_every_change() {
+    for answer in [BridgeAnswer::Unavailable, BridgeAnswer::V1Error] {
+        let mut bridge = FakeBridge::start(answer).await;
+        let hue = hue_config(bridge.url(), HueApi::V1, &["1"]);
+        let seen = blink_with_hue(hue, 6).await;
+        assert_blinks(&seen[..6]);
+        // Nothing was ever applied, so no change was skipped as "already so": every change
+        // (on, off, on, ...) reached the bridge once more, ending with off.
+        let requests = requests_until_off(&mut bridge, &["/lights/1/"], seen.len() - 2).await;
+        assert!(
+            assert_alternate(&requests, "/lights/1/") >= seen.len() - 2,
+            "{answer:?}"
+        );
+    }
+}
