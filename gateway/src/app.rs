@@ -509,7 +509,17 @@ impl App {
                 }
             }
             RobotEvent::Done(_) => self.cleaner_input(Input::Done),
-            RobotEvent::Blocked => self.cleaner_input(Input::Blocked),
+            RobotEvent::Blocked { wall } => {
+                if wall && self.ahead_is_against_a_wall() {
+                    // Open-loop moves drift; the wall stopped the robot where the tile is.
+                    tracing::debug!(
+                        "the robot met the wall early: it stands on its tile, realigned"
+                    );
+                    self.cleaner_input(Input::Done);
+                } else {
+                    self.cleaner_input(Input::Blocked);
+                }
+            }
             RobotEvent::Sonar(reading) => match reading.sonar {
                 Sonar::Start => self.sonar_start = Some((reading.distance, self.now())),
                 Sonar::End => {
@@ -521,6 +531,15 @@ impl App {
             },
         }
         self.refresh_conditions();
+    }
+
+    /// Whether the tile the robot is moving onto lies against the room's edge, so that meeting
+    /// the wall means it arrived rather than that something is in the way.
+    fn ahead_is_against_a_wall(&self) -> bool {
+        let pose = self.cleaner.pose();
+        let map = self.cleaner.map();
+        map.neighbor(pose.pos, pose.heading)
+            .is_some_and(|ahead| map.neighbor(ahead, pose.heading).is_none())
     }
 
     fn cleaner_input(&mut self, input: Input) {

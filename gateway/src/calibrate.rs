@@ -316,7 +316,7 @@ impl Driving<'_> {
             loop {
                 match self.event().await? {
                     RobotEvent::Done(done) if done == action => return Ok(true),
-                    RobotEvent::Blocked if action == Action::Forward => return Ok(false),
+                    RobotEvent::Blocked { .. } if action == Action::Forward => return Ok(false),
                     _ => {}
                 }
             }

@@ -193,6 +193,17 @@ impl Config {
         if let Err(e) = self.robot.validate() {
             return invalid("robot", e.to_string());
         }
+        if let Err(e) = self.sensors.validate() {
+            return invalid("sensors", e.to_string());
+        }
+        if let Some(hue) = &self.lamp.hue {
+            if let Err(e) = hue.validate() {
+                return invalid("lamp.hue", e.to_string());
+            }
+        }
+        if self.lamp.period_ms == 0 {
+            return invalid("lamp.period_ms", "zero".into());
+        }
         Ok(())
     }
 }

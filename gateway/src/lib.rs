@@ -27,6 +27,6 @@ pub mod protocol;
 pub mod robot;
 pub mod room;
 pub mod sensor_cmd;
-pub mod serve;
 pub mod sensors;
+pub mod serve;
 pub mod simulate;

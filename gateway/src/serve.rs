@@ -187,7 +187,10 @@ impl System {
             room.shutdown().await;
         }
         if let Some(broker) = self.broker {
-            broker.stop();
+            // Stopping joins the broker's threads: not on a runtime worker.
+            tokio::task::spawn_blocking(move || broker.stop())
+                .await
+                .ok();
         }
     }
 }

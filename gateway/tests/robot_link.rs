@@ -198,7 +198,10 @@ async fn a_forward_into_the_wall_is_blocked_and_the_back_up_keeps_the_robot_on_i
     let (room, robot) = slow(default_room());
     let (room, mut link) = room_and_link(room, robot).await;
     link.act(Action::Forward).await;
-    assert_eq!(link.control_event().await, RobotEvent::Blocked);
+    assert_eq!(
+        link.control_event().await,
+        RobotEvent::Blocked { wall: true }
+    );
     link.act(Action::BackUp).await;
     assert_eq!(link.control_event().await, RobotEvent::Done(Action::BackUp));
     let robot = room.snapshot().robot;
@@ -219,7 +222,10 @@ async fn a_forward_blocked_halfway_backs_up_to_the_tile_centre() {
     let (room, robot) = slow(room_config(json));
     let (room, mut link) = room_and_link(room, robot).await;
     link.act(Action::Forward).await;
-    assert_eq!(link.control_event().await, RobotEvent::Blocked);
+    assert_eq!(
+        link.control_event().await,
+        RobotEvent::Blocked { wall: false }
+    );
     let blocked = idle_after(&room, 2).await.robot;
     assert!(
         close(blocked.position.y, 6.0, 1e-6),
@@ -401,7 +407,12 @@ async fn nothing_is_sent_while_a_turn_runs() {
 
 #[tokio::test]
 async fn only_a_collision_during_a_forward_move_blocks_it() {
-    let (listener, mut link) = fake_robot(RobotConfig::default(), SCALE).await;
+    // No latency allowance: the back-up is the time measured.
+    let config = RobotConfig {
+        latency_ms: 0,
+        ..RobotConfig::default()
+    };
+    let (listener, mut link) = fake_robot(config, SCALE).await;
     let mut peer = Peer::accept(&listener).await;
     assert_eq!(peer.command().await.0, Command::Alarm);
     assert_eq!(link.control_event().await, RobotEvent::Connected);
@@ -419,7 +430,10 @@ async fn only_a_collision_during_a_forward_move_blocks_it() {
     // The fake robot moves for 4 real ms, 200 simulated, before it hits something.
     tokio::time::sleep(Duration::from_millis(4)).await;
     peer.collision().await;
-    assert_eq!(link.control_event().await, RobotEvent::Blocked);
+    assert_eq!(
+        link.control_event().await,
+        RobotEvent::Blocked { wall: false }
+    );
     link.act(Action::BackUp).await;
     match peer.command().await.0 {
         Command::MoveBackward(ms) => assert!((200..=250).contains(&ms), "backs up {ms} ms"),
@@ -438,7 +452,10 @@ async fn a_back_up_under_one_frame_is_not_sent() {
     link.act(Action::Forward).await;
     assert_eq!(peer.command().await.0, Command::MoveForward(250));
     peer.collision().await;
-    assert_eq!(link.control_event().await, RobotEvent::Blocked);
+    assert_eq!(
+        link.control_event().await,
+        RobotEvent::Blocked { wall: false }
+    );
     link.act(Action::BackUp).await;
     assert_eq!(link.control_event().await, RobotEvent::Done(Action::BackUp));
     link.act(Action::TurnLeft).await;

@@ -242,3 +242,24 @@ fn the_robot_cannot_start_outside_the_floor_or_inside_an_obstacle() {
     assert!(World::new(&room_with_robot("empty", 1.0, 1.5, Heading::North)).is_err());
     assert!(World::new(&room_with_robot("default", 7.5, 10.5, Heading::North)).is_err());
 }
+
+#[test]
+fn a_robot_that_meets_a_wall_stops_against_it_not_a_step_short() {
+    // A robot a little off its tile, facing the top wall: a whole step would cross it.
+    let mut world = World::new(&room_with_robot("empty", 1.5, 1.63, Heading::North)).unwrap();
+    world.command(Command::MoveForward(250));
+    let mut collisions = 0;
+    for _ in 0..30 {
+        collisions += world
+            .step()
+            .iter()
+            .filter(|e| matches!(e, gateway::protocol::Event::Collision(_)))
+            .count();
+    }
+    assert_eq!(collisions, 1);
+    let y = world.robot_position().y;
+    assert!(
+        (y - 1.5).abs() < 1e-6,
+        "flush against the wall at y = 1.5, not {y}"
+    );
+}

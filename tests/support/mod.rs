@@ -15,9 +15,26 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
 /// Simulated time runs this much faster than real time in the system tests.
-pub const SCALE: f64 = 10.0;
+pub const SCALE: f64 = 4.0;
 /// The longest any wait may take, in real time, before the test fails.
 pub const PATIENCE: Duration = Duration::from_secs(60);
+
+/// System tests take turns: each drives a robot in scaled time, where a busy machine's delays
+/// are scaled up too, so two at once would disturb each other's timing.
+static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// Waits for this test's turn; hold the guard for the whole test. Also shows the gateway's
+/// logs when `RUST_LOG` asks for them.
+pub async fn my_turn() -> tokio::sync::MutexGuard<'static, ()> {
+    if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
+        tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_test_writer()
+            .try_init()
+            .ok();
+    }
+    TURN.lock().await
+}
 
 /// A fresh folder for one test.
 pub fn temp_dir(name: &str) -> PathBuf {
@@ -29,10 +46,25 @@ pub fn temp_dir(name: &str) -> PathBuf {
 
 /// The defaults, on free loopback ports, in scaled time, saving maps in `dir`.
 pub fn config(dir: &std::path::Path) -> Config {
-    let mut config = Config::default();
-    config.time_scale = SCALE;
-    config.maps_dir = dir.to_path_buf();
+    let mut config = Config {
+        time_scale: SCALE,
+        maps_dir: dir.to_path_buf(),
+        ..Config::default()
+    };
     config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config
+}
+
+/// The default room without its cat: every bump is into something that stays put, so a run
+/// is the same every time, whatever the machine's timing.
+pub fn calm_room(dir: &std::path::Path) -> PathBuf {
+    room_file(dir, |room| room["movingObstacles"] = serde_json::json!([]))
+}
+
+/// The defaults in the calm room.
+pub fn calm_config(dir: &std::path::Path) -> Config {
+    let mut config = config(dir);
+    config.room.config = Some(calm_room(dir));
     config
 }
 
@@ -204,5 +236,72 @@ impl HueRecorder {
 
     pub fn requests(&self) -> Vec<HueRequest> {
         self.requests.lock().unwrap().clone()
+    }
+}
+
+/// The mosquitto binary, if installed (Debian puts it in /usr/sbin).
+pub fn mosquitto_binary() -> Option<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::env::var_os("PATH")
+        .map(|path| std::env::split_paths(&path).collect())
+        .unwrap_or_default();
+    dirs.push(PathBuf::from("/usr/sbin"));
+    dirs.into_iter()
+        .map(|dir| dir.join("mosquitto"))
+        .find(|candidate| candidate.is_file())
+}
+
+/// A mosquitto of the test's own on a free loopback port; killed when dropped.
+pub struct Mosquitto {
+    child: std::process::Child,
+    pub port: u16,
+}
+
+impl Mosquitto {
+    /// Starts it and waits for its "running" log line.
+    pub fn start(binary: &std::path::Path, dir: &std::path::Path) -> Mosquitto {
+        use std::io::BufRead;
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let config = dir.join("mosquitto.conf");
+        std::fs::write(
+            &config,
+            format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nlog_dest stderr\nlog_type information\n"),
+        )
+        .unwrap();
+        let mut child = std::process::Command::new(binary)
+            .arg("-c")
+            .arg(&config)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut ready = Some(ready_tx);
+            for line in std::io::BufReader::new(stderr).lines() {
+                let Ok(line) = line else { break };
+                if line.contains("running") {
+                    if let Some(ready) = ready.take() {
+                        ready.send(()).ok();
+                    }
+                }
+            }
+        });
+        ready_rx
+            .recv_timeout(PATIENCE)
+            .expect("mosquitto reports that it is running");
+        Mosquitto { child, port }
+    }
+}
+
+impl Drop for Mosquitto {
+    fn drop(&mut self) {
+        self.child.kill().ok();
+        self.child.wait().ok();
     }
 }

@@ -23,9 +23,10 @@ pub struct RobotConfig {
     /// next command never lands on a move or turn that is still running.
     pub settle_ms: u64,
     /// The real time, in milliseconds, that a command and the collision it causes spend
-    /// travelling and waiting to be handled. A blocked forward move is timed from sending the
-    /// command to hearing of the collision, so this much is taken off before backing up;
-    /// otherwise every bump would leave the robot a little further back than it started.
+    /// travelling and waiting to be handled (for the original environment, also the delay
+    /// before its first frame moves the robot: 7 to 160 ms). A blocked forward move is timed
+    /// from sending the command to hearing of the collision, so this much is taken off before
+    /// backing up; otherwise every bump would leave the robot a little off its tile.
     pub latency_ms: u64,
     /// The name the sonar at the start-point (top-left, sonar1) reports with. The original's
     /// default scene calls it `sonar-1`.
@@ -46,7 +47,7 @@ impl Default for RobotConfig {
             tile_ms: 250,
             turn_ms: 300,
             settle_ms: 30,
-            latency_ms: 2,
+            latency_ms: 3,
             sonar_start: "sonar1".into(),
             sonar_end: "sonar2".into(),
             reconnect_min_ms: 200,

@@ -182,14 +182,25 @@ impl Driver {
     pub fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
         match self.running {
             Some(running) if running.action == Action::Forward => {
-                let moved = now
-                    .saturating_sub(running.started)
-                    .saturating_sub(self.timing.latency)
-                    .min(self.timing.tile);
+                let elapsed = now.saturating_sub(running.started);
+                // A collision heard within two frames and the latency of sending the command
+                // is one the robot met at once, before moving: the usual bump into a tile-sized
+                // obstacle next to it. Backing up then would only push it off the grid.
+                // Otherwise the move began at the robot's first frame after the command came,
+                // half a frame late on average: take that off with the latency.
+                let moved = if elapsed <= 2 * FRAME + self.timing.latency {
+                    Duration::ZERO
+                } else {
+                    elapsed
+                        .saturating_sub(self.timing.latency + FRAME / 2)
+                        .min(self.timing.tile)
+                };
                 info!(object, ?moved, "forward move blocked");
                 self.running = None;
                 self.blocked_after = Some(moved);
-                out.push(Output::Emit(RobotEvent::Blocked));
+                out.push(Output::Emit(RobotEvent::Blocked {
+                    wall: object == crate::protocol::FLOOR_BORDER,
+                }));
             }
             running => debug!(object, action = ?running.map(|r| r.action), "collision ignored"),
         }
@@ -265,6 +276,31 @@ mod tests {
     }
 
     #[test]
+    fn the_latency_is_taken_off_a_blocked_move_and_an_immediate_bump_backs_up_nothing() {
+        let timing = Timing {
+            latency: ms(40),
+            ..TIMING
+        };
+        let mut driver = Driver::new(timing);
+        let mut out = Vec::new();
+        // Heard 70 ms after sending: within two frames and the latency: it never moved.
+        driver.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        driver.collision(ms(70), "table", &mut out);
+        out.clear();
+        driver.request(ms(60), RobotRequest::Act(Action::BackUp), &mut out);
+        assert!(out.is_empty(), "no back-up sent: {out:?}");
+        driver.tick(ms(60) + timing.settle, &mut out);
+        assert_eq!(out, done(Action::BackUp));
+        // Heard 198 ms after sending: it had moved for about 150 (less half a frame).
+        out.clear();
+        driver.request(ms(1000), RobotRequest::Act(Action::Forward), &mut out);
+        driver.collision(ms(1199), "cat", &mut out);
+        out.clear();
+        driver.request(ms(1200), RobotRequest::Act(Action::BackUp), &mut out);
+        assert_eq!(out, vec![Output::Send(Command::MoveBackward(150))]);
+    }
+
+    #[test]
     fn a_forward_move_is_done_after_a_tile_and_the_settling_time() {
         let mut h = Harness::new();
         assert_eq!(
@@ -317,22 +353,29 @@ mod tests {
     fn a_collision_during_a_forward_move_blocks_it_and_the_back_up_undoes_it() {
         let mut h = Harness::new();
         h.act(0, Action::Forward);
-        assert_eq!(h.collision(120), vec![Output::Emit(RobotEvent::Blocked)]);
+        assert_eq!(
+            h.collision(120),
+            vec![Output::Emit(RobotEvent::Blocked { wall: false })]
+        );
         assert_eq!(h.driver.deadline(), None, "a blocked move is over");
         assert_eq!(h.tick(1000), vec![], "and never reported done");
+        // 120 ms, less half a frame for the first frame's wait.
         assert_eq!(
             h.act(1000, Action::BackUp),
-            vec![Output::Send(Command::MoveBackward(120))]
+            vec![Output::Send(Command::MoveBackward(111))]
         );
-        assert_eq!(h.tick(1149), vec![]);
-        assert_eq!(h.tick(1150), done(Action::BackUp));
+        assert_eq!(h.tick(1140), vec![]);
+        assert_eq!(h.tick(1142), done(Action::BackUp));
     }
 
     #[test]
     fn a_collision_late_in_the_settling_time_still_blocks_and_backs_up_one_tile_at_most() {
         let mut h = Harness::new();
         h.act(0, Action::Forward);
-        assert_eq!(h.collision(270), vec![Output::Emit(RobotEvent::Blocked)]);
+        assert_eq!(
+            h.collision(270),
+            vec![Output::Emit(RobotEvent::Blocked { wall: false })]
+        );
         assert_eq!(
             h.act(300, Action::BackUp),
             vec![Output::Send(Command::MoveBackward(250))]

@@ -64,8 +64,10 @@ pub enum RobotEvent {
     /// The action's time has passed: it is complete.
     Done(Action),
     /// The forward move hit something; the robot stands where it stopped. Send
-    /// `Act(BackUp)` to return to the tile it left.
-    Blocked,
+    /// `Act(BackUp)` to return to the tile it left. `wall` when it was the room's edge
+    /// (`floor-border`), which the grid says is never in the way: the robot has drifted and
+    /// now stands flush against the wall.
+    Blocked { wall: bool },
     /// A sonar sees the robot.
     Sonar(SonarReading),
 }

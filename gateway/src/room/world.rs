@@ -415,6 +415,10 @@ impl World {
                 };
                 if let Some(blocker) = self.blocker(&self.robot.bounds_at(next)) {
                     events.push(Event::collision(blocker));
+                    // Stop against what is in the way rather than a whole step short of it,
+                    // as a real robot does: a drifted robot that meets a wall is square on
+                    // its tile again.
+                    self.robot.center = self.farthest_free(next);
                     self.robot.motion = Motion::Idle;
                     return;
                 }
@@ -428,6 +432,35 @@ impl World {
                 };
             }
         }
+    }
+
+    /// The farthest point on the way from the robot's centre to `to` where it overlaps nothing
+    /// (its centre, if it overlaps something already).
+    fn farthest_free(&self, to: Point) -> Point {
+        let from = self.robot.center;
+        if self.blocker(&self.robot.bounds_at(from)).is_some() {
+            return from;
+        }
+        let at = |f: f64| Point {
+            x: from.x + (to.x - from.x) * f,
+            y: from.y + (to.y - from.y) * f,
+        };
+        // Bisection: `free` never overlaps, `blocked` does; a step is at most 0.2 units, so
+        // 30 halvings leave far less than a float's worth of a tile.
+        let (mut free, mut blocked) = (0.0, 1.0);
+        for _ in 0..30 {
+            let mid = (free + blocked) / 2.0;
+            if self.blocker(&self.robot.bounds_at(at(mid))).is_some() {
+                blocked = mid;
+            } else {
+                free = mid;
+            }
+        }
+        // Already touching: stay put exactly, rather than a hair's breadth closer.
+        if free * (to.x - from.x).hypot(to.y - from.y) < 1e-6 {
+            return from;
+        }
+        at(free)
     }
 
     /// The name of the first thing `bounds` overlaps, if any.
