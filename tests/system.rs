@@ -354,3 +354,32 @@ async fn r_avoid_fix_and_r_avoid_mobile_in_the_real_room() {
     }
     system.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_state_is_published_on_mqtt_for_other_consumers() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("state-topic");
+    let system = start(config(&dir)).await;
+    wait_ready(&system).await;
+    // Any MQTT client can follow the whole state as JSON.
+    let end = tokio_util::sync::CancellationToken::new();
+    let mut session = system
+        .mqtt
+        .session("state-reader", vec!["ddr/state".into()], end.clone());
+    let state = tokio::time::timeout(PATIENCE, async {
+        loop {
+            let message = session.messages.recv().await.expect("the session runs");
+            let state: State = serde_json::from_slice(&message.payload).expect("a State in JSON");
+            if state.conditions.robot_connected {
+                return state;
+            }
+        }
+    })
+    .await
+    .expect("the state arrives");
+    assert_eq!((state.settings.width, state.settings.height), (8, 8));
+    assert_eq!(state.settings.max_temperature, 25.0);
+    assert_eq!(state.run.phase, Phase::Idle);
+    end.cancel();
+    system.shutdown().await;
+}
