@@ -9,6 +9,7 @@ use crate::lamp::LampConfig;
 use crate::mqtt::MqttConfig;
 use crate::robot::RobotConfig;
 use crate::sensors::SensorsConfig;
+use crate::web::WebConfig;
 use figment::providers::{Env, Format, Serialized, Toml};
 use figment::Figment;
 use serde::{Deserialize, Serialize};
@@ -30,6 +31,7 @@ pub struct Config {
     pub mqtt: MqttConfig,
     pub sensors: SensorsConfig,
     pub lamp: LampConfig,
+    pub web: WebConfig,
 }
 
 impl Default for Config {
@@ -43,6 +45,7 @@ impl Default for Config {
             mqtt: MqttConfig::default(),
             sensors: SensorsConfig::default(),
             lamp: LampConfig::default(),
+            web: WebConfig::default(),
         }
     }
 }
@@ -116,6 +119,13 @@ pub struct Overrides {
     pub robot: Option<RobotOverride>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mqtt: Option<MqttOverride>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub web: Option<WebOverride>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct WebOverride {
+    pub listen: SocketAddr,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -203,6 +213,9 @@ impl Config {
         }
         if self.lamp.period_ms == 0 {
             return invalid("lamp.period_ms", "zero".into());
+        }
+        if let Err(problem) = self.web.validate() {
+            return invalid("web", problem);
         }
         Ok(())
     }

@@ -15,6 +15,7 @@
 //! - [`maps`]: the saved map on disk, written atomically.
 //! - [`app`]: the application logic: START/STOP, the conditions, the run and the state.
 //! - [`serve`]: `ddr serve`, every part wired together.
+//! - [`web`]: login, the REST API, the live WebSocket and the console's files; `ddr user`.
 
 pub mod app;
 pub mod calibrate;
@@ -30,3 +31,4 @@ pub mod sensor_cmd;
 pub mod sensors;
 pub mod serve;
 pub mod simulate;
+pub mod web;

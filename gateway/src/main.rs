@@ -30,6 +30,8 @@ enum Command {
     Calibrate(gateway::calibrate::Args),
     /// Publish one sensor value (`temperature 30`, `time 10:59:30`) for the system to react to.
     Sensor(gateway::sensor_cmd::Args),
+    /// Manage the console's users: add, list, remove.
+    User(gateway::web::users::Args),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
         Command::Room(args) => gateway::room::run(args),
         Command::Calibrate(args) => gateway::calibrate::run(args),
         Command::Sensor(args) => gateway::sensor_cmd::run(args),
+        Command::User(args) => gateway::web::users::run(args),
     };
     match result {
         Ok(code) => code,

@@ -7,7 +7,7 @@
 
 use crate::app::{self, AppHandle};
 use crate::clock::Clock;
-use crate::config::{Config, MqttOverride, Overrides, RobotOverride};
+use crate::config::{Config, MqttOverride, Overrides, RobotOverride, WebOverride};
 use crate::lamp;
 use crate::maps::MapStore;
 use crate::mqtt::{self, EmbeddedBroker};
@@ -40,6 +40,9 @@ pub struct Args {
     /// The folder the learned map is saved in.
     #[arg(long)]
     pub maps_dir: Option<PathBuf>,
+    /// Serve the console and the API on this address (e.g. 0.0.0.0:8080).
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
 }
 
 impl Args {
@@ -49,6 +52,7 @@ impl Args {
             maps_dir: self.maps_dir.clone(),
             robot: self.robot.clone().map(|address| RobotOverride { address }),
             mqtt: self.broker.clone().map(|broker| MqttOverride { broker }),
+            web: self.listen.map(|listen| WebOverride { listen }),
         }
     }
 }
@@ -59,15 +63,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     runtime.block_on(async {
         let system = System::start(config).await?;
+        let web = crate::web::start(system.app.clone(), &system.config)
+            .await
+            .context("cannot start the web server")?;
+        if let Some(password) = &web.first_password {
+            // Shown once, on the terminal only: the users file keeps just its hash.
+            eprintln!(
+                "created the operator \"admin\" with the password {password}\n\
+                 (in {}; change it with `ddr user`)",
+                system.config.web.users_file.display()
+            );
+        }
         tracing::info!(
             robot = %system.robot_address,
             broker = %system.broker_address,
+            console = %web.local_addr,
             "the gateway is running; Ctrl-C stops it"
         );
         tokio::signal::ctrl_c()
             .await
             .context("cannot listen for Ctrl-C")?;
         tracing::info!("shutting down");
+        web.shutdown().await;
         system.shutdown().await;
         Ok(ExitCode::SUCCESS)
     })

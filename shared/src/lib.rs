@@ -11,9 +11,11 @@
 //! - [`planner`]: A* over (tile, heading), with buffers reused from one plan to the next.
 //! - [`cleaner`]: the cleaner as a state machine: events in, robot actions and map changes out.
 //! - [`state`]: the state the gateway publishes and the updates to it, for every view.
+//! - [`api`]: the REST and WebSocket messages between the gateway and the console.
 //! - [`sim`]: a ground-truth room in memory that answers the cleaner's actions, for tests and
 //!   `ddr simulate`.
 
+pub mod api;
 pub mod cleaner;
 pub mod geom;
 pub mod map;

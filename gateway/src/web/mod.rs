@@ -1,0 +1,278 @@
+//! The gateway's web side: login, the REST API, the live WebSocket and the console's files.
+//!
+//! Everything goes through [`AppHandle`]: START, STOP and the published state. No route and no
+//! WebSocket message can drive the robot in any other way (R-NoManual).
+//!
+//! # Layout
+//! - [`users`]: the users file (argon2id hashes, roles) and `ddr user`.
+//! - [`tokens`]: HS256 JWTs, their revocation on logout, the signing secret.
+//! - [`throttle`]: failed logins per user name and per address.
+//! - [`routes`]: the REST API and the table of every route it has.
+//! - [`ws`]: the live WebSocket: a snapshot, then updates, resynced when a client falls behind.
+//! - [`static_files`]: the built console from `static/`, confined to that folder.
+//! - [`errors`]: the JSON error answers.
+//! - [`openapi`]: the OpenAPI 3 document, generated from the handlers.
+//! - [`tls`]: serving over rustls when a certificate is configured.
+
+pub mod errors;
+pub mod openapi;
+pub mod routes;
+pub mod static_files;
+pub mod throttle;
+pub mod tls;
+pub mod tokens;
+pub mod users;
+pub mod ws;
+
+use crate::app::AppHandle;
+use crate::config::Config;
+use crate::maps::MapStore;
+use axum::http::{header, HeaderName, HeaderValue, Method};
+use axum::Router;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::{Arc, RwLock};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+use tower_http::cors::{AllowOrigin, CorsLayer};
+use tower_http::set_header::SetResponseHeaderLayer;
+
+/// The `[web]` section of the configuration.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct WebConfig {
+    /// Where the web server listens; port 0 picks a free one.
+    pub listen: SocketAddr,
+    /// The built console (index.html, the wasm bundle), served at `/`.
+    pub static_dir: PathBuf,
+    /// The users file; created with one operator `admin` and a random password if missing.
+    pub users_file: PathBuf,
+    /// The token signing secret (at least 32 bytes). Better from the environment,
+    /// `DDR_WEB__JWT_SECRET`, than in a file others may read. Unset: `secret_file`.
+    pub jwt_secret: Option<String>,
+    /// Where the secret is kept when none is configured; generated at first start, mode 0600.
+    pub secret_file: PathBuf,
+    /// How long a login token is good for, in seconds.
+    pub token_ttl_secs: u64,
+    /// The largest request body accepted, in bytes (larger: 413).
+    pub body_limit: usize,
+    /// Origins other than the gateway's own that browsers may call the API from. Empty: none.
+    pub cors_origins: Vec<String>,
+    /// A PEM certificate chain; with `tls_key`, the server speaks HTTPS (and WSS) only.
+    pub tls_cert: Option<PathBuf>,
+    /// The PEM private key of `tls_cert`.
+    pub tls_key: Option<PathBuf>,
+    /// Failed logins allowed per user name or address within `login_window_secs`.
+    pub login_max_failures: usize,
+    /// The window failed logins are counted in, in seconds.
+    pub login_window_secs: u64,
+    /// Updates queued for one WebSocket client; past this it gets a fresh snapshot instead.
+    pub ws_queue: usize,
+    /// How often the server pings a WebSocket client, in seconds; two missed pongs close it.
+    pub ws_ping_secs: u64,
+}
+
+impl Default for WebConfig {
+    fn default() -> Self {
+        WebConfig {
+            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            static_dir: PathBuf::from("static"),
+            users_file: PathBuf::from("users.toml"),
+            jwt_secret: None,
+            secret_file: PathBuf::from("jwt-secret"),
+            token_ttl_secs: 12 * 3600,
+            body_limit: 16 * 1024,
+            cors_origins: Vec::new(),
+            tls_cert: None,
+            tls_key: None,
+            login_max_failures: 5,
+            login_window_secs: 60,
+            ws_queue: 256,
+            ws_ping_secs: 20,
+        }
+    }
+}
+
+impl WebConfig {
+    /// Checks what serde cannot.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.token_ttl_secs == 0 {
+            return Err("token_ttl_secs is zero".into());
+        }
+        if self.login_max_failures == 0 || self.login_window_secs == 0 {
+            return Err("login_max_failures and login_window_secs must be above zero".into());
+        }
+        if self.ws_queue == 0 || self.ws_ping_secs == 0 {
+            return Err("ws_queue and ws_ping_secs must be above zero".into());
+        }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err("tls_cert and tls_key go together".into());
+        }
+        if let Some(secret) = &self.jwt_secret {
+            if secret.len() < tokens::MIN_SECRET {
+                return Err(format!(
+                    "jwt_secret must have at least {} bytes",
+                    tokens::MIN_SECRET
+                ));
+            }
+        }
+        for origin in &self.cors_origins {
+            if HeaderValue::from_str(origin).is_err() || !origin.contains("://") {
+                return Err(format!("cors_origins: {origin:?} is not an origin"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum WebError {
+    #[error(transparent)]
+    Users(#[from] users::UsersError),
+    #[error(transparent)]
+    Secret(#[from] tokens::SecretError),
+    #[error(transparent)]
+    Tls(#[from] tls::TlsError),
+    #[error("cannot listen on {addr}: {source}")]
+    Listen {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+}
+
+/// What every handler shares.
+pub struct Web {
+    pub app: AppHandle,
+    pub config: Config,
+    pub users: RwLock<users::Users>,
+    pub tokens: tokens::Tokens,
+    pub throttle: throttle::Throttle,
+    pub maps: MapStore,
+    /// Cancelled when the server shuts down; every WebSocket client watches it.
+    pub closing: CancellationToken,
+}
+
+/// A running web server.
+pub struct WebServer {
+    /// The address it listens on (useful when the configured port was 0).
+    pub local_addr: SocketAddr,
+    /// The password of the `admin` created because there was no users file: show it once.
+    pub first_password: Option<String>,
+    pub web: Arc<Web>,
+    shutdown: CancellationToken,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl WebServer {
+    pub async fn shutdown(self) {
+        self.shutdown.cancel();
+        self.task.await.ok();
+    }
+}
+
+/// The shared state for handlers: users, the secret and the throttle, from `config.web`.
+pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<String>), WebError> {
+    let web = &config.web;
+    let (users, first_password) = users::Users::load_or_create(&web.users_file)?;
+    let secret = tokens::load_or_create_secret(web.jwt_secret.as_deref(), &web.secret_file)?;
+    let state = Web {
+        app,
+        maps: MapStore::new(
+            &config.maps_dir,
+            config.cleaning.width,
+            config.cleaning.height,
+        ),
+        config: config.clone(),
+        users: RwLock::new(users),
+        tokens: tokens::Tokens::new(&secret, Duration::from_secs(web.token_ttl_secs)),
+        throttle: throttle::Throttle::new(
+            web.login_max_failures,
+            Duration::from_secs(web.login_window_secs),
+        ),
+        closing: CancellationToken::new(),
+    };
+    Ok((Arc::new(state), first_password))
+}
+
+/// The whole router: the API, the WebSocket, the console, and the headers on every answer.
+pub fn router(web: Arc<Web>) -> Router {
+    let config = &web.config.web;
+    let (api, _) = routes::api();
+    let mut router = api
+        .route("/ws", axum::routing::get(ws::upgrade))
+        .fallback(static_files::serve)
+        .layer(axum::extract::DefaultBodyLimit::max(config.body_limit))
+        .with_state(web.clone());
+    if !config.cors_origins.is_empty() {
+        let origins: Vec<HeaderValue> = config
+            .cors_origins
+            .iter()
+            .filter_map(|o| HeaderValue::from_str(o).ok())
+            .collect();
+        router = router.layer(
+            CorsLayer::new()
+                .allow_origin(AllowOrigin::list(origins))
+                .allow_methods([Method::GET, Method::POST])
+                .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE]),
+        );
+    }
+    let headers: [(HeaderName, &'static str); 5] = [
+        (
+            header::CONTENT_SECURITY_POLICY,
+            "default-src 'self'; script-src 'self' 'wasm-unsafe-eval'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self' ws: wss:; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'",
+        ),
+        (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
+        (header::REFERRER_POLICY, "no-referrer"),
+        (header::X_FRAME_OPTIONS, "DENY"),
+        (
+            HeaderName::from_static("cross-origin-opener-policy"),
+            "same-origin",
+        ),
+    ];
+    for (name, value) in headers {
+        router = router.layer(SetResponseHeaderLayer::overriding(
+            name,
+            HeaderValue::from_static(value),
+        ));
+    }
+    router
+}
+
+/// Starts the web server on `config.web.listen`, with TLS when a certificate is configured.
+pub async fn start(app: AppHandle, config: &Config) -> Result<WebServer, WebError> {
+    let (web, first_password) = prepare(app, config)?;
+    let addr = config.web.listen;
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|source| WebError::Listen { addr, source })?;
+    let local_addr = listener
+        .local_addr()
+        .map_err(|source| WebError::Listen { addr, source })?;
+    let shutdown = web.closing.clone();
+    let router = router(web.clone());
+    let end = shutdown.clone();
+    let task = match (&config.web.tls_cert, &config.web.tls_key) {
+        (Some(cert), Some(key)) => {
+            let acceptor = tls::acceptor(cert, key)?;
+            tokio::spawn(tls::serve(listener, acceptor, router, end))
+        }
+        _ => tokio::spawn(async move {
+            let service = router.into_make_service_with_connect_info::<SocketAddr>();
+            if let Err(e) = axum::serve(listener, service)
+                .with_graceful_shutdown(end.cancelled_owned())
+                .await
+            {
+                tracing::error!("the web server stopped: {e}");
+            }
+        }),
+    };
+    tracing::info!(%local_addr, tls = config.web.tls_cert.is_some(), "the web server is listening");
+    Ok(WebServer {
+        local_addr,
+        first_password,
+        web,
+        shutdown,
+        task,
+    })
+}

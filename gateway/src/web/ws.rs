@@ -1,0 +1,288 @@
+//! The live WebSocket at `/ws`: one snapshot, then every update, in order.
+//!
+//! Each client has three small tasks: a feed that copies the application's updates into the
+//! client's bounded queue, a writer that drains the queue to the socket, and a reader that
+//! answers pings, watches the token's expiry and notices a vanished peer. The broadcast never
+//! waits for anyone, so a slow client never slows the others: when its queue is full (or it
+//! lags the broadcast) it loses the updates it missed and gets a fresh snapshot instead.
+//!
+//! The token comes in the `Sec-WebSocket-Protocol` header (`bearer.<token>` beside
+//! [`WS_PROTOCOL`]) or in a first [`ClientMessage::Auth`]; never in the URL, where it would end
+//! up in logs and history.
+
+use super::tokens::Claims;
+use super::Web;
+use crate::app::{AppHandle, Published};
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::extract::State;
+use axum::http::{header, HeaderMap};
+use axum::response::{IntoResponse, Response};
+use futures_util::{SinkExt, StreamExt};
+use shared::api::{ClientMessage, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::sync::broadcast::error::RecvError;
+use tokio::sync::mpsc::{self, error::TrySendError};
+use tokio::time::Instant;
+use tokio_util::sync::CancellationToken;
+
+/// How long a client that did not send its token in the header has to send it.
+const AUTH_WAIT: Duration = Duration::from_secs(10);
+/// Close codes in the private range: the token is missing or bad, or it expired.
+pub const CLOSE_UNAUTHORIZED: u16 = 4401;
+pub const CLOSE_EXPIRED: u16 = 4403;
+
+fn snapshot(published: &Published) -> ServerMessage {
+    ServerMessage::Snapshot {
+        seq: published.seq,
+        state: Box::new(published.state.clone()),
+    }
+}
+
+/// Feeds one client's `queue`: a snapshot, then updates above it. When the queue is full or
+/// the broadcast has left this client behind, the missed updates are dropped and a fresh
+/// snapshot goes in as soon as there is room. Ends when the queue's receiver goes or `stop`.
+pub async fn feed(app: AppHandle, queue: mpsc::Sender<ServerMessage>, stop: CancellationToken) {
+    let (mut updates, first) = app.subscribe();
+    let mut last = first.seq;
+    if queue.send(snapshot(&first)).await.is_err() {
+        return;
+    }
+    let mut behind = false;
+    loop {
+        if behind {
+            let permit = tokio::select! {
+                _ = stop.cancelled() => return,
+                permit = queue.reserve() => match permit {
+                    Ok(permit) => permit,
+                    Err(_) => return,
+                },
+            };
+            let (fresh, published) = app.subscribe();
+            updates = fresh;
+            last = published.seq;
+            permit.send(snapshot(&published));
+            behind = false;
+            continue;
+        }
+        let received = tokio::select! {
+            _ = stop.cancelled() => return,
+            received = updates.recv() => received,
+        };
+        match received {
+            Ok(stamped) if stamped.seq <= last => {}
+            Ok(stamped) => {
+                let message = ServerMessage::Update {
+                    seq: stamped.seq,
+                    update: stamped.update.clone(),
+                };
+                match queue.try_send(message) {
+                    Ok(()) => last = stamped.seq,
+                    Err(TrySendError::Full(_)) => {
+                        tracing::debug!(seq = stamped.seq, "a WebSocket client fell behind");
+                        behind = true;
+                    }
+                    Err(TrySendError::Closed(_)) => return,
+                }
+            }
+            Err(RecvError::Lagged(missed)) => {
+                tracing::debug!(missed, "a WebSocket client lagged the updates");
+                behind = true;
+            }
+            Err(RecvError::Closed) => return,
+        }
+    }
+}
+
+/// The token offered in `Sec-WebSocket-Protocol`, if any, and whether our protocol is offered.
+fn offered(headers: &HeaderMap) -> (Option<String>, bool) {
+    let mut token = None;
+    let mut ours = false;
+    for value in headers.get_all(header::SEC_WEBSOCKET_PROTOCOL) {
+        for protocol in value.to_str().unwrap_or("").split(',').map(str::trim) {
+            if protocol == WS_PROTOCOL {
+                ours = true;
+            } else if let Some(t) = protocol.strip_prefix(WS_TOKEN_PREFIX) {
+                token = Some(t.to_owned());
+            }
+        }
+    }
+    (token, ours)
+}
+
+/// `GET /ws`. A token in the header is checked before the upgrade: a bad one gets 401.
+pub async fn upgrade(
+    State(web): State<Arc<Web>>,
+    headers: HeaderMap,
+    upgrade: WebSocketUpgrade,
+) -> Response {
+    let (token, ours) = offered(&headers);
+    let claims = match token {
+        Some(token) => match web.tokens.verify(&token) {
+            Ok(claims) => Some(claims),
+            Err(e) => return super::errors::ApiError::Unauthorized(e.to_string()).into_response(),
+        },
+        None => None,
+    };
+    let upgrade = if ours {
+        upgrade.protocols([WS_PROTOCOL])
+    } else {
+        upgrade
+    };
+    upgrade
+        .max_message_size(64 * 1024)
+        .on_upgrade(move |socket| client(web, socket, claims))
+}
+
+fn encode(message: &ServerMessage) -> Option<Message> {
+    serde_json::to_string(message)
+        .ok()
+        .map(|text| Message::Text(text.into()))
+}
+
+fn close(code: u16, reason: &'static str) -> Message {
+    Message::Close(Some(CloseFrame {
+        code,
+        reason: reason.into(),
+    }))
+}
+
+/// Waits for `{"type":"auth","token":...}` as the first message.
+async fn first_message_auth(
+    web: &Web,
+    stream: &mut futures_util::stream::SplitStream<WebSocket>,
+) -> Result<Claims, &'static str> {
+    let first = tokio::time::timeout(AUTH_WAIT, stream.next())
+        .await
+        .map_err(|_| "no token")?;
+    let Some(Ok(Message::Text(text))) = first else {
+        return Err("no token");
+    };
+    match serde_json::from_str::<ClientMessage>(&text) {
+        Ok(ClientMessage::Auth { token }) => web.tokens.verify(&token).map_err(|_| "bad token"),
+        _ => Err("the first message must be auth"),
+    }
+}
+
+/// Time left until `exp` (seconds since the epoch).
+fn until(exp: u64) -> Duration {
+    let now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default();
+    Duration::from_secs(exp).saturating_sub(now)
+}
+
+async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
+    let (mut sink, mut stream) = socket.split();
+    let claims = match claims {
+        Some(claims) => claims,
+        None => match first_message_auth(&web, &mut stream).await {
+            Ok(claims) => claims,
+            Err(why) => {
+                let error = ServerMessage::Error {
+                    error: "unauthorized".into(),
+                    message: why.into(),
+                };
+                if let Some(message) = encode(&error) {
+                    sink.send(message).await.ok();
+                }
+                sink.send(close(CLOSE_UNAUTHORIZED, "unauthorized"))
+                    .await
+                    .ok();
+                return;
+            }
+        },
+    };
+    tracing::debug!(user = %claims.sub, "WebSocket client connected");
+    let config = &web.config.web;
+    let stop = web.closing.child_token();
+    let (queue, mut queued) = mpsc::channel::<ServerMessage>(config.ws_queue);
+    let (control, mut controls) = mpsc::channel::<Message>(8);
+    tokio::spawn(feed(web.app.clone(), queue, stop.clone()));
+    let writer_stop = stop.clone();
+    let mut writer = tokio::spawn(async move {
+        loop {
+            let message = tokio::select! {
+                biased;
+                _ = writer_stop.cancelled() => None,
+                control = controls.recv() => control,
+                update = queued.recv() => update.as_ref().and_then(encode),
+            };
+            let Some(message) = message else { break };
+            let closing = matches!(message, Message::Close(_));
+            if sink.send(message).await.is_err() || closing {
+                break;
+            }
+        }
+        // Send what control messages remain (an error and a close) before giving up.
+        while let Ok(message) = controls.try_recv() {
+            if sink.send(message).await.is_err() {
+                break;
+            }
+        }
+    });
+
+    let ping_every = Duration::from_secs(config.ws_ping_secs);
+    let mut pings = tokio::time::interval_at(Instant::now() + ping_every, ping_every);
+    let expiry = tokio::time::sleep(until(claims.exp));
+    tokio::pin!(expiry);
+    let mut last_heard = Instant::now();
+    let mut writer_done = false;
+    let goodbye: Option<(&'static str, u16, &'static str)> = loop {
+        tokio::select! {
+            _ = stop.cancelled() => break Some(("unavailable", 1001, "the gateway is shutting down")),
+            _ = &mut writer => {
+                writer_done = true;
+                break None;
+            }
+            _ = &mut expiry => break Some(("unauthorized", CLOSE_EXPIRED, "the token has expired")),
+            _ = pings.tick() => {
+                if web.tokens.is_revoked(&claims.jti) {
+                    break Some(("unauthorized", CLOSE_UNAUTHORIZED, "the token has been revoked"));
+                }
+                if last_heard.elapsed() > 2 * ping_every {
+                    tracing::debug!(user = %claims.sub, "WebSocket client stopped answering");
+                    break None;
+                }
+                control.try_send(Message::Ping(Default::default())).ok();
+            }
+            incoming = stream.next() => {
+                last_heard = Instant::now();
+                match incoming {
+                    Some(Ok(Message::Text(text))) => match serde_json::from_str::<ClientMessage>(&text) {
+                        Ok(ClientMessage::Ping { nonce }) => {
+                            if let Some(pong) = encode(&ServerMessage::Pong { nonce }) {
+                                control.try_send(pong).ok();
+                            }
+                        }
+                        // A token sent again after the header's is harmless.
+                        Ok(ClientMessage::Auth { .. }) => {}
+                        Err(_) => tracing::debug!("an unreadable WebSocket message, ignored"),
+                    },
+                    Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break None,
+                    Some(Ok(_)) => {}
+                }
+            }
+        }
+    };
+    if let Some((error, code, reason)) = goodbye {
+        let message = ServerMessage::Error {
+            error: error.into(),
+            message: reason.into(),
+        };
+        if let Some(text) = encode(&message) {
+            control.try_send(text).ok();
+        }
+        control.try_send(close(code, reason)).ok();
+    }
+    stop.cancel();
+    drop(control);
+    if !writer_done
+        && tokio::time::timeout(Duration::from_secs(2), &mut writer)
+            .await
+            .is_err()
+    {
+        writer.abort();
+    }
+    tracing::debug!(user = %claims.sub, "WebSocket client gone");
+}

@@ -1,0 +1,156 @@
+//! The messages of the gateway's REST API and live WebSocket, shared with the browser.
+//!
+//! The console decodes exactly what the gateway encodes, so both ends agree by construction.
+//! Serde types only: nothing here does I/O.
+
+use crate::state::{Refusal, Settings, State, Update};
+use crate::TileMap;
+use serde::{Deserialize, Serialize};
+
+/// The WebSocket subprotocol the console speaks; the gateway selects it on upgrade.
+pub const WS_PROTOCOL: &str = "ddr.v1";
+/// A second subprotocol `bearer.<token>` carries the token, so it never appears in a URL.
+pub const WS_TOKEN_PREFIX: &str = "bearer.";
+
+/// What a user may do: watch, or also START and STOP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    Viewer,
+    Operator,
+}
+
+impl Role {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Viewer => "viewer",
+            Role::Operator => "operator",
+        }
+    }
+}
+
+/// `POST /api/login`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LoginRequest {
+    pub username: String,
+    pub password: String,
+}
+
+/// The answer to a good login.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LoginResponse {
+    /// A JWT to send as `Authorization: Bearer <token>`.
+    pub token: String,
+    /// Always `Bearer`.
+    pub token_type: String,
+    /// When the token expires, seconds since the Unix epoch.
+    pub expires_at: u64,
+    pub username: String,
+    pub role: Role,
+}
+
+/// Every error answer: a stable code for programs and a sentence for people.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ErrorBody {
+    /// `bad_request`, `unauthorized`, `forbidden`, `not_found`, `already_running`,
+    /// `not_running`, `refused`, `payload_too_large`, `too_many_requests`, `unavailable`.
+    pub error: String,
+    pub message: String,
+    /// Why START was refused: every reason, when `error` is `refused`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refusals: Vec<Refusal>,
+}
+
+/// `GET /api/health`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Health {
+    /// `ok` while the application runs.
+    pub status: String,
+    pub version: String,
+}
+
+/// `GET /api/status`: the whole state with its place in the update sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    pub seq: u64,
+    pub state: State,
+}
+
+/// `GET /api/maps/saved`: the map saved by the last completed run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SavedMap {
+    pub map: TileMap,
+    /// The file's text (`ddr-map v1 WxH`, then one row per line).
+    pub text: String,
+}
+
+/// `GET /api/config`: the settings that are not secret.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConfigView {
+    pub settings: Settings,
+    /// Simulated time runs this many times faster than real time.
+    pub time_scale: f64,
+    /// How many events the log keeps.
+    pub events_kept: usize,
+}
+
+/// From the gateway to a console over the WebSocket.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// The whole state as of update `seq`: first, and again whenever the client fell behind.
+    Snapshot { seq: u64, state: Box<State> },
+    /// One change, to apply when `seq` is above the last one applied.
+    Update { seq: u64, update: Update },
+    /// The answer to a [`ClientMessage::Ping`].
+    Pong { nonce: u64 },
+    /// Sent before the gateway closes the socket (bad token, token expired).
+    Error { error: String, message: String },
+}
+
+/// From a console to the gateway. There is deliberately no command here (R-NoManual):
+/// START and STOP go through the REST API, and nothing else drives the robot.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ClientMessage {
+    /// The token, as the first message, when it did not come in the subprotocol header.
+    Auth { token: String },
+    /// An application-level heartbeat for browsers, which cannot send WebSocket pings.
+    Ping { nonce: u64 },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn messages_have_stable_json() {
+        let auth: ClientMessage = serde_json::from_str(r#"{"type":"auth","token":"t"}"#).unwrap();
+        assert_eq!(auth, ClientMessage::Auth { token: "t".into() });
+        let pong = serde_json::to_string(&ServerMessage::Pong { nonce: 3 }).unwrap();
+        assert_eq!(pong, r#"{"type":"pong","nonce":3}"#);
+        let update = ServerMessage::Update {
+            seq: 7,
+            update: Update::Lamp { on: true },
+        };
+        let json = serde_json::to_string(&update).unwrap();
+        assert_eq!(
+            json,
+            r#"{"type":"update","seq":7,"update":{"type":"lamp","on":true}}"#
+        );
+        assert_eq!(
+            serde_json::from_str::<ServerMessage>(&json).unwrap(),
+            update
+        );
+        let body = ErrorBody {
+            error: "forbidden".into(),
+            message: "operators only".into(),
+            refusals: vec![],
+        };
+        assert_eq!(
+            serde_json::to_string(&body).unwrap(),
+            r#"{"error":"forbidden","message":"operators only"}"#
+        );
+        assert!(serde_json::from_str::<ClientMessage>(r#"{"type":"forward"}"#).is_err());
+    }
+}
