@@ -22,7 +22,7 @@ use crate::sensors::{Reading, SensorReading};
 use shared::state::{
     Conditions, EndReason, Level, LogEntry, Phase, Refusal, Run, Settings, State, Update,
 };
-use shared::{Cleaner, Heading, Input, Outcome, Output, Pose, TileMap};
+use shared::{Cleaner, Input, Outcome, Output, TileMap};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
@@ -175,30 +175,7 @@ pub fn spawn(
         sonar_distance: cleaning.sonar_distance,
         lamp_period_ms,
     };
-    let state = State {
-        map,
-        pose: Pose::new(0, 0, Heading::North),
-        planned: Vec::new(),
-        run: Run {
-            phase: Phase::Idle,
-            started_by: None,
-            started_at_ms: None,
-            ended_at_ms: None,
-            reason: None,
-            actions: 0,
-        },
-        conditions: Conditions {
-            temperature: None,
-            temperature_ok: false,
-            time: None,
-            time_ok: false,
-            at_start: false,
-            robot_connected: false,
-        },
-        settings,
-        lamp_on: false,
-        events: Vec::new(),
-    };
+    let state = State::idle(map, settings);
     let (watch_tx, watch_rx) = watch::channel(Arc::new(Published {
         seq: 0,
         state: state.clone(),

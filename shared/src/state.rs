@@ -245,6 +245,37 @@ pub enum Update {
 }
 
 impl State {
+    /// The state before any run and before any sensor or the robot has been heard from.
+    pub fn idle(map: TileMap, settings: Settings) -> State {
+        State {
+            pose: Pose {
+                pos: map.start(),
+                heading: crate::Heading::North,
+            },
+            map,
+            planned: Vec::new(),
+            run: Run {
+                phase: Phase::Idle,
+                started_by: None,
+                started_at_ms: None,
+                ended_at_ms: None,
+                reason: None,
+                actions: 0,
+            },
+            conditions: Conditions {
+                temperature: None,
+                temperature_ok: false,
+                time: None,
+                time_ok: false,
+                at_start: false,
+                robot_connected: false,
+            },
+            settings,
+            lamp_on: false,
+            events: Vec::new(),
+        }
+    }
+
     /// Applies an update, as a console does to its copy.
     pub fn apply(&mut self, update: &Update, max_events: usize) {
         match update {
@@ -302,7 +333,6 @@ fn reachable_so_far(map: &TileMap) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::Heading;
 
     fn settings() -> Settings {
         Settings {
@@ -344,30 +374,7 @@ mod tests {
 
     #[test]
     fn updates_keep_a_copy_current() {
-        let mut state = State {
-            map: TileMap::new(4, 4).unwrap(),
-            pose: Pose::new(0, 0, Heading::North),
-            planned: vec![],
-            run: Run {
-                phase: Phase::Idle,
-                started_by: None,
-                started_at_ms: None,
-                ended_at_ms: None,
-                reason: None,
-                actions: 0,
-            },
-            conditions: Conditions {
-                temperature: None,
-                temperature_ok: false,
-                time: None,
-                time_ok: false,
-                at_start: false,
-                robot_connected: false,
-            },
-            settings: settings(),
-            lamp_on: false,
-            events: vec![],
-        };
+        let mut state = State::idle(TileMap::new(4, 4).unwrap(), settings());
         let mut copy = state.clone();
         state.map.set(Pos::new(1, 0), Tile::Cleaned);
         copy.apply(
