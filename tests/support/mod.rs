@@ -305,3 +305,128 @@ impl Drop for Mosquitto {
         self.child.wait().ok();
     }
 }
+
+/// A user name and password of the web tests.
+pub struct Login {
+    pub name: &'static str,
+    pub password: String,
+}
+
+/// The web server of a test: its base URL and an operator and a viewer with fresh passwords.
+pub struct TestWeb {
+    pub server: gateway::web::WebServer,
+    pub base: String,
+    pub operator: Login,
+    pub viewer: Login,
+    pub http: reqwest::Client,
+}
+
+/// `config` with the web server on a free loopback port, its files in `dir`, and a secret of
+/// the test's own.
+pub fn web_config(mut config: Config, dir: &std::path::Path) -> Config {
+    use rand::RngCore;
+    let mut secret = [0u8; 32];
+    rand::rngs::OsRng.fill_bytes(&mut secret);
+    config.web.listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.web.users_file = dir.join("users.toml");
+    config.web.secret_file = dir.join("jwt-secret");
+    config.web.static_dir = dir.join("static");
+    config.web.jwt_secret = Some(secret.iter().map(|b| format!("{b:02x}")).collect());
+    config
+}
+
+/// Starts the web server of `system` with an operator `olga` and a viewer `vic`.
+pub async fn start_web(system: &System) -> TestWeb {
+    use gateway::web::users::{random_password, Role, Users};
+    let operator = Login {
+        name: "olga",
+        password: random_password(),
+    };
+    let viewer = Login {
+        name: "vic",
+        password: random_password(),
+    };
+    let mut users = Users::load(&system.config.web.users_file).unwrap();
+    users
+        .add(operator.name, Role::Operator, &operator.password)
+        .unwrap();
+    users
+        .add(viewer.name, Role::Viewer, &viewer.password)
+        .unwrap();
+    users.save().unwrap();
+    let server = gateway::web::start(system.app.clone(), &system.config)
+        .await
+        .expect("the web server starts");
+    assert!(server.first_password.is_none(), "the users file was there");
+    let base = format!("http://{}", server.local_addr);
+    TestWeb {
+        server,
+        base,
+        operator,
+        viewer,
+        http: reqwest::Client::new(),
+    }
+}
+
+impl TestWeb {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    /// A token for `login`; panics unless the login succeeds.
+    pub async fn token(&self, login: &Login) -> String {
+        let response = self
+            .http
+            .post(self.url("/api/login"))
+            .json(&serde_json::json!({"username": login.name, "password": login.password}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), 200, "{} logs in", login.name);
+        let body: shared::api::LoginResponse = response.json().await.unwrap();
+        body.token
+    }
+
+    pub async fn get(&self, path: &str, token: Option<&str>) -> reqwest::Response {
+        let mut request = self.http.get(self.url(path));
+        if let Some(token) = token {
+            request = request.bearer_auth(token);
+        }
+        request.send().await.unwrap()
+    }
+
+    pub async fn post(&self, path: &str, token: Option<&str>) -> reqwest::Response {
+        let mut request = self.http.post(self.url(path));
+        if let Some(token) = token {
+            request = request.bearer_auth(token);
+        }
+        request.send().await.unwrap()
+    }
+}
+
+/// The error code of a JSON error answer, after checking its status.
+pub async fn error_code(response: reqwest::Response, status: u16) -> shared::api::ErrorBody {
+    assert_eq!(response.status(), status, "{:?}", response.headers());
+    response.json().await.expect("a JSON error body")
+}
+
+/// One raw HTTP/1.1 GET, for paths an HTTP client would normalise: the status line's code and
+/// the body.
+pub async fn raw_get(addr: SocketAddr, path: &str) -> (u16, String) {
+    let mut socket = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let request = format!("GET {path} HTTP/1.1\r\nhost: localhost\r\nconnection: close\r\n\r\n");
+    socket.write_all(request.as_bytes()).await.unwrap();
+    let mut answer = Vec::new();
+    socket.read_to_end(&mut answer).await.unwrap();
+    let text = String::from_utf8_lossy(&answer).to_string();
+    let status = text
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_owned())
+        .unwrap_or_default();
+    (status, body)
+}

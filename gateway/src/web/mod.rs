@@ -200,7 +200,6 @@ pub fn router(web: Arc<Web>) -> Router {
     let config = &web.config.web;
     let (api, _) = routes::api();
     let mut router = api
-        .route("/ws", axum::routing::get(ws::upgrade))
         .fallback(static_files::serve)
         .layer(axum::extract::DefaultBodyLimit::max(config.body_limit))
         .with_state(web.clone());

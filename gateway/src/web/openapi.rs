@@ -24,6 +24,7 @@ use utoipa::OpenApi;
         routes::events,
         routes::config,
         routes::openapi,
+        super::ws::upgrade,
     )
 )]
 struct ApiDoc;

@@ -53,7 +53,8 @@ pub fn api() -> (Router<Shared>, Vec<(Method, &'static str)>) {
         .route(Method::GET, "/api/maps/saved", get(saved_map))
         .route(Method::GET, "/api/events", get(events))
         .route(Method::GET, "/api/config", get(config))
-        .route(Method::GET, "/api/openapi.json", get(openapi));
+        .route(Method::GET, "/api/openapi.json", get(openapi))
+        .route(Method::GET, "/ws", get(super::ws::upgrade));
     let router = table
         .router
         .route("/api/{*rest}", axum::routing::any(no_such_route));
@@ -298,4 +299,70 @@ pub async fn config(State(web): State<Shared>, _caller: Caller) -> Json<ConfigVi
 #[utoipa::path(get, path = "/api/openapi.json", responses((status = 200, description = "OpenAPI 3")))]
 pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
     Json(super::openapi::document())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every route the API may have. START and STOP are the only commands (R-NoManual): adding
+    /// a route means changing this list, in review, against the requirements.
+    const ALLOWED: &[(&str, &str)] = &[
+        ("GET", "/api/health"),
+        ("POST", "/api/login"),
+        ("POST", "/api/logout"),
+        ("GET", "/api/status"),
+        ("POST", "/api/clean/start"),
+        ("POST", "/api/clean/stop"),
+        ("GET", "/api/map"),
+        ("GET", "/api/maps/saved"),
+        ("GET", "/api/events"),
+        ("GET", "/api/config"),
+        ("GET", "/api/openapi.json"),
+        ("GET", "/ws"),
+    ];
+
+    fn table() -> Vec<(String, String)> {
+        let (_, routes) = api();
+        routes
+            .into_iter()
+            .map(|(m, p)| (m.as_str().to_owned(), p.to_owned()))
+            .collect()
+    }
+
+    #[test]
+    fn r_no_manual_the_router_has_only_the_listed_routes() {
+        let allowed: Vec<(String, String)> = ALLOWED
+            .iter()
+            .map(|(m, p)| (m.to_string(), p.to_string()))
+            .collect();
+        assert_eq!(table(), allowed);
+        // The only commands are START and STOP.
+        let commands: Vec<_> = table()
+            .into_iter()
+            .filter(|(m, p)| m == "POST" && !p.ends_with("login") && !p.ends_with("logout"))
+            .map(|(_, p)| p)
+            .collect();
+        assert_eq!(commands, ["/api/clean/start", "/api/clean/stop"]);
+    }
+
+    #[test]
+    fn the_openapi_document_lists_exactly_the_routes() {
+        let doc = super::super::openapi::document();
+        let mut documented: Vec<(String, String)> = Vec::new();
+        for (path, item) in &doc.paths.paths {
+            let value = serde_json::to_value(item).unwrap();
+            for method in ["get", "post", "put", "delete", "patch"] {
+                if value.get(method).is_some() {
+                    documented.push((method.to_uppercase(), path.clone()));
+                }
+            }
+        }
+        let mut routes = table();
+        routes.sort();
+        documented.sort();
+        assert_eq!(documented, routes);
+        let json = serde_json::to_value(&doc).unwrap();
+        assert!(json["openapi"].as_str().unwrap().starts_with("3."));
+    }
 }

@@ -110,7 +110,13 @@ fn offered(headers: &HeaderMap) -> (Option<String>, bool) {
     (token, ours)
 }
 
-/// `GET /ws`. A token in the header is checked before the upgrade: a bad one gets 401.
+/// The live state: a `snapshot`, then `update`s (`shared::api::ServerMessage`). The token goes
+/// in `Sec-WebSocket-Protocol: ddr.v1, bearer.<token>` or in a first `auth` message; a bad one
+/// in the header gets 401 before the upgrade.
+#[utoipa::path(get, path = "/ws", responses(
+    (status = 101, description = "switching to the WebSocket protocol"),
+    (status = 401, description = "bad token in Sec-WebSocket-Protocol"),
+))]
 pub async fn upgrade(
     State(web): State<Arc<Web>>,
     headers: HeaderMap,

@@ -1,0 +1,331 @@
+//! The web side against the whole running system: login and tokens (R-Auth), the REST API
+//! with START and STOP only (R-NoManual, R-Start, R-Stop), the static console and its headers.
+//! A real HTTP client on loopback; the robot is the built-in virtual room in scaled time.
+
+mod support;
+
+use gateway::maps::MapStore;
+use gateway::serve::System;
+use gateway::web::tokens::Tokens;
+use shared::api::{ConfigView, Health, SavedMap, Status};
+use shared::state::{LogEntry, Phase, Refusal};
+use shared::{Tile, TileMap};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use support::*;
+
+async fn start(config: gateway::config::Config) -> System {
+    System::start(config).await.expect("the system starts")
+}
+
+fn now() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_secs()
+}
+
+fn base64url(bytes: &[u8]) -> String {
+    const ALPHABET: &[u8] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789-_";
+    let mut out = String::new();
+    for chunk in bytes.chunks(3) {
+        let n = chunk
+            .iter()
+            .enumerate()
+            .fold(0u32, |n, (i, b)| n | u32::from(*b) << (16 - 8 * i));
+        for i in 0..=chunk.len() {
+            out.push(ALPHABET[(n >> (18 - 6 * i) & 63) as usize] as char);
+        }
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_auth_tokens_roles_logout_and_throttling() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("web-auth");
+    let system = start(web_config(config(&dir), &dir)).await;
+    let web = start_web(&system).await;
+
+    // Health needs no token; everything else does.
+    let health: Health = web.get("/api/health", None).await.json().await.unwrap();
+    assert_eq!(health.status, "ok");
+    for path in [
+        "/api/status",
+        "/api/map",
+        "/api/events",
+        "/api/config",
+        "/api/maps/saved",
+    ] {
+        let body = error_code(web.get(path, None).await, 401).await;
+        assert_eq!(body.error, "unauthorized", "{path}");
+    }
+
+    // A valid token.
+    let token = web.token(&web.operator).await;
+    let status: Status = web
+        .get("/api/status", Some(&token))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(status.state.settings.width, 8);
+
+    // Unknown user and wrong password get the same answer.
+    let attempt = |name: &str, password: &str| {
+        web.http
+            .post(web.url("/api/login"))
+            .json(&serde_json::json!({"username": name, "password": password}))
+            .send()
+    };
+    let wrong = error_code(attempt("olga", "not-her-password").await.unwrap(), 401).await;
+    let unknown = error_code(attempt("nobody", "not-her-password").await.unwrap(), 401).await;
+    assert_eq!(wrong, unknown);
+
+    // Expired, tampered, alg none, another secret: all 401.
+    let tokens = &web.server.web.tokens;
+    let claims = |exp: u64| serde_json::json!({"sub": "olga", "role": "operator", "iat": now() - 100, "exp": exp, "jti": "t1"});
+    let expired = tokens.sign_raw(&claims(now() - 1)).unwrap();
+    let body = error_code(web.get("/api/status", Some(&expired)).await, 401).await;
+    assert!(body.message.contains("expired"), "{body:?}");
+    let mut tampered = token.clone().into_bytes();
+    let last = tampered.len() - 2;
+    tampered[last] = if tampered[last] == b'A' { b'B' } else { b'A' };
+    let tampered = String::from_utf8(tampered).unwrap();
+    error_code(web.get("/api/status", Some(&tampered)).await, 401).await;
+    let payload = token.split('.').nth(1).unwrap();
+    let none = format!("{}.{payload}.", base64url(br#"{"alg":"none","typ":"JWT"}"#));
+    error_code(web.get("/api/status", Some(&none)).await, 401).await;
+    let other = Tokens::new(&[7u8; 32], Duration::from_secs(60));
+    let (foreign, _) = other
+        .issue("olga", gateway::web::users::Role::Operator)
+        .unwrap();
+    error_code(web.get("/api/status", Some(&foreign)).await, 401).await;
+    let mut escalated = claims(now() + 100);
+    escalated["role"] = "emperor".into();
+    let escalated = tokens.sign_raw(&escalated).unwrap();
+    error_code(web.get("/api/status", Some(&escalated)).await, 401).await;
+
+    // A viewer may watch but not START or STOP.
+    let viewer = web.token(&web.viewer).await;
+    assert_eq!(web.get("/api/status", Some(&viewer)).await.status(), 200);
+    let body = error_code(web.post("/api/clean/start", Some(&viewer)).await, 403).await;
+    assert_eq!(body.error, "forbidden");
+    error_code(web.post("/api/clean/stop", Some(&viewer)).await, 403).await;
+    assert_eq!(system.app.state().state.run.phase, Phase::Idle);
+
+    // Logout revokes exactly that token.
+    let second = web.token(&web.operator).await;
+    assert_eq!(web.post("/api/logout", Some(&token)).await.status(), 204);
+    error_code(web.get("/api/status", Some(&token)).await, 401).await;
+    assert_eq!(web.get("/api/status", Some(&second)).await.status(), 200);
+
+    // Malformed and oversized bodies.
+    let malformed = web
+        .http
+        .post(web.url("/api/login"))
+        .header("content-type", "application/json")
+        .body("{\"username\": ")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(error_code(malformed, 400).await.error, "bad_request");
+    let huge = "x".repeat(system.config.web.body_limit + 1);
+    let oversized = attempt("olga", &huge).await.unwrap();
+    assert_eq!(error_code(oversized, 413).await.error, "payload_too_large");
+
+    // Throttling: two failures from this address so far; three more make five, then 429 for
+    // every login from here, even a right one, with Retry-After.
+    for _ in 0..3 {
+        error_code(attempt("vic", "wrong-password").await.unwrap(), 401).await;
+    }
+    let throttled = attempt("olga", &web.operator.password).await.unwrap();
+    let retry: u64 = throttled
+        .headers()
+        .get("retry-after")
+        .expect("Retry-After")
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((1..=60).contains(&retry), "{retry}");
+    assert_eq!(error_code(throttled, 429).await.error, "too_many_requests");
+
+    web.server.shutdown().await;
+    system.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("web-rest");
+    let system = start(web_config(calm_config(&dir), &dir)).await;
+    let web = start_web(&system).await;
+    let token = web.token(&web.operator).await;
+    let auth = Some(token.as_str());
+
+    let config: ConfigView = web.get("/api/config", auth).await.json().await.unwrap();
+    assert_eq!(config.settings.max_temperature, 25.0);
+    assert_eq!(config.settings.window_start, "09:00");
+    assert_eq!(config.time_scale, SCALE);
+    let map: TileMap = web.get("/api/map", auth).await.json().await.unwrap();
+    assert_eq!((map.width(), map.height()), (8, 8));
+    let _: Vec<LogEntry> = web.get("/api/events", auth).await.json().await.unwrap();
+    assert_eq!(
+        error_code(web.get("/api/maps/saved", auth).await, 404)
+            .await
+            .error,
+        "not_found"
+    );
+    let mut saved = TileMap::new(8, 8).unwrap();
+    saved.set(shared::Pos::new(3, 3), Tile::Obstacle);
+    MapStore::new(&dir, 8, 8).save(&saved).unwrap();
+    let got: SavedMap = web.get("/api/maps/saved", auth).await.json().await.unwrap();
+    assert_eq!(got.map.get(shared::Pos::new(3, 3)), Some(Tile::Obstacle));
+    assert!(got.text.starts_with("ddr-map v1 8x8"), "{}", got.text);
+
+    // R-NoManual: nothing that looks like a drive command exists.
+    for path in [
+        "/api/clean/forward",
+        "/api/robot/move",
+        "/api/drive",
+        "/api/clean/turn_left",
+    ] {
+        error_code(web.post(path, auth).await, 404).await;
+    }
+    assert_eq!(
+        web.http
+            .put(web.url("/api/clean/start"))
+            .bearer_auth(&token)
+            .send()
+            .await
+            .unwrap()
+            .status(),
+        405
+    );
+
+    // R-Start and R-Stop over REST.
+    wait_ready(&system).await;
+    assert_eq!(web.post("/api/clean/start", auth).await.status(), 202);
+    let body = error_code(web.post("/api/clean/start", auth).await, 409).await;
+    assert_eq!(body.error, "already_running");
+    let state: Status = web.get("/api/status", auth).await.json().await.unwrap();
+    assert_eq!(state.state.run.phase, Phase::Cleaning);
+    assert_eq!(state.state.run.started_by.as_deref(), Some("olga"));
+    assert_eq!(web.post("/api/clean/stop", auth).await.status(), 202);
+    let ended = wait_ended(&system).await;
+    assert_eq!(
+        ended.run.reason,
+        Some(shared::state::EndReason::Stopped { by: "olga".into() })
+    );
+    assert_eq!(
+        error_code(web.post("/api/clean/stop", auth).await, 409)
+            .await
+            .error,
+        "not_running"
+    );
+
+    // 422 with every reason.
+    let mqtt = Publisher::connect(&system).await;
+    mqtt.publish("ddr/sensors/thermometer", "30");
+    wait_for(&system, "too hot", |s| {
+        s.conditions.temperature == Some(30.0)
+    })
+    .await;
+    let body = error_code(web.post("/api/clean/start", auth).await, 422).await;
+    assert_eq!(body.error, "refused");
+    assert!(
+        body.refusals.contains(&Refusal::TooHot {
+            celsius: 30.0,
+            max: 25.0
+        }),
+        "{body:?}"
+    );
+    assert!(body.message.contains("too hot"), "{}", body.message);
+
+    // The OpenAPI document lists the routes.
+    let doc: serde_json::Value = web
+        .get("/api/openapi.json", None)
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
+    assert!(doc["paths"]["/api/clean/start"]["post"].is_object());
+
+    web.server.shutdown().await;
+    system.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_console_is_served_from_static_only_with_its_headers() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("web-static");
+    let config = web_config(config(&dir), &dir);
+    let root = config.web.static_dir.clone();
+    std::fs::create_dir_all(root.join("pkg")).unwrap();
+    std::fs::write(root.join("index.html"), "<!doctype html><title>ddr</title>").unwrap();
+    std::fs::write(root.join("pkg/frontend-3f9a1c2b7d6e5f40.wasm"), b"\0asm").unwrap();
+    std::fs::write(root.join("pkg/style.css"), "body{}").unwrap();
+    std::fs::write(dir.join("secret.txt"), "not for you").unwrap();
+    let system = start(config).await;
+    let web = start_web(&system).await;
+
+    let index = web.get("/", None).await;
+    assert_eq!(index.status(), 200);
+    let headers = index.headers().clone();
+    assert_eq!(headers["content-type"], "text/html; charset=utf-8");
+    assert_eq!(headers["cache-control"], "no-cache");
+    let csp = headers["content-security-policy"].to_str().unwrap();
+    assert!(
+        csp.contains("script-src 'self' 'wasm-unsafe-eval'"),
+        "{csp}"
+    );
+    assert!(csp.contains("frame-ancestors 'none'"), "{csp}");
+    assert_eq!(headers["x-content-type-options"], "nosniff");
+    assert_eq!(headers["referrer-policy"], "no-referrer");
+    // CORS is closed by default: no allow-origin for a foreign origin.
+    let cors = web
+        .http
+        .get(web.url("/api/health"))
+        .header("origin", "https://evil.example")
+        .send()
+        .await
+        .unwrap();
+    assert!(cors.headers().get("access-control-allow-origin").is_none());
+
+    let wasm = web.get("/pkg/frontend-3f9a1c2b7d6e5f40.wasm", None).await;
+    assert_eq!(wasm.headers()["content-type"], "application/wasm");
+    assert_eq!(
+        wasm.headers()["cache-control"],
+        "public, max-age=31536000, immutable"
+    );
+    assert_eq!(
+        web.get("/pkg/style.css", None).await.headers()["content-type"],
+        "text/css; charset=utf-8"
+    );
+    // A client-side route gets index.html; a missing file does not.
+    let route = web.get("/runs/latest", None).await;
+    assert_eq!(route.status(), 200);
+    assert!(route.text().await.unwrap().contains("<title>ddr</title>"));
+    assert_eq!(web.get("/pkg/missing.js", None).await.status(), 404);
+    // Unknown API paths are JSON 404s, not the console.
+    error_code(web.get("/api/nothing", None).await, 404).await;
+
+    // Nothing outside the folder, however the path is spelt.
+    for path in [
+        "/../secret.txt",
+        "/%2e%2e/secret.txt",
+        "/pkg/%2E%2E/%2e%2e/secret.txt",
+        "/pkg/..%2f..%2fsecret.txt",
+        "/..%5csecret.txt",
+        &format!("/{}", dir.join("secret.txt").display()),
+        &format!("//{}", dir.join("secret.txt").display()),
+    ] {
+        let (status, body) = raw_get(web.server.local_addr, path).await;
+        assert!(!body.contains("not for you"), "{path} leaked");
+        assert!(status == 400 || status == 404, "{path}: {status}");
+    }
+
+    web.server.shutdown().await;
+    system.shutdown().await;
+}
