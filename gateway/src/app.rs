@@ -485,7 +485,17 @@ impl App {
                     self.log(Level::Warning, format!("robot disconnected: {reason}"));
                 }
             }
-            RobotEvent::Done(_) => self.cleaner_input(Input::Done),
+            RobotEvent::Done(action) => {
+                if self.cleaner.pending() == Some(action) {
+                    self.cleaner_input(Input::Done);
+                } else if self.cleaner.is_running() {
+                    tracing::warn!(
+                        ?action,
+                        pending = ?self.cleaner.pending(),
+                        "the robot reported an action that is not pending: ignored"
+                    );
+                }
+            }
             RobotEvent::Blocked { wall } => {
                 if wall && self.ahead_is_against_a_wall() {
                     // Open-loop moves drift; the wall stopped the robot where the tile is.
