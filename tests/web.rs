@@ -329,3 +329,89 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
     web.server.shutdown().await;
     system.shutdown().await;
 }
+
+/// `ddr user` with a password on stdin, as a script would use it.
+fn ddr_user(args: &[&str], stdin: &str) -> std::process::Output {
+    use std::io::Write;
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_ddr"))
+        .arg("user")
+        .args(args)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(stdin.as_bytes())
+        .unwrap();
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn r_auth_ddr_user_adds_lists_and_removes_users() {
+    let dir = temp_dir("ddr-user");
+    let file = dir.join("users.toml");
+    let users = file.to_str().unwrap();
+    let added = ddr_user(
+        &[
+            "add",
+            "ann",
+            "--role",
+            "operator",
+            "--password-stdin",
+            "--users",
+            users,
+        ],
+        "a-long-password\n",
+    );
+    assert!(added.status.success(), "{added:?}");
+    let viewer = ddr_user(
+        &[
+            "--users",
+            users,
+            "add",
+            "bo",
+            "--role",
+            "viewer",
+            "--password-stdin",
+        ],
+        "another-password\n",
+    );
+    assert!(viewer.status.success(), "{viewer:?}");
+    let again = ddr_user(
+        &[
+            "add",
+            "ann",
+            "--role",
+            "viewer",
+            "--password-stdin",
+            "--users",
+            users,
+        ],
+        "a-long-password\n",
+    );
+    assert!(!again.status.success(), "a second ann is refused");
+    let list = ddr_user(&["list", "--users", users], "");
+    assert_eq!(
+        String::from_utf8_lossy(&list.stdout),
+        "ann\toperator\nbo\tviewer\n"
+    );
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(!text.contains("a-long-password"), "only hashes are stored");
+    let loaded = gateway::web::users::Users::load(&file).unwrap();
+    assert_eq!(
+        loaded.verify("ann", "a-long-password"),
+        Some(gateway::web::users::Role::Operator)
+    );
+    assert!(ddr_user(&["remove", "bo", "--users", users], "")
+        .status
+        .success());
+    assert!(!ddr_user(&["remove", "bo", "--users", users], "")
+        .status
+        .success());
+    let list = ddr_user(&["list", "--users", users], "");
+    assert_eq!(String::from_utf8_lossy(&list.stdout), "ann\toperator\n");
+}

@@ -209,30 +209,25 @@ async fn a_slow_client_gets_a_fresh_snapshot_instead_of_what_it_missed() {
     let dir = temp_dir("ws-slow");
     let system = start(calm_config(&dir)).await;
     // A client whose queue holds two messages and that reads nothing for a while.
-    let (queue, mut slow) = tokio::sync::mpsc::channel(2);
+    use gateway::web::ws::{feed, Frame, Updates};
     let stop = tokio_util::sync::CancellationToken::new();
-    tokio::spawn(gateway::web::ws::feed(
-        system.app.clone(),
-        queue,
-        stop.clone(),
-    ));
+    let updates = Updates::spawn(system.app.clone(), stop.clone());
+    let (queue, mut slow) = tokio::sync::mpsc::channel::<Frame>(2);
+    tokio::spawn(feed(updates.clone(), queue, stop.clone()));
     // A client that keeps up, to show the slow one does not hold it back.
-    let (fast_queue, mut fast) = tokio::sync::mpsc::channel(1024);
-    tokio::spawn(gateway::web::ws::feed(
-        system.app.clone(),
-        fast_queue,
-        stop.clone(),
-    ));
+    let (fast_queue, mut fast) = tokio::sync::mpsc::channel::<Frame>(1024);
+    tokio::spawn(feed(updates, fast_queue, stop.clone()));
+    let decode = |frame: Option<Frame>| frame.and_then(|f| f.decode());
 
     wait_ready(&system).await;
-    let Some(ServerMessage::Snapshot { seq: first, .. }) = fast.recv().await else {
+    let Some(ServerMessage::Snapshot { seq: first, .. }) = decode(fast.recv().await) else {
         panic!("a snapshot first");
     };
     system.app.start("olga").await.unwrap();
     // Let the run go on well past what the slow queue holds; the fast one sees it all.
     let mut fast_last = first;
     while fast_last < first + 20 {
-        match tokio::time::timeout(PATIENCE, fast.recv()).await.unwrap() {
+        match decode(tokio::time::timeout(PATIENCE, fast.recv()).await.unwrap()) {
             Some(ServerMessage::Update { seq, .. }) => {
                 assert!(seq > fast_last);
                 fast_last = seq;
@@ -241,15 +236,15 @@ async fn a_slow_client_gets_a_fresh_snapshot_instead_of_what_it_missed() {
             other => panic!("{other:?}"),
         }
     }
-    let Some(ServerMessage::Snapshot { seq: a, .. }) = slow.recv().await else {
+    let Some(ServerMessage::Snapshot { seq: a, .. }) = decode(slow.recv().await) else {
         panic!("the slow client's first message is a snapshot");
     };
-    let Some(ServerMessage::Update { seq: b, .. }) = slow.recv().await else {
+    let Some(ServerMessage::Update { seq: b, .. }) = decode(slow.recv().await) else {
         panic!("then one update fitted in its queue");
     };
     assert!(b > a);
     // Its queue overflowed: what it missed is replaced by a fresh snapshot.
-    match tokio::time::timeout(PATIENCE, slow.recv()).await.unwrap() {
+    match decode(tokio::time::timeout(PATIENCE, slow.recv()).await.unwrap()) {
         Some(ServerMessage::Snapshot { seq, state }) => {
             assert!(seq >= fast_last, "fresh: {seq} vs {fast_last}");
             assert!(seq > b + 1, "the missed updates were skipped");

@@ -151,6 +151,8 @@ pub struct Web {
     pub maps: MapStore,
     /// Cancelled when the server shuts down; every WebSocket client watches it.
     pub closing: CancellationToken,
+    /// The updates, encoded once for every WebSocket client.
+    pub updates: ws::Updates,
 }
 
 /// A running web server.
@@ -176,8 +178,8 @@ pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<Stri
     let web = &config.web;
     let (users, first_password) = users::Users::load_or_create(&web.users_file)?;
     let secret = tokens::load_or_create_secret(web.jwt_secret.as_deref(), &web.secret_file)?;
+    let closing = CancellationToken::new();
     let state = Web {
-        app,
         maps: MapStore::new(
             &config.maps_dir,
             config.cleaning.width,
@@ -190,7 +192,9 @@ pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<Stri
             web.login_max_failures,
             Duration::from_secs(web.login_window_secs),
         ),
-        closing: CancellationToken::new(),
+        updates: ws::Updates::spawn(app.clone(), closing.clone()),
+        app,
+        closing,
     };
     Ok((Arc::new(state), first_password))
 }

@@ -13,7 +13,7 @@
 use super::tokens::Claims;
 use super::Web;
 use crate::app::{AppHandle, Published};
-use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
 use axum::http::{header, HeaderMap};
 use axum::response::{IntoResponse, Response};
@@ -21,6 +21,7 @@ use futures_util::{SinkExt, StreamExt};
 use shared::api::{ClientMessage, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::sync::broadcast;
 use tokio::sync::broadcast::error::RecvError;
 use tokio::sync::mpsc::{self, error::TrySendError};
 use tokio::time::Instant;
@@ -32,20 +33,89 @@ const AUTH_WAIT: Duration = Duration::from_secs(10);
 pub const CLOSE_UNAUTHORIZED: u16 = 4401;
 pub const CLOSE_EXPIRED: u16 = 4403;
 
-fn snapshot(published: &Published) -> ServerMessage {
-    ServerMessage::Snapshot {
+/// One message for a client, already encoded as JSON text.
+#[derive(Clone, Debug)]
+pub struct Frame(pub Utf8Bytes);
+
+impl Frame {
+    fn encode(message: &ServerMessage) -> Option<Frame> {
+        serde_json::to_string(message)
+            .ok()
+            .map(|text| Frame(text.into()))
+    }
+
+    /// The message, for a reader in the gateway (tests).
+    pub fn decode(&self) -> Option<ServerMessage> {
+        serde_json::from_str(self.0.as_str()).ok()
+    }
+}
+
+fn snapshot(published: &Published) -> Option<Frame> {
+    Frame::encode(&ServerMessage::Snapshot {
         seq: published.seq,
         state: Box::new(published.state.clone()),
+    })
+}
+
+/// The application's updates, each encoded once for every client: with a thousand clients,
+/// encoding per client would cost a thousand times as much.
+#[derive(Clone, Debug)]
+pub struct Updates {
+    app: AppHandle,
+    encoded: broadcast::Sender<Arc<(u64, Frame)>>,
+}
+
+impl Updates {
+    /// Starts the encoder; it ends with `stop` or the application.
+    pub fn spawn(app: AppHandle, stop: CancellationToken) -> Updates {
+        let (encoded, _) = broadcast::channel(crate::app::UPDATE_BACKLOG);
+        let (mut source, _) = app.subscribe();
+        let sender = encoded.clone();
+        tokio::spawn(async move {
+            loop {
+                let received = tokio::select! {
+                    _ = stop.cancelled() => break,
+                    received = source.recv() => received,
+                };
+                match received {
+                    Ok(stamped) => {
+                        let message = ServerMessage::Update {
+                            seq: stamped.seq,
+                            update: stamped.update.clone(),
+                        };
+                        if let Some(frame) = Frame::encode(&message) {
+                            // No receivers is fine: nobody is connected.
+                            sender.send(Arc::new((stamped.seq, frame))).ok();
+                        }
+                    }
+                    // Feeds that miss what the encoder missed resync on the gap they see.
+                    Err(RecvError::Lagged(missed)) => {
+                        tracing::warn!(missed, "the WebSocket encoder lagged the updates")
+                    }
+                    Err(RecvError::Closed) => break,
+                }
+            }
+        });
+        Updates { app, encoded }
+    }
+
+    /// Encoded updates from now on and the state they start from (as [`AppHandle::subscribe`]).
+    fn subscribe(&self) -> (broadcast::Receiver<Arc<(u64, Frame)>>, Arc<Published>) {
+        let receiver = self.encoded.subscribe();
+        (receiver, self.app.state())
     }
 }
 
 /// Feeds one client's `queue`: a snapshot, then updates above it. When the queue is full or
 /// the broadcast has left this client behind, the missed updates are dropped and a fresh
 /// snapshot goes in as soon as there is room. Ends when the queue's receiver goes or `stop`.
-pub async fn feed(app: AppHandle, queue: mpsc::Sender<ServerMessage>, stop: CancellationToken) {
-    let (mut updates, first) = app.subscribe();
+pub async fn feed(updates: Updates, queue: mpsc::Sender<Frame>, stop: CancellationToken) {
+    let (mut receiver, first) = updates.subscribe();
     let mut last = first.seq;
-    if queue.send(snapshot(&first)).await.is_err() {
+    let Some(frame) = snapshot(&first) else {
+        return;
+    };
+    if queue.send(frame).await.is_err() {
         return;
     }
     let mut behind = false;
@@ -58,33 +128,32 @@ pub async fn feed(app: AppHandle, queue: mpsc::Sender<ServerMessage>, stop: Canc
                     Err(_) => return,
                 },
             };
-            let (fresh, published) = app.subscribe();
-            updates = fresh;
+            let (fresh, published) = updates.subscribe();
+            let Some(frame) = snapshot(&published) else {
+                return;
+            };
+            receiver = fresh;
             last = published.seq;
-            permit.send(snapshot(&published));
+            permit.send(frame);
             behind = false;
             continue;
         }
         let received = tokio::select! {
             _ = stop.cancelled() => return,
-            received = updates.recv() => received,
+            received = receiver.recv() => received,
         };
         match received {
-            Ok(stamped) if stamped.seq <= last => {}
-            Ok(stamped) => {
-                let message = ServerMessage::Update {
-                    seq: stamped.seq,
-                    update: stamped.update.clone(),
-                };
-                match queue.try_send(message) {
-                    Ok(()) => last = stamped.seq,
-                    Err(TrySendError::Full(_)) => {
-                        tracing::debug!(seq = stamped.seq, "a WebSocket client fell behind");
-                        behind = true;
-                    }
-                    Err(TrySendError::Closed(_)) => return,
+            Ok(update) if update.0 <= last => {}
+            // A gap (the encoder lagged): the deltas no longer add up, start again.
+            Ok(update) if update.0 > last + 1 => behind = true,
+            Ok(update) => match queue.try_send(update.1.clone()) {
+                Ok(()) => last = update.0,
+                Err(TrySendError::Full(_)) => {
+                    tracing::debug!(seq = update.0, "a WebSocket client fell behind");
+                    behind = true;
                 }
-            }
+                Err(TrySendError::Closed(_)) => return,
+            },
             Err(RecvError::Lagged(missed)) => {
                 tracing::debug!(missed, "a WebSocket client lagged the updates");
                 behind = true;
@@ -135,8 +204,11 @@ pub async fn upgrade(
     } else {
         upgrade
     };
+    // Clients send only tiny messages; small buffers keep a thousand clients cheap.
     upgrade
         .max_message_size(64 * 1024)
+        .read_buffer_size(4 * 1024)
+        .write_buffer_size(16 * 1024)
         .on_upgrade(move |socket| client(web, socket, claims))
 }
 
@@ -202,9 +274,9 @@ async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
     tracing::debug!(user = %claims.sub, "WebSocket client connected");
     let config = &web.config.web;
     let stop = web.closing.child_token();
-    let (queue, mut queued) = mpsc::channel::<ServerMessage>(config.ws_queue);
+    let (queue, mut queued) = mpsc::channel::<Frame>(config.ws_queue);
     let (control, mut controls) = mpsc::channel::<Message>(8);
-    tokio::spawn(feed(web.app.clone(), queue, stop.clone()));
+    tokio::spawn(feed(web.updates.clone(), queue, stop.clone()));
     let writer_stop = stop.clone();
     let mut writer = tokio::spawn(async move {
         loop {
@@ -212,7 +284,7 @@ async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
                 biased;
                 _ = writer_stop.cancelled() => None,
                 control = controls.recv() => control,
-                update = queued.recv() => update.as_ref().and_then(encode),
+                update = queued.recv() => update.map(|frame| Message::Text(frame.0)),
             };
             let Some(message) = message else { break };
             let closing = matches!(message, Message::Close(_));
