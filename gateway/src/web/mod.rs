@@ -174,6 +174,7 @@ impl WebServer {
 }
 
 /// The shared state for handlers: users, the secret and the throttle, from `config.web`.
+/// Must run inside a tokio runtime: it starts the task that encodes updates for the WebSocket.
 pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<String>), WebError> {
     let web = &config.web;
     let (users, first_password) = users::Users::load_or_create(&web.users_file)?;
