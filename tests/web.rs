@@ -415,3 +415,65 @@ fn r_auth_ddr_user_adds_lists_and_removes_users() {
     let list = ddr_user(&["list", "--users", users], "");
     assert_eq!(String::from_utf8_lossy(&list.stdout), "ann\toperator\n");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_auth_over_https_with_a_certificate_from_the_configuration() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("web-tls");
+    let cert = rcgen::generate_simple_self_signed(vec!["localhost".to_owned()]).unwrap();
+    let (cert_file, key_file) = (dir.join("cert.pem"), dir.join("key.pem"));
+    std::fs::write(&cert_file, cert.cert.pem()).unwrap();
+    std::fs::write(&key_file, cert.key_pair.serialize_pem()).unwrap();
+    let mut config = web_config(calm_config(&dir), &dir);
+    config.web.tls_cert = Some(cert_file);
+    config.web.tls_key = Some(key_file);
+    let system = System::start(config).await.unwrap();
+    let web = start_web(&system).await;
+    let addr = web.server.local_addr;
+    let trusting = reqwest::Client::builder()
+        .add_root_certificate(reqwest::Certificate::from_pem(cert.cert.pem().as_bytes()).unwrap())
+        .resolve("localhost", addr)
+        .build()
+        .unwrap();
+    let base = format!("https://localhost:{}", addr.port());
+    let health = trusting
+        .get(format!("{base}/api/health"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(health.status(), 200);
+    // Logging in works over HTTPS, and the token opens the API.
+    let login = trusting
+        .post(format!("{base}/api/login"))
+        .json(&serde_json::json!({"username": "olga", "password": web.operator.password}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(login.status(), 200);
+    let token = login.json::<serde_json::Value>().await.unwrap()["token"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let status = trusting
+        .get(format!("{base}/api/status"))
+        .bearer_auth(&token)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status.status(), 200);
+    // Plain HTTP is not served on the HTTPS port, and a client that does not trust the
+    // certificate is refused.
+    let plain = reqwest::get(format!("http://{addr}/api/health")).await;
+    assert!(plain.map_or(true, |r| r.status() != 200));
+    let untrusting = reqwest::Client::builder()
+        .resolve("localhost", addr)
+        .build()
+        .unwrap();
+    assert!(untrusting
+        .get(format!("{base}/api/health"))
+        .send()
+        .await
+        .is_err());
+    web.server.shutdown().await;
+    system.shutdown().await;
+}
