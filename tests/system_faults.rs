@@ -262,7 +262,12 @@ async fn r_temp_ko_and_r_end_against_a_real_mosquitto() {
         return;
     };
     let dir = temp_dir("mosquitto");
-    let mosquitto = Mosquitto::start(&binary, &dir);
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let mosquitto = Mosquitto::start(&binary, port);
     let mut config = calm_config(&dir);
     config.mqtt.broker = Some(format!("mqtt://127.0.0.1:{}", mosquitto.port));
 

@@ -239,72 +239,10 @@ impl HueRecorder {
     }
 }
 
-/// The mosquitto binary, if installed (Debian puts it in /usr/sbin).
-pub fn mosquitto_binary() -> Option<PathBuf> {
-    let mut dirs: Vec<PathBuf> = std::env::var_os("PATH")
-        .map(|path| std::env::split_paths(&path).collect())
-        .unwrap_or_default();
-    dirs.push(PathBuf::from("/usr/sbin"));
-    dirs.into_iter()
-        .map(|dir| dir.join("mosquitto"))
-        .find(|candidate| candidate.is_file())
-}
-
-/// A mosquitto of the test's own on a free loopback port; killed when dropped.
-pub struct Mosquitto {
-    child: std::process::Child,
-    pub port: u16,
-}
-
-impl Mosquitto {
-    /// Starts it and waits for its "running" log line.
-    pub fn start(binary: &std::path::Path, dir: &std::path::Path) -> Mosquitto {
-        use std::io::BufRead;
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let config = dir.join("mosquitto.conf");
-        std::fs::write(
-            &config,
-            format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nlog_dest stderr\nlog_type information\n"),
-        )
-        .unwrap();
-        let mut child = std::process::Command::new(binary)
-            .arg("-c")
-            .arg(&config)
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let stderr = child.stderr.take().unwrap();
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let mut ready = Some(ready_tx);
-            for line in std::io::BufReader::new(stderr).lines() {
-                let Ok(line) = line else { break };
-                if line.contains("running") {
-                    if let Some(ready) = ready.take() {
-                        ready.send(()).ok();
-                    }
-                }
-            }
-        });
-        ready_rx
-            .recv_timeout(PATIENCE)
-            .expect("mosquitto reports that it is running");
-        Mosquitto { child, port }
-    }
-}
-
-impl Drop for Mosquitto {
-    fn drop(&mut self) {
-        self.child.kill().ok();
-        self.child.wait().ok();
-    }
-}
+#[path = "../../gateway/tests/devices_support/mosquitto.rs"]
+mod mosquitto;
+#[allow(unused_imports)] // not every test binary starts a mosquitto
+pub use mosquitto::{mosquitto_binary, Mosquitto};
 
 /// A user name and password of the web tests.
 pub struct Login {

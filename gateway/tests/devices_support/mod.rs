@@ -8,10 +8,7 @@ use gateway::mqtt::{
 };
 use gateway::sensors::{Reading, SensorReading};
 use std::future::Future;
-use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt};
 use tokio::sync::mpsc;
@@ -314,73 +311,6 @@ async fn serve(
     }
 }
 
-/// The mosquitto binary, if installed (Debian puts it in /usr/sbin, which may not be on PATH).
-pub fn mosquitto_binary() -> Option<PathBuf> {
-    let mut dirs: Vec<PathBuf> = std::env::var_os("PATH")
-        .map(|path| std::env::split_paths(&path).collect())
-        .unwrap_or_default();
-    dirs.push(PathBuf::from("/usr/sbin"));
-    dirs.into_iter()
-        .map(|dir| dir.join("mosquitto"))
-        .find(|candidate| candidate.is_file())
-}
-
-/// A mosquitto of the test's own, on a loopback port, with a config file in a temporary folder.
-pub struct Mosquitto {
-    child: Child,
-    dir: PathBuf,
-    pub port: u16,
-}
-
-impl Mosquitto {
-    /// Starts mosquitto and waits until it says it is running (its log line, not a delay).
-    pub fn start(binary: &PathBuf, port: u16) -> Self {
-        let dir = std::env::temp_dir().join(format!("ddr-mosquitto-{}-{port}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let config = dir.join("mosquitto.conf");
-        std::fs::write(
-            &config,
-            format!(
-                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nlog_dest stderr\nlog_type error\nlog_type warning\nlog_type notice\nlog_type information\n"
-            ),
-        )
-        .unwrap();
-        let mut child = Command::new(binary)
-            .arg("-c")
-            .arg(&config)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let stderr = child.stderr.take().unwrap();
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let mut ready = Some(ready_tx);
-            for line in BufReader::new(stderr).lines() {
-                let Ok(line) = line else { break };
-                if line.contains("running") {
-                    if let Some(ready) = ready.take() {
-                        let _ = ready.send(());
-                    }
-                }
-            }
-        });
-        ready_rx
-            .recv_timeout(GUARD)
-            .expect("mosquitto did not report running");
-        Mosquitto { child, dir, port }
-    }
-
-    pub fn address(&self) -> BrokerAddress {
-        BrokerAddress::parse(&format!("mqtt://127.0.0.1:{}", self.port)).unwrap()
-    }
-}
-
-impl Drop for Mosquitto {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
+mod mosquitto;
+#[allow(unused_imports)] // not every test binary starts a mosquitto
+pub use mosquitto::{mosquitto_binary, Mosquitto};
