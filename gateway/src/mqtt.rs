@@ -543,6 +543,17 @@ pub struct MqttSession {
     pub subscribed: watch::Receiver<bool>,
 }
 
+impl MqttSession {
+    /// The next message, or `None` once `shutdown` is cancelled or the session has ended: the
+    /// loop every subscriber task runs.
+    pub async fn next_message(&mut self, shutdown: &CancellationToken) -> Option<Message> {
+        tokio::select! {
+            _ = shutdown.cancelled() => None,
+            message = self.messages.recv() => message,
+        }
+    }
+}
+
 /// Publishes on a session's connection without ever waiting.
 #[derive(Clone, Debug)]
 pub struct Publisher {

@@ -367,14 +367,7 @@ pub fn spawn_sensors(
     let topics = vec![config.temperature_topic.clone(), config.clock_topic.clone()];
     let mut session = mqtt.session("sensors", topics, shutdown.clone());
     tokio::spawn(async move {
-        loop {
-            let message = tokio::select! {
-                _ = shutdown.cancelled() => break,
-                message = session.messages.recv() => match message {
-                    Some(message) => message,
-                    None => break,
-                },
-            };
+        while let Some(message) = session.next_message(&shutdown).await {
             let Some(sensor) = Sensor::of_topic(&message.topic, &config) else {
                 continue;
             };

@@ -15,14 +15,7 @@ pub fn spawn_mock_lamp(
     let (state_tx, state_rx) = watch::channel(None);
     let mut session = mqtt.session("mock-lamp", vec![control_topic], shutdown.clone());
     tokio::spawn(async move {
-        loop {
-            let message = tokio::select! {
-                _ = shutdown.cancelled() => break,
-                message = session.messages.recv() => match message {
-                    Some(message) => message,
-                    None => break,
-                },
-            };
+        while let Some(message) = session.next_message(&shutdown).await {
             match serde_json::from_slice::<CtrlEvent>(&message.payload) {
                 Ok(event) if event.target == CtrlEvent::LAMP => {
                     if *state_tx.borrow() != Some(event.on) {
