@@ -266,6 +266,7 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
     std::fs::write(root.join("index.html"), "<!doctype html><title>ddr</title>").unwrap();
     std::fs::write(root.join("pkg/frontend-3f9a1c2b7d6e5f40.wasm"), b"\0asm").unwrap();
     std::fs::write(root.join("pkg/style.css"), "body{}").unwrap();
+    std::fs::write(root.join("pkg/style.css.gz"), b"\x1f\x8bgzipped").unwrap();
     std::fs::write(dir.join("secret.txt"), "not for you").unwrap();
     let system = start(config).await;
     let web = start_web(&system).await;
@@ -303,6 +304,21 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
         web.get("/pkg/style.css", None).await.headers()["content-type"],
         "text/css; charset=utf-8"
     );
+    // The gzip copy goes to a browser that takes gzip, the file itself to one that does not.
+    let gzipped = web
+        .http
+        .get(web.url("/pkg/style.css"))
+        .header("accept-encoding", "gzip, br")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(gzipped.headers()["content-encoding"], "gzip");
+    assert_eq!(gzipped.headers()["content-type"], "text/css; charset=utf-8");
+    assert_eq!(gzipped.headers()["vary"], "accept-encoding");
+    assert_eq!(&gzipped.bytes().await.unwrap()[..], b"\x1f\x8bgzipped");
+    let plain = web.get("/pkg/style.css", None).await;
+    assert!(plain.headers().get("content-encoding").is_none());
+    assert_eq!(plain.text().await.unwrap(), "body{}");
     // A client-side route gets index.html; a missing file does not.
     let route = web.get("/runs/latest", None).await;
     assert_eq!(route.status(), 200);

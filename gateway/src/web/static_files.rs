@@ -78,7 +78,12 @@ fn not_found() -> Response {
 }
 
 /// The fallback handler: a file from the static folder, or `index.html` for client routes.
-pub async fn serve(State(web): State<Arc<Web>>, method: Method, uri: Uri) -> Response {
+pub async fn serve(
+    State(web): State<Arc<Web>>,
+    method: Method,
+    uri: Uri,
+    request_headers: axum::http::HeaderMap,
+) -> Response {
     if method != Method::GET && method != Method::HEAD {
         return StatusCode::METHOD_NOT_ALLOWED.into_response();
     }
@@ -88,6 +93,7 @@ pub async fn serve(State(web): State<Arc<Web>>, method: Method, uri: Uri) -> Res
     };
     let client_route = path.extension().is_none();
     let index = root.join("index.html");
+    let gzip_ok = accepts_gzip(&request_headers);
     let read = tokio::task::spawn_blocking(move || {
         if !std::fs::metadata(&path).is_ok_and(|m| m.is_file()) {
             if !client_route {
@@ -95,10 +101,18 @@ pub async fn serve(State(web): State<Arc<Web>>, method: Method, uri: Uri) -> Res
             }
             path = index;
         }
-        std::fs::read(&path).ok().map(|bytes| (path, bytes))
+        // The console's build writes a `.gz` beside each file: send that when it may be.
+        if gzip_ok {
+            let mut gz = path.clone().into_os_string();
+            gz.push(".gz");
+            if let Ok(bytes) = std::fs::read(&gz) {
+                return Some((path, bytes, true));
+            }
+        }
+        std::fs::read(&path).ok().map(|bytes| (path, bytes, false))
     })
     .await;
-    let Ok(Some((path, bytes))) = read else {
+    let Ok(Some((path, bytes, gzipped))) = read else {
         return not_found();
     };
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
@@ -118,7 +132,31 @@ pub async fn serve(State(web): State<Arc<Web>>, method: Method, uri: Uri) -> Res
         HeaderValue::from_static(content_type(&path)),
     );
     headers.insert(header::CACHE_CONTROL, HeaderValue::from_static(cache));
+    headers.insert(header::VARY, HeaderValue::from_static("accept-encoding"));
+    if gzipped {
+        headers.insert(header::CONTENT_ENCODING, HeaderValue::from_static("gzip"));
+    }
     response
+}
+
+/// Whether the request's `Accept-Encoding` allows gzip (and does not refuse it with `q=0`).
+pub fn accepts_gzip(headers: &axum::http::HeaderMap) -> bool {
+    headers
+        .get_all(header::ACCEPT_ENCODING)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .any(|item| {
+            let mut parts = item.split(';');
+            let coding = parts.next().unwrap_or("").trim();
+            let refused = parts.any(|p| {
+                p.trim()
+                    .strip_prefix("q=")
+                    .and_then(|q| q.trim().parse::<f32>().ok())
+                    .is_some_and(|q| q == 0.0)
+            });
+            (coding.eq_ignore_ascii_case("gzip") || coding == "*") && !refused
+        })
 }
 
 #[cfg(test)]
@@ -152,6 +190,21 @@ mod tests {
             resolve(root, "//etc/passwd"),
             Some(PathBuf::from("/srv/static/etc/passwd"))
         );
+    }
+
+    #[test]
+    fn gzip_only_when_the_browser_takes_it() {
+        let with = |v: &'static str| {
+            let mut h = axum::http::HeaderMap::new();
+            h.insert(header::ACCEPT_ENCODING, HeaderValue::from_static(v));
+            accepts_gzip(&h)
+        };
+        assert!(with("gzip, deflate, br, zstd"));
+        assert!(with("br;q=1.0, GZIP;q=0.5"));
+        assert!(with("*"));
+        assert!(!with("br, deflate"));
+        assert!(!with("gzip;q=0, br"));
+        assert!(!accepts_gzip(&axum::http::HeaderMap::new()));
     }
 
     #[test]

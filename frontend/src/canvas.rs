@@ -1,0 +1,168 @@
+//! The map canvas: paints the [`Scene`](crate::draw::Scene) for the map it is given, the
+//! robot, the sonars, start and end points and a path, at the device's pixel ratio.
+
+use crate::draw::{self, Layout, Scene};
+use shared::{Pos, Pose, TileMap};
+use wasm_bindgen::JsCast;
+use web_sys::{CanvasRenderingContext2d, HtmlCanvasElement};
+use yew::prelude::*;
+
+#[derive(Properties, PartialEq, Clone)]
+pub struct Props {
+    pub map: TileMap,
+    pub pose: Option<Pose>,
+    /// Tiles to join with a line from the robot (or the start): the plan, or a preview.
+    pub path: Vec<Pos>,
+    pub path_colour: &'static str,
+    /// Changes when the window is resized, so the canvas is fitted again.
+    pub generation: u32,
+    pub id: &'static str,
+    pub label: String,
+}
+
+pub struct MapCanvas {
+    canvas: NodeRef,
+}
+
+impl Component for MapCanvas {
+    type Message = ();
+    type Properties = Props;
+
+    fn create(_: &Context<Self>) -> Self {
+        MapCanvas {
+            canvas: NodeRef::default(),
+        }
+    }
+
+    fn view(&self, ctx: &Context<Self>) -> Html {
+        let p = ctx.props();
+        let cleaned = p.map.count(shared::Tile::Cleaned);
+        html! {
+            <div class="canvas-box">
+                <canvas id={p.id} ref={self.canvas.clone()} role="img"
+                    aria-label={p.label.clone()} data-cleaned={cleaned.to_string()} />
+            </div>
+        }
+    }
+
+    fn rendered(&mut self, ctx: &Context<Self>, _first: bool) {
+        if let Some(canvas) = self.canvas.cast::<HtmlCanvasElement>() {
+            paint(&canvas, ctx.props());
+        }
+    }
+}
+
+fn paint(canvas: &HtmlCanvasElement, p: &Props) {
+    let Some(window) = web_sys::window() else {
+        return;
+    };
+    let dpr = window.device_pixel_ratio().max(1.0);
+    let width = canvas
+        .parent_element()
+        .map_or(320.0, |e| f64::from(e.client_width()));
+    let max_h = window
+        .inner_height()
+        .ok()
+        .and_then(|h| h.as_f64())
+        .map_or(600.0, |h| h * 0.72);
+    let height = Layout::height_for(width, p.map.width(), p.map.height(), max_h);
+    let (px_w, px_h) = ((width * dpr).round() as u32, (height * dpr).round() as u32);
+    if canvas.width() != px_w || canvas.height() != px_h {
+        canvas.set_width(px_w);
+        canvas.set_height(px_h);
+        let style = format!("width:{width}px;height:{height}px");
+        canvas.set_attribute("style", &style).ok();
+    }
+    let Some(ctx) = canvas
+        .get_context("2d")
+        .ok()
+        .flatten()
+        .and_then(|c| c.dyn_into::<CanvasRenderingContext2d>().ok())
+    else {
+        return;
+    };
+    ctx.set_transform(dpr, 0.0, 0.0, dpr, 0.0, 0.0).ok();
+    ctx.clear_rect(0.0, 0.0, width, height);
+    let scene = Scene::of(&p.map, width, height);
+    let l = scene.layout;
+    for (tile, rects) in &scene.fills {
+        ctx.set_fill_style_str(draw::colour(*tile));
+        for r in rects {
+            ctx.fill_rect(r.x, r.y, r.w, r.h);
+        }
+    }
+    let grid = l.grid();
+    if scene.grid_lines {
+        ctx.begin_path();
+        for x in 0..=l.width {
+            let gx = l.left + f64::from(x) * l.tile;
+            ctx.move_to(gx, grid.y);
+            ctx.line_to(gx, grid.y + grid.h);
+        }
+        for y in 0..=l.height {
+            let gy = l.top + f64::from(y) * l.tile;
+            ctx.move_to(grid.x, gy);
+            ctx.line_to(grid.x + grid.w, gy);
+        }
+        ctx.set_stroke_style_str("rgba(255,255,255,0.7)");
+        ctx.set_line_width(1.0);
+        ctx.stroke();
+    }
+    ctx.set_stroke_style_str("#444b55");
+    ctx.set_line_width(1.5);
+    ctx.stroke_rect(grid.x, grid.y, grid.w, grid.h);
+    // Start and end points: rings inside their tiles.
+    let ring = (l.tile * 0.08).max(1.5);
+    let start = l.tile_rect(shared::Pos::new(0, 0));
+    let end = l.tile_rect(shared::Pos::new(
+        l.width.saturating_sub(1),
+        l.height.saturating_sub(1),
+    ));
+    ctx.set_line_width(ring);
+    ctx.set_stroke_style_str(draw::START_COLOUR);
+    ctx.stroke_rect(
+        start.x + ring,
+        start.y + ring,
+        start.w - 2.0 * ring,
+        start.h - 2.0 * ring,
+    );
+    ctx.set_stroke_style_str(draw::END_COLOUR);
+    ctx.stroke_rect(
+        end.x + ring,
+        end.y + ring,
+        end.w - 2.0 * ring,
+        end.h - 2.0 * ring,
+    );
+    ctx.set_fill_style_str(draw::SONAR_COLOUR);
+    for s in l.sonars() {
+        ctx.fill_rect(s.x, s.y, s.w, s.h);
+    }
+    let from = p.pose.map(|pose| pose.pos).or(Some(shared::Pos::new(0, 0)));
+    let path = l.path(from, &p.path);
+    if path.len() > 1 {
+        ctx.begin_path();
+        ctx.set_stroke_style_str(p.path_colour);
+        ctx.set_line_width((l.tile * 0.12).clamp(1.0, 4.0));
+        for (i, (x, y)) in path.iter().enumerate() {
+            if i == 0 {
+                ctx.move_to(*x, *y);
+            } else {
+                ctx.line_to(*x, *y);
+            }
+        }
+        ctx.stroke();
+    }
+    if let Some(pose) = p.pose {
+        let [a, b, c] = l.robot(pose);
+        ctx.begin_path();
+        ctx.move_to(a.0, a.1);
+        ctx.line_to(b.0, b.1);
+        ctx.line_to(c.0, c.1);
+        ctx.close_path();
+        ctx.set_fill_style_str(draw::ROBOT_COLOUR);
+        ctx.fill();
+        ctx.set_stroke_style_str("#ffffff");
+        ctx.set_line_width(1.0);
+        ctx.stroke();
+    }
+}

@@ -1,0 +1,303 @@
+//! The console's copy of the gateway's state, and the rules that keep it current.
+//!
+//! Pure: the WebSocket and the timers live in the UI, which feeds what they report into
+//! [`Live::receive`] and acts on the [`Effect`] it returns. Tested natively.
+
+use shared::api::ServerMessage;
+use shared::state::{EndReason, Phase, Run, State};
+
+/// How many events the console keeps, like the gateway's default log.
+pub const EVENTS_KEPT: usize = 200;
+
+/// The state as far as the console knows it, and how it hears of changes.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Live {
+    /// `None` until the first snapshot.
+    pub state: Option<State>,
+    /// The sequence number of the last update applied.
+    pub seq: u64,
+    pub link: Link,
+    /// Failed connection attempts since the last good one, for the backoff.
+    pub attempts: u32,
+    /// The gateway's clock as of the last message that told it, and the console's clock then
+    /// (both ms), so elapsed time runs on between updates.
+    pub gateway_ms: Option<(u64, f64)>,
+}
+
+/// The WebSocket as the console sees it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Link {
+    #[default]
+    Connecting,
+    Live,
+    /// Down; the next attempt is due at this console time (ms).
+    Down {
+        retry_at_ms: f64,
+    },
+}
+
+/// What the UI must do after a message.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Effect {
+    Nothing,
+    /// The state changed: draw it again.
+    Redraw,
+    /// An update was missed: drop the socket and connect again for a fresh snapshot.
+    Resync,
+    /// The gateway refused the token: back to the login screen with this sentence.
+    LogIn(String),
+}
+
+impl Live {
+    /// A message from the gateway, received at console time `now_ms`.
+    pub fn receive(&mut self, message: ServerMessage, now_ms: f64) -> Effect {
+        match message {
+            ServerMessage::Snapshot { seq, state } => {
+                self.link = Link::Live;
+                self.attempts = 0;
+                self.seq = seq;
+                self.note_gateway_time(&state, now_ms);
+                self.state = Some(*state);
+                Effect::Redraw
+            }
+            ServerMessage::Update { seq, update } => {
+                let Some(state) = self.state.as_mut() else {
+                    return Effect::Resync;
+                };
+                if seq <= self.seq {
+                    return Effect::Nothing;
+                }
+                if seq != self.seq + 1 {
+                    return Effect::Resync;
+                }
+                self.seq = seq;
+                state.apply(&update, EVENTS_KEPT);
+                let state = state.clone();
+                self.note_gateway_time(&state, now_ms);
+                Effect::Redraw
+            }
+            ServerMessage::Pong { .. } => Effect::Nothing,
+            ServerMessage::Error { error, message } => match error.as_str() {
+                "unauthorized" | "token_expired" | "forbidden" => Effect::LogIn(message),
+                _ => Effect::Resync,
+            },
+        }
+    }
+
+    /// The socket opened; the snapshot is on its way.
+    pub fn opened(&mut self) {
+        self.link = Link::Connecting;
+    }
+
+    /// The socket closed or failed at `now_ms`; `jitter` in `0..1` spreads reconnecting
+    /// consoles apart. Returns the delay before the next attempt.
+    pub fn closed(&mut self, now_ms: f64, jitter: f64) -> f64 {
+        let delay = backoff_ms(self.attempts, jitter);
+        self.attempts = self.attempts.saturating_add(1);
+        self.link = Link::Down {
+            retry_at_ms: now_ms + delay,
+        };
+        delay
+    }
+
+    /// The latest gateway time any message carried: events and run start and end are stamped.
+    fn note_gateway_time(&mut self, state: &State, now_ms: f64) {
+        let latest = state
+            .events
+            .last()
+            .map(|e| e.at_ms)
+            .into_iter()
+            .chain(state.run.started_at_ms)
+            .chain(state.run.ended_at_ms)
+            .max();
+        if let Some(at) = latest {
+            if self.gateway_ms.is_none_or(|(known, _)| at > known) {
+                self.gateway_ms = Some((at, now_ms));
+            }
+        }
+    }
+
+    /// The gateway's clock now, estimated from the last stamp and `time_scale`.
+    pub fn gateway_now(&self, now_ms: f64, time_scale: f64) -> Option<u64> {
+        let (at, seen) = self.gateway_ms?;
+        let since = ((now_ms - seen).max(0.0) * time_scale.max(0.0)) as u64;
+        Some(at.saturating_add(since))
+    }
+}
+
+/// Exponential backoff: 0.5 s, 1 s, 2 s … capped at 15 s, each scaled by 0.5–1.0.
+pub fn backoff_ms(attempts: u32, jitter: f64) -> f64 {
+    let base = 500.0 * 2f64.powi(attempts.min(5) as i32);
+    base.min(15_000.0) * (0.5 + 0.5 * jitter.clamp(0.0, 1.0))
+}
+
+/// How long the run has gone on, or went on, in gateway ms.
+pub fn elapsed_ms(run: &Run, gateway_now: Option<u64>) -> Option<u64> {
+    let start = run.started_at_ms?;
+    let end = match run.phase {
+        Phase::Cleaning => gateway_now?.max(start),
+        _ => run.ended_at_ms?,
+    };
+    Some(end.saturating_sub(start))
+}
+
+/// `m:ss`, or `h:mm:ss` past an hour.
+pub fn clock(ms: u64) -> String {
+    let s = ms / 1000;
+    let (h, m, s) = (s / 3600, (s / 60) % 60, s % 60);
+    if h > 0 {
+        format!("{h}:{m:02}:{s:02}")
+    } else {
+        format!("{m}:{s:02}")
+    }
+}
+
+/// One line that says what the run is doing, or how it ended and why.
+pub fn run_summary(run: &Run) -> String {
+    match run.phase {
+        Phase::Idle => "Ready: no run yet".into(),
+        Phase::Cleaning => match &run.started_by {
+            Some(by) => format!("Cleaning (started by {by})"),
+            None => "Cleaning".into(),
+        },
+        Phase::Ended => match &run.reason {
+            Some(reason) => format!("Ended: {}", reason.describe()),
+            None => "Ended".into(),
+        },
+    }
+}
+
+/// Whether the way the run ended is good news, for its colour.
+pub fn ended_well(run: &Run) -> bool {
+    matches!(run.reason, Some(EndReason::Completed { .. }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::state::{Settings, Update};
+    use shared::{Pos, Tile, TileMap};
+
+    fn state() -> State {
+        let settings = Settings {
+            width: 4,
+            height: 3,
+            max_temperature: 25.0,
+            window_start: "09:00".into(),
+            window_end: "11:00".into(),
+            sonar_distance: 5,
+            lamp_period_ms: 1000,
+        };
+        State::idle(TileMap::new(4, 3).expect("size"), settings)
+    }
+
+    fn snapshot(seq: u64) -> ServerMessage {
+        ServerMessage::Snapshot {
+            seq,
+            state: Box::new(state()),
+        }
+    }
+
+    fn tile(seq: u64, x: u16) -> ServerMessage {
+        ServerMessage::Update {
+            seq,
+            update: Update::Tile {
+                pos: Pos::new(x, 0),
+                tile: Tile::Cleaned,
+            },
+        }
+    }
+
+    #[test]
+    fn a_snapshot_then_updates_in_order_keep_the_copy_current() {
+        let mut live = Live::default();
+        assert_eq!(live.receive(snapshot(10), 0.0), Effect::Redraw);
+        assert_eq!(live.link, Link::Live);
+        assert_eq!(live.receive(tile(11, 1), 1.0), Effect::Redraw);
+        assert_eq!(live.receive(tile(12, 2), 2.0), Effect::Redraw);
+        let map = &live.state.as_ref().expect("state").map;
+        assert_eq!(map.get(Pos::new(1, 0)), Some(Tile::Cleaned));
+        assert_eq!(map.get(Pos::new(2, 0)), Some(Tile::Cleaned));
+        assert_eq!(live.seq, 12);
+    }
+
+    #[test]
+    fn old_updates_are_ignored_and_a_gap_asks_for_a_resync() {
+        let mut live = Live::default();
+        assert_eq!(
+            live.receive(tile(3, 1), 0.0),
+            Effect::Resync,
+            "no snapshot yet"
+        );
+        live.receive(snapshot(10), 0.0);
+        assert_eq!(live.receive(tile(9, 1), 0.0), Effect::Nothing);
+        assert_eq!(live.receive(tile(10, 1), 0.0), Effect::Nothing);
+        let before = live.clone();
+        assert_eq!(live.receive(tile(12, 1), 0.0), Effect::Resync);
+        assert_eq!(live, before, "a gapped update changes nothing");
+        // The resync's snapshot replaces everything.
+        assert_eq!(live.receive(snapshot(40), 0.0), Effect::Redraw);
+        assert_eq!(live.seq, 40);
+    }
+
+    #[test]
+    fn a_refused_token_brings_the_login_back() {
+        let mut live = Live::default();
+        let effect = live.receive(
+            ServerMessage::Error {
+                error: "unauthorized".into(),
+                message: "the token has expired".into(),
+            },
+            0.0,
+        );
+        assert_eq!(effect, Effect::LogIn("the token has expired".into()));
+    }
+
+    #[test]
+    fn reconnecting_backs_off_and_resets_on_a_snapshot() {
+        let mut live = Live::default();
+        let delays: Vec<f64> = (0..8).map(|_| live.closed(0.0, 1.0)).collect();
+        assert_eq!(delays[..4], [500.0, 1000.0, 2000.0, 4000.0]);
+        assert!(delays.iter().all(|d| *d <= 15_000.0));
+        assert_eq!(delays[7], 15_000.0);
+        assert_eq!(
+            live.link,
+            Link::Down {
+                retry_at_ms: 15_000.0
+            }
+        );
+        assert_eq!(backoff_ms(0, 0.0), 250.0, "jitter halves at most");
+        live.receive(snapshot(1), 0.0);
+        assert_eq!(live.attempts, 0);
+        assert_eq!(live.closed(0.0, 1.0), 500.0);
+    }
+
+    #[test]
+    fn elapsed_time_runs_on_between_updates_at_the_time_scale() {
+        let mut live = Live::default();
+        let mut s = state();
+        s.run.phase = Phase::Cleaning;
+        s.run.started_at_ms = Some(60_000);
+        live.receive(
+            ServerMessage::Snapshot {
+                seq: 1,
+                state: Box::new(s),
+            },
+            1_000.0,
+        );
+        // Two real seconds at four times real time.
+        let now = live.gateway_now(3_000.0, 4.0);
+        assert_eq!(now, Some(68_000));
+        let run = &live.state.as_ref().expect("state").run;
+        assert_eq!(elapsed_ms(run, now), Some(8_000));
+        assert_eq!(clock(8_000), "0:08");
+        assert_eq!(clock(3_725_000), "1:02:05");
+        let mut ended = run.clone();
+        ended.phase = Phase::Ended;
+        ended.ended_at_ms = Some(90_500);
+        ended.reason = Some(EndReason::Stopped { by: "ada".into() });
+        assert_eq!(elapsed_ms(&ended, now), Some(30_500));
+        assert_eq!(run_summary(&ended), "Ended: stopped by ada");
+        assert!(!ended_well(&ended));
+    }
+}

@@ -1,0 +1,191 @@
+//! The gateway over HTTP and the WebSocket, with errors in words a user understands.
+
+use futures_util::StreamExt;
+use gloo_net::http::{Request, Response};
+use gloo_net::websocket::{futures::WebSocket, Message};
+use shared::api::{
+    ConfigView, ErrorBody, LoginRequest, LoginResponse, SavedMap, ServerMessage, WS_PROTOCOL,
+    WS_TOKEN_PREFIX,
+};
+use shared::state::Refusal;
+use shared::TileMap;
+use std::cell::Cell;
+use std::rc::Rc;
+
+/// A REST call that did not do what was asked.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CallError {
+    /// The token is missing, expired or revoked: log in again.
+    Unauthorized(String),
+    /// START was refused, with every reason.
+    Refused(Vec<Refusal>),
+    /// Anything else, as a sentence.
+    Failed(String),
+}
+
+impl CallError {
+    pub fn sentence(&self) -> String {
+        match self {
+            CallError::Unauthorized(m) => m.clone(),
+            CallError::Refused(why) => {
+                let why: Vec<String> = why.iter().map(Refusal::describe).collect();
+                format!("START refused: {}.", why.join("; "))
+            }
+            CallError::Failed(m) => m.clone(),
+        }
+    }
+}
+
+const UNREACHABLE: &str = "The gateway cannot be reached. Check that it is running and that \
+                           this device is on its network.";
+
+async fn error_of(response: Response) -> CallError {
+    let status = response.status();
+    let retry = response
+        .headers()
+        .get("retry-after")
+        .and_then(|s| s.trim().parse::<u64>().ok());
+    let body: Option<ErrorBody> = response.json().await.ok();
+    let message = body.as_ref().map(|b| b.message.clone());
+    match status {
+        401 => CallError::Unauthorized(
+            message.unwrap_or_else(|| "Your session has ended; please log in again.".into()),
+        ),
+        422 => CallError::Refused(body.map(|b| b.refusals).unwrap_or_default()),
+        429 => CallError::Failed(match retry {
+            Some(s) => format!("Too many attempts. Try again in {s} s."),
+            None => "Too many attempts. Try again in a minute.".into(),
+        }),
+        _ => {
+            CallError::Failed(message.unwrap_or_else(|| format!("The gateway answered {status}.")))
+        }
+    }
+}
+
+/// `POST /api/login`, with the wrong-password case in plain words.
+pub async fn login(username: String, password: String) -> Result<LoginResponse, String> {
+    let request = Request::post("/api/login")
+        .json(&LoginRequest { username, password })
+        .map_err(|e| e.to_string())?;
+    let response = request.send().await.map_err(|_| UNREACHABLE.to_string())?;
+    match response.status() {
+        200 => response.json::<LoginResponse>().await.map_err(|e| {
+            format!("The gateway sent an answer this console does not understand: {e}")
+        }),
+        401 => Err("Wrong user name or password.".into()),
+        _ => Err(error_of(response).await.sentence()),
+    }
+}
+
+pub async fn logout(token: &str) {
+    // Best effort: the token is forgotten here whatever the gateway says.
+    let _ = Request::post("/api/logout")
+        .header("authorization", &format!("Bearer {token}"))
+        .send()
+        .await;
+}
+
+/// `POST /api/clean/start` or `/api/clean/stop`.
+pub async fn command(token: &str, start: bool) -> Result<(), CallError> {
+    let path = if start {
+        "/api/clean/start"
+    } else {
+        "/api/clean/stop"
+    };
+    let response = Request::post(path)
+        .header("authorization", &format!("Bearer {token}"))
+        .send()
+        .await
+        .map_err(|_| CallError::Failed(UNREACHABLE.into()))?;
+    if response.ok() {
+        Ok(())
+    } else {
+        Err(error_of(response).await)
+    }
+}
+
+async fn get(token: &str, path: &str) -> Result<Response, CallError> {
+    let response = Request::get(path)
+        .header("authorization", &format!("Bearer {token}"))
+        .send()
+        .await
+        .map_err(|_| CallError::Failed(UNREACHABLE.into()))?;
+    Ok(response)
+}
+
+/// `GET /api/config`: the time scale, for the elapsed time between updates.
+pub async fn config(token: &str) -> Result<ConfigView, CallError> {
+    let response = get(token, "/api/config").await?;
+    if !response.ok() {
+        return Err(error_of(response).await);
+    }
+    response
+        .json()
+        .await
+        .map_err(|e| CallError::Failed(e.to_string()))
+}
+
+/// `GET /api/maps/saved`: `None` until a run has completed.
+pub async fn saved_map(token: &str) -> Result<Option<TileMap>, CallError> {
+    let response = get(token, "/api/maps/saved").await?;
+    match response.status() {
+        404 => Ok(None),
+        200 => response
+            .json::<SavedMap>()
+            .await
+            .map(|s| Some(s.map))
+            .map_err(|e| CallError::Failed(e.to_string())),
+        _ => Err(error_of(response).await),
+    }
+}
+
+/// What the socket task reports.
+pub enum SocketEvent {
+    Opened,
+    Message(ServerMessage),
+    /// Closed or failed; the console reconnects.
+    Closed,
+}
+
+/// The WebSocket URL of the page's own gateway.
+fn ws_url() -> Option<String> {
+    let location = web_sys::window()?.location();
+    let scheme = if location.protocol().ok()? == "https:" {
+        "wss"
+    } else {
+        "ws"
+    };
+    Some(format!("{scheme}://{}/ws", location.host().ok()?))
+}
+
+/// Opens the live socket and reports what it hears until it closes or `generation` moves on
+/// (the console dropped it), then drops it. Frames that do not decode are logged and skipped.
+pub fn open_socket(token: &str, generation: Rc<Cell<u64>>, report: impl Fn(SocketEvent) + 'static) {
+    let mine = generation.get();
+    let protocols = [WS_PROTOCOL.to_string(), format!("{WS_TOKEN_PREFIX}{token}")];
+    let socket = ws_url().and_then(|url| WebSocket::open_with_protocols(&url, &protocols).ok());
+    wasm_bindgen_futures::spawn_local(async move {
+        let Some(mut socket) = socket else {
+            report(SocketEvent::Closed);
+            return;
+        };
+        report(SocketEvent::Opened);
+        while let Some(frame) = socket.next().await {
+            if generation.get() != mine {
+                return;
+            }
+            let text = match frame {
+                Ok(Message::Text(text)) => text,
+                Ok(Message::Bytes(_)) => continue,
+                Err(_) => break,
+            };
+            match serde_json::from_str::<ServerMessage>(&text) {
+                Ok(message) => report(SocketEvent::Message(message)),
+                Err(e) => web_sys::console::warn_1(&format!("dropped a frame: {e}").into()),
+            }
+        }
+        if generation.get() == mine {
+            report(SocketEvent::Closed);
+        }
+    });
+}

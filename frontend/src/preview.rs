@@ -1,0 +1,114 @@
+//! The map preview: the path the cleaner would take over the saved map, worked out in the
+//! browser by the very cleaner the gateway runs (`shared`, compiled to wasm).
+//!
+//! The saved map is taken as the truth: its obstacles are fixed, everything else is free.
+
+use shared::sim::{self, Cell, Room};
+use shared::{Action, Heading, Outcome, Pos, Pose, Tile, TileMap};
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Preview {
+    /// What is drawn under the path: the saved map.
+    pub map: TileMap,
+    /// The tiles the robot drives over, in order, from the start tile.
+    pub path: Vec<Pos>,
+    pub actions: usize,
+    pub forward: usize,
+    pub turns: usize,
+    pub bumps: usize,
+    pub outcome: Outcome,
+}
+
+/// The cleaner's run over `saved`, or over an empty room of `width`×`height` when there is no
+/// saved map yet.
+pub fn coverage(saved: Option<&TileMap>, width: u16, height: u16) -> Result<Preview, String> {
+    let map = match saved {
+        Some(map) => map.clone(),
+        None => TileMap::new(usize::from(width), usize::from(height)).map_err(|e| e.to_string())?,
+    };
+    let cells = map
+        .tiles()
+        .iter()
+        .map(|t| {
+            if *t == Tile::Obstacle {
+                Cell::Fixed
+            } else {
+                Cell::Free
+            }
+        })
+        .collect();
+    let (w, h) = (map.width(), map.height());
+    let room =
+        Room::from_cells(usize::from(w), usize::from(h), cells).map_err(|e| e.to_string())?;
+    let report = sim::run(
+        &room,
+        saved.cloned(),
+        sim::action_limit(w, h),
+        |cleaner, input| cleaner.handle(input),
+    )
+    .map_err(|e| e.to_string())?;
+    let mut pose = Pose::new(0, 0, Heading::North);
+    let mut path = vec![pose.pos];
+    for action in &report.actions {
+        if *action == Action::Forward {
+            // A bump leaves the robot where it was; the room says which forwards were blocked
+            // only through the cleaner, so follow the cleaner's own idea of the pose instead.
+            if let Some(next) = pose.after(*action, w, h) {
+                if room.cell(next.pos) == Cell::Fixed {
+                    continue;
+                }
+                pose = next;
+                path.push(pose.pos);
+            }
+        } else if let Some(next) = pose.after(*action, w, h) {
+            pose = next;
+        }
+    }
+    Ok(Preview {
+        map,
+        path,
+        actions: report.actions.len(),
+        forward: report.forward,
+        turns: report.turns,
+        bumps: report.bumps,
+        outcome: report.outcome,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::mapfile;
+
+    #[test]
+    fn an_empty_room_is_swept_in_lanes_to_the_end_point() {
+        let p = coverage(None, 8, 8).expect("preview");
+        assert_eq!(p.actions, 87);
+        assert_eq!(p.outcome, Outcome::Completed);
+        assert_eq!(p.path.first(), Some(&Pos::new(0, 0)));
+        assert_eq!(p.path.last(), Some(&Pos::new(7, 7)));
+        // Every step of the path moves to a neighbouring tile.
+        for pair in p.path.windows(2) {
+            assert_eq!(pair[0].manhattan(pair[1]), 1);
+        }
+        let mut seen = std::collections::HashSet::new();
+        seen.extend(p.path.iter().copied());
+        assert_eq!(seen.len(), 64);
+    }
+
+    #[test]
+    fn a_saved_map_is_driven_around_and_its_obstacles_rechecked_once() {
+        let text = "ddr-map v1 4x3\n0000\n0xx0\n0000\n";
+        let saved = mapfile::parse(text).expect("map");
+        let p = coverage(Some(&saved), 4, 3).expect("preview");
+        assert_eq!(p.outcome, Outcome::Completed);
+        assert_eq!(p.bumps, 2, "each saved obstacle is tried once");
+        assert!(!p.path.contains(&Pos::new(1, 1)));
+        assert!(!p.path.contains(&Pos::new(2, 1)));
+        for pair in p.path.windows(2) {
+            assert_eq!(pair[0].manhattan(pair[1]), 1);
+        }
+        assert_eq!(p.path.last(), Some(&Pos::new(3, 2)));
+        assert!(coverage(None, 0, 3).is_err());
+    }
+}
