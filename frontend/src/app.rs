@@ -497,7 +497,9 @@ impl App {
                     <span id="progress-text">{ format!("{cleaned} of {reachable} tiles clean") }</span>
                     { " · " }
                     <span id="elapsed">{ elapsed.map_or("not started".into(), |ms| format!("{} elapsed", model::clock(ms))) }</span>
-                    { format!(" · {} actions", run.actions) }
+                    if run.phase == Phase::Ended {
+                        { format!(" · {} actions", run.actions) }
+                    }
                 </p>
                 <p class="lamp-line">
                     <span id="lamp" class={lamp} data-on={state.lamp_on.to_string()} aria-hidden="true"></span>

@@ -1,0 +1,582 @@
+//! The console end to end in a real headless Chromium, driven over WebDriver (Debian's
+//! `chromium` and `chromium-driver`): the bundle `cargo xtask console` builds, served by the
+//! `ddr serve` binary with its embedded defaults in scaled time.
+//!
+//! R-Auth (login, wrong password, a refused token, logout), R-Start, R-Stop, R-BlinkHue (the
+//! lamp indicator follows the lamp) and R-NoManual (a viewer has no START, nobody has more
+//! than START and STOP), on a desktop and at a phone's 360×640. Screenshots go to
+//! `target/screenshots/`. Waits are MutationObservers in the page, not sleeps.
+
+mod support;
+
+use fantoccini::{Client, ClientBuilder, Locator};
+use serde_json::{json, Value};
+use std::io::{BufRead, BufReader, Write};
+use std::net::{SocketAddr, TcpListener};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
+/// The console's colour for a cleaned tile, as canvas pixels read it back.
+const CLEANED_RGB: [u8; 3] = [0x3f, 0xa6, 0x6b];
+
+/// A child process that is killed with the test, pass or fail.
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        self.0.kill().ok();
+        self.0.wait().ok();
+    }
+}
+
+fn target_dir() -> PathBuf {
+    // CARGO_TARGET_TMPDIR is `<target>/tmp`.
+    let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    tmp.parent().unwrap_or(tmp).to_path_buf()
+}
+
+/// Builds the console with `cargo xtask console` into a folder of this test's own. The
+/// nested cargo gets a target folder of its own so it never waits on the one running tests.
+fn build_console(out: &Path) {
+    let cargo = option_env!("CARGO").unwrap_or("cargo");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let status = Command::new(cargo)
+        .current_dir(&root)
+        .env("CARGO_TARGET_DIR", target_dir().join("console-build"))
+        .args([
+            "run",
+            "--quiet",
+            "--package",
+            "xtask",
+            "--",
+            "console",
+            "--out",
+        ])
+        .arg(out)
+        .status()
+        .expect("cargo runs");
+    assert!(status.success(), "cargo xtask console failed");
+    assert!(out.join("index.html").is_file());
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// `ddr user add` for each user, then `ddr serve` on a free port in `dir`; its address.
+fn start_gateway(dir: &Path, bundle: &Path, users: &[(&str, &str, &str)]) -> (Killed, String) {
+    let ddr = env!("CARGO_BIN_EXE_ddr");
+    for (name, role, password) in users {
+        let mut add = Command::new(ddr)
+            .current_dir(dir)
+            .args(["user", "add", name, "--role", role, "--password-stdin"])
+            .stdin(Stdio::piped())
+            .spawn()
+            .expect("ddr user add runs");
+        let mut stdin = add.stdin.take().expect("stdin");
+        writeln!(stdin, "{password}").expect("password written");
+        drop(stdin);
+        assert!(add.wait().expect("ddr user add ends").success());
+    }
+    let mut serve = Command::new(ddr)
+        .current_dir(dir)
+        .args(["serve", "--time-scale", "4", "--listen", "127.0.0.1:0"])
+        .env("DDR_MQTT__EMBEDDED_LISTEN", "127.0.0.1:0")
+        .env("DDR_WEB__STATIC_DIR", bundle)
+        .env("NO_COLOR", "1")
+        .env("RUST_LOG", "info,rumqttd=off")
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("ddr serve runs");
+    let stderr = serve.stderr.take().expect("stderr");
+    let (found, address) = mpsc::channel();
+    let log = dir.join("ddr.log");
+    std::thread::spawn(move || {
+        // Keep reading to the end, so the gateway never blocks on a full pipe.
+        let mut file = std::fs::File::create(log).ok();
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let plain = strip_ansi(&line);
+            if plain.contains("the web server is listening") {
+                if let Some(addr) = plain
+                    .split_whitespace()
+                    .find_map(|w| w.strip_prefix("local_addr="))
+                {
+                    found.send(addr.to_string()).ok();
+                }
+            }
+            if let Some(f) = file.as_mut() {
+                writeln!(f, "{plain}").ok();
+            }
+        }
+    });
+    let addr = address
+        .recv_timeout(support::PATIENCE)
+        .expect("ddr serve reports its address");
+    let addr: SocketAddr = addr.parse().expect("an address");
+    (Killed(serve), format!("http://{addr}"))
+}
+
+fn strip_ansi(line: &str) -> String {
+    let mut out = String::new();
+    let mut chars = line.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn start_chromedriver() -> (Killed, String) {
+    let port = free_port();
+    let mut child = Command::new(CHROMEDRIVER)
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromedriver runs");
+    let stdout = child.stdout.take().expect("stdout");
+    let (ready, started) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.contains("started successfully") {
+                ready.send(()).ok();
+            }
+        }
+    });
+    started
+        .recv_timeout(support::PATIENCE)
+        .expect("chromedriver starts");
+    (Killed(child), format!("http://127.0.0.1:{port}"))
+}
+
+/// A browser session: a desktop window, or a phone's screen with touch.
+async fn browser(driver: &str, phone: bool) -> Client {
+    let mut options = json!({
+        "binary": CHROMIUM,
+        "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                 "--window-size=1280,900", "--hide-scrollbars"],
+    });
+    if phone {
+        options["mobileEmulation"] = json!({
+            "deviceMetrics": {"width": 360, "height": 640, "pixelRatio": 2.0, "touch": true}
+        });
+    }
+    let caps = json!({"browserName": "chrome", "goog:chromeOptions": options});
+    let Value::Object(caps) = caps else {
+        unreachable!("a JSON object")
+    };
+    let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+    ClientBuilder::new(connector)
+        .capabilities(caps)
+        .connect(driver)
+        .await
+        .expect("a WebDriver session")
+}
+
+/// Waits until the JavaScript expression `condition` holds in the page, checking again on
+/// every change to the DOM.
+async fn until(client: &Client, what: &str, condition: &str) {
+    let script = format!(
+        r#"const done = arguments[arguments.length - 1];
+        const check = () => {{ try {{ return !!({condition}); }} catch (e) {{ return false; }} }};
+        if (check()) {{ done(true); return; }}
+        const seen = new MutationObserver(() => {{ if (check()) {{ seen.disconnect(); done(true); }} }});
+        seen.observe(document, {{subtree: true, childList: true, attributes: true, characterData: true}});"#
+    );
+    match client.execute_async(&script, vec![]).await {
+        Ok(Value::Bool(true)) => {}
+        other => {
+            let shot = screenshot(client, &format!("failed-{}", what.replace(' ', "-"))).await;
+            panic!(
+                "waiting for {what}: {other:?} (screenshot {})",
+                shot.display()
+            );
+        }
+    }
+}
+
+async fn screenshot(client: &Client, name: &str) -> PathBuf {
+    let dir = target_dir().join("screenshots");
+    std::fs::create_dir_all(&dir).ok();
+    let path = dir.join(format!("{name}.png"));
+    if let Ok(png) = client.screenshot().await {
+        std::fs::write(&path, png).ok();
+    }
+    path
+}
+
+async fn js(client: &Client, script: &str) -> Value {
+    client
+        .execute(script, vec![])
+        .await
+        .expect("the script runs")
+}
+
+async fn log_in(client: &Client, name: &str, password: &str) {
+    let user = client
+        .wait()
+        .at_most(support::PATIENCE)
+        .for_element(Locator::Css("#username"))
+        .await
+        .expect("the login form");
+    user.clear().await.expect("clear");
+    user.send_keys(name).await.expect("type the user");
+    let pass = client
+        .find(Locator::Css("#password"))
+        .await
+        .expect("password");
+    pass.clear().await.expect("clear");
+    pass.send_keys(password).await.expect("type the password");
+    client
+        .find(Locator::Css("#login"))
+        .await
+        .expect("login button")
+        .click()
+        .await
+        .expect("click");
+}
+
+fn cleaned_pixels_script() -> String {
+    let [r, g, b] = CLEANED_RGB;
+    format!(
+        "const c = document.getElementById('map'); if (!c) return 0;
+         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0;
+         for (let i = 0; i < d.length; i += 4) if (d[i] === {r} && d[i+1] === {g} && d[i+2] === {b}) n++;
+         return n;"
+    )
+}
+
+fn chromium_here() -> bool {
+    let here = Path::new(CHROMIUM).exists() && Path::new(CHROMEDRIVER).exists();
+    if !here {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must install chromium and chromium-driver"
+        );
+        eprintln!(
+            "skipped: install chromium and chromium-driver to run the console's browser test"
+        );
+    }
+    here
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_browser() {
+    if !chromium_here() {
+        return;
+    }
+    let _turn = support::my_turn().await;
+    let dir = support::temp_dir("console-e2e");
+    let bundle = dir.join("static");
+    build_console(&bundle);
+    let (gateway, base) = start_gateway(
+        &dir,
+        &bundle,
+        &[
+            ("olga", "operator", "olga-secret-1"),
+            ("vic", "viewer", "vic-secret-1"),
+        ],
+    );
+    let (_driver, driver) = start_chromedriver();
+
+    // ---- Desktop, as the operator.
+    let desk = browser(&driver, false).await;
+    desk.goto(&base).await.expect("the console loads");
+    log_in(&desk, "olga", "not-the-password").await;
+    until(
+        &desk,
+        "the wrong-password error",
+        "document.getElementById('login-error')",
+    )
+    .await;
+    let error = desk
+        .find(Locator::Css("#login-error"))
+        .await
+        .expect("error");
+    assert_eq!(
+        error.text().await.expect("text"),
+        "Wrong user name or password."
+    );
+    screenshot(&desk, "desktop-login-wrong-password").await;
+
+    log_in(&desk, "olga", "olga-secret-1").await;
+    until(&desk, "the map", "document.getElementById('map')").await;
+    assert!(
+        js(&desk, "return document.getElementById('who').textContent")
+            .await
+            .as_str()
+            .is_some_and(|who| who.contains("olga") && who.contains("operator"))
+    );
+    // Every condition turns green once the sensors and sonar1 have reported; then START is
+    // possible, and only then.
+    until(
+        &desk,
+        "START to be possible",
+        "!document.getElementById('start').disabled",
+    )
+    .await;
+    for id in ["cond-temperature", "cond-time", "cond-robot", "cond-start"] {
+        let ok = js(
+            &desk,
+            &format!("return document.getElementById('{id}').dataset.ok"),
+        )
+        .await;
+        assert_eq!(ok, json!("true"), "{id}");
+    }
+    assert_eq!(
+        js(&desk, "return document.getElementById('stop').disabled").await,
+        json!(true)
+    );
+    let legend = js(
+        &desk,
+        "return document.querySelector('.legend').textContent",
+    )
+    .await;
+    for name in [
+        "not cleaned",
+        "cleaned",
+        "obstacle",
+        "detected",
+        "rechecking",
+    ] {
+        assert!(
+            legend.as_str().is_some_and(|l| l.contains(name)),
+            "legend: {name}"
+        );
+    }
+    assert_eq!(js(&desk, &cleaned_pixels_script()).await, json!(0));
+    screenshot(&desk, "desktop-ready").await;
+
+    // Record every change of the lamp indicator from here on.
+    js(
+        &desk,
+        "window.lamp = []; const note = () => { const l = document.getElementById('lamp');
+         if (l && window.lamp[window.lamp.length - 1] !== l.dataset.on) window.lamp.push(l.dataset.on); };
+         note(); new MutationObserver(note).observe(document, {subtree: true, attributes: true, childList: true});",
+    )
+    .await;
+    desk.find(Locator::Css("#start"))
+        .await
+        .expect("START")
+        .click()
+        .await
+        .expect("press START");
+    until(
+        &desk,
+        "the run to start",
+        "document.getElementById('run-state').dataset.phase === 'cleaning'",
+    )
+    .await;
+    until(
+        &desk,
+        "the progress bar to move",
+        "Number(document.getElementById('progress').getAttribute('aria-valuenow')) >= 4",
+    )
+    .await;
+    until(
+        &desk,
+        "the lamp to blink on, off and on",
+        "window.lamp.join(',').includes('true,false,true')",
+    )
+    .await;
+    let clean_pixels = js(&desk, &cleaned_pixels_script()).await;
+    assert!(
+        clean_pixels.as_u64().is_some_and(|n| n > 100),
+        "tiles turned clean on the canvas: {clean_pixels}"
+    );
+    assert_eq!(
+        js(&desk, "return document.getElementById('start').disabled").await,
+        json!(true)
+    );
+    screenshot(&desk, "desktop-cleaning").await;
+
+    desk.find(Locator::Css("#stop"))
+        .await
+        .expect("STOP")
+        .click()
+        .await
+        .expect("press STOP");
+    until(
+        &desk,
+        "the run to end",
+        "document.getElementById('run-state').dataset.phase === 'ended'",
+    )
+    .await;
+    let state = js(
+        &desk,
+        "return document.getElementById('run-state').textContent",
+    )
+    .await;
+    assert_eq!(state, json!("Ended: stopped by olga"));
+    until(
+        &desk,
+        "the lamp to go off",
+        "document.getElementById('lamp').dataset.on === 'false'",
+    )
+    .await;
+    let events = js(
+        &desk,
+        "return document.getElementById('events').textContent",
+    )
+    .await;
+    assert!(
+        events.as_str().is_some_and(|e| e.contains("olga")),
+        "{events}"
+    );
+    screenshot(&desk, "desktop-stopped").await;
+
+    // The map preview: the cleaner's path over the saved map (none yet: an empty room).
+    desk.find(Locator::Css("#tab-preview"))
+        .await
+        .expect("preview tab")
+        .click()
+        .await
+        .expect("open the preview");
+    until(
+        &desk,
+        "the preview",
+        "document.getElementById('preview-summary')",
+    )
+    .await;
+    let summary = js(
+        &desk,
+        "return document.getElementById('preview-summary').textContent",
+    )
+    .await;
+    assert!(
+        summary
+            .as_str()
+            .is_some_and(|s| s.starts_with("87 actions")),
+        "{summary}"
+    );
+    screenshot(&desk, "desktop-preview").await;
+
+    // A token the gateway does not accept brings the login back.
+    js(
+        &desk,
+        "const s = JSON.parse(sessionStorage.getItem('ddr.session'));
+         s.token = s.token.slice(0, -4) + 'AAAA'; sessionStorage.setItem('ddr.session', JSON.stringify(s));",
+    )
+    .await;
+    desk.refresh().await.expect("reload");
+    until(
+        &desk,
+        "the login after a refused token",
+        "document.getElementById('login-error')",
+    )
+    .await;
+    assert!(js(&desk, "return document.getElementById('map')")
+        .await
+        .is_null());
+    desk.close().await.expect("close the desktop browser");
+
+    // ---- A phone, as a viewer: everything but START and STOP.
+    let phone = browser(&driver, true).await;
+    phone.goto(&base).await.expect("the console loads");
+    log_in(&phone, "vic", "vic-secret-1").await;
+    until(
+        &phone,
+        "the map on the phone",
+        "document.getElementById('map')",
+    )
+    .await;
+    until(
+        &phone,
+        "the run's state",
+        "document.getElementById('run-state').dataset.phase === 'ended'",
+    )
+    .await;
+    assert!(phone
+        .find_all(Locator::Css("#start"))
+        .await
+        .expect("query")
+        .is_empty());
+    assert!(phone
+        .find_all(Locator::Css("#stop"))
+        .await
+        .expect("query")
+        .is_empty());
+    assert!(
+        phone
+            .find_all(Locator::Css("#viewer-note"))
+            .await
+            .expect("query")
+            .len()
+            == 1
+    );
+    let width = js(
+        &phone,
+        "return [window.innerWidth, document.documentElement.scrollWidth]",
+    )
+    .await;
+    assert_eq!(width, json!([360, 360]), "nothing wider than the phone");
+    let canvas = js(
+        &phone,
+        "return document.getElementById('map').getBoundingClientRect().width",
+    )
+    .await;
+    assert!(
+        canvas.as_f64().is_some_and(|w| w > 250.0 && w <= 360.0),
+        "{canvas}"
+    );
+    let logout_height = js(
+        &phone,
+        "return document.getElementById('logout').getBoundingClientRect().height",
+    )
+    .await;
+    assert!(
+        logout_height.as_f64().is_some_and(|h| h >= 44.0),
+        "touch target {logout_height}"
+    );
+    screenshot(&phone, "phone-viewer").await;
+
+    // The gateway goes away: a banner says so, and a login says it cannot be reached.
+    drop(gateway);
+    until(
+        &phone,
+        "the unreachable banner",
+        "document.querySelector('#offline.down')",
+    )
+    .await;
+    screenshot(&phone, "phone-gateway-unreachable").await;
+    phone
+        .find(Locator::Css("#logout"))
+        .await
+        .expect("logout")
+        .click()
+        .await
+        .expect("log out");
+    log_in(&phone, "vic", "vic-secret-1").await;
+    until(
+        &phone,
+        "the unreachable error",
+        "document.getElementById('login-error')",
+    )
+    .await;
+    let error = js(
+        &phone,
+        "return document.getElementById('login-error').textContent",
+    )
+    .await;
+    assert!(
+        error
+            .as_str()
+            .is_some_and(|e| e.contains("cannot be reached")),
+        "{error}"
+    );
+    screenshot(&phone, "phone-login-unreachable").await;
+    phone.close().await.expect("close the phone browser");
+}
