@@ -69,8 +69,13 @@ fn free_port() -> u16 {
         .expect("a free port")
 }
 
-/// `ddr user add` for each user, then `ddr serve` on a free port in `dir`; its address.
-fn start_gateway(dir: &Path, bundle: &Path, users: &[(&str, &str, &str)]) -> (Killed, String) {
+/// `ddr user add` for each user, then `ddr serve` in `dir` on `listen`; its address.
+fn start_gateway(
+    dir: &Path,
+    bundle: &Path,
+    listen: &str,
+    users: &[(&str, &str, &str)],
+) -> (Killed, String) {
     let ddr = env!("CARGO_BIN_EXE_ddr");
     for (name, role, password) in users {
         let mut add = Command::new(ddr)
@@ -86,7 +91,7 @@ fn start_gateway(dir: &Path, bundle: &Path, users: &[(&str, &str, &str)]) -> (Ki
     }
     let mut serve = Command::new(ddr)
         .current_dir(dir)
-        .args(["serve", "--time-scale", "4", "--listen", "127.0.0.1:0"])
+        .args(["serve", "--time-scale", "4", "--listen", listen])
         .env("DDR_MQTT__EMBEDDED_LISTEN", "127.0.0.1:0")
         .env("DDR_WEB__STATIC_DIR", bundle)
         .env("NO_COLOR", "1")
@@ -285,6 +290,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     let (gateway, base) = start_gateway(
         &dir,
         &bundle,
+        "127.0.0.1:0",
         &[
             ("olga", "operator", "olga-secret-1"),
             ("vic", "viewer", "vic-secret-1"),
@@ -543,7 +549,8 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     );
     screenshot(&phone, "phone-viewer").await;
 
-    // The gateway goes away: a banner says so, and a login says it cannot be reached.
+    // The gateway goes away: a banner says so. It comes back on the same address: the console
+    // reconnects by itself and resynchronises from a fresh snapshot.
     drop(gateway);
     until(
         &phone,
@@ -552,6 +559,24 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     )
     .await;
     screenshot(&phone, "phone-gateway-unreachable").await;
+    let listen = base.trim_start_matches("http://").to_string();
+    let (gateway, _) = start_gateway(&dir, &bundle, &listen, &[]);
+    until(
+        &phone,
+        "the console to reconnect",
+        "!document.getElementById('offline') && document.getElementById('run-state').dataset.phase === 'idle'",
+    )
+    .await;
+    screenshot(&phone, "phone-reconnected").await;
+
+    // Gone again: logging in says it cannot be reached.
+    drop(gateway);
+    until(
+        &phone,
+        "the unreachable banner again",
+        "document.querySelector('#offline.down')",
+    )
+    .await;
     phone
         .find(Locator::Css("#logout"))
         .await
