@@ -119,20 +119,10 @@ fn paint(canvas: &HtmlCanvasElement, p: &Props) {
         l.height.saturating_sub(1),
     ));
     ctx.set_line_width(ring);
-    ctx.set_stroke_style_str(draw::START_COLOUR);
-    ctx.stroke_rect(
-        start.x + ring,
-        start.y + ring,
-        start.w - 2.0 * ring,
-        start.h - 2.0 * ring,
-    );
-    ctx.set_stroke_style_str(draw::END_COLOUR);
-    ctx.stroke_rect(
-        end.x + ring,
-        end.y + ring,
-        end.w - 2.0 * ring,
-        end.h - 2.0 * ring,
-    );
+    for (r, colour) in [(start, draw::START_COLOUR), (end, draw::END_COLOUR)] {
+        ctx.set_stroke_style_str(colour);
+        ctx.stroke_rect(r.x + ring, r.y + ring, r.w - 2.0 * ring, r.h - 2.0 * ring);
+    }
     ctx.set_fill_style_str(draw::SONAR_COLOUR);
     for s in l.sonars() {
         ctx.fill_rect(s.x, s.y, s.w, s.h);
