@@ -216,11 +216,10 @@ fn wasm_opt(input: &Path) -> Option<Vec<u8>> {
             "-Oz",
             "--enable-bulk-memory",
             "--enable-nontrapping-float-to-int",
-        ])
-        .args([
             "--enable-sign-ext",
             "--enable-mutable-globals",
             "--enable-reference-types",
+            "--enable-multivalue",
         ])
         .arg("-o")
         .arg(&output)
