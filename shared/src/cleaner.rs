@@ -14,8 +14,9 @@
 //! 2. **Bumps.** A blocked forward move marks the tile ahead `t` (a `p` tile becomes `x`), the
 //!    robot backs up to realign with the grid, drops its plan and plans again.
 //! 3. **Recheck.** When no `0` tile can be reached, every `t` becomes `p` and the robot tries
-//!    each `p` it can reach, nearest first: a free one is cleaned (`1`), a blocked one becomes
-//!    `x`. Any `0` tiles a freed `p` opens up are swept as in step 1.
+//!    each `p` it can reach, along a short tour planned over all of them from where it stands
+//!    to the end-point: a free one is cleaned (`1`), a blocked one becomes `x`. Any `0` tiles a
+//!    freed `p` opens up are swept as in step 1.
 //! 4. **Finish.** Then it drives to the end-point and finishes [`Outcome::Completed`], with the
 //!    map to save; if the end-point cannot be reached, it finishes
 //!    [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
@@ -115,7 +116,23 @@ pub struct Cleaner {
     blocks: Vec<u8>,
     /// How many tiles are `t`, so deciding whether to recheck costs nothing.
     detected: usize,
+    /// The `p` tiles of the recheck round in tour order, the next one last.
+    tour: Vec<Pos>,
+    /// Per tile, its index in `tour`: how far down the tour a `p` tile comes.
+    tour_index: Vec<u32>,
 }
+
+/// Rounds with more `p` tiles than this try them nearest first instead: the tour's distance
+/// table grows with the square.
+const MAX_TOUR: usize = 1024;
+
+/// Actions a `p` tile later in the tour must save to be tried before the next one, per place
+/// it comes later. A tour counts tiles, not turns; this lets a nearby tile that is cheap to
+/// face now go first.
+const TOUR_WEIGHT: u32 = 2;
+
+/// The distance between tiles that cannot reach each other.
+const FAR: u32 = u32::MAX / 4;
 
 impl Cleaner {
     /// A cleaner for a `width`×`height` room, idle, with an all-`0` map.
@@ -132,8 +149,10 @@ impl Cleaner {
             plan: Vec::new(),
             pending: None,
             running: false,
+            tour_index: vec![0; blocks.len()],
             blocks,
             detected: 0,
+            tour: Vec::new(),
         })
     }
 
@@ -225,6 +244,7 @@ impl Cleaner {
         self.map.fill(Tile::Uncleaned);
         self.blocks.fill(0);
         self.detected = 0;
+        self.tour.clear();
         self.plan.clear();
         self.pending = None;
         self.running = true;
@@ -305,9 +325,10 @@ impl Cleaner {
                 for pos in detected {
                     self.set(pos, Tile::Rechecking, out);
                 }
+                self.plan_tour();
                 continue;
             }
-            if self.plan_to(Goal::Nearest(Tile::Rechecking)) {
+            if self.plan_recheck() {
                 continue;
             }
             let end = self.map.end();
@@ -345,11 +366,63 @@ impl Cleaner {
         false
     }
 
+    /// Orders the `p` tiles into a short tour from the robot to the end-point. Nearest first
+    /// leaves stragglers that cost long drives back at the end.
+    fn plan_tour(&mut self) {
+        self.tour.clear();
+        let mut nodes = vec![self.pose.pos];
+        nodes.extend(
+            self.map
+                .iter()
+                .filter(|&(_, t)| t == Tile::Rechecking)
+                .map(|(p, _)| p),
+        );
+        if nodes.len() == 1 || nodes.len() > MAX_TOUR {
+            return;
+        }
+        nodes.push(self.map.end());
+        let order = short_path(&distances(&self.map, &nodes), nodes.len());
+        self.tour.extend(order.iter().rev().map(|&i| nodes[i]));
+        for (i, &pos) in self.tour.iter().enumerate() {
+            self.tour_index[self.map.index(pos)] = i as u32;
+        }
+    }
+
+    /// Plans to the next `p` tile: the next in the tour, unless one later in it is cheaper by
+    /// [`TOUR_WEIGHT`] actions per place. Without a tour, the nearest.
+    fn plan_recheck(&mut self) -> bool {
+        while let Some(&pos) = self.tour.last() {
+            if self.map.get(pos) == Some(Tile::Rechecking) {
+                break;
+            }
+            self.tour.pop();
+        }
+        let next = self
+            .tour
+            .last()
+            .map(|&pos| self.tour_index[self.map.index(pos)]);
+        let (map, index) = (&self.map, &self.tour_index);
+        let penalty = |pos: Pos| match next {
+            Some(next) => TOUR_WEIGHT * next.saturating_sub(index[map.index(pos)]),
+            None => 0,
+        };
+        let is_goal = |_, t: Tile| t == Tile::Rechecking;
+        match self
+            .planner
+            .plan_best(map, self.pose, is_goal, penalty, passable)
+        {
+            Some((_, path)) if !path.is_empty() => {
+                self.plan.extend(path.iter().rev());
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// Plans with A* to `goal` through free tiles. A `p` tile is only ever a goal, never a way
     /// through: driving through one would try it again on the way to somewhere else, and a
     /// robot chasing `0` tiles walled in by `p` tiles bumps into every one of them.
     fn plan_to(&mut self, goal: Goal) -> bool {
-        let passable = |t: Tile| matches!(t, Tile::Uncleaned | Tile::Cleaned);
         match self.planner.plan(&self.map, self.pose, goal, passable) {
             Some((_, path)) if !path.is_empty() => {
                 self.plan.extend(path.iter().rev());
@@ -385,5 +458,139 @@ impl Cleaner {
         self.plan.clear();
         let saved = (outcome == Outcome::Completed).then(|| self.map.to_saved());
         out.push(Output::Finished { outcome, saved });
+    }
+}
+
+/// What a plan may drive through: `p` is only ever a goal (see [`Cleaner::plan_to`]).
+fn passable(t: Tile) -> bool {
+    matches!(t, Tile::Uncleaned | Tile::Cleaned)
+}
+
+/// Distances in tiles between all `nodes` (row-major), over passable tiles the first node (the
+/// robot) can reach: from a free node its own tile, from a `p` the reachable tiles next to it.
+/// Only reachable ones: the unknown inside of a piece of furniture would make its far side look
+/// next door.
+fn distances(map: &TileMap, nodes: &[Pos]) -> Vec<u32> {
+    let (w, h) = (map.width(), map.height());
+    let mut queue = Vec::with_capacity(map.len());
+    let mut bfs = |sources: &[usize], dist: &mut Vec<u32>, open: &dyn Fn(usize) -> bool| {
+        dist.clear();
+        dist.resize(map.len(), FAR);
+        queue.clear();
+        for &s in sources {
+            dist[s] = 0;
+            queue.push(s);
+        }
+        let mut head = 0;
+        while let Some(&at) = queue.get(head) {
+            head += 1;
+            for heading in Heading::ALL {
+                if let Some(next) = map.pos(at).step(heading, w, h) {
+                    let k = map.index(next);
+                    if dist[k] == FAR && open(k) {
+                        dist[k] = dist[at] + 1;
+                        queue.push(k);
+                    }
+                }
+            }
+        }
+    };
+    let mut reach = Vec::new();
+    bfs(&[map.index(nodes[0])], &mut reach, &|k| {
+        passable(map.tiles()[k])
+    });
+    let reachable = |k: usize| reach[k] != FAR;
+    let seeds = |pos: Pos, out: &mut Vec<usize>| {
+        out.clear();
+        if reachable(map.index(pos)) {
+            out.push(map.index(pos));
+        } else {
+            let next = Heading::ALL
+                .iter()
+                .filter_map(|&heading| pos.step(heading, w, h));
+            out.extend(next.map(|p| map.index(p)).filter(|&k| reachable(k)));
+        }
+    };
+    let n = nodes.len();
+    let mut d = vec![FAR; n * n];
+    let (mut dist, mut from, mut to) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, &a) in nodes.iter().enumerate() {
+        seeds(a, &mut from);
+        bfs(&from, &mut dist, &reachable);
+        for (j, &b) in nodes.iter().enumerate() {
+            seeds(b, &mut to);
+            d[i * n + j] = to.iter().map(|&k| dist[k]).min().unwrap_or(FAR);
+        }
+    }
+    d
+}
+
+/// A short path from node 0 through every node to node `n - 1`, over distance table `d`:
+/// nearest neighbour, then 2-opt and moving single nodes until neither helps. Returns the nodes
+/// between the two ends, in order.
+fn short_path(d: &[u32], n: usize) -> Vec<usize> {
+    let at = |a: usize, b: usize| i64::from(d[a * n + b]);
+    let mut seq = vec![0];
+    let mut left: Vec<usize> = (1..n - 1).collect();
+    while let Some((k, _)) = left
+        .iter()
+        .enumerate()
+        .min_by_key(|&(_, &j)| at(seq[seq.len() - 1], j))
+    {
+        seq.push(left.swap_remove(k));
+    }
+    seq.push(n - 1);
+    let m = seq.len();
+    // Each pass strictly shortens the path; the cap only bounds the work.
+    for _ in 0..100 {
+        let mut improved = false;
+        for i in 0..m - 2 {
+            for j in i + 2..m - 1 {
+                let (a, b, c, e) = (seq[i], seq[i + 1], seq[j], seq[j + 1]);
+                if at(a, c) + at(b, e) < at(a, b) + at(c, e) {
+                    seq[i + 1..=j].reverse();
+                    improved = true;
+                }
+            }
+        }
+        for i in 1..m - 1 {
+            let (p, x, q) = (seq[i - 1], seq[i], seq[i + 1]);
+            let saved = at(p, x) + at(x, q) - at(p, q);
+            let best = (0..m - 1)
+                .filter(|&k| k != i && k + 1 != i)
+                .map(|k| {
+                    (
+                        saved - (at(seq[k], x) + at(x, seq[k + 1]) - at(seq[k], seq[k + 1])),
+                        k,
+                    )
+                })
+                .max();
+            if let Some((_, k)) = best.filter(|&(gain, _)| gain > 0) {
+                seq.remove(i);
+                seq.insert(if k > i { k } else { k + 1 }, x);
+                improved = true;
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    seq[1..m - 1].to_vec()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn short_path_visits_each_node_once_in_a_short_order() {
+        // Nodes on a line, at these places; the path runs from node 0 to node 5.
+        let place: [i64; 6] = [0, 3, 1, 4, 2, 5];
+        let n = place.len();
+        let d: Vec<u32> = (0..n * n)
+            .map(|k| (place[k / n] - place[k % n]).unsigned_abs() as u32)
+            .collect();
+        assert_eq!(short_path(&d, n), vec![2, 4, 1, 3]);
+        assert!(short_path(&d[..4], 2).is_empty());
     }
 }

@@ -64,6 +64,59 @@ impl Planner {
         goal: Goal,
         passable: impl Fn(Tile) -> bool,
     ) -> Option<(Pos, &[Action])> {
+        match goal {
+            Goal::Tile(target) => {
+                if !map.contains(target) || map.get(target) == Some(Tile::Obstacle) {
+                    self.prepare(map);
+                    self.expanded = 0;
+                    self.path.clear();
+                    return None;
+                }
+                self.search(
+                    map,
+                    from,
+                    Some(target),
+                    |pos, _| pos == target,
+                    |_| 0,
+                    passable,
+                )
+            }
+            Goal::Nearest(tile) => self.plan_best(map, from, |_, t| t == tile, |_| 0, passable),
+        }
+    }
+
+    /// Plans to the goal tile with the lowest cost plus `penalty`, other than the one the robot
+    /// stands on; ties go to the top-most, then left-most. The penalty lets the caller prefer
+    /// some goals without a second search.
+    pub fn plan_best(
+        &mut self,
+        map: &TileMap,
+        from: Pose,
+        is_goal: impl Fn(Pos, Tile) -> bool,
+        penalty: impl Fn(Pos) -> u32,
+        passable: impl Fn(Tile) -> bool,
+    ) -> Option<(Pos, &[Action])> {
+        self.search(
+            map,
+            from,
+            None,
+            |pos, t| pos != from.pos && is_goal(pos, t),
+            penalty,
+            passable,
+        )
+    }
+
+    /// The search behind both: A* towards `target` when there is one, taking the first goal;
+    /// otherwise Dijkstra with goal penalties.
+    fn search(
+        &mut self,
+        map: &TileMap,
+        from: Pose,
+        target: Option<Pos>,
+        is_goal: impl Fn(Pos, Tile) -> bool,
+        penalty: impl Fn(Pos) -> u32,
+        passable: impl Fn(Tile) -> bool,
+    ) -> Option<(Pos, &[Action])> {
         self.prepare(map);
         self.expanded = 0;
         self.path.clear();
@@ -71,25 +124,19 @@ impl Planner {
         let state = |pos: Pos, h: Heading| {
             ((usize::from(pos.y) * w + usize::from(pos.x)) * 4 + h.index()) as u32
         };
-        let heuristic = |pose: Pose| match goal {
-            Goal::Tile(target) => lower_bound(pose, target),
-            Goal::Nearest(_) => 0,
+        let heuristic = |pose: Pose| target.map_or(0, |t| lower_bound(pose, t));
+        let first_only = target.is_some();
+        let goal_at = |pos: Pos| {
+            let tile = map.get(pos).unwrap_or(Tile::Obstacle);
+            tile != Tile::Obstacle && is_goal(pos, tile)
         };
-        let is_goal = |pos: Pos| match goal {
-            Goal::Tile(target) => pos == target,
-            Goal::Nearest(tile) => pos != from.pos && map.get(pos) == Some(tile),
-        };
-        if let Goal::Tile(target) = goal {
-            if !map.contains(target) || map.get(target) == Some(Tile::Obstacle) {
-                return None;
-            }
-            if target == from.pos {
-                return Some((target, &self.path));
-            }
+        if goal_at(from.pos) {
+            return Some((from.pos, &self.path));
         }
 
         let start = state(from.pos, from.heading);
         self.open_state(start, 0, NONE, heuristic(from));
+        // The best goal so far: its score (cost plus penalty) and tile.
         let mut best: Option<(u32, Pos)> = None;
         while let Some(Reverse(key)) = self.open.pop() {
             let s = (key & STATE_MASK) as u32;
@@ -99,24 +146,29 @@ impl Planner {
                 continue; // stale: a cheaper way here was found after this entry
             }
             let pose = pose_of(map, s);
-            if let Some((best_cost, best_pos)) = best {
-                // Dijkstra pops in order of cost: once past the best goal's cost, it is final.
-                if g > best_cost {
+            if let Some((best_score, _)) = best {
+                // Costs pop in order and penalties are never negative: nothing later can win.
+                if g > best_score {
                     break;
                 }
-                if is_goal(pose.pos) && (pose.pos.y, pose.pos.x) < (best_pos.y, best_pos.x) {
-                    best = Some((g, pose.pos));
+            }
+            if goal_at(pose.pos) {
+                let score = g + penalty(pose.pos);
+                let better = match best {
+                    None => true,
+                    Some((b, p)) => (score, pose.pos.y, pose.pos.x) < (b, p.y, p.x),
+                };
+                if better {
+                    best = Some((score, pose.pos));
                     self.path_end(s);
+                }
+                if first_only {
+                    break;
                 }
                 continue;
             }
-            if is_goal(pose.pos) {
-                best = Some((g, pose.pos));
-                self.path_end(s);
-                if matches!(goal, Goal::Tile(_)) {
-                    break;
-                }
-                continue;
+            if best.is_some_and(|(b, _)| g >= b) {
+                continue; // its successors cost more than the best score
             }
             self.expanded += 1;
             let next_g = g + 1;
@@ -126,7 +178,7 @@ impl Planner {
             }
             if let Some(ahead) = map.neighbor(pose.pos, pose.heading) {
                 let tile = map.get(ahead).unwrap_or(Tile::Obstacle);
-                if passable(tile) || (is_goal(ahead) && tile != Tile::Obstacle) {
+                if passable(tile) || goal_at(ahead) {
                     let t = state(ahead, pose.heading);
                     self.open_state(
                         t,
@@ -327,6 +379,31 @@ mod tests {
             .unwrap();
         assert_eq!(pos, Pos::new(1, 0));
         assert_eq!(path, &[Action::TurnLeft, Action::Forward]);
+    }
+
+    #[test]
+    fn penalties_choose_among_goals() {
+        let mut map = TileMap::new(5, 1).unwrap();
+        for x in 0..5 {
+            map.set(Pos::new(x, 0), Tile::Cleaned);
+        }
+        map.set(Pos::new(0, 0), Tile::Uncleaned);
+        map.set(Pos::new(3, 0), Tile::Uncleaned);
+        let mut planner = Planner::new();
+        let from = Pose::new(2, 0, Heading::East);
+        let goal = |_, t| t == Tile::Uncleaned;
+        // One forward to (3,0); two turns and two forward to (0,0).
+        let near = planner.plan_best(&map, from, goal, |_| 0, free);
+        assert_eq!(
+            near.map(|(p, path)| (p, path.len())),
+            Some((Pos::new(3, 0), 1))
+        );
+        let penalty = |p: Pos| if p.x == 3 { 4 } else { 0 };
+        let far = planner.plan_best(&map, from, goal, penalty, free);
+        assert_eq!(
+            far.map(|(p, path)| (p, path.len())),
+            Some((Pos::new(0, 0), 4))
+        );
     }
 
     /// Exact costs to reach `target` from every pose, by a plain breadth-first search
