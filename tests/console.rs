@@ -2,7 +2,7 @@
 //! `chromium` and `chromium-driver`): the bundle `cargo xtask console` builds, served by the
 //! `ddr serve` binary with its embedded defaults in scaled time.
 //!
-//! R-Auth (login, wrong password, a refused token, logout), R-Start, R-Stop, R-BlinkHue (the
+//! R-Auth (login, wrong password, throttling, a refused token, logout), R-Start, R-Stop, R-BlinkHue (the
 //! lamp indicator follows the lamp) and R-NoManual (a viewer has no START, nobody has more
 //! than START and STOP), on a desktop and at a phone's 360×640. Screenshots go to
 //! `target/screenshots/`. Waits are MutationObservers in the page, not sleeps.
@@ -569,14 +569,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     .await;
     screenshot(&phone, "phone-reconnected").await;
 
-    // Gone again: logging in says it cannot be reached.
-    drop(gateway);
-    until(
-        &phone,
-        "the unreachable banner again",
-        "document.querySelector('#offline.down')",
-    )
-    .await;
+    // Log out; then wrong passwords until the gateway throttles, which the form says in words.
     phone
         .find(Locator::Css("#logout"))
         .await
@@ -584,24 +577,47 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
         .click()
         .await
         .expect("log out");
+    let mut throttled = None;
+    for _ in 0..8 {
+        log_in(&phone, "vic", "a-wrong-guess").await;
+        // Submitting clears the last error at once; the answer brings the next one.
+        until(
+            &phone,
+            "the answer to a wrong password",
+            "!document.getElementById('login').disabled && document.getElementById('login-error')",
+        )
+        .await;
+        let error = login_error(&phone).await;
+        if error.starts_with("Too many attempts") {
+            throttled = Some(error);
+            break;
+        }
+        assert_eq!(error, "Wrong user name or password.");
+    }
+    let throttled = throttled.expect("the gateway throttles wrong passwords");
+    assert!(throttled.contains("Try again in"), "{throttled}");
+    screenshot(&phone, "phone-login-throttled").await;
+
+    // Gone again: logging in says it cannot be reached.
+    drop(gateway);
     log_in(&phone, "vic", "vic-secret-1").await;
     until(
         &phone,
         "the unreachable error",
-        "document.getElementById('login-error')",
+        "!document.getElementById('login').disabled && document.getElementById('login-error')",
     )
     .await;
+    let error = login_error(&phone).await;
+    assert!(error.contains("cannot be reached"), "{error}");
+    screenshot(&phone, "phone-login-unreachable").await;
+    phone.close().await.expect("close the phone browser");
+}
+
+async fn login_error(client: &Client) -> String {
     let error = js(
-        &phone,
+        client,
         "return document.getElementById('login-error').textContent",
     )
     .await;
-    assert!(
-        error
-            .as_str()
-            .is_some_and(|e| e.contains("cannot be reached")),
-        "{error}"
-    );
-    screenshot(&phone, "phone-login-unreachable").await;
-    phone.close().await.expect("close the phone browser");
+    error.as_str().unwrap_or_default().to_string()
 }
