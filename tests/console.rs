@@ -2,10 +2,11 @@
 //! `chromium` and `chromium-driver`): the bundle `cargo xtask console` builds, served by the
 //! `ddr serve` binary with its embedded defaults in scaled time.
 //!
-//! R-Auth (login, wrong password, throttling, a refused token, logout), R-Start, R-Stop, R-BlinkHue (the
-//! lamp indicator follows the lamp) and R-NoManual (a viewer has no START, nobody has more
-//! than START and STOP), on a desktop and at a phone's 360×640. Screenshots go to
-//! `target/screenshots/`. Waits are MutationObservers in the page, not sleeps.
+//! R-Auth (login, wrong password, throttling, a refused token, logout), R-Start, R-Stop,
+//! R-BlinkHue (the lamp indicator follows the lamp) and R-NoManual (a viewer has no START,
+//! nobody has more than START and STOP), on a desktop and at a phone's 360×640; the gateway
+//! going away and coming back. Screenshots go to `target/screenshots/`. Waits are
+//! MutationObservers in the page, not sleeps.
 
 mod support;
 
