@@ -122,9 +122,9 @@ pub struct Cleaner {
     tour_index: Vec<u32>,
 }
 
-/// Rounds with more `p` tiles than this try them nearest first instead: the tour's distance
-/// table grows with the square.
-const MAX_TOUR: usize = 1024;
+/// Rounds with more `p` tiles than this try them nearest first instead, to bound the pause: the
+/// tour costs a search of the room per tile (tens of milliseconds on 100×100 at this many).
+const MAX_TOUR: usize = 512;
 
 /// Actions a `p` tile later in the tour must save to be tried before the next one, per place
 /// it comes later. A tour counts tiles, not turns; this lets a nearby tile that is cheap to
@@ -471,11 +471,22 @@ fn passable(t: Tile) -> bool {
 /// Only reachable ones: the unknown inside of a piece of furniture would make its far side look
 /// next door.
 fn distances(map: &TileMap, nodes: &[Pos]) -> Vec<u32> {
-    let (w, h) = (map.width(), map.height());
-    let mut queue = Vec::with_capacity(map.len());
-    let mut bfs = |sources: &[usize], dist: &mut Vec<u32>, open: &dyn Fn(usize) -> bool| {
+    let (w, len) = (usize::from(map.width()), map.len());
+    let neighbours = |k: usize| {
+        let (x, y) = (k % w, k / w);
+        [
+            (x > 0).then(|| k - 1),
+            (x + 1 < w).then(|| k + 1),
+            (y > 0).then(|| k - w),
+            (k + w < len).then(|| k + w),
+        ]
+        .into_iter()
+        .flatten()
+    };
+    let mut queue = Vec::with_capacity(len);
+    let mut bfs = |sources: &[usize], dist: &mut Vec<u32>, open: &[bool]| {
         dist.clear();
-        dist.resize(map.len(), FAR);
+        dist.resize(len, FAR);
         queue.clear();
         for &s in sources {
             dist[s] = 0;
@@ -484,42 +495,35 @@ fn distances(map: &TileMap, nodes: &[Pos]) -> Vec<u32> {
         let mut head = 0;
         while let Some(&at) = queue.get(head) {
             head += 1;
-            for heading in Heading::ALL {
-                if let Some(next) = map.pos(at).step(heading, w, h) {
-                    let k = map.index(next);
-                    if dist[k] == FAR && open(k) {
-                        dist[k] = dist[at] + 1;
-                        queue.push(k);
-                    }
+            for k in neighbours(at) {
+                if open[k] && dist[k] == FAR {
+                    dist[k] = dist[at] + 1;
+                    queue.push(k);
                 }
             }
         }
     };
-    let mut reach = Vec::new();
-    bfs(&[map.index(nodes[0])], &mut reach, &|k| {
-        passable(map.tiles()[k])
-    });
-    let reachable = |k: usize| reach[k] != FAR;
-    let seeds = |pos: Pos, out: &mut Vec<usize>| {
-        out.clear();
-        if reachable(map.index(pos)) {
-            out.push(map.index(pos));
-        } else {
-            let next = Heading::ALL
-                .iter()
-                .filter_map(|&heading| pos.step(heading, w, h));
-            out.extend(next.map(|p| map.index(p)).filter(|&k| reachable(k)));
-        }
-    };
+    let free: Vec<bool> = map.tiles().iter().map(|&t| passable(t)).collect();
+    let mut dist = Vec::new();
+    bfs(&[map.index(nodes[0])], &mut dist, &free);
+    let reachable: Vec<bool> = dist.iter().map(|&d| d != FAR).collect();
+    let seeds: Vec<Vec<usize>> = nodes
+        .iter()
+        .map(|&pos| {
+            let k = map.index(pos);
+            if reachable[k] {
+                vec![k]
+            } else {
+                neighbours(k).filter(|&j| reachable[j]).collect()
+            }
+        })
+        .collect();
     let n = nodes.len();
     let mut d = vec![FAR; n * n];
-    let (mut dist, mut from, mut to) = (Vec::new(), Vec::new(), Vec::new());
-    for (i, &a) in nodes.iter().enumerate() {
-        seeds(a, &mut from);
-        bfs(&from, &mut dist, &reachable);
-        for (j, &b) in nodes.iter().enumerate() {
-            seeds(b, &mut to);
-            d[i * n + j] = to.iter().map(|&k| dist[k]).min().unwrap_or(FAR);
+    for i in 0..n {
+        bfs(&seeds[i], &mut dist, &reachable);
+        for j in 0..n {
+            d[i * n + j] = seeds[j].iter().map(|&k| dist[k]).min().unwrap_or(FAR);
         }
     }
     d
