@@ -39,8 +39,20 @@ fn target_dir() -> PathBuf {
     tmp.parent().unwrap_or(tmp).to_path_buf()
 }
 
-/// Builds the console with `cargo xtask console` into a folder of this test's own. The
-/// nested cargo gets a target folder of its own so it never waits on the one running tests.
+/// The console, built once for every test here.
+fn bundle() -> PathBuf {
+    static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            let out = support::temp_dir("console-bundle");
+            build_console(&out);
+            out
+        })
+        .clone()
+}
+
+/// Builds the console with `cargo xtask console` into `out`. The nested cargo gets a target
+/// folder of its own so it never waits on the one running tests.
 fn build_console(out: &Path) {
     let cargo = option_env!("CARGO").unwrap_or("cargo");
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -70,12 +82,14 @@ fn free_port() -> u16 {
         .expect("a free port")
 }
 
-/// `ddr user add` for each user, then `ddr serve` in `dir` on `listen`; its address.
+/// `ddr user add` for each user, then `ddr serve` in `dir` on `listen`, with `env` on top of
+/// the defaults; its address.
 fn start_gateway(
     dir: &Path,
     bundle: &Path,
     listen: &str,
     users: &[(&str, &str, &str)],
+    env: &[(&str, &str)],
 ) -> (Killed, String) {
     let ddr = env!("CARGO_BIN_EXE_ddr");
     for (name, role, password) in users {
@@ -97,6 +111,7 @@ fn start_gateway(
         .env("DDR_WEB__STATIC_DIR", bundle)
         .env("NO_COLOR", "1")
         .env("RUST_LOG", "info,rumqttd=off")
+        .envs(env.iter().copied())
         .stderr(Stdio::piped())
         .spawn()
         .expect("ddr serve runs");
@@ -286,8 +301,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     }
     let _turn = support::my_turn().await;
     let dir = support::temp_dir("console-e2e");
-    let bundle = dir.join("static");
-    build_console(&bundle);
+    let bundle = bundle();
     let (gateway, base) = start_gateway(
         &dir,
         &bundle,
@@ -296,6 +310,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
             ("olga", "operator", "olga-secret-1"),
             ("vic", "viewer", "vic-secret-1"),
         ],
+        &[],
     );
     let (_driver, driver) = start_chromedriver();
 
@@ -561,7 +576,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     .await;
     screenshot(&phone, "phone-gateway-unreachable").await;
     let listen = base.trim_start_matches("http://").to_string();
-    let (gateway, _) = start_gateway(&dir, &bundle, &listen, &[]);
+    let (gateway, _) = start_gateway(&dir, &bundle, &listen, &[], &[]);
     until(
         &phone,
         "the console to reconnect",
@@ -621,4 +636,95 @@ async fn login_error(client: &Client) -> String {
     )
     .await;
     error.as_str().unwrap_or_default().to_string()
+}
+
+/// At 100×100 tiles: how long the live map takes to paint, and the map preview to work out
+/// the cleaner's whole path in wasm and paint it. Figures are printed, not judged: this
+/// machine is shared, so timing belongs in benchmarks.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_console_draws_and_previews_a_100_by_100_room() {
+    if !chromium_here() {
+        return;
+    }
+    let _turn = support::my_turn().await;
+    let dir = support::temp_dir("console-100");
+    let bundle = bundle();
+    let (_gateway, base) = start_gateway(
+        &dir,
+        &bundle,
+        "127.0.0.1:0",
+        &[("olga", "operator", "olga-secret-1")],
+        &[
+            ("DDR_CLEANING__WIDTH", "100"),
+            ("DDR_CLEANING__HEIGHT", "100"),
+        ],
+    );
+    let (_driver, driver) = start_chromedriver();
+    let desk = browser(&driver, false).await;
+    desk.goto(&base).await.expect("the console loads");
+    log_in(&desk, "olga", "olga-secret-1").await;
+    until(
+        &desk,
+        "the 100×100 map",
+        "document.getElementById('map') && document.getElementById('map').dataset.paintMs",
+    )
+    .await;
+    // The map is painted again when the window changes size: five sizes, five frames.
+    js(
+        &desk,
+        "window.paints = []; const map = document.getElementById('map');
+         new MutationObserver(() => window.paints.push(Number(map.dataset.paintMs)))
+             .observe(map, {attributes: true, attributeFilter: ['data-paint-ms']});",
+    )
+    .await;
+    for (i, width) in [1000, 1100, 1200, 1300, 1280].into_iter().enumerate() {
+        desk.set_window_size(width, 900).await.expect("resize");
+        let frames = i + 1;
+        until(
+            &desk,
+            &format!("frame {frames} of the live map"),
+            &format!("window.paints.length >= {frames}"),
+        )
+        .await;
+    }
+    let mut frames: Vec<f64> =
+        serde_json::from_value(js(&desk, "return window.paints").await).expect("paint times");
+    frames.sort_by(f64::total_cmp);
+    let live = frames[frames.len() / 2];
+    desk.find(Locator::Css("#tab-preview"))
+        .await
+        .expect("preview tab")
+        .click()
+        .await
+        .expect("open the preview");
+    until(
+        &desk,
+        "the 100×100 preview",
+        "document.getElementById('preview') && document.getElementById('preview').dataset.paintMs",
+    )
+    .await;
+    let summary = js(
+        &desk,
+        "const s = document.getElementById('preview-summary');
+         return [s.textContent, s.dataset.computeMs, document.getElementById('preview').dataset.paintMs];",
+    )
+    .await;
+    let text = summary[0].as_str().unwrap_or_default();
+    // An empty 100×100 room: a back-and-forth sweep of 100 lanes, ending at the end-point.
+    assert!(text.contains("the run ends at the end-point"), "{text}");
+    let actions: usize = text
+        .split_whitespace()
+        .next()
+        .and_then(|n| n.parse().ok())
+        .expect("the number of actions");
+    assert!(actions >= 9_999, "{text}");
+    eprintln!(
+        "100×100 in Chromium: live map painted in {live:.2} ms (median of {} frames); \
+         preview of {actions} actions worked out in {} ms and painted in {} ms",
+        frames.len(),
+        summary[1],
+        summary[2]
+    );
+    screenshot(&desk, "desktop-preview-100x100").await;
+    desk.close().await.expect("close the browser");
 }

@@ -63,6 +63,13 @@ fn now_ms() -> f64 {
     js_sys::Date::now()
 }
 
+/// A monotonic clock with sub-millisecond resolution, for measuring the console's own work.
+pub fn precise_ms() -> f64 {
+    web_sys::window()
+        .and_then(|w| w.performance())
+        .map_or_else(js_sys::Date::now, |p| p.now())
+}
+
 #[derive(Clone, Copy, PartialEq)]
 pub enum Tab {
     Live,
@@ -102,6 +109,8 @@ pub struct App {
     command_error: Option<String>,
     tab: Tab,
     preview: Option<Result<Preview, String>>,
+    /// How long working out the preview took in this browser.
+    preview_ms: f64,
     resized: u32,
     _on_resize: Option<Closure<dyn Fn()>>,
 }
@@ -138,6 +147,7 @@ impl Component for App {
             command_error: None,
             tab: Tab::Live,
             preview: None,
+            preview_ms: 0.0,
             resized: 0,
             _on_resize: on_resize,
         };
@@ -292,6 +302,7 @@ impl Component for App {
                     .state
                     .as_ref()
                     .map_or((8, 8), |s| (s.settings.width, s.settings.height));
+                let started = precise_ms();
                 self.preview = Some(match result {
                     Ok(saved) => preview::coverage(saved.as_ref(), w, h),
                     Err(CallError::Unauthorized(why)) => {
@@ -300,6 +311,7 @@ impl Component for App {
                     }
                     Err(e) => Err(e.sentence()),
                 });
+                self.preview_ms = precise_ms() - started;
                 true
             }
         }
@@ -536,9 +548,10 @@ impl App {
                     <MapCanvas id="preview" map={p.map.clone()} pose={None::<shared::Pose>}
                         path={p.path.clone()} path_colour={draw::PREVIEW_COLOUR}
                         generation={self.resized} label={label} />
-                    <p id="preview-summary">
-                        { format!("{} actions ({} forward, {} turns, {} rechecks); the run {outcome}.",
-                            p.actions, p.forward, p.turns, p.bumps) }
+                    <p id="preview-summary" data-compute-ms={format!("{:.1}", self.preview_ms)}>
+                        { format!("{} actions ({} forward, {} turns, {} rechecks); the run {outcome}. \
+                            Worked out in {:.0} ms in this browser.",
+                            p.actions, p.forward, p.turns, p.bumps, self.preview_ms) }
                     </p>
                     { legend(false) }
                     </>

@@ -47,7 +47,13 @@ impl Component for MapCanvas {
 
     fn rendered(&mut self, ctx: &Context<Self>, _first: bool) {
         if let Some(canvas) = self.canvas.cast::<HtmlCanvasElement>() {
+            let started = crate::app::precise_ms();
             paint(&canvas, ctx.props());
+            // How long the last frame took, for anyone checking the console keeps up.
+            let took = crate::app::precise_ms() - started;
+            canvas
+                .set_attribute("data-paint-ms", &format!("{took:.2}"))
+                .ok();
         }
     }
 }
