@@ -101,6 +101,9 @@ fn console(args: &ConsoleArgs) -> Result<()> {
         .input_path(&wasm)
         .out_name("console")
         .typescript(false)
+        // The function names are for debuggers; a phone has no use for them.
+        .remove_name_section(!args.debug)
+        .remove_producers_section(true)
         .web(true)?;
     bindgen
         .generate(&bound)
