@@ -520,7 +520,7 @@ impl App {
                 { controls }
                 if session.role == Role::Operator && !cleaning && !refusals.is_empty() {
                     <p class="muted" id="why-not">
-                        { format!("START needs: {}.", refusals.iter().map(|r| r.describe()).collect::<Vec<_>>().join("; ")) }
+                        { format!("START is not possible now: {}.", refusals.iter().map(|r| r.describe()).collect::<Vec<_>>().join("; ")) }
                     </p>
                 }
                 if let Some(error) = &self.command_error {
