@@ -261,13 +261,28 @@ async fn log_in(client: &Client, name: &str, password: &str) {
         .expect("password");
     pass.clear().await.expect("clear");
     pass.send_keys(password).await.expect("type the password");
+    click(client, "#login").await;
+}
+
+/// Clicks the element `css` names.
+async fn click(client: &Client, css: &str) {
     client
-        .find(Locator::Css("#login"))
+        .find(Locator::Css(css))
         .await
-        .expect("login button")
+        .unwrap_or_else(|e| panic!("{css} is on the page: {e}"))
         .click()
         .await
-        .expect("click");
+        .unwrap_or_else(|e| panic!("{css} takes a click: {e}"));
+}
+
+/// The text of the element with this id, empty if there is none.
+async fn text(client: &Client, id: &str) -> String {
+    let found = js(
+        client,
+        &format!("const e = document.getElementById('{id}'); return e ? e.textContent : '';"),
+    )
+    .await;
+    found.as_str().unwrap_or_default().to_string()
 }
 
 fn cleaned_pixels_script() -> String {
@@ -324,24 +339,16 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
         "document.getElementById('login-error')",
     )
     .await;
-    let error = desk
-        .find(Locator::Css("#login-error"))
-        .await
-        .expect("error");
     assert_eq!(
-        error.text().await.expect("text"),
+        text(&desk, "login-error").await,
         "Wrong user name or password."
     );
     screenshot(&desk, "desktop-login-wrong-password").await;
 
     log_in(&desk, "olga", "olga-secret-1").await;
     until(&desk, "the map", "document.getElementById('map')").await;
-    assert!(
-        js(&desk, "return document.getElementById('who').textContent")
-            .await
-            .as_str()
-            .is_some_and(|who| who.contains("olga") && who.contains("operator"))
-    );
+    let who = text(&desk, "who").await;
+    assert!(who.contains("olga") && who.contains("operator"), "{who}");
     // Every condition turns green once the sensors and sonar1 have reported; then START is
     // possible, and only then.
     until(
@@ -390,12 +397,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
          note(); new MutationObserver(note).observe(document, {subtree: true, attributes: true, childList: true});",
     )
     .await;
-    desk.find(Locator::Css("#start"))
-        .await
-        .expect("START")
-        .click()
-        .await
-        .expect("press START");
+    click(&desk, "#start").await;
     until(
         &desk,
         "the run to start",
@@ -425,65 +427,34 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     );
     screenshot(&desk, "desktop-cleaning").await;
 
-    desk.find(Locator::Css("#stop"))
-        .await
-        .expect("STOP")
-        .click()
-        .await
-        .expect("press STOP");
+    click(&desk, "#stop").await;
     until(
         &desk,
         "the run to end",
         "document.getElementById('run-state').dataset.phase === 'ended'",
     )
     .await;
-    let state = js(
-        &desk,
-        "return document.getElementById('run-state').textContent",
-    )
-    .await;
-    assert_eq!(state, json!("Ended: stopped by olga"));
+    assert_eq!(text(&desk, "run-state").await, "Ended: stopped by olga");
     until(
         &desk,
         "the lamp to go off",
         "document.getElementById('lamp').dataset.on === 'false'",
     )
     .await;
-    let events = js(
-        &desk,
-        "return document.getElementById('events').textContent",
-    )
-    .await;
-    assert!(
-        events.as_str().is_some_and(|e| e.contains("olga")),
-        "{events}"
-    );
+    let events = text(&desk, "events").await;
+    assert!(events.contains("olga"), "{events}");
     screenshot(&desk, "desktop-stopped").await;
 
     // The map preview: the cleaner's path over the saved map (none yet: an empty room).
-    desk.find(Locator::Css("#tab-preview"))
-        .await
-        .expect("preview tab")
-        .click()
-        .await
-        .expect("open the preview");
+    click(&desk, "#tab-preview").await;
     until(
         &desk,
         "the preview",
         "document.getElementById('preview-summary')",
     )
     .await;
-    let summary = js(
-        &desk,
-        "return document.getElementById('preview-summary').textContent",
-    )
-    .await;
-    assert!(
-        summary
-            .as_str()
-            .is_some_and(|s| s.starts_with("87 actions")),
-        "{summary}"
-    );
+    let summary = text(&desk, "preview-summary").await;
+    assert!(summary.starts_with("87 actions"), "{summary}");
     screenshot(&desk, "desktop-preview").await;
 
     // A token the gateway does not accept brings the login back.
@@ -586,13 +557,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     screenshot(&phone, "phone-reconnected").await;
 
     // Log out; then wrong passwords until the gateway throttles, which the form says in words.
-    phone
-        .find(Locator::Css("#logout"))
-        .await
-        .expect("logout")
-        .click()
-        .await
-        .expect("log out");
+    click(&phone, "#logout").await;
     let mut throttled = None;
     for _ in 0..8 {
         log_in(&phone, "vic", "a-wrong-guess").await;
@@ -603,7 +568,7 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
             "!document.getElementById('login').disabled && document.getElementById('login-error')",
         )
         .await;
-        let error = login_error(&phone).await;
+        let error = text(&phone, "login-error").await;
         if error.starts_with("Too many attempts") {
             throttled = Some(error);
             break;
@@ -623,19 +588,10 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
         "!document.getElementById('login').disabled && document.getElementById('login-error')",
     )
     .await;
-    let error = login_error(&phone).await;
+    let error = text(&phone, "login-error").await;
     assert!(error.contains("cannot be reached"), "{error}");
     screenshot(&phone, "phone-login-unreachable").await;
     phone.close().await.expect("close the phone browser");
-}
-
-async fn login_error(client: &Client) -> String {
-    let error = js(
-        client,
-        "return document.getElementById('login-error').textContent",
-    )
-    .await;
-    error.as_str().unwrap_or_default().to_string()
 }
 
 /// At 100×100 tiles: how long the live map takes to paint, and the map preview to work out
@@ -691,12 +647,7 @@ async fn the_console_draws_and_previews_a_100_by_100_room() {
         serde_json::from_value(js(&desk, "return window.paints").await).expect("paint times");
     frames.sort_by(f64::total_cmp);
     let live = frames[frames.len() / 2];
-    desk.find(Locator::Css("#tab-preview"))
-        .await
-        .expect("preview tab")
-        .click()
-        .await
-        .expect("open the preview");
+    click(&desk, "#tab-preview").await;
     until(
         &desk,
         "the 100×100 preview",

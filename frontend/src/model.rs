@@ -56,7 +56,7 @@ impl Live {
                 self.link = Link::Live;
                 self.attempts = 0;
                 self.seq = seq;
-                self.note_gateway_time(&state, now_ms);
+                self.note_gateway_time(latest_stamp(&state), now_ms);
                 self.state = Some(*state);
                 Effect::Redraw
             }
@@ -72,8 +72,8 @@ impl Live {
                 }
                 self.seq = seq;
                 state.apply(&update, EVENTS_KEPT);
-                let state = state.clone();
-                self.note_gateway_time(&state, now_ms);
+                let latest = latest_stamp(state);
+                self.note_gateway_time(latest, now_ms);
                 Effect::Redraw
             }
             ServerMessage::Pong { .. } => Effect::Nothing,
@@ -100,16 +100,8 @@ impl Live {
         delay
     }
 
-    /// The latest gateway time any message carried: events and run start and end are stamped.
-    fn note_gateway_time(&mut self, state: &State, now_ms: f64) {
-        let latest = state
-            .events
-            .last()
-            .map(|e| e.at_ms)
-            .into_iter()
-            .chain(state.run.started_at_ms)
-            .chain(state.run.ended_at_ms)
-            .max();
+    /// Keeps the latest gateway time seen, with when the console saw it.
+    fn note_gateway_time(&mut self, latest: Option<u64>, now_ms: f64) {
         if let Some(at) = latest {
             if self.gateway_ms.is_none_or(|(known, _)| at > known) {
                 self.gateway_ms = Some((at, now_ms));
@@ -123,6 +115,18 @@ impl Live {
         let since = ((now_ms - seen).max(0.0) * time_scale.max(0.0)) as u64;
         Some(at.saturating_add(since))
     }
+}
+
+/// The latest gateway time a state carries: events and run start and end are stamped.
+fn latest_stamp(state: &State) -> Option<u64> {
+    state
+        .events
+        .last()
+        .map(|e| e.at_ms)
+        .into_iter()
+        .chain(state.run.started_at_ms)
+        .chain(state.run.ended_at_ms)
+        .max()
 }
 
 /// Exponential backoff: 0.5 s, 1 s, 2 s … capped at 15 s, each scaled by 0.5–1.0.
