@@ -10,7 +10,7 @@ use crate::preview::{self, Preview};
 use gloo_timers::callback::{Interval, Timeout};
 use serde::{Deserialize, Serialize};
 use shared::api::{LoginResponse, Role};
-use shared::state::{Level, Phase, State};
+use shared::state::{Level, Phase, Refusals, State};
 use shared::TileMap;
 use std::cell::Cell;
 use std::rc::Rc;
@@ -520,7 +520,7 @@ impl App {
                 { controls }
                 if session.role == Role::Operator && !cleaning && !refusals.is_empty() {
                     <p class="muted" id="why-not">
-                        { format!("START is not possible now: {}.", refusals.iter().map(|r| r.describe()).collect::<Vec<_>>().join("; ")) }
+                        { format!("START is not possible now: {}.", Refusals(&refusals)) }
                     </p>
                 }
                 if let Some(error) = &self.command_error {

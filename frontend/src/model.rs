@@ -165,7 +165,7 @@ pub fn run_summary(run: &Run) -> String {
             None => "Cleaning".into(),
         },
         Phase::Ended => match &run.reason {
-            Some(reason) => format!("Ended: {}", reason.describe()),
+            Some(reason) => format!("Ended: {}", reason),
             None => "Ended".into(),
         },
     }

@@ -7,7 +7,7 @@ use shared::api::{
     ConfigView, ErrorBody, LoginRequest, LoginResponse, SavedMap, ServerMessage, WS_PROTOCOL,
     WS_TOKEN_PREFIX,
 };
-use shared::state::Refusal;
+use shared::state::{Refusal, Refusals};
 use shared::TileMap;
 use std::cell::Cell;
 use std::rc::Rc;
@@ -27,10 +27,7 @@ impl CallError {
     pub fn sentence(&self) -> String {
         match self {
             CallError::Unauthorized(m) => m.clone(),
-            CallError::Refused(why) => {
-                let why: Vec<String> = why.iter().map(Refusal::describe).collect();
-                format!("START refused: {}.", why.join("; "))
-            }
+            CallError::Refused(why) => format!("START refused: {}.", Refusals(why)),
             CallError::Failed(m) => m.clone(),
         }
     }

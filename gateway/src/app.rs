@@ -20,7 +20,7 @@ use crate::maps::{Loaded, MapStore};
 use crate::robot::{RobotEvent, RobotRequest, Sonar};
 use crate::sensors::{Reading, SensorReading};
 use shared::state::{
-    Conditions, EndReason, Level, LogEntry, Phase, Refusal, Run, Settings, State, Update,
+    Conditions, EndReason, Level, LogEntry, Phase, Refusal, Refusals, Run, Settings, State, Update,
 };
 use shared::{Cleaner, Input, Outcome, Output, TileMap};
 use std::sync::Arc;
@@ -51,18 +51,10 @@ pub struct Published {
 pub enum StartError {
     #[error("a run is already going")]
     AlreadyRunning,
-    #[error("START refused: {}", describe(.0))]
+    #[error("START refused: {}", Refusals(.0))]
     Refused(Vec<Refusal>),
     #[error("the gateway is shutting down")]
     Unavailable,
-}
-
-fn describe(refusals: &[Refusal]) -> String {
-    refusals
-        .iter()
-        .map(Refusal::describe)
-        .collect::<Vec<_>>()
-        .join("; ")
 }
 
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -408,7 +400,7 @@ impl App {
         if !refusals.is_empty() {
             self.log(
                 Level::Info,
-                format!("START by {by} refused: {}", describe(&refusals)),
+                format!("START by {by} refused: {}", Refusals(&refusals)),
             );
             return Err(StartError::Refused(refusals));
         }
@@ -647,7 +639,7 @@ impl App {
             EndReason::Completed { .. } | EndReason::Stopped { .. } => Level::Info,
             _ => Level::Warning,
         };
-        self.log(level, format!("cleaning ended: {}", reason.describe()));
+        self.log(level, format!("cleaning ended: {}", reason));
     }
 
     fn log(&mut self, level: Level, text: String) {

@@ -7,6 +7,7 @@
 use crate::geom::{Pos, Pose};
 use crate::map::{Tile, TileMap};
 use serde::{Deserialize, Serialize};
+use std::fmt;
 
 /// Everything a console shows.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -76,18 +77,18 @@ pub enum EndReason {
     Shutdown,
 }
 
-impl EndReason {
-    /// A sentence for people.
-    pub fn describe(&self) -> String {
+/// A sentence for people: the gateway's log and the console say the same.
+impl fmt::Display for EndReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            EndReason::Completed { .. } => "finished: everything reachable is clean".into(),
-            EndReason::Stopped { by } => format!("stopped by {by}"),
-            EndReason::TooHot { celsius } => format!("too hot: {celsius:.1} °C"),
-            EndReason::OutOfHours { time } => format!("out of hours at {time}"),
-            EndReason::SensorLost { sensor } => format!("the {sensor} stopped reporting"),
-            EndReason::EndUnreachable => "the end-point cannot be reached".into(),
-            EndReason::RobotLinkLost { reason } => format!("robot link lost: {reason}"),
-            EndReason::Shutdown => "the gateway shut down".into(),
+            EndReason::Completed { .. } => f.write_str("finished: everything reachable is clean"),
+            EndReason::Stopped { by } => write!(f, "stopped by {by}"),
+            EndReason::TooHot { celsius } => write!(f, "too hot: {celsius:.1} °C"),
+            EndReason::OutOfHours { time } => write!(f, "out of hours at {time}"),
+            EndReason::SensorLost { sensor } => write!(f, "the {sensor} stopped reporting"),
+            EndReason::EndUnreachable => f.write_str("the end-point cannot be reached"),
+            EndReason::RobotLinkLost { reason } => write!(f, "robot link lost: {reason}"),
+            EndReason::Shutdown => f.write_str("the gateway shut down"),
         }
     }
 }
@@ -160,22 +161,41 @@ pub enum Refusal {
     RobotUnreachable,
 }
 
-impl Refusal {
-    pub fn describe(&self) -> String {
+/// One reason, as a clause of the sentence [`Refusals`] makes.
+impl fmt::Display for Refusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Refusal::TemperatureUnknown => "the temperature is unknown".into(),
+            Refusal::TemperatureUnknown => f.write_str("the temperature is unknown"),
             Refusal::TooHot { celsius, max } => {
-                format!("too hot: {celsius:.1} °C is above {max:.1} °C")
+                write!(f, "too hot: {celsius:.1} °C is above {max:.1} °C")
             }
-            Refusal::TimeUnknown => "the time is unknown".into(),
+            Refusal::TimeUnknown => f.write_str("the time is unknown"),
             Refusal::OutOfHours { time, from, to } => {
-                format!("{time} is outside the working hours {from}–{to}")
+                write!(f, "{time} is outside the working hours {from}–{to}")
             }
-            Refusal::NotAtStart { distance } => {
-                format!("sonar1 does not see the robot at the start-point (within {distance})")
-            }
-            Refusal::RobotUnreachable => "the robot is not connected".into(),
+            Refusal::NotAtStart { distance } => write!(
+                f,
+                "sonar1 does not see the robot at the start-point (within {distance})"
+            ),
+            Refusal::RobotUnreachable => f.write_str("the robot is not connected"),
         }
+    }
+}
+
+/// Every reason START is refused for, joined into one clause list ("a; b; c"), the same in the
+/// gateway's errors, its log and the console.
+#[derive(Clone, Copy, Debug)]
+pub struct Refusals<'a>(pub &'a [Refusal]);
+
+impl fmt::Display for Refusals<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, refusal) in self.0.iter().enumerate() {
+            if i > 0 {
+                f.write_str("; ")?;
+            }
+            write!(f, "{refusal}")?;
+        }
+        Ok(())
     }
 }
 

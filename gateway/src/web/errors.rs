@@ -5,7 +5,7 @@ use axum::extract::FromRequest;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use shared::api::ErrorBody;
-use shared::state::Refusal;
+use shared::state::{Refusal, Refusals};
 use std::time::Duration;
 
 #[derive(Debug, thiserror::Error)]
@@ -56,13 +56,7 @@ impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let (status, code) = self.parts();
         let message = match &self {
-            ApiError::Refused(why) => format!(
-                "START refused: {}",
-                why.iter()
-                    .map(Refusal::describe)
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            ),
+            ApiError::Refused(why) => format!("START refused: {}", Refusals(why)),
             other => other.to_string(),
         };
         let refusals = match &self {
