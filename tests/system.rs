@@ -69,9 +69,7 @@ async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() 
     let end = wait_ended(&system).await;
     assert_eq!(
         end.run.reason,
-        Some(EndReason::Completed {
-            confirmed_by_sonar: true
-        }),
+        Some(EndReason::Completed),
         "{:?}",
         end.events
     );
@@ -147,7 +145,7 @@ async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() 
     let second = wait_ended(&system).await;
     assert!(matches!(
         second.run.reason,
-        Some(EndReason::Completed { .. })
+        Some(EndReason::Completed)
     ));
     assert!(
         second.events.iter().any(|e| e.text.contains(&format!(
@@ -329,7 +327,7 @@ async fn r_avoid_fix_and_r_avoid_mobile_in_the_real_room() {
     assert!(
         matches!(
             end.run.reason,
-            Some(EndReason::Completed { .. } | EndReason::EndUnreachable)
+            Some(EndReason::Completed | EndReason::EndUnreachable)
         ),
         "{:?}",
         end.run.reason

@@ -133,7 +133,7 @@ async fn fault_a_hue_bridge_that_is_down_never_stops_the_cleaning() {
     .await;
     let end = wait_ended(&system).await;
     assert!(
-        matches!(end.run.reason, Some(EndReason::Completed { .. })),
+        matches!(end.run.reason, Some(EndReason::Completed)),
         "{:?} {:?}",
         end.run.reason,
         end.map.rows().collect::<Vec<_>>()
@@ -212,7 +212,7 @@ async fn fault_malformed_payloads_on_every_topic_are_ignored() {
     .await;
     let end = wait_ended(&system).await;
     assert!(
-        matches!(end.run.reason, Some(EndReason::Completed { .. })),
+        matches!(end.run.reason, Some(EndReason::Completed)),
         "{:?} {:?}",
         end.run.reason,
         end.events
@@ -238,7 +238,7 @@ async fn fault_a_corrupt_saved_map_is_moved_aside_and_the_run_starts_empty() {
     assert!(dir.join("map-8x8.map.corrupt-1").exists());
     let end = wait_ended(&system).await;
     assert!(
-        matches!(end.run.reason, Some(EndReason::Completed { .. })),
+        matches!(end.run.reason, Some(EndReason::Completed)),
         "{:?} {:?}",
         end.run.reason,
         end.map.rows().collect::<Vec<_>>()
@@ -288,7 +288,7 @@ async fn r_temp_ko_and_r_end_against_a_real_mosquitto() {
     system.app.start("alice").await.unwrap();
     let end = wait_ended(&system).await;
     assert!(
-        matches!(end.run.reason, Some(EndReason::Completed { .. })),
+        matches!(end.run.reason, Some(EndReason::Completed)),
         "{:?}",
         end.run.reason
     );

@@ -173,7 +173,7 @@ pub fn run_summary(run: &Run) -> String {
 
 /// Whether the way the run ended is good news, for its colour.
 pub fn ended_well(run: &Run) -> bool {
-    matches!(run.reason, Some(EndReason::Completed { .. }))
+    matches!(run.reason, Some(EndReason::Completed))
 }
 
 #[cfg(test)]

@@ -13,7 +13,9 @@
 //! - [`lamp`]: the blinker, the `ctrlEvent` control topic, the mock lamp and the Hue adapter.
 //! - [`config`]: the configuration, from a TOML file, the environment and flags.
 //! - [`maps`]: the saved map on disk, written atomically.
-//! - [`app`]: the application logic: START/STOP, the conditions, the run and the state.
+//! - [`supervisor`]: the application logic as a pure state machine: START/STOP, the
+//!   conditions, the run's end and the published state.
+//! - [`app`]: the task around the supervisor, and the handle the web layer uses.
 //! - [`serve`]: `ddr serve`, every part wired together.
 //! - [`web`]: login, the REST API, the live WebSocket and the console's files; `ddr user`.
 
@@ -31,4 +33,5 @@ pub mod sensor_cmd;
 pub mod sensors;
 pub mod serve;
 pub mod simulate;
+pub mod supervisor;
 pub mod web;

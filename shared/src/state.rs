@@ -56,11 +56,11 @@ pub enum Phase {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum EndReason {
-    /// Everything reachable is clean and the robot is on the end-point (R-End).
-    Completed {
-        /// Whether sonar2 saw the robot at the end-point.
-        confirmed_by_sonar: bool,
-    },
+    /// Everything reachable is clean and sonar2 confirmed the robot on the end-point (R-End).
+    Completed,
+    /// The cleaner finished, but sonar2 did not see the robot at the end-point in time: the
+    /// robot is not where the cleaner believes, so the learned map is not saved (R-Map).
+    NotConfirmed,
     /// An operator pressed STOP (R-Stop).
     Stopped { by: String },
     /// The temperature rose above the threshold (R-TempKo).
@@ -81,7 +81,10 @@ pub enum EndReason {
 impl fmt::Display for EndReason {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            EndReason::Completed { .. } => f.write_str("finished: everything reachable is clean"),
+            EndReason::Completed => f.write_str("finished: everything reachable is clean"),
+            EndReason::NotConfirmed => {
+                f.write_str("end not confirmed: sonar2 did not see the robot at the end-point")
+            }
             EndReason::Stopped { by } => write!(f, "stopped by {by}"),
             EndReason::TooHot { celsius } => write!(f, "too hot: {celsius:.1} °C"),
             EndReason::OutOfHours { time } => write!(f, "out of hours at {time}"),
