@@ -9,6 +9,7 @@
 //! - [`map`]: the tile map the cleaner learns (`0`, `1`, `t`, `p`, `x`).
 //! - [`mapfile`]: the text format of a saved map, with typed parse errors.
 //! - [`planner`]: A* over (tile, heading), with buffers reused from one plan to the next.
+//! - [`pose`]: where the robot is in floor units, corrected by sonars, walls and bumps.
 //! - [`cleaner`]: the cleaner as a state machine: events in, robot actions and map changes out.
 //! - [`state`]: the state the gateway publishes and the updates to it, for every view.
 //! - [`api`]: the REST and WebSocket messages between the gateway and the console.
@@ -21,6 +22,7 @@ pub mod geom;
 pub mod map;
 pub mod mapfile;
 pub mod planner;
+pub mod pose;
 pub mod sim;
 pub mod state;
 

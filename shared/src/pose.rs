@@ -1,0 +1,445 @@
+//! Where the robot is in floor units: a pose estimate that every move updates and every absolute
+//! signal corrects.
+//!
+//! Timing alone cannot hold a grid position over hundreds of moves: the original environment
+//! moves one step per animation frame, so a move of a given time covers a frame more or less,
+//! and a real robot slips. So beside the tile pose the gateway keeps the robot's centre as a
+//! mean and a variance per axis (a one-dimensional Kalman filter on each), and corrects it with:
+//!
+//! - **sonar readings**: a sonar at `s` on its axis reports `trunc(s − r)` for the robot at `r`,
+//!   so a reading `d` says `r` lies in an interval one unit wide (two for `d = 0`); the estimate
+//!   is updated with the interval's centre and then kept inside it. A sonar also reports only
+//!   while the robot is within its band across the axis, which bounds the other coordinate.
+//! - **walls**: a forward move stopped by the floor's border leaves the centre `wall_clearance`
+//!   short of the wall, less up to one frame's step;
+//! - **obstacles**: a blocked move covered only the part of the tile timed until the collision
+//!   (the caller measures it), with the uncertainty of that timing.
+//!
+//! Headings are exact: the original turns by a tween of exactly ±90°, and a real robot's heading
+//! error does not show in any signal the protocol has, so the estimate keeps the tile heading.
+//!
+//! Coordinates: `x` to the right and `y` down from the top-left corner of the floor, in floor
+//! units; tile `(i, j)` has its centre at `((i + ½)·w, (j + ½)·h)` for tiles `w × h` units.
+
+use crate::geom::{Heading, Pos};
+use serde::{Deserialize, Serialize};
+
+/// An axis of the floor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Axis {
+    X,
+    Y,
+}
+
+/// A sonar's place and the axis it measures along.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SonarPlace {
+    /// Its position in floor units.
+    pub x: f64,
+    pub y: f64,
+    /// The axis its distances are measured along.
+    pub axis: Axis,
+}
+
+/// The room and robot as the estimate sees them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Geometry {
+    /// The floor's size in units.
+    pub floor: (f64, f64),
+    /// Tiles across and down.
+    pub tiles: (u16, u16),
+    /// Units from the robot's centre to the wall when a wall stops it.
+    pub wall_clearance: f64,
+    /// Half the width of the band across its axis in which a sonar sees the robot.
+    pub sonar_band: f64,
+}
+
+impl Geometry {
+    /// The size of one tile, in units.
+    pub fn tile(&self) -> (f64, f64) {
+        (
+            self.floor.0 / f64::from(self.tiles.0.max(1)),
+            self.floor.1 / f64::from(self.tiles.1.max(1)),
+        )
+    }
+
+    /// The centre of tile `pos`, in units.
+    pub fn centre(&self, pos: Pos) -> (f64, f64) {
+        let (w, h) = self.tile();
+        ((f64::from(pos.x) + 0.5) * w, (f64::from(pos.y) + 0.5) * h)
+    }
+
+    /// Whether the tile beyond `pos` towards `heading` is off the grid: `pos` lies against
+    /// that wall.
+    pub fn against_wall(&self, pos: Pos, heading: Heading) -> bool {
+        pos.step(heading, self.tiles.0, self.tiles.1).is_none()
+    }
+
+    /// The side of one tile along `heading`.
+    pub fn tile_along(&self, heading: Heading) -> f64 {
+        let (w, h) = self.tile();
+        match axis_of(heading) {
+            Axis::X => w,
+            Axis::Y => h,
+        }
+    }
+}
+
+/// The axis a heading moves along.
+pub fn axis_of(heading: Heading) -> Axis {
+    match heading {
+        Heading::East | Heading::West => Axis::X,
+        Heading::North | Heading::South => Axis::Y,
+    }
+}
+
+/// `+1` when moving towards `heading` increases its axis' coordinate, `-1` otherwise.
+pub fn sign_of(heading: Heading) -> f64 {
+    match heading {
+        Heading::East | Heading::South => 1.0,
+        Heading::West | Heading::North => -1.0,
+    }
+}
+
+/// The estimate as published: where the gateway believes the robot's centre is, and how sure
+/// it is (one standard deviation per axis, in units).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    pub x: f64,
+    pub y: f64,
+    pub sigma_x: f64,
+    pub sigma_y: f64,
+    pub heading: Heading,
+}
+
+/// What an absolute signal changed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Correction {
+    /// How far the mean moved, in units.
+    pub by: f64,
+    /// The axis it moved along.
+    pub axis: Axis,
+}
+
+/// One coordinate: a mean and its variance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Coord {
+    mean: f64,
+    var: f64,
+}
+
+impl Coord {
+    /// A Kalman update with a measurement `value` of variance `var`; returns how far the mean
+    /// moved.
+    fn measure(&mut self, value: f64, var: f64) -> f64 {
+        let gain = self.var / (self.var + var.max(1e-9));
+        let before = self.mean;
+        self.mean += gain * (value - self.mean);
+        self.var *= 1.0 - gain;
+        self.mean - before
+    }
+
+    /// Keeps the mean inside `[lo, hi]` and the variance no wider than the interval's.
+    fn bound(&mut self, lo: f64, hi: f64) -> f64 {
+        let before = self.mean;
+        self.mean = self.mean.clamp(lo, hi);
+        self.var = self.var.min((hi - lo) * (hi - lo) / 12.0);
+        self.mean - before
+    }
+}
+
+/// The pose estimate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseEstimator {
+    geometry: Geometry,
+    x: Coord,
+    y: Coord,
+    heading: Heading,
+}
+
+/// The variance of a coordinate known only to lie somewhere on a tile of side `side`.
+fn on_tile(side: f64) -> f64 {
+    side * side / 12.0
+}
+
+impl PoseEstimator {
+    /// An estimate that knows only that the robot stands somewhere on tile `pos`.
+    pub fn new(geometry: Geometry, pos: Pos, heading: Heading) -> Self {
+        let (cx, cy) = geometry.centre(pos);
+        let (w, h) = geometry.tile();
+        PoseEstimator {
+            geometry,
+            x: Coord {
+                mean: cx,
+                var: on_tile(w),
+            },
+            y: Coord {
+                mean: cy,
+                var: on_tile(h),
+            },
+            heading,
+        }
+    }
+
+    /// The geometry it works in.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Starts again on tile `pos`, keeping what is known within it: a coordinate whose mean
+    /// lies on the tile keeps its mean and variance (a sonar may have measured it), any other
+    /// is put at the tile's centre with the tile's width of doubt.
+    pub fn reset(&mut self, pos: Pos, heading: Heading) {
+        let fresh = PoseEstimator::new(self.geometry.clone(), pos, heading);
+        let (w, h) = self.geometry.tile();
+        if (self.x.mean - fresh.x.mean).abs() > w / 2.0 {
+            self.x = fresh.x;
+        }
+        if (self.y.mean - fresh.y.mean).abs() > h / 2.0 {
+            self.y = fresh.y;
+        }
+        self.x.var = self.x.var.max(1e-4);
+        self.y.var = self.y.var.max(1e-4);
+        self.heading = heading;
+    }
+
+    /// The estimate as published.
+    pub fn estimate(&self) -> Estimate {
+        Estimate {
+            x: self.x.mean,
+            y: self.y.mean,
+            sigma_x: self.x.var.sqrt(),
+            sigma_y: self.y.var.sqrt(),
+            heading: self.heading,
+        }
+    }
+
+    pub fn heading(&self) -> Heading {
+        self.heading
+    }
+
+    fn coord(&mut self, axis: Axis) -> &mut Coord {
+        match axis {
+            Axis::X => &mut self.x,
+            Axis::Y => &mut self.y,
+        }
+    }
+
+    fn coord_ref(&self, axis: Axis) -> Coord {
+        match axis {
+            Axis::X => self.x,
+            Axis::Y => self.y,
+        }
+    }
+
+    /// How far the centre is ahead of tile `pos`'s centre along the current heading (negative:
+    /// behind it).
+    pub fn offset_along(&self, pos: Pos) -> f64 {
+        let (cx, cy) = self.geometry.centre(pos);
+        let axis = axis_of(self.heading);
+        let centre = match axis {
+            Axis::X => cx,
+            Axis::Y => cy,
+        };
+        (self.coord_ref(axis).mean - centre) * sign_of(self.heading)
+    }
+
+    /// One standard deviation along the current heading.
+    pub fn sigma_along(&self) -> f64 {
+        self.coord_ref(axis_of(self.heading)).var.sqrt()
+    }
+
+    /// The robot moved `distance` units along its heading (negative: backward), give or take
+    /// `sigma` units.
+    pub fn moved(&mut self, distance: f64, sigma: f64) {
+        let sign = sign_of(self.heading);
+        let c = self.coord(axis_of(self.heading));
+        c.mean += sign * distance;
+        c.var += sigma * sigma;
+    }
+
+    /// The robot turned a quarter: exactly, as the original does.
+    pub fn turned(&mut self, heading: Heading) {
+        self.heading = heading;
+    }
+
+    /// A forward move was stopped by the wall ahead: the centre stands `wall_clearance` short
+    /// of it, less up to `step` units (the last step not taken).
+    pub fn at_wall(&mut self, step: f64) -> Correction {
+        let axis = axis_of(self.heading);
+        let (fx, fy) = self.geometry.floor;
+        let limit = match axis {
+            Axis::X => fx,
+            Axis::Y => fy,
+        };
+        let clearance = self.geometry.wall_clearance;
+        let (near, far) = if sign_of(self.heading) > 0.0 {
+            (limit - clearance - step, limit - clearance)
+        } else {
+            (clearance, clearance + step)
+        };
+        let c = self.coord(axis);
+        let before = c.mean;
+        c.mean = (near + far) / 2.0;
+        c.var = (step * step / 12.0).max(1e-4);
+        Correction {
+            by: c.mean - before,
+            axis,
+        }
+    }
+
+    /// A sonar at `place` reported `distance`: `trunc(sonar − robot)` along its axis, seen
+    /// only within `sonar_band` across it.
+    pub fn sonar(&mut self, place: &SonarPlace, distance: i64) -> Correction {
+        let (along, across, line) = match place.axis {
+            Axis::X => (Axis::X, Axis::Y, place.y),
+            Axis::Y => (Axis::Y, Axis::X, place.x),
+        };
+        let at = match place.axis {
+            Axis::X => place.x,
+            Axis::Y => place.y,
+        };
+        // trunc(at − r) = d: at − r in [d, d+1) for d > 0, (d−1, d] for d < 0, (−1, 1) for 0.
+        let d = distance as f64;
+        let (lo, hi) = match distance {
+            0 => (at - 1.0, at + 1.0),
+            d_ if d_ > 0 => (at - d - 1.0, at - d),
+            _ => (at - d, at - d + 1.0),
+        };
+        let c = self.coord(along);
+        let moved = c.measure((lo + hi) / 2.0, (hi - lo) * (hi - lo) / 12.0) + c.bound(lo, hi);
+        let band = self.geometry.sonar_band;
+        self.coord(across).bound(line - band, line + band);
+        Correction {
+            by: moved,
+            axis: along,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped room: 24×24 units, 8×8 tiles of 3, a point robot.
+    fn geometry() -> Geometry {
+        Geometry {
+            floor: (24.0, 24.0),
+            tiles: (8, 8),
+            wall_clearance: 0.0,
+            sonar_band: 1.5,
+        }
+    }
+
+    fn sonar1() -> SonarPlace {
+        SonarPlace {
+            x: 1.5,
+            y: 0.0,
+            axis: Axis::Y,
+        }
+    }
+
+    fn sonar2() -> SonarPlace {
+        SonarPlace {
+            x: 24.0,
+            y: 22.5,
+            axis: Axis::X,
+        }
+    }
+
+    fn close(a: f64, b: f64, within: f64) -> bool {
+        (a - b).abs() <= within
+    }
+
+    #[test]
+    fn r_floor_clean_moves_follow_the_heading_and_grow_the_doubt() {
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::East);
+        let before = e.estimate().sigma_x;
+        e.moved(3.0, 0.1);
+        e.moved(3.0, 0.1);
+        let est = e.estimate();
+        assert!(close(est.x, 7.5, 1e-9) && close(est.y, 1.5, 1e-9));
+        assert!(est.sigma_x > before);
+        assert!(close(e.offset_along(Pos::new(2, 0)), 0.0, 1e-9));
+        e.turned(Heading::South);
+        e.moved(3.0, 0.1);
+        assert!(close(e.estimate().y, 4.5, 1e-9));
+    }
+
+    #[test]
+    fn r_floor_clean_a_drift_is_corrected_by_the_wall() {
+        // Driving east along the top row, each move a little short: the estimate believes it
+        // is on the last tile's centre, 22.5; the wall stops the robot at 24 less one step.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::East);
+        for _ in 0..7 {
+            e.moved(3.0, 0.1);
+        }
+        assert!(close(e.offset_along(Pos::new(7, 0)), 0.0, 1e-9));
+        let c = e.at_wall(0.2);
+        assert_eq!(c.axis, Axis::X);
+        assert!(close(e.estimate().x, 23.9, 1e-9), "{:?}", e.estimate());
+        assert!(e.estimate().sigma_x < 0.1);
+        // 1.4 units past the tile's centre: the link backs up that much.
+        assert!(close(e.offset_along(Pos::new(7, 0)), 1.4, 1e-9));
+        // Westward, the wall is at 0 and a robot that keeps a clearance stops short of it.
+        let mut g = geometry();
+        g.wall_clearance = 1.5;
+        let mut e = PoseEstimator::new(g, Pos::new(1, 3), Heading::West);
+        e.moved(2.5, 0.1);
+        e.at_wall(0.0);
+        assert!(close(e.estimate().x, 1.5, 1e-9));
+    }
+
+    #[test]
+    fn r_end_a_drift_is_corrected_by_a_sonar_reading_and_its_truncation() {
+        // Believed on the centre of the start tile (y = 1.5), but sonar1 at y = 0 reads −2:
+        // 0 − y in (−3, −2], so y in [2, 3).
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::South);
+        let c = e.sonar(&sonar1(), -2);
+        assert_eq!(c.axis, Axis::Y);
+        let y = e.estimate().y;
+        assert!((2.0..3.0).contains(&y), "{y}");
+        assert!(c.by > 0.4);
+        // Reading −1 (the tile's centre) keeps it within (1, 2]; the band bounds x.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::North);
+        e.moved(-2.0, 0.1); // really backed up: believed at y = 3.5
+        e.sonar(&sonar1(), -1);
+        assert!((1.0..=2.0).contains(&e.estimate().y));
+        // sonar2 at x = 24 reads 2 for the robot at x in (21, 22]: the end tile's centre is
+        // 22.5, so the robot is short of it.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(7, 7), Heading::East);
+        e.sonar(&sonar2(), 2);
+        let est = e.estimate();
+        assert!((21.0..=22.0).contains(&est.x), "{est:?}");
+        assert!(e.offset_along(Pos::new(7, 7)) < -0.4);
+        // Zero: within a unit either side.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(7, 7), Heading::East);
+        e.sonar(&sonar2(), 0);
+        assert!(e.estimate().x > 23.0);
+    }
+
+    #[test]
+    fn r_avoid_fix_a_blocked_move_counts_only_the_part_driven() {
+        // Moving south from (2, 1) towards a table: the collision came 0.6 units into the move.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(2, 1), Heading::South);
+        e.moved(0.6, 0.3);
+        assert!(close(e.offset_along(Pos::new(2, 1)), 0.6, 1e-9));
+        // Backing up by the estimate returns to the tile's centre.
+        e.moved(-e.offset_along(Pos::new(2, 1)), 0.05);
+        assert!(close(e.estimate().y, 4.5, 1e-9));
+        assert!(e.estimate().sigma_y > 0.3, "the bump's doubt remains");
+    }
+
+    #[test]
+    fn r_map_a_reset_keeps_what_a_sonar_measured_on_the_tile() {
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::North);
+        e.sonar(&sonar1(), 0); // y in (−1, 1): north of the centre
+        let y = e.estimate().y;
+        assert!(y < 1.0);
+        e.reset(Pos::new(0, 0), Heading::North);
+        assert_eq!(e.estimate().y, y);
+        e.reset(Pos::new(5, 5), Heading::West);
+        assert!(close(e.estimate().x, 16.5, 1e-9) && close(e.estimate().y, 16.5, 1e-9));
+    }
+}
