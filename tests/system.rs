@@ -143,10 +143,7 @@ async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() 
     wait_ready(&system).await;
     system.app.start("alice").await.unwrap();
     let second = wait_ended(&system).await;
-    assert!(matches!(
-        second.run.reason,
-        Some(EndReason::Completed)
-    ));
+    assert!(matches!(second.run.reason, Some(EndReason::Completed)));
     assert!(
         second.events.iter().any(|e| e.text.contains(&format!(
             "starting from the saved map ({} known obstacles)",
@@ -244,8 +241,9 @@ async fn r_stop_ends_the_run_and_the_robot_stops() {
         !std::path::Path::new(&dir.join("map-8x8.map")).exists(),
         "R-Map: nothing saved"
     );
-    // The robot stands still: its pose does not change any more.
+    // The robot stands still once the alarm has reached it: its pose does not change any more.
     let room = system.room.as_ref().unwrap();
+    system.clock.sleep(std::time::Duration::from_millis(300)).await;
     let before = room.snapshot();
     system.clock.sleep(std::time::Duration::from_secs(2)).await;
     let after = room.snapshot();

@@ -13,8 +13,8 @@ use crate::lamp::BlinkerCommand;
 use crate::maps::MapStore;
 use crate::robot::{RobotEvent, RobotRequest};
 use crate::sensors::SensorReading;
-pub use crate::supervisor::{StartError, StopError};
 use crate::supervisor::{Answer, Input, Output, Supervisor};
+pub use crate::supervisor::{StartError, StopError};
 use shared::state::{State, Update};
 use std::sync::Arc;
 use std::time::Duration;
@@ -283,8 +283,7 @@ impl App {
                 }
                 Output::SaveMap(map) => {
                     let store = self.store.clone();
-                    let saved = match tokio::task::spawn_blocking(move || store.save(&map)).await
-                    {
+                    let saved = match tokio::task::spawn_blocking(move || store.save(&map)).await {
                         Ok(Ok(path)) => Ok(path),
                         Ok(Err(e)) => Err(e.to_string()),
                         Err(e) => Err(format!("saving the map failed: {e}")),

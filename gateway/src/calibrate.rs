@@ -471,6 +471,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     config.validate()?;
     let clock = Clock::scaled(args.time_scale)?;
     let plan = Plan::for_room(args.tiles, args.floor_size);
+    let side = u16::try_from(args.tiles.min(256)).unwrap_or(256);
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     let calibration = runtime.block_on(async {
         let address = args.robot.clone().or_else(|| config.address.clone());
@@ -496,7 +497,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         );
         let shutdown = CancellationToken::new();
-        let mut link = robot::spawn(config.clone(), address, clock, shutdown.clone());
+        let mut link = robot::spawn(
+            config.clone(),
+            (side, side),
+            address,
+            clock,
+            shutdown.clone(),
+        );
         let measured = measure(&mut link, clock, &config, plan).await;
         shutdown.cancel();
         if let Some(room) = room {

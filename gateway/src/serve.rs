@@ -144,6 +144,7 @@ impl System {
 
         let link = robot::spawn(
             config.robot.clone(),
+            (config.cleaning.width, config.cleaning.height),
             robot_address.clone(),
             clock,
             shutdown.child_token(),

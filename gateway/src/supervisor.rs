@@ -322,7 +322,11 @@ impl Supervisor {
             Ok(outputs) => outputs,
             Err(e) => {
                 // The store only hands out maps of the right size; start without one.
-                self.log(now, Level::Warning, format!("the saved map was refused: {e}"));
+                self.log(
+                    now,
+                    Level::Warning,
+                    format!("the saved map was refused: {e}"),
+                );
                 self.cleaner
                     .handle(CleanerInput::Start { saved: None })
                     .map_err(|_| StartError::AlreadyRunning)?
@@ -343,6 +347,8 @@ impl Supervisor {
         });
         self.log(now, Level::Info, format!("cleaning started by {by}"));
         self.out.push(Output::Blinker(BlinkerCommand::Start));
+        self.out
+            .push(Output::Robot(RobotRequest::Begin(self.cleaner.pose())));
         self.apply(now, outputs);
         Ok(())
     }
@@ -382,6 +388,28 @@ impl Supervisor {
                     self.cleaner_input(now, CleanerInput::Done);
                 } else {
                     self.cleaner_input(now, CleanerInput::Blocked);
+                }
+            }
+            RobotEvent::Pose {
+                estimate,
+                correction,
+            } => {
+                if let Some(c) = correction {
+                    let axis = match c.axis {
+                        shared::pose::Axis::X => "x",
+                        shared::pose::Axis::Y => "y",
+                    };
+                    self.log(
+                        now,
+                        Level::Info,
+                        format!(
+                            "position corrected by {:+.2} units along {axis} ({})",
+                            c.by, c.cause
+                        ),
+                    );
+                }
+                if self.state.estimate != Some(estimate) {
+                    self.emit(Update::Estimate { estimate });
                 }
             }
             RobotEvent::Sonar(reading) => match reading.sonar {

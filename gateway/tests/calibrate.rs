@@ -32,6 +32,7 @@ async fn calibrate_in(
     let shutdown = CancellationToken::new();
     let mut link = robot::spawn(
         robot.clone(),
+        (8, 8),
         room.local_addr().to_string(),
         clock,
         shutdown.clone(),

@@ -6,6 +6,7 @@
 
 use crate::geom::{Pos, Pose};
 use crate::map::{Tile, TileMap};
+use crate::pose::Estimate;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -16,6 +17,9 @@ pub struct State {
     pub map: TileMap,
     /// Where the robot is, as far as the cleaner knows.
     pub pose: Pose,
+    /// Where the robot's centre is believed to be in floor units, and how sure the gateway is;
+    /// `None` before a run has begun or when pose correction is off.
+    pub estimate: Option<Estimate>,
     /// The tiles the cleaner plans to drive over next.
     pub planned: Vec<Pos>,
     pub run: Run,
@@ -250,6 +254,9 @@ pub enum Update {
     Pose {
         pose: Pose,
     },
+    Estimate {
+        estimate: Estimate,
+    },
     Planned {
         tiles: Vec<Pos>,
     },
@@ -276,6 +283,7 @@ impl State {
                 heading: crate::Heading::North,
             },
             map,
+            estimate: None,
             planned: Vec::new(),
             run: Run {
                 phase: Phase::Idle,
@@ -308,6 +316,7 @@ impl State {
                 self.map.set(*pos, *tile);
             }
             Update::Pose { pose } => self.pose = *pose,
+            Update::Estimate { estimate } => self.estimate = Some(*estimate),
             Update::Planned { tiles } => self.planned = tiles.clone(),
             Update::Run { run } => self.run = run.clone(),
             Update::Conditions { conditions } => self.conditions = conditions.clone(),

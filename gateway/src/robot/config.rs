@@ -2,12 +2,13 @@
 //! take.
 
 use serde::{Deserialize, Serialize};
+use shared::pose::{Axis, SonarPlace};
 
 /// The shortest turn the link ever sends: the original environment spins forever on a shorter one.
 pub const MIN_TURN_MS: u64 = 50;
 
 /// How the gateway reaches and times the robot.
-#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, Eq)]
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotConfig {
     /// The robot's `host:port`, for example the original three.js environment on port 8999.
@@ -38,6 +39,61 @@ pub struct RobotConfig {
     pub reconnect_min_ms: u64,
     /// The longest wait between two connection attempts, in milliseconds.
     pub reconnect_max_ms: u64,
+    /// Keep an estimate of the robot's position in floor units, correct it with the sonars,
+    /// walls and bumps, and recentre the robot on its tile when it drifts. Off: moves are
+    /// open-loop, timed only.
+    pub pose_correction: bool,
+    /// How far (floor units) the estimate may stand off the tile's centre along the direction
+    /// of travel before a short move recentres the robot.
+    pub recentre_tolerance: f64,
+    /// Floor units from the robot's centre to the wall when a wall stops it: about 0 for the
+    /// original's point robot, half a tile for a square robot that stops flush.
+    pub wall_clearance: f64,
+    /// Floor units an obstacle keeps the robot's centre away from it (2 in the original, half
+    /// a tile for a square robot): a bumped robot can have driven at most a tile and a half
+    /// less this.
+    pub obstacle_clearance: f64,
+    /// How much the latency varies from one command to the next (ms, one standard deviation):
+    /// the doubt in how far a blocked move got.
+    pub latency_jitter_ms: u64,
+    /// The room as the sonars measure it.
+    pub geometry: GeometryConfig,
+}
+
+/// The floor and the sonars, in floor units with (0, 0) at the top-left corner, `x` to the
+/// right and `y` down; the defaults are the shipped room (`maps/rooms/default.json`).
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct GeometryConfig {
+    /// The floor's width and depth.
+    pub floor_x: f64,
+    pub floor_y: f64,
+    /// Where the start-point's sonar (sonar1) stands and the axis it measures along.
+    pub sonar_start_at: SonarPlace,
+    /// Where the end-point's sonar (sonar2) stands.
+    pub sonar_end_at: SonarPlace,
+    /// How far across its axis a sonar sees the robot.
+    pub sonar_band: f64,
+}
+
+impl Default for GeometryConfig {
+    fn default() -> Self {
+        GeometryConfig {
+            floor_x: 24.0,
+            floor_y: 24.0,
+            sonar_start_at: SonarPlace {
+                x: 1.5,
+                y: 0.0,
+                axis: Axis::Y,
+            },
+            sonar_end_at: SonarPlace {
+                x: 24.0,
+                y: 22.5,
+                axis: Axis::X,
+            },
+            sonar_band: 1.5,
+        }
+    }
 }
 
 impl Default for RobotConfig {
@@ -52,6 +108,12 @@ impl Default for RobotConfig {
             sonar_end: "sonar2".into(),
             reconnect_min_ms: 200,
             reconnect_max_ms: 5000,
+            pose_correction: true,
+            recentre_tolerance: 0.25,
+            wall_clearance: 1.5,
+            obstacle_clearance: 1.5,
+            latency_jitter_ms: 5,
+            geometry: GeometryConfig::default(),
         }
     }
 }
@@ -93,6 +155,21 @@ impl RobotConfig {
         }
         if self.reconnect_max_ms < self.reconnect_min_ms {
             return invalid("reconnect_max_ms", "must be at least reconnect_min_ms");
+        }
+        let g = &self.geometry;
+        let finite_positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(finite_positive(g.floor_x) && finite_positive(g.floor_y)) {
+            return invalid("geometry.floor_x", "the floor's size must be above 0");
+        }
+        if !(finite_positive(self.recentre_tolerance)) {
+            return invalid("recentre_tolerance", "must be above 0");
+        }
+        let clearances = [self.wall_clearance, self.obstacle_clearance, g.sonar_band];
+        if !clearances.iter().all(|v| v.is_finite() && *v >= 0.0) {
+            return invalid(
+                "wall_clearance",
+                "clearances and the sonar band must be 0 or more",
+            );
         }
         if self.address.as_deref().is_some_and(str::is_empty) {
             return invalid(

@@ -1,16 +1,33 @@
 //! The robot's actions as a pure state machine: which commands to send, when an action is done,
-//! and what a collision means. No I/O and no clock: the link feeds it the time, the requests and
-//! the robot's collisions, and carries out what it returns, so every rule here is tested by
-//! stepping it.
+//! what a collision means, and where the robot really is. No I/O and no clock: the link feeds
+//! it the time, the requests, the robot's collisions and the sonars' readings, and carries out
+//! what it returns, so every rule here is tested by stepping it.
 //!
 //! The protocol has no "move finished" message, so an action is done when its time has passed:
 //! its duration plus a settling margin, so the next command never lands on a running move or
 //! turn (the original drops or bends commands sent during a turn).
+//!
+//! Timing alone drifts (the original moves a step per animation frame, so a move covers a frame
+//! more or less; a real robot slips), so once a run has begun ([`RobotRequest::Begin`]) the
+//! driver keeps a [`PoseEstimator`] beside the tile pose: every move updates it, and sonar
+//! readings, walls and bumps correct it. Before an action counts as done the driver closes the
+//! loop on the axis it travels along:
+//! - against a wall with too much doubt along it, it **touches** the wall (a forward move a
+//!   little longer than the gap) and takes the collision as a fix;
+//! - more than `recentre_tolerance` off the tile's centre, it **recentres** with a short
+//!   forward or backward move;
+//! - a bump's back-up returns by the estimate to the tile's centre, not by a fixed time;
+//! - a wall met while moving onto a tile that lies against it means the robot arrived (it
+//!   overshot), not that the tile is blocked.
+//!
+//! Headings are exact quarter turns (the original tweens exactly ±90°); nothing in the protocol
+//! could correct them anyway.
 
 use super::config::{RobotConfig, MIN_TURN_MS};
-use super::{RobotEvent, RobotRequest};
+use super::{PoseCorrection, RobotEvent, RobotRequest};
 use crate::protocol::Command;
-use shared::Action;
+use shared::pose::{Estimate, Geometry, PoseEstimator, SonarPlace};
+use shared::{Action, Heading, Pos, Pose};
 use std::time::Duration;
 use tracing::{debug, info, warn};
 
@@ -55,8 +72,49 @@ impl Timing {
     }
 }
 
+/// What the driver needs to keep the pose estimate: the room, the sonars, the robot's
+/// clearances and how closely to keep it on its tiles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Locale {
+    pub geometry: Geometry,
+    /// The start sonar's name and place, then the end sonar's.
+    pub sonars: [(String, SonarPlace); 2],
+    /// How far off the tile's centre along the travel counts as drift.
+    pub tolerance: f64,
+    /// How far an obstacle keeps the robot's centre.
+    pub obstacle_clearance: f64,
+    /// One standard deviation of the latency, in simulated time.
+    pub latency_jitter: Duration,
+}
+
+impl Locale {
+    /// The locale `config` describes for a grid of `tiles`, on a clock `scale` times real
+    /// time; `None` when pose correction is off.
+    pub fn new(config: &RobotConfig, tiles: (u16, u16), scale: f64) -> Option<Locale> {
+        if !config.pose_correction {
+            return None;
+        }
+        let g = &config.geometry;
+        Some(Locale {
+            geometry: Geometry {
+                floor: (g.floor_x, g.floor_y),
+                tiles,
+                wall_clearance: config.wall_clearance,
+                sonar_band: g.sonar_band,
+            },
+            sonars: [
+                (config.sonar_start.clone(), g.sonar_start_at.clone()),
+                (config.sonar_end.clone(), g.sonar_end_at.clone()),
+            ],
+            tolerance: config.recentre_tolerance,
+            obstacle_clearance: config.obstacle_clearance,
+            latency_jitter: Duration::from_millis(config.latency_jitter_ms).mul_f64(scale),
+        })
+    }
+}
+
 /// What the driver asks the link to do.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Output {
     /// Write this command to the robot.
     Send(Command),
@@ -64,14 +122,49 @@ pub enum Output {
     Emit(RobotEvent),
 }
 
+/// What the robot is doing for the action under way.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Step {
+    /// The action's own command.
+    Action,
+    /// A short move of `distance` units along the heading (negative: backward) to the tile's
+    /// centre.
+    Recentre { distance: f64 },
+    /// A forward move of up to `distance` units towards the wall ahead, to be stopped by it.
+    Touch { distance: f64 },
+}
+
 /// The action under way.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Running {
     action: Action,
-    /// When its command was sent.
+    step: Step,
+    /// When the step's command was sent.
     started: Duration,
-    /// When it counts as done.
+    /// When the step counts as done.
     done_at: Duration,
+}
+
+impl Running {
+    /// Whether the robot is moving along its heading, so that a sonar reading describes a
+    /// place the estimate has not caught up with.
+    fn translating(&self) -> bool {
+        !matches!(
+            (self.action, self.step),
+            (Action::TurnLeft | Action::TurnRight, Step::Action)
+        )
+    }
+}
+
+/// The estimate, and the tile pose it is kept to.
+#[derive(Debug)]
+struct Tracker {
+    locale: Locale,
+    estimate: PoseEstimator,
+    /// The tile pose, as the cleaner has it; `None` until a run begins.
+    pose: Option<Pose>,
+    /// How far the back-up under way drives back.
+    backing: f64,
 }
 
 /// The action state machine of one connection. A new connection starts a new one, so an action
@@ -84,17 +177,31 @@ pub struct Driver {
     blocked_after: Option<Duration>,
     /// An alarm asked for during a turn: sent, and the turn cancelled, when the turn is over.
     alarm_after_turn: bool,
+    tracker: Option<Tracker>,
 }
 
 impl Driver {
-    /// An idle driver.
+    /// An idle driver that times its moves only.
     pub fn new(timing: Timing) -> Self {
         Driver {
             timing,
             running: None,
             blocked_after: None,
             alarm_after_turn: false,
+            tracker: None,
         }
+    }
+
+    /// An idle driver that keeps a pose estimate in `locale` once a run begins.
+    pub fn with_locale(timing: Timing, locale: Option<Locale>) -> Self {
+        let mut driver = Driver::new(timing);
+        driver.tracker = locale.map(|locale| Tracker {
+            estimate: PoseEstimator::new(locale.geometry.clone(), Pos::new(0, 0), Heading::North),
+            locale,
+            pose: None,
+            backing: 0.0,
+        });
+        driver
     }
 
     /// When [`Driver::tick`] must be called next, if an action is under way.
@@ -104,8 +211,26 @@ impl Driver {
 
     /// Whether a turn is under way, when the robot must not be sent anything.
     pub fn is_turning(&self) -> bool {
-        self.running
-            .is_some_and(|r| matches!(r.action, Action::TurnLeft | Action::TurnRight))
+        self.running.is_some_and(|r| {
+            matches!(r.action, Action::TurnLeft | Action::TurnRight) && r.step == Step::Action
+        })
+    }
+
+    /// The pose estimate, once a run has begun.
+    pub fn estimate(&self) -> Option<Estimate> {
+        self.tracker
+            .as_ref()
+            .filter(|t| t.pose.is_some())
+            .map(|t| t.estimate.estimate())
+    }
+
+    /// Floor units per millisecond of a move, as `tile_ms` says.
+    fn speed(&self, tracker: &Tracker) -> f64 {
+        let tile = tracker
+            .locale
+            .geometry
+            .tile_along(tracker.estimate.heading());
+        tile / (self.timing.tile.as_secs_f64() * 1000.0).max(1.0)
     }
 
     /// The application asks for something at `now`.
@@ -116,6 +241,7 @@ impl Driver {
     pub fn request(&mut self, now: Duration, request: RobotRequest, out: &mut Vec<Output>) {
         let action = match request {
             RobotRequest::Alarm => return self.alarm(out),
+            RobotRequest::Begin(pose) => return self.begin(pose, out),
             RobotRequest::Act(action) => action,
         };
         if let Some(running) = self.running {
@@ -140,26 +266,80 @@ impl Driver {
                 out.push(Output::Send(Command::TurnRight(millis(timing.turn))));
                 timing.turn
             }
-            Action::BackUp => {
-                let moved = self.blocked_after.unwrap_or_else(|| {
-                    warn!("back-up without a blocked forward move: nothing to back up");
-                    Duration::ZERO
-                });
-                if moved >= FRAME {
-                    out.push(Output::Send(Command::MoveBackward(millis(moved))));
-                    moved
-                } else {
-                    debug!(?moved, "back-up shorter than a frame: not sent");
-                    Duration::ZERO
-                }
-            }
+            Action::BackUp => self.back_up(out),
         };
         self.blocked_after = None;
         self.running = Some(Running {
             action,
+            step: Step::Action,
             started: now,
             done_at: now + took + timing.settle,
         });
+    }
+
+    /// A run begins with the robot on `pose`: track it from there.
+    fn begin(&mut self, pose: Pose, out: &mut Vec<Output>) {
+        let Some(tracker) = &mut self.tracker else {
+            return;
+        };
+        tracker.estimate.reset(pose.pos, pose.heading);
+        tracker.pose = Some(pose);
+        let estimate = tracker.estimate.estimate();
+        out.push(Output::Emit(RobotEvent::Pose {
+            estimate,
+            correction: None,
+        }));
+    }
+
+    /// The back-up after a blocked forward move: by the estimate to the tile's centre when
+    /// tracking, else for as long as the blocked move had moved.
+    fn back_up(&mut self, out: &mut Vec<Output>) -> Duration {
+        if let Some((tracker, pos)) = self.tracked() {
+            let distance = tracker.estimate.offset_along(pos).max(0.0);
+            let took = self.move_time(distance);
+            let tracker = self.tracker.as_mut().expect("tracked");
+            if took >= FRAME {
+                tracker.backing = distance;
+                out.push(Output::Send(Command::MoveBackward(millis(took))));
+                return took;
+            }
+            tracker.backing = 0.0;
+            debug!(distance, "back-up shorter than a frame: not sent");
+            return Duration::ZERO;
+        }
+        let moved = self.blocked_after.unwrap_or_else(|| {
+            warn!("back-up without a blocked forward move: nothing to back up");
+            Duration::ZERO
+        });
+        if moved >= FRAME {
+            out.push(Output::Send(Command::MoveBackward(millis(moved))));
+            moved
+        } else {
+            debug!(?moved, "back-up shorter than a frame: not sent");
+            Duration::ZERO
+        }
+    }
+
+    /// The tracker and the tile the robot is on, while a run is tracked.
+    fn tracked(&self) -> Option<(&Tracker, Pos)> {
+        let tracker = self.tracker.as_ref()?;
+        Some((tracker, tracker.pose?.pos))
+    }
+
+    /// How long a move of `distance` units takes.
+    fn move_time(&self, distance: f64) -> Duration {
+        let Some(tracker) = &self.tracker else {
+            return Duration::ZERO;
+        };
+        let ms = distance.abs() / self.speed(tracker);
+        Duration::from_secs_f64((ms / 1000.0).clamp(0.0, 3600.0))
+    }
+
+    /// The distance a move of `time` covers.
+    fn distance(&self, time: Duration) -> f64 {
+        self.tracker
+            .as_ref()
+            .map_or(0.0, |t| self.speed(t) * time.as_secs_f64() * 1000.0)
     }
 
     /// Stops the robot now and cancels the action under way without reporting it done; during a
@@ -173,6 +353,12 @@ impl Driver {
         }
         if let Some(running) = self.running.take() {
             info!(action = ?running.action, "action cancelled by an alarm");
+            let tile = self.distance(self.timing.tile);
+            if let Some(tracker) = &mut self.tracker {
+                // Stopped somewhere along the move: the estimate no longer knows where.
+                tracker.estimate.moved(0.0, tile);
+                tracker.pose = None;
+            }
         }
         out.push(Output::Send(Command::Alarm));
     }
@@ -180,29 +366,131 @@ impl Driver {
     /// The robot reported a collision at `now`. Only one during a forward move means the tile
     /// ahead is blocked; any other is a moving obstacle brushing a robot that is not advancing.
     pub fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
-        match self.running {
-            Some(running) if running.action == Action::Forward => {
-                let elapsed = now.saturating_sub(running.started);
-                // A collision heard within two frames and the latency of sending the command
-                // is one the robot met at once, before moving: the usual bump into a tile-sized
-                // obstacle next to it. Backing up then would only push it off the grid.
-                // Otherwise the move began at the robot's first frame after the command came,
-                // half a frame late on average: take that off with the latency.
-                let moved = if elapsed <= 2 * FRAME + self.timing.latency {
-                    Duration::ZERO
-                } else {
-                    elapsed
-                        .saturating_sub(self.timing.latency + FRAME / 2)
-                        .min(self.timing.tile)
-                };
-                info!(object, ?moved, "forward move blocked");
-                self.running = None;
-                self.blocked_after = Some(moved);
-                out.push(Output::Emit(RobotEvent::Blocked {
-                    wall: object == crate::protocol::FLOOR_BORDER,
-                }));
+        let wall = object == crate::protocol::FLOOR_BORDER;
+        let Some(running) = self.running else {
+            return debug!(object, "collision ignored: standing still");
+        };
+        let forward = match running.step {
+            Step::Action => running.action == Action::Forward,
+            Step::Recentre { distance } => distance > 0.0,
+            Step::Touch { .. } => true,
+        };
+        if !forward {
+            return debug!(object, action = ?running.action, "collision ignored");
+        }
+        let elapsed = now.saturating_sub(running.started);
+        // A collision heard within two frames and the latency of sending the command is one
+        // the robot met at once, before moving: the usual bump into a tile-sized obstacle next
+        // to it. Backing up then would only push it off the grid. Otherwise the move began at
+        // the robot's first frame after the command came, half a frame late on average: take
+        // that off with the latency.
+        let moved = if elapsed <= 2 * FRAME + self.timing.latency {
+            Duration::ZERO
+        } else {
+            elapsed.saturating_sub(self.timing.latency + FRAME / 2)
+        };
+        self.running = None;
+        if self.tracked().is_none() {
+            info!(object, ?moved, "forward move blocked");
+            self.blocked_after = Some(moved.min(self.timing.tile));
+            out.push(Output::Emit(RobotEvent::Blocked { wall }));
+            return;
+        }
+        let step = self.distance(FRAME);
+        let speed = self.tracker.as_ref().map_or(0.0, |t| self.speed(t));
+        let tracker = self.tracker.as_mut().expect("tracked");
+        let jitter = speed * tracker.locale.latency_jitter.as_secs_f64() * 1000.0 + step;
+        let pose = tracker.pose.expect("tracked");
+        let geometry = tracker.locale.geometry.clone();
+        let got = speed * moved.as_secs_f64() * 1000.0;
+        let correction = wall.then(|| {
+            let c = tracker.estimate.at_wall(step);
+            PoseCorrection {
+                by: c.by,
+                axis: c.axis,
+                cause: "wall",
             }
-            running => debug!(object, action = ?running.map(|r| r.action), "collision ignored"),
+        });
+        match running.step {
+            Step::Action => {
+                let ahead = pose
+                    .pos
+                    .step(pose.heading, geometry.tiles.0, geometry.tiles.1);
+                if wall && ahead.is_some_and(|b| geometry.against_wall(b, pose.heading)) {
+                    // It overshot onto the last tile and met the wall beyond it: arrived.
+                    info!("the wall stopped the robot on the tile it was moving onto");
+                    tracker.pose = pose
+                        .after(Action::Forward, geometry.tiles.0, geometry.tiles.1)
+                        .or(Some(pose));
+                    self.note(correction, out);
+                    self.follow_up(now, Action::Forward, out);
+                    return;
+                }
+                if !wall {
+                    // The obstacle's edge is unknown; the robot got no further than a tile and
+                    // a half, less the clearance the obstacle keeps.
+                    let limit =
+                        1.5 * geometry.tile_along(pose.heading) - tracker.locale.obstacle_clearance;
+                    tracker
+                        .estimate
+                        .moved(got.clamp(0.0, limit.max(0.0)), jitter);
+                }
+                info!(object, ?moved, "forward move blocked");
+                self.note(correction, out);
+                self.emit_estimate(None, out);
+                out.push(Output::Emit(RobotEvent::Blocked { wall }));
+            }
+            Step::Recentre { .. } | Step::Touch { .. } => {
+                if !wall {
+                    tracker.estimate.moved(got.max(0.0), jitter);
+                }
+                self.note(correction, out);
+                // Back from the wall (or whatever stopped it) to the tile's centre.
+                if !self.recentre(now, running.action, out) {
+                    self.done(running.action, out);
+                }
+            }
+        }
+    }
+
+    /// A sonar reported `distance` at `now`.
+    pub fn sonar(&mut self, name: &str, distance: i64, out: &mut Vec<Output>) {
+        if self.running.is_some_and(|r| r.translating()) {
+            // Heard mid-move: the estimate has not moved yet; the sonar repeats itself.
+            return;
+        }
+        let Some(tracker) = &mut self.tracker else {
+            return;
+        };
+        let Some((_, place)) = tracker.locale.sonars.iter().find(|(n, _)| n == name) else {
+            return;
+        };
+        let c = tracker.estimate.sonar(place, distance);
+        if tracker.pose.is_some() {
+            let correction = PoseCorrection {
+                by: c.by,
+                axis: c.axis,
+                cause: "sonar",
+            };
+            self.note(Some(correction), out);
+        }
+    }
+
+    /// Emits the estimate with `correction` if it is worth a line in the log.
+    fn note(&self, correction: Option<PoseCorrection>, out: &mut Vec<Output>) {
+        let Some(tracker) = &self.tracker else { return };
+        if correction.is_some() {
+            let worth = correction.filter(|c| c.by.abs() > tracker.locale.tolerance / 2.0);
+            self.emit_estimate(worth, out);
+        }
+    }
+
+    fn emit_estimate(&self, correction: Option<PoseCorrection>, out: &mut Vec<Output>) {
+        if let Some(estimate) = self.estimate() {
+            out.push(Output::Emit(RobotEvent::Pose {
+                estimate,
+                correction,
+            }));
         }
     }
 
@@ -215,9 +503,125 @@ impl Driver {
         self.running = None;
         if std::mem::take(&mut self.alarm_after_turn) {
             out.push(Output::Send(Command::Alarm));
-        } else {
-            out.push(Output::Emit(RobotEvent::Done(running.action)));
+            return;
         }
+        let tile_sigma = self.distance(FRAME);
+        let speed = self.tracker.as_ref().map_or(0.0, |t| self.speed(t));
+        let Some(tracker) = self.tracker.as_mut().filter(|t| t.pose.is_some()) else {
+            out.push(Output::Emit(RobotEvent::Done(running.action)));
+            return;
+        };
+        let pose = tracker.pose.expect("tracked");
+        let tiles = tracker.locale.geometry.tiles;
+        match running.step {
+            Step::Action => {
+                match running.action {
+                    Action::Forward => {
+                        let tile = tracker.locale.geometry.tile_along(pose.heading);
+                        tracker.estimate.moved(tile, tile_sigma);
+                        tracker.pose = pose.after(Action::Forward, tiles.0, tiles.1).or(Some(pose));
+                    }
+                    Action::TurnLeft | Action::TurnRight => {
+                        if let Some(after) = pose.after(running.action, tiles.0, tiles.1) {
+                            tracker.estimate.turned(after.heading);
+                            tracker.pose = Some(after);
+                        }
+                    }
+                    Action::BackUp => {
+                        let back = std::mem::take(&mut tracker.backing);
+                        tracker.estimate.moved(-back, tile_sigma / 2.0);
+                    }
+                }
+                self.follow_up(now, running.action, out);
+            }
+            Step::Recentre { distance } => {
+                tracker.estimate.moved(distance, tile_sigma / 2.0);
+                self.done(running.action, out);
+            }
+            Step::Touch { distance } => {
+                // No wall where the geometry puts one: the move ran its course.
+                warn!(
+                    distance,
+                    speed, "touching the wall: no collision came; check robot.geometry"
+                );
+                tracker.estimate.moved(distance, tile_sigma);
+                if !self.recentre(now, running.action, out) {
+                    self.done(running.action, out);
+                }
+            }
+        }
+    }
+
+    /// After an action's own command: closes the loop on the axis of travel (touch the wall,
+    /// or recentre), then reports the action done.
+    fn follow_up(&mut self, now: Duration, action: Action, out: &mut Vec<Output>) {
+        let step = self.distance(FRAME);
+        if let Some((tracker, pos)) = self.tracked() {
+            let heading = tracker.estimate.heading();
+            let geometry = tracker.locale.geometry.clone();
+            let doubt = tracker.estimate.sigma_along();
+            if geometry.against_wall(pos, heading) && doubt > tracker.locale.tolerance / 2.0 {
+                // Where a wall stop would leave the centre, past the tile's centre.
+                let half = geometry.tile_along(heading) / 2.0;
+                let stop = half - geometry.wall_clearance;
+                let gap = stop - tracker.estimate.offset_along(pos);
+                let distance = (gap + 3.0 * doubt + 2.0 * step).max(2.0 * step);
+                let took = self.move_time(distance);
+                if took >= FRAME {
+                    debug!(
+                        distance,
+                        "touching the wall ahead to know where the robot is"
+                    );
+                    out.push(Output::Send(Command::MoveForward(millis(took))));
+                    self.running = Some(Running {
+                        action,
+                        step: Step::Touch { distance },
+                        started: now,
+                        done_at: now + took + self.timing.settle + self.timing.latency,
+                    });
+                    return;
+                }
+            }
+        }
+        if !self.recentre(now, action, out) {
+            self.done(action, out);
+        }
+    }
+
+    /// Sends a short move to the tile's centre if the estimate is off it by more than the
+    /// tolerance; `false` if none is needed or possible.
+    fn recentre(&mut self, now: Duration, action: Action, out: &mut Vec<Output>) -> bool {
+        let Some((tracker, pos)) = self.tracked() else {
+            return false;
+        };
+        let offset = tracker.estimate.offset_along(pos);
+        if offset.abs() <= tracker.locale.tolerance {
+            return false;
+        }
+        let took = self.move_time(offset);
+        if took < FRAME {
+            return false;
+        }
+        let command = if offset > 0.0 {
+            Command::MoveBackward(millis(took))
+        } else {
+            Command::MoveForward(millis(took))
+        };
+        debug!(offset, "recentring on the tile");
+        out.push(Output::Send(command));
+        self.running = Some(Running {
+            action,
+            step: Step::Recentre { distance: -offset },
+            started: now,
+            done_at: now + took + self.timing.settle,
+        });
+        true
+    }
+
+    /// Reports `action` done, with the estimate.
+    fn done(&mut self, action: Action, out: &mut Vec<Output>) {
+        self.emit_estimate(None, out);
+        out.push(Output::Emit(RobotEvent::Done(action)));
     }
 }
 
@@ -229,6 +633,7 @@ fn millis(duration: Duration) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared::{Heading, Pos, Pose};
 
     const TIMING: Timing = Timing {
         tile: Duration::from_millis(250),
@@ -458,5 +863,164 @@ mod tests {
             done(Action::Forward),
             "the first one is unharmed"
         );
+    }
+
+    /// A driver keeping the estimate of a point robot (the original's) on the shipped 8×8 grid
+    /// of 3-unit tiles: a tile forward is 250 ms, so 0.012 units per ms.
+    fn tracking(at: Pose) -> (Driver, Vec<Output>) {
+        let config = RobotConfig {
+            wall_clearance: 0.0,
+            obstacle_clearance: 2.0,
+            latency_jitter_ms: 0,
+            ..RobotConfig::default()
+        };
+        let mut driver = Driver::with_locale(TIMING, Locale::new(&config, (8, 8), 1.0));
+        let mut out = Vec::new();
+        driver.request(ms(0), RobotRequest::Begin(at), &mut out);
+        (driver, out)
+    }
+
+    fn pose(x: u16, y: u16, heading: Heading) -> Pose {
+        Pose {
+            pos: Pos::new(x, y),
+            heading,
+        }
+    }
+
+    fn sent(out: &[Output]) -> Vec<Command> {
+        out.iter()
+            .filter_map(|o| match o {
+                Output::Send(c) => Some(*c),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn events(out: &[Output]) -> Vec<RobotEvent> {
+        out.iter()
+            .filter_map(|o| match o {
+                Output::Emit(e @ (RobotEvent::Done(_) | RobotEvent::Blocked { .. })) => {
+                    Some(e.clone())
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn r_floor_clean_a_drift_a_sonar_shows_is_recentred_before_the_move_counts_done() {
+        // Column 0, row 3 (centre y = 10.5), facing south; sonar1 (y = 0) reads −9: y in
+        // [9, 10), a unit short of the centre.
+        let (mut d, _) = tracking(pose(0, 3, Heading::South));
+        let mut out = Vec::new();
+        d.sonar("sonar1", -9, &mut out);
+        assert!(matches!(
+            out.as_slice(),
+            [Output::Emit(RobotEvent::Pose {
+                correction: Some(_),
+                ..
+            })]
+        ));
+        out.clear();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        assert_eq!(sent(&out), vec![Command::MoveForward(250)]);
+        out.clear();
+        d.tick(ms(280), &mut out);
+        // Still about a unit short of row 4's centre (13.5): a short move forward first.
+        let commands = sent(&out);
+        assert!(
+            matches!(commands.as_slice(), [Command::MoveForward(t)] if (70..=95).contains(t)),
+            "{commands:?}"
+        );
+        assert!(events(&out).is_empty(), "not done yet");
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
+        let e = d.estimate().unwrap();
+        assert!((e.y - 13.5).abs() < 0.1, "{e:?}");
+    }
+
+    #[test]
+    fn r_avoid_fix_the_back_up_returns_to_the_tile_centre_by_the_estimate() {
+        let (mut d, _) = tracking(pose(2, 2, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        out.clear();
+        // Heard 100 ms in: about 92 ms of moving, 1.1 units.
+        d.collision(ms(100), "table", &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Blocked { wall: false }]);
+        let e = d.estimate().unwrap();
+        assert!((e.x - 8.6).abs() < 0.05, "{e:?}");
+        out.clear();
+        d.request(ms(150), RobotRequest::Act(Action::BackUp), &mut out);
+        assert_eq!(sent(&out), vec![Command::MoveBackward(91)]);
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::BackUp)]);
+        assert!((d.estimate().unwrap().x - 7.5).abs() < 0.05);
+    }
+
+    #[test]
+    fn r_floor_clean_the_wall_met_moving_onto_the_last_tile_means_arrived_and_recentred() {
+        let (mut d, _) = tracking(pose(6, 0, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        out.clear();
+        // The robot ran fast: the wall beyond tile 7 (x = 24) stopped it.
+        d.collision(ms(200), crate::protocol::FLOOR_BORDER, &mut out);
+        assert!(events(&out).is_empty(), "not blocked: arrived");
+        let commands = sent(&out);
+        // About 1.4 units back to tile 7's centre (22.5).
+        assert!(
+            matches!(commands.as_slice(), [Command::MoveBackward(t)] if (110..=125).contains(t)),
+            "{commands:?}"
+        );
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
+        assert!((d.estimate().unwrap().x - 22.5).abs() < 0.1);
+    }
+
+    #[test]
+    fn r_end_unsure_along_a_wall_the_robot_touches_it_and_comes_back_centred() {
+        // Begun on the end tile with only the tile's width of doubt.
+        let (mut d, _) = tracking(pose(6, 7, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        out.clear();
+        d.tick(ms(280), &mut out);
+        let touch = sent(&out);
+        assert!(
+            matches!(touch.as_slice(), [Command::MoveForward(t)] if *t > 125),
+            "a touch longer than the gap to the wall: {touch:?}"
+        );
+        out.clear();
+        d.collision(ms(400), crate::protocol::FLOOR_BORDER, &mut out);
+        assert!(matches!(sent(&out).as_slice(), [Command::MoveBackward(_)]));
+        assert!(events(&out).is_empty());
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
+        let e = d.estimate().unwrap();
+        assert!((e.x - 22.5).abs() < 0.15 && e.sigma_x < 0.15, "{e:?}");
+    }
+
+    #[test]
+    fn without_a_run_begun_or_with_correction_off_moves_are_timed_only() {
+        let config = RobotConfig {
+            pose_correction: false,
+            ..RobotConfig::default()
+        };
+        assert!(Locale::new(&config, (8, 8), 1.0).is_none());
+        let mut d = Driver::with_locale(TIMING, Locale::new(&RobotConfig::default(), (8, 8), 1.0));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        d.tick(ms(280), &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
+        assert_eq!(d.estimate(), None);
     }
 }

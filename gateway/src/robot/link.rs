@@ -7,7 +7,7 @@
 //! was made.
 
 use super::config::RobotConfig;
-use super::driver::{Driver, Output, Timing};
+use super::driver::{Driver, Locale, Output, Timing};
 use super::{RobotEvent, RobotRequest, Sonar, SonarReading};
 use crate::clock::Clock;
 use crate::protocol::{Axis, Command, Event, JsonFrames, SonarReport};
@@ -35,6 +35,7 @@ pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
 /// Runs the link until shutdown or until the application drops its end.
 pub async fn run(
     config: RobotConfig,
+    tiles: (u16, u16),
     address: String,
     clock: Clock,
     shutdown: CancellationToken,
@@ -42,6 +43,7 @@ pub async fn run(
     events: mpsc::Sender<RobotEvent>,
 ) {
     let timing = Timing::new(&config, clock.scale());
+    let locale = Locale::new(&config, tiles, clock.scale());
     let names = SonarNames {
         start: config.sonar_start.clone(),
         end: config.sonar_end.clone(),
@@ -66,7 +68,7 @@ pub async fn run(
                     return;
                 }
                 let session = Session {
-                    driver: Driver::new(timing),
+                    driver: Driver::with_locale(timing, locale.clone()),
                     names: &names,
                     clock,
                     events: &events,
@@ -265,6 +267,7 @@ impl Session<'_> {
                     .collision(self.clock.now(), &collision.object_name, out);
             }
             Event::SonarActivated(report) => {
+                self.driver.sonar(&report.sonar_name, report.distance, out);
                 let reading = self.names.reading(report);
                 match self.events.try_send(RobotEvent::Sonar(reading)) {
                     Ok(()) => {}

@@ -31,7 +31,8 @@ pub mod link;
 pub use config::{RobotConfig, RobotConfigError};
 
 use crate::clock::Clock;
-use shared::Action;
+use shared::pose::{Axis, Estimate};
+use shared::{Action, Pose};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
@@ -45,6 +46,8 @@ pub const EVENT_BACKLOG: usize = 64;
 /// What the application asks of the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RobotRequest {
+    /// A run begins with the robot on this tile pose: keep its pose estimate from here.
+    Begin(Pose),
     /// Carry out one cleaner action.
     Act(Action),
     /// Stop now.
@@ -52,7 +55,7 @@ pub enum RobotRequest {
 }
 
 /// What the link reports.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum RobotEvent {
     /// The robot is reachable; nothing is under way.
     Connected,
@@ -70,6 +73,22 @@ pub enum RobotEvent {
     Blocked { wall: bool },
     /// A sonar sees the robot.
     Sonar(SonarReading),
+    /// Where the robot is believed to be, in floor units; with the correction that moved the
+    /// estimate, when it is worth telling.
+    Pose {
+        estimate: Estimate,
+        correction: Option<PoseCorrection>,
+    },
+}
+
+/// An absolute signal moved the pose estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseCorrection {
+    /// How far, in floor units.
+    pub by: f64,
+    pub axis: Axis,
+    /// What told: `sonar` or `wall`.
+    pub cause: &'static str,
 }
 
 /// A sonar's report.
@@ -103,12 +122,14 @@ pub struct RobotLink {
     pub events: mpsc::Receiver<RobotEvent>,
 }
 
-/// Starts the link to the robot at `address` (`host:port`), timed by `clock`.
+/// Starts the link to the robot at `address` (`host:port`) for a grid of `tiles`, timed by
+/// `clock`.
 ///
 /// It runs until `shutdown` is cancelled (it then sends a last `alarm` unless a turn runs), or
 /// until the application drops its end. Must be called inside a tokio runtime.
 pub fn spawn(
     config: RobotConfig,
+    tiles: (u16, u16),
     address: String,
     clock: Clock,
     shutdown: CancellationToken,
@@ -116,7 +137,7 @@ pub fn spawn(
     let (requests, request_rx) = mpsc::channel(REQUEST_BACKLOG);
     let (event_tx, events) = mpsc::channel(EVENT_BACKLOG);
     tokio::spawn(link::run(
-        config, address, clock, shutdown, request_rx, event_tx,
+        config, tiles, address, clock, shutdown, request_rx, event_tx,
     ));
     RobotLink { requests, events }
 }

@@ -188,14 +188,18 @@ fn r_start_refused_when_sonar1_does_not_see_the_robot_near() {
     h.sonar(Sonar::Start, -6);
     assert_eq!(
         h.start().0,
-        Err(StartError::Refused(vec![Refusal::NotAtStart { distance: 5 }]))
+        Err(StartError::Refused(vec![Refusal::NotAtStart {
+            distance: 5
+        }]))
     );
     // Seen near, but longer ago than `start_seen_within_ms`.
     h.sonar(Sonar::Start, -2);
     h.now += ms(config().start_seen_within_ms + 1);
     assert_eq!(
         h.start().0,
-        Err(StartError::Refused(vec![Refusal::NotAtStart { distance: 5 }]))
+        Err(StartError::Refused(vec![Refusal::NotAtStart {
+            distance: 5
+        }]))
     );
 }
 
@@ -295,7 +299,10 @@ fn r_stop_ends_the_run_stops_the_robot_and_the_lamp() {
     let out = h.send(Input::Stop { by: "bob".into() });
     assert!(out.contains(&Output::Answer(Answer::Stop(Ok(())))));
     assert!(asks_alarm(&out) && stops_blinking(&out));
-    assert_eq!(h.end_reason(), Some(EndReason::Stopped { by: "bob".into() }));
+    assert_eq!(
+        h.end_reason(),
+        Some(EndReason::Stopped { by: "bob".into() })
+    );
     let again = h.send(Input::Stop { by: "bob".into() });
     assert!(again.contains(&Output::Answer(Answer::Stop(Err(StopError::NotRunning)))));
     // The robot's report of the action under way, arriving after STOP, changes nothing.
@@ -321,7 +328,12 @@ fn r_end_a_completed_run_confirmed_by_sonar2_saves_the_map() {
     assert!(!asks_alarm(&out), "the robot stands still at the end-point");
     assert!(stops_blinking(&out));
     h.send(Input::MapSaved(Ok(PathBuf::from("maps/map-3x2.map"))));
-    assert!(h.sup.state().events.iter().any(|e| e.text.contains("map saved")));
+    assert!(h
+        .sup
+        .state()
+        .events
+        .iter()
+        .any(|e| e.text.contains("map saved")));
 }
 
 #[test]
