@@ -5,6 +5,10 @@
 //!   written with content-hashed names and gzip copies into `static/`, where `ddr serve` serves
 //!   it. `wasm-opt` shrinks the wasm further when one that understands it is on PATH.
 //! - `run` builds the console, then runs `ddr` in release with the arguments given.
+//!
+//! Both first make sure the active toolchain has the `wasm32-unknown-unknown` target: rustup
+//! adds `rust-toolchain.toml`'s targets only when it installs the toolchain itself, so a
+//! toolchain that was already there often lacks it.
 
 use anyhow::{bail, Context, Result};
 use blake2::{Blake2s256, Digest};
@@ -39,8 +43,22 @@ struct ConsoleArgs {
     no_wasm_opt: bool,
 }
 
-fn main() -> Result<ExitCode> {
-    match Task::parse() {
+/// The target the console compiles to.
+const WASM_TARGET: &str = "wasm32-unknown-unknown";
+
+/// Failures are one sentence on stderr (with their causes), never a backtrace.
+fn main() -> ExitCode {
+    match run(Task::parse()) {
+        Ok(code) => code,
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(task: Task) -> Result<ExitCode> {
+    match task {
         Task::Console(args) => {
             console(&args)?;
             Ok(ExitCode::SUCCESS)
@@ -72,6 +90,47 @@ fn main() -> Result<ExitCode> {
     }
 }
 
+/// Installs the wasm target with rustup when the active toolchain lacks it.
+fn ensure_wasm_target(root: &Path) -> Result<()> {
+    if wasm_target_installed(root) {
+        return Ok(());
+    }
+    eprintln!("the toolchain lacks the {WASM_TARGET} target; installing it: rustup target add {WASM_TARGET}");
+    let added = Command::new("rustup")
+        .current_dir(root)
+        .args(["target", "add", WASM_TARGET])
+        .status();
+    match added {
+        Ok(status) if status.success() && wasm_target_installed(root) => Ok(()),
+        Ok(_) => bail!(
+            "the console needs the {WASM_TARGET} target and `rustup target add {WASM_TARGET}` \
+             could not install it (offline?); install it, then try again"
+        ),
+        Err(_) => bail!(
+            "the console needs the {WASM_TARGET} target, and without rustup it cannot be \
+             installed here; add it to your Rust toolchain, then try again"
+        ),
+    }
+}
+
+/// Whether the toolchain cargo builds with has the wasm target's standard library.
+fn wasm_target_installed(root: &Path) -> bool {
+    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let libdir = Command::new(rustc)
+        .current_dir(root)
+        .args(["--print", "target-libdir", "--target", WASM_TARGET])
+        .stderr(Stdio::null())
+        .output();
+    let Ok(output) = libdir else { return false };
+    let dir = PathBuf::from(String::from_utf8_lossy(&output.stdout).trim());
+    output.status.success()
+        && std::fs::read_dir(dir).is_ok_and(|entries| {
+            entries
+                .flatten()
+                .any(|e| e.file_name().to_string_lossy().starts_with("libcore-"))
+        })
+}
+
 fn cargo() -> String {
     std::env::var("CARGO").unwrap_or_else(|_| "cargo".into())
 }
@@ -90,6 +149,7 @@ fn console(args: &ConsoleArgs) -> Result<()> {
         std::env::current_dir()?.join(&args.out)
     };
     let profile = if args.debug { "dev" } else { "wasm" };
+    ensure_wasm_target(&root)?;
     let wasm = build_frontend(&root, profile)?;
     let bound = wasm
         .parent()
@@ -175,7 +235,7 @@ fn build_frontend(root: &Path, profile: &str) -> Result<PathBuf> {
             "frontend",
             "--lib",
             "--target",
-            "wasm32-unknown-unknown",
+            WASM_TARGET,
             "--profile",
             profile,
             "--message-format",
