@@ -239,8 +239,9 @@ impl HueRecorder {
     }
 }
 
-#[path = "../../gateway/tests/devices_support/mosquitto.rs"]
-mod mosquitto;
+pub mod devices;
+pub mod mosquitto;
+pub mod room;
 #[allow(unused_imports)] // not every test binary starts a mosquitto
 pub use mosquitto::{mosquitto_binary, Mosquitto};
 

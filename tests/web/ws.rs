@@ -2,14 +2,12 @@
 //! run, agreeing with the gateway's state at the end; no token, no feed; an expired token
 //! closes the socket; a client that falls behind gets a fresh snapshot.
 
-mod support;
-
+use crate::support::*;
 use futures_util::{SinkExt, StreamExt};
 use gateway::serve::System;
 use shared::api::{ClientMessage, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
 use shared::state::{Phase, State};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
-use support::*;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 

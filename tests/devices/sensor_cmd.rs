@@ -1,8 +1,6 @@
 //! `ddr sensor`, the binary, against the embedded broker.
 
-mod devices_support;
-
-use devices_support::*;
+use crate::support::devices::*;
 use gateway::sensors::{spawn_sensors, Reading, SensorsConfig};
 use std::process::Output;
 use tokio_util::sync::CancellationToken;

@@ -26,10 +26,10 @@ pub fn show_logs() {
 
 pub fn room(name: &str) -> RoomConfig {
     let text = match name {
-        "default" => include_str!("../../../maps/rooms/default.json"),
-        "empty" => include_str!("../../../maps/rooms/empty.json"),
-        "bar" => include_str!("../../../maps/rooms/bar.json"),
-        "cut-off" => include_str!("../../../maps/rooms/cut-off.json"),
+        "default" => include_str!("../../maps/rooms/default.json"),
+        "empty" => include_str!("../../maps/rooms/empty.json"),
+        "bar" => include_str!("../../maps/rooms/bar.json"),
+        "cut-off" => include_str!("../../maps/rooms/cut-off.json"),
         other => panic!("no room {other}"),
     };
     RoomConfig::from_json(text).unwrap()

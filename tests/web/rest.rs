@@ -2,8 +2,7 @@
 //! with START and STOP only (R-NoManual, R-Start, R-Stop), the static console and its headers.
 //! A real HTTP client on loopback; the robot is the built-in virtual room in scaled time.
 
-mod support;
-
+use crate::support::*;
 use gateway::maps::MapStore;
 use gateway::serve::System;
 use gateway::web::tokens::Tokens;
@@ -11,7 +10,6 @@ use shared::api::{ConfigView, Health, SavedMap, Status};
 use shared::state::{LogEntry, Phase, Refusal};
 use shared::{Tile, TileMap};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
-use support::*;
 
 async fn start(config: gateway::config::Config) -> System {
     System::start(config).await.expect("the system starts")

@@ -1,9 +1,7 @@
 //! The virtual thermometer and clock: periodic publications in scaled time, and values set by
 //! anyone publishing on their topics.
 
-mod devices_support;
-
-use devices_support::*;
+use crate::support::devices::*;
 use gateway::sensors::{
     spawn_sensors, spawn_virtual_sensors, Reading, SensorReading, SensorsConfig,
 };

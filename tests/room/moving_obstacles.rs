@@ -1,12 +1,10 @@
 //! The virtual room's moving obstacles: where they are over time, and what they block.
 
-mod room_support;
-
+use crate::support::room::*;
 use gateway::protocol::Command;
 use gateway::room::config::Heading;
 use gateway::room::world::FRAMES_PER_SECOND;
 use gateway::room::World;
-use room_support::*;
 
 #[test]
 fn a_moving_obstacle_swings_on_its_axis_by_its_speed_and_range() {

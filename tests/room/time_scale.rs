@@ -1,12 +1,10 @@
 //! Scaled time: the room runs its world against the clock times the scale, and the scale changes
 //! only how soon things happen, never where the robot ends up.
 
-mod room_support;
-
+use crate::support::room::*;
 use gateway::protocol::{Axis, Command, Event, SonarReport};
 use gateway::room::snapshot::Point;
 use gateway::room::{self, World};
-use room_support::*;
 use std::time::Instant;
 
 /// A drive through the empty room: turns of several lengths (one under the minimum), moves

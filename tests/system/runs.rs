@@ -2,15 +2,13 @@
 //! virtual room over real TCP, the virtual sensors, the blinker and a recording Hue bridge, all
 //! on loopback in scaled time. Tests are named after the requirement ids.
 
-mod support;
-
+use crate::support::*;
 use gateway::app::{StartError, StopError};
 use gateway::clock::Clock;
 use gateway::lamp::{HueApi, HueConfig};
 use gateway::serve::System;
 use shared::state::{EndReason, Phase, Refusal, State};
 use shared::{Pos, Tile};
-use support::*;
 
 async fn start(config: gateway::config::Config) -> System {
     System::start(config).await.expect("the system starts")

@@ -1,12 +1,10 @@
 //! The virtual room's kinematics, by stepping the pure world: distance, turns, collisions, alarm.
 
-mod room_support;
-
+use crate::support::room::*;
 use gateway::protocol::{Command, FLOOR_BORDER};
 use gateway::room::config::Heading;
 use gateway::room::world::{Outcome, FRAME_MS, MIN_TURN_MS};
 use gateway::room::World;
-use room_support::*;
 
 /// Floor units per millisecond of the shipped rooms' robot: 0.2 per frame at 60 frames/s.
 const UNITS_PER_MS: f64 = 0.2 * 60.0 / 1000.0;

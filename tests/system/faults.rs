@@ -3,8 +3,7 @@
 //! map, and the same flow against a real mosquitto. It fails safe (the robot stops, nothing is
 //! saved) and recovers when the device returns.
 
-mod support;
-
+use crate::support::*;
 use gateway::lamp::HueConfig;
 use gateway::mqtt::start_embedded_broker;
 use gateway::room::{self, RoomConfig};
@@ -12,7 +11,6 @@ use gateway::serve::System;
 use shared::state::{EndReason, Phase, Refusal};
 use shared::Tile;
 use std::net::SocketAddr;
-use support::*;
 
 async fn start(config: gateway::config::Config) -> System {
     System::start(config).await.expect("the system starts")

@@ -1,8 +1,6 @@
 //! The blinker, the mock lamp and the Hue adapter, in scaled time, on the embedded broker.
 
-mod devices_support;
-
-use devices_support::*;
+use crate::support::devices::*;
 use gateway::lamp::{spawn_lamps, BlinkerCommand, HueApi, HueConfig, LampConfig};
 use std::time::Duration;
 use tokio::sync::watch;

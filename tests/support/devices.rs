@@ -311,6 +311,5 @@ async fn serve(
     }
 }
 
-mod mosquitto;
 #[allow(unused_imports)] // not every test binary starts a mosquitto
-pub use mosquitto::{mosquitto_binary, Mosquitto};
+pub use super::mosquitto::{mosquitto_binary, Mosquitto};

@@ -1,11 +1,9 @@
 //! The room's ground truth as JSON, for the console's "true room" overlay.
 
-mod room_support;
-
+use crate::support::room::*;
 use gateway::protocol::Command;
 use gateway::room::snapshot::{Activity, RoomSnapshot};
 use gateway::room::World;
-use room_support::*;
 
 #[test]
 fn the_snapshot_holds_the_room_in_floor_units() {

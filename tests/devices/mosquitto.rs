@@ -1,9 +1,7 @@
 //! The sensors flow against a real mosquitto, including a restart of it. Skipped (with a note)
 //! when mosquitto is not installed, except under CI, where a missing mosquitto is a failure.
 
-mod devices_support;
-
-use devices_support::*;
+use crate::support::devices::*;
 use gateway::sensors::{spawn_sensors, spawn_virtual_sensors, Reading, SensorsConfig};
 use tokio_util::sync::CancellationToken;
 

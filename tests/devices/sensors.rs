@@ -1,8 +1,6 @@
 //! The sensors task against the real embedded broker: readings, bad payloads, broker restarts.
 
-mod devices_support;
-
-use devices_support::*;
+use crate::support::devices::*;
 use gateway::mqtt::start_embedded_broker;
 use gateway::sensors::{spawn_sensors, Reading, SensorsConfig};
 use tokio_util::sync::CancellationToken;

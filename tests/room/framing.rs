@@ -1,11 +1,9 @@
 //! The virtual room's server against every kind of client: exact output framing, bad input,
 //! split and merged frames, huge lines, clients that vanish or never read.
 
-mod room_support;
-
+use crate::support::room::*;
 use gateway::protocol::{Command, FLOOR_BORDER};
 use gateway::room::{self, RoomHandle};
-use room_support::*;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::{TcpSocket, TcpStream};
 
