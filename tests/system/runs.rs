@@ -241,7 +241,10 @@ async fn r_stop_ends_the_run_and_the_robot_stops() {
     );
     // The robot stands still once the alarm has reached it: its pose does not change any more.
     let room = system.room.as_ref().unwrap();
-    system.clock.sleep(std::time::Duration::from_millis(300)).await;
+    system
+        .clock
+        .sleep(std::time::Duration::from_millis(300))
+        .await;
     let before = room.snapshot();
     system.clock.sleep(std::time::Duration::from_secs(2)).await;
     let after = room.snapshot();
