@@ -6,7 +6,9 @@
 //! after each one until sonar1 reports the same distance twice in a row (so a report sent while
 //! it still moved is not taken). A least-squares line through distance against forward time so
 //! far gives the speed, and `tile_ms` = tile size / speed. Then the robot turns north and
-//! drives back until the top wall stops it, which is where the start tile ends.
+//! drives back at the measured speed with the link keeping its pose estimate (sonar1 sees it
+//! all along the column; at the start tile the link touches the top wall and recentres), so it
+//! ends on the start tile's centre, ready for START.
 //!
 //! Why this works in the virtual room: sonar1 sees the robot while its centre is within 1.5
 //! units of sonar1's column, and driving straight south keeps the centre exactly on column 0's
@@ -20,7 +22,7 @@ use crate::robot::{self, RobotConfig, RobotEvent, RobotLink, RobotRequest, Sonar
 use crate::room::{self, RoomConfig};
 use anyhow::Context;
 use serde::Deserialize;
-use shared::Action;
+use shared::{Action, Heading, Pos, Pose};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -205,18 +207,30 @@ pub async fn measure(
     if speed < f64::EPSILON {
         return Err(CalibrateError::NoMotion);
     }
-    // The start tile lies against the top wall: driving back until the wall stops the robot
-    // puts it exactly on the start tile again, whatever the moves and the back-up drifted.
+    let tile_ms = (plan.tile_size / speed).round() as u64;
+    // Back to the start tile at the measured speed, with the link keeping its pose estimate:
+    // sonar1 sees the robot all along its column, and the top wall, which the start tile lies
+    // against, stops it; the link then recentres it on the start tile's centre.
     robot.turn_around().await?;
-    let mut home = false;
-    for _ in 0..=forwards {
+    robot.request(RobotRequest::Retime { tile_ms }).await?;
+    // Where the robot is, by the fitted line at the last stop: sonar1 reads trunc(s − y), so
+    // y lies half a unit past s − d on average.
+    let driven = samples.last().map_or(0.0, |s| s.moved_ms);
+    let sonar_y = config.geometry.sonar_start_at.y;
+    let y = sonar_y - (line.intercept + line.slope * driven) + 0.5;
+    let row = (y / plan.tile_size).floor().clamp(0.0, f64::from(plan.steps)) as u16;
+    robot
+        .request(RobotRequest::Begin(Pose {
+            pos: Pos::new(0, row),
+            heading: Heading::North,
+        }))
+        .await?;
+    for _ in 0..row {
         if !robot.forward().await? {
-            home = true;
+            warn!("blocked on the way back: the top wall came early");
+            robot.act(Action::BackUp).await?;
             break;
         }
-    }
-    if !home {
-        warn!("the top wall was not reached on the way back");
     }
     let back_at = robot.stable_reading().await.ok();
     Ok(Calibration {
@@ -224,7 +238,7 @@ pub async fn measure(
         speed,
         residual: line.residual,
         tile_size: plan.tile_size,
-        tile_ms: (plan.tile_size / speed).round() as u64,
+        tile_ms,
         back_at,
     })
 }
@@ -303,13 +317,17 @@ impl Driving<'_> {
         }
     }
 
-    /// Carries out `action`; `false` if it was a forward move that was blocked.
-    async fn act(&mut self, action: Action) -> Result<bool, CalibrateError> {
+    async fn request(&mut self, request: RobotRequest) -> Result<(), CalibrateError> {
         self.link
             .requests
-            .send(RobotRequest::Act(action))
+            .send(request)
             .await
-            .map_err(|_| CalibrateError::LinkLost("the link stopped".into()))?;
+            .map_err(|_| CalibrateError::LinkLost("the link stopped".into()))
+    }
+
+    /// Carries out `action`; `false` if it was a forward move that was blocked.
+    async fn act(&mut self, action: Action) -> Result<bool, CalibrateError> {
+        self.request(RobotRequest::Act(action)).await?;
         let longest = Duration::from_millis(self.config.tile_ms.max(self.config.turn_ms));
         let patience = ACTION_PATIENCE + self.clock.to_real(longest);
         let outcome = tokio::time::timeout(patience, async {

@@ -242,6 +242,10 @@ impl Driver {
         let action = match request {
             RobotRequest::Alarm => return self.alarm(out),
             RobotRequest::Begin(pose) => return self.begin(pose, out),
+            RobotRequest::Retime { tile_ms } => {
+                self.timing.tile = Duration::from_millis(tile_ms.max(1));
+                return;
+            }
             RobotRequest::Act(action) => action,
         };
         if let Some(running) = self.running {

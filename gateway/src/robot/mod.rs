@@ -50,6 +50,9 @@ pub enum RobotRequest {
     Begin(Pose),
     /// Carry out one cleaner action.
     Act(Action),
+    /// From now on a tile forward takes this many milliseconds (a calibration measured it);
+    /// until the link reconnects.
+    Retime { tile_ms: u64 },
     /// Stop now.
     Alarm,
 }
