@@ -106,6 +106,9 @@ pub struct RoomConfigSection {
     pub config: Option<PathBuf>,
     /// Where the built-in room listens; unset: a free port on 127.0.0.1.
     pub listen: Option<SocketAddr>,
+    /// The rules the built-in room runs by (`square` or `original`), whatever the room file
+    /// says; unset: the room file's `physics` (square when it has none).
+    pub physics: Option<crate::room::PhysicsModel>,
 }
 
 /// Flags that override the file and the environment.

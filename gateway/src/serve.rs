@@ -122,7 +122,7 @@ impl System {
         let (robot_address, room) = match &config.robot.address {
             Some(address) => (address.clone(), None),
             None => {
-                let room_config = match &config.room.config {
+                let mut room_config = match &config.room.config {
                     Some(path) => {
                         let text = std::fs::read_to_string(path)
                             .with_context(|| format!("cannot read the room {}", path.display()))?;
@@ -131,6 +131,9 @@ impl System {
                     }
                     None => RoomConfig::default_room()?,
                 };
+                if let Some(model) = config.room.physics {
+                    room_config.physics.model = model;
+                }
                 let listen = config
                     .room
                     .listen

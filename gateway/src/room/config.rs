@@ -6,7 +6,12 @@
 //! optional, with a documented default.
 //!
 //! One deliberate difference: the original mirrors a static obstacle's y (config y 0.3 stands at
-//! 0.7). Our room uses y as written for everything.
+//! 0.7). Our room uses y as written for everything, in both physics: the mirroring is a quirk of
+//! how the original draws its boxes, and a scene is easier to read with y as written.
+//!
+//! `physics` (ours only) picks the rules the room runs by: `"square"` (the default, see
+//! [`super::world`]) or `"original"` (the original's point robot, see [`super::original`]), as a
+//! name or as an object with the original's parameters.
 
 use serde::{Deserialize, Deserializer, Serialize};
 
@@ -39,6 +44,99 @@ pub struct RoomConfig {
     /// Obstacles that move back and forth.
     #[serde(default)]
     pub moving_obstacles: Vec<MovingObstacleConfig>,
+    /// The rules the room runs by. Not in the original; defaults to the square robot.
+    #[serde(default, deserialize_with = "physics")]
+    pub physics: PhysicsConfig,
+}
+
+/// Which rules the room runs by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PhysicsModel {
+    /// A square robot one tile wide on a fixed 60 frames per second, stopping flush against
+    /// what it meets: a robot that keeps to the grid.
+    #[default]
+    Square,
+    /// The original environment's physics: a point robot stepping once per animation frame at a
+    /// jittering frame rate, obstacles padded, commands reaching the page late.
+    Original,
+}
+
+/// The rules the room runs by, with the original physics' parameters (unused by the square
+/// robot).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase", deny_unknown_fields, default)]
+pub struct PhysicsConfig {
+    /// The rules.
+    pub model: PhysicsModel,
+    /// The page's frame rate, drawn afresh for every frame from this range (frames per second).
+    /// The original renders at the browser's rate: 55–60 in a small headless window, 25–30 in a
+    /// large one.
+    pub fps: Range,
+    /// How long after a command arrives the page receives it (ms), drawn for every command; the
+    /// original's relay takes 7–160 ms. Commands keep their order.
+    pub first_frame_ms: Range,
+    /// How far a static obstacle's box reaches beyond its size on every side for the robot's
+    /// centre, in floor units (2 in the original).
+    pub obstacle_padding: f64,
+    /// A moving obstacle collides when the robot's centre is closer than this many times its
+    /// radius (about 3 in the original).
+    pub mover_reach: f64,
+    /// Seeds the frame rate's and the relay's randomness, so a room replays the same way.
+    pub seed: u64,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        PhysicsConfig {
+            model: PhysicsModel::Square,
+            fps: Range {
+                min: 55.0,
+                max: 60.0,
+            },
+            first_frame_ms: Range {
+                min: 7.0,
+                max: 160.0,
+            },
+            obstacle_padding: 2.0,
+            mover_reach: 3.0,
+            seed: 0,
+        }
+    }
+}
+
+/// A closed range of numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Range {
+    /// The least.
+    pub min: f64,
+    /// The most.
+    pub max: f64,
+}
+
+impl Range {
+    fn is_valid(&self) -> bool {
+        self.min.is_finite() && self.max.is_finite() && self.min <= self.max
+    }
+}
+
+/// Reads `physics` as a model's name (`"original"`, with the default parameters) or as a whole
+/// object.
+fn physics<'de, D: Deserializer<'de>>(deserializer: D) -> Result<PhysicsConfig, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Physics {
+        Model(PhysicsModel),
+        Config(PhysicsConfig),
+    }
+    Ok(match Physics::deserialize(deserializer)? {
+        Physics::Model(model) => PhysicsConfig {
+            model,
+            ..PhysicsConfig::default()
+        },
+        Physics::Config(config) => config,
+    })
 }
 
 /// The floor.
@@ -239,6 +337,25 @@ impl RoomConfig {
                 return invalid(format!("staticObstacles[{i}].size"), "must not be negative");
             }
         }
+        let physics = &self.physics;
+        if !(physics.fps.is_valid() && physics.fps.min > 0.0 && physics.fps.max <= 1000.0) {
+            return invalid(
+                "physics.fps".into(),
+                "must be a range above 0 and at most 1000",
+            );
+        }
+        if !(physics.first_frame_ms.is_valid() && physics.first_frame_ms.min >= 0.0) {
+            return invalid(
+                "physics.firstFrameMs".into(),
+                "must be a range not below 0",
+            );
+        }
+        if !(physics.obstacle_padding.is_finite() && physics.obstacle_padding >= 0.0) {
+            return invalid("physics.obstaclePadding".into(), "must not be negative");
+        }
+        if !(physics.mover_reach.is_finite() && physics.mover_reach >= 0.0) {
+            return invalid("physics.moverReach".into(), "must not be negative");
+        }
         for (i, obstacle) in self.moving_obstacles.iter().enumerate() {
             let field = |name: &str| format!("movingObstacles[{i}].{name}");
             if !finite(obstacle.position) {
@@ -285,6 +402,34 @@ mod tests {
         assert_eq!(names, ["sonar1", "sonar2"]);
         assert_eq!(room.static_obstacles.len(), 1);
         assert_eq!(room.moving_obstacles.len(), 1);
+        assert_eq!(room.physics, PhysicsConfig::default());
+        assert_eq!(room.physics.model, PhysicsModel::Square);
+    }
+
+    #[test]
+    fn physics_is_a_model_name_or_an_object_with_its_parameters() {
+        let with = |physics: &str| {
+            let mut room: serde_json::Value = serde_json::from_str(DEFAULT_ROOM).unwrap();
+            room["physics"] = serde_json::from_str(physics).unwrap();
+            RoomConfig::from_json(&room.to_string())
+        };
+        let named = with(r#""original""#).unwrap().physics;
+        assert_eq!(named.model, PhysicsModel::Original);
+        assert_eq!(named.fps, Range { min: 55.0, max: 60.0 });
+        assert_eq!(named.first_frame_ms, Range { min: 7.0, max: 160.0 });
+        assert_eq!((named.obstacle_padding, named.mover_reach), (2.0, 3.0));
+        let object = with(r#"{"model":"original","fps":{"min":25,"max":30},"seed":7}"#)
+            .unwrap()
+            .physics;
+        assert_eq!(object.fps, Range { min: 25.0, max: 30.0 });
+        assert_eq!(object.seed, 7);
+        assert_eq!(object.first_frame_ms, named.first_frame_ms);
+        assert!(with(r#""round""#).is_err());
+        assert!(with(r#"{"model":"original","fsp":{"min":25,"max":30}}"#).is_err());
+        let error = with(r#"{"model":"original","fps":{"min":30,"max":25}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("physics.fps"), "{error}");
     }
 
     #[test]

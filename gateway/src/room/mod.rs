@@ -3,7 +3,10 @@
 //!
 //! # Layout
 //! - [`config`]: the room as JSON, in the original scene config's terms.
-//! - [`world`]: the physics, a pure world stepped one frame at a time.
+//! - [`world`]: the default physics, a square robot in a pure world stepped one frame at a time.
+//! - [`original`]: the original environment's physics, a point robot at a jittering frame
+//!   rate, chosen with the scene's `physics` (or `ddr room --physics original`).
+//! - [`truth`]: the tiles a scene's obstacles keep the point robot off, to judge learned maps.
 //! - [`snapshot`]: the ground truth as data, for the console's "true room" overlay.
 //! - [`server`]: the TCP server that runs a world against the clock for any number of clients.
 //!
@@ -12,11 +15,14 @@
 //! [`RoomHandle::snapshot`] only reads.
 
 pub mod config;
+pub mod original;
 pub mod server;
 pub mod snapshot;
+pub mod truth;
 pub mod world;
 
-pub use config::{ConfigError, RoomConfig};
+pub use config::{ConfigError, PhysicsModel, RoomConfig};
+pub use original::OriginalWorld;
 pub use server::{spawn, RoomError, RoomHandle};
 pub use snapshot::RoomSnapshot;
 pub use world::World;
@@ -38,11 +44,16 @@ pub struct Args {
     /// How much faster than real time the room runs (1 is real time).
     #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
     pub time_scale: f64,
+    /// The rules the room runs by, whatever the room file says: `square` (a robot that keeps
+    /// to the grid) or `original` (the original environment's point robot; its parameters come
+    /// from the file's `physics`).
+    #[arg(long, value_enum)]
+    pub physics: Option<PhysicsModel>,
 }
 
 /// Runs `ddr room` until interrupted.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let config = match &args.config {
+    let mut config = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read {}", path.display()))?;
@@ -50,6 +61,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         None => RoomConfig::default_room().context("the shipped default room")?,
     };
+    if let Some(model) = args.physics {
+        config.physics.model = model;
+    }
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     runtime.block_on(async {
         let room = spawn(config, args.listen, args.time_scale).await?;

@@ -6,7 +6,8 @@
 //! by the codec, and its output goes through a shared bounded broadcast, so a client that stops
 //! reading loses events (and is dropped after [`WRITE_TIMEOUT`]) instead of holding anyone up.
 
-use super::config::{ConfigError, RoomConfig};
+use super::config::{ConfigError, PhysicsModel, RoomConfig};
+use super::original::OriginalWorld;
 use super::snapshot::RoomSnapshot;
 use super::world::{Outcome, World, FRAMES_PER_SECOND, FRAME_MS};
 use crate::protocol::{Command, Event, JsonFrames};
@@ -112,7 +113,10 @@ pub async fn spawn(
     if !(time_scale.is_finite() && time_scale > 0.0) {
         return Err(RoomError::TimeScale(time_scale));
     }
-    let world = World::new(&config)?;
+    let world = match config.physics.model {
+        PhysicsModel::Square => Physics::Square(World::new(&config)?),
+        PhysicsModel::Original => Physics::Original(OriginalWorld::new(&config)?),
+    };
     let listener = TcpListener::bind(listen)
         .await
         .map_err(|source| RoomError::Bind {
@@ -124,20 +128,33 @@ pub async fn spawn(
         source,
     })?;
 
-    let (snapshot_tx, snapshots) = watch::channel(world.snapshot());
+    let (snapshot_tx, snapshots) = watch::channel(match &world {
+        Physics::Square(world) => world.snapshot(),
+        Physics::Original(world) => world.snapshot(),
+    });
     let (events, _) = broadcast::channel(EVENT_BACKLOG);
     let (command_tx, command_rx) = mpsc::channel(COMMAND_BACKLOG);
     let cancel = CancellationToken::new();
     let tasks = TaskTracker::new();
 
-    tasks.spawn(simulate(
-        world,
-        time_scale,
-        command_rx,
-        events.clone(),
-        snapshot_tx,
-        cancel.clone(),
-    ));
+    match world {
+        Physics::Square(world) => tasks.spawn(simulate(
+            world,
+            time_scale,
+            command_rx,
+            events.clone(),
+            snapshot_tx,
+            cancel.clone(),
+        )),
+        Physics::Original(world) => tasks.spawn(simulate_original(
+            world,
+            time_scale,
+            command_rx,
+            events.clone(),
+            snapshot_tx,
+            cancel.clone(),
+        )),
+    };
     tasks.spawn(accept(
         listener,
         Shared {
@@ -154,6 +171,12 @@ pub async fn spawn(
         cancel,
         tasks,
     })
+}
+
+/// The rules a room runs by, each with its own world.
+enum Physics {
+    Square(World),
+    Original(OriginalWorld),
 }
 
 /// Steps the world in step with the clock: simulated time is real time × `time_scale`.
@@ -202,6 +225,52 @@ async fn simulate(
         }
         if let Some((client, command)) = command {
             match world.command(command) {
+                Outcome::Accepted => debug!(%client, ?command, "command"),
+                Outcome::Ignored(why) => info!(%client, ?command, why, "command ignored"),
+            }
+        }
+        snapshots.send_replace(world.snapshot());
+    }
+    debug!("world stopped");
+}
+
+/// Runs the original physics against the clock: sleeps until the world's next frame is due
+/// (simulated time is real time × `time_scale`), or until a command arrives, which the world
+/// receives stamped with the simulated time of its arrival, after every frame due before it.
+async fn simulate_original(
+    mut world: OriginalWorld,
+    time_scale: f64,
+    mut commands: mpsc::Receiver<(SocketAddr, Command)>,
+    events: broadcast::Sender<Event>,
+    snapshots: watch::Sender<RoomSnapshot>,
+    cancel: CancellationToken,
+) {
+    let start = Instant::now();
+    let now_ms = || start.elapsed().as_secs_f64() * time_scale * 1000.0;
+    loop {
+        let due = start + Duration::from_secs_f64(world.next_frame_ms() / 1000.0 / time_scale);
+        let command = tokio::select! {
+            _ = cancel.cancelled() => break,
+            _ = tokio::time::sleep_until(due) => None,
+            received = commands.recv() => match received {
+                Some(command) => Some(command),
+                None => break,
+            },
+        };
+        let now = now_ms();
+        let mut steps = 0;
+        while world.next_frame_ms() <= now && steps < MAX_STEPS_PER_TURN {
+            for event in world.step() {
+                // No receiver means no client: nothing to deliver, as in the original.
+                let _ = events.send(event);
+            }
+            steps += 1;
+        }
+        if steps == MAX_STEPS_PER_TURN {
+            debug!("world catching up with the clock");
+        }
+        if let Some((client, command)) = command {
+            match world.receive(command, now.max(world.time_ms())) {
                 Outcome::Accepted => debug!(%client, ?command, "command"),
                 Outcome::Ignored(why) => info!(%client, ?command, why, "command ignored"),
             }
