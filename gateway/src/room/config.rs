@@ -345,10 +345,7 @@ impl RoomConfig {
             );
         }
         if !(physics.first_frame_ms.is_valid() && physics.first_frame_ms.min >= 0.0) {
-            return invalid(
-                "physics.firstFrameMs".into(),
-                "must be a range not below 0",
-            );
+            return invalid("physics.firstFrameMs".into(), "must be a range not below 0");
         }
         if !(physics.obstacle_padding.is_finite() && physics.obstacle_padding >= 0.0) {
             return invalid("physics.obstaclePadding".into(), "must not be negative");
@@ -415,13 +412,31 @@ mod tests {
         };
         let named = with(r#""original""#).unwrap().physics;
         assert_eq!(named.model, PhysicsModel::Original);
-        assert_eq!(named.fps, Range { min: 55.0, max: 60.0 });
-        assert_eq!(named.first_frame_ms, Range { min: 7.0, max: 160.0 });
+        assert_eq!(
+            named.fps,
+            Range {
+                min: 55.0,
+                max: 60.0
+            }
+        );
+        assert_eq!(
+            named.first_frame_ms,
+            Range {
+                min: 7.0,
+                max: 160.0
+            }
+        );
         assert_eq!((named.obstacle_padding, named.mover_reach), (2.0, 3.0));
         let object = with(r#"{"model":"original","fps":{"min":25,"max":30},"seed":7}"#)
             .unwrap()
             .physics;
-        assert_eq!(object.fps, Range { min: 25.0, max: 30.0 });
+        assert_eq!(
+            object.fps,
+            Range {
+                min: 25.0,
+                max: 30.0
+            }
+        );
         assert_eq!(object.seed, 7);
         assert_eq!(object.first_frame_ms, named.first_frame_ms);
         assert!(with(r#""round""#).is_err());

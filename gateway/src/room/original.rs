@@ -272,9 +272,11 @@ impl OriginalWorld {
             .iter()
             .map(|o| {
                 let origin = to_floor(o.position, floor);
-                let side = o.size.map_or(super::config::DEFAULT_MOVING_OBSTACLE_SIDE, |s| {
-                    (s.x * floor.x).max(s.y * floor.y)
-                });
+                let side = o
+                    .size
+                    .map_or(super::config::DEFAULT_MOVING_OBSTACLE_SIDE, |s| {
+                        (s.x * floor.x).max(s.y * floor.y)
+                    });
                 MovingObstacle {
                     name: o.name.clone(),
                     origin,
@@ -492,9 +494,7 @@ impl OriginalWorld {
     fn mover_at(&self, at: Point) -> Option<&str> {
         self.moving_obstacles
             .iter()
-            .find(|o| {
-                (at.x - o.center.x).hypot(at.y - o.center.y) < self.mover_reach * o.radius
-            })
+            .find(|o| (at.x - o.center.x).hypot(at.y - o.center.y) < self.mover_reach * o.radius)
             .map(|o| o.name.as_str())
     }
 
@@ -654,11 +654,18 @@ mod tests {
     #[test]
     fn a_move_covers_one_step_per_frame_rendered_while_its_timer_runs() {
         let mut world = room(1.5, 22.5, |_| {});
-        assert_eq!(world.receive(Command::MoveForward(250), 5.0), Outcome::Accepted);
+        assert_eq!(
+            world.receive(Command::MoveForward(250), 5.0),
+            Outcome::Accepted
+        );
         let events = world.advance_to(1000.0);
         assert!(collisions(&events).is_empty());
         // Frames at 16.7, 33.3, ... 250 ms fall inside the timer's 5–255 ms: 15 steps of 0.2.
-        assert!(close(world.robot_position().y, 22.5 - 3.0), "{:?}", world.robot_position());
+        assert!(
+            close(world.robot_position().y, 22.5 - 3.0),
+            "{:?}",
+            world.robot_position()
+        );
         assert!(close(world.robot_position().x, 1.5));
         assert!(world.is_idle());
     }
@@ -676,21 +683,39 @@ mod tests {
         assert!(close(world.robot_position().y, 22.5), "not there yet");
         world.advance_to(1000.0);
         // Reaches the page at 90 ms, runs to 340 ms: frames 6 (100 ms) to 20, 15 steps.
-        assert!(close(world.robot_position().y, 19.5), "{:?}", world.robot_position());
+        assert!(
+            close(world.robot_position().y, 19.5),
+            "{:?}",
+            world.robot_position()
+        );
     }
 
     #[test]
     fn a_lower_frame_rate_covers_less_ground_in_the_same_time() {
-        let mut world = room(1.5, 22.5, |c| c.physics.fps = Range { min: 25.0, max: 25.0 });
+        let mut world = room(1.5, 22.5, |c| {
+            c.physics.fps = Range {
+                min: 25.0,
+                max: 25.0,
+            }
+        });
         world.receive(Command::MoveForward(250), 5.0);
         world.advance_to(1000.0);
         // Frames every 40 ms: 40, 80, ... 240 inside 5–255 ms, 6 steps.
-        assert!(close(world.robot_position().y, 22.5 - 1.2), "{:?}", world.robot_position());
+        assert!(
+            close(world.robot_position().y, 22.5 - 1.2),
+            "{:?}",
+            world.robot_position()
+        );
     }
 
     #[test]
     fn frames_jitter_within_the_configured_rate() {
-        let mut world = room(1.5, 1.5, |c| c.physics.fps = Range { min: 25.0, max: 30.0 });
+        let mut world = room(1.5, 1.5, |c| {
+            c.physics.fps = Range {
+                min: 25.0,
+                max: 30.0,
+            }
+        });
         let mut gaps = Vec::new();
         let mut last = 0.0;
         for _ in 0..500 {
@@ -698,10 +723,15 @@ mod tests {
             gaps.push(world.time_ms() - last);
             last = world.time_ms();
         }
-        assert!(gaps.iter().all(|&g| (1000.0 / 30.0 - 1e-9..=40.0 + 1e-9).contains(&g)));
+        assert!(gaps
+            .iter()
+            .all(|&g| (1000.0 / 30.0 - 1e-9..=40.0 + 1e-9).contains(&g)));
         let shortest = gaps.iter().copied().fold(f64::INFINITY, f64::min);
         let longest = gaps.iter().copied().fold(0.0, f64::max);
-        assert!(longest - shortest > 5.0, "the rate varies: {shortest}..{longest}");
+        assert!(
+            longest - shortest > 5.0,
+            "the rate varies: {shortest}..{longest}"
+        );
     }
 
     #[test]
@@ -726,7 +756,10 @@ mod tests {
                     first_step = Some(world.time_ms());
                 }
             }
-            assert!(world.robot_position().y > 22.5 - 3.0, "the alarm came after the move");
+            assert!(
+                world.robot_position().y > 22.5 - 3.0,
+                "the alarm came after the move"
+            );
             if let Some(at) = first_step {
                 assert!((7.0..=160.0 + 1000.0 / 60.0).contains(&at), "{at}");
                 starts.push(at);
@@ -734,8 +767,13 @@ mod tests {
         }
         let (earliest, latest) = starts
             .iter()
-            .fold((f64::INFINITY, 0.0_f64), |(lo, hi), &s| (lo.min(s), hi.max(s)));
-        assert!(latest - earliest > 50.0, "delays vary: {earliest}..{latest}");
+            .fold((f64::INFINITY, 0.0_f64), |(lo, hi), &s| {
+                (lo.min(s), hi.max(s))
+            });
+        assert!(
+            latest - earliest > 50.0,
+            "delays vary: {earliest}..{latest}"
+        );
     }
 
     #[test]
@@ -804,7 +842,12 @@ mod tests {
     #[test]
     fn a_turn_is_exactly_a_quarter_over_its_time_less_50_ms() {
         // 50 frames per second: frames on whole multiples of 20 ms.
-        let mut world = room(10.5, 10.5, |c| c.physics.fps = Range { min: 50.0, max: 50.0 });
+        let mut world = room(10.5, 10.5, |c| {
+            c.physics.fps = Range {
+                min: 50.0,
+                max: 50.0,
+            }
+        });
         world.receive(Command::TurnRight(300), 0.0);
         let mut during = Vec::new();
         while world.time_ms() < 250.0 - 1e-9 {
@@ -860,14 +903,23 @@ mod tests {
 
     #[test]
     fn a_new_move_replaces_the_one_going_and_alarm_ends_it() {
-        let mut world = room(10.5, 10.5, |c| c.physics.fps = Range { min: 50.0, max: 50.0 });
+        let mut world = room(10.5, 10.5, |c| {
+            c.physics.fps = Range {
+                min: 50.0,
+                max: 50.0,
+            }
+        });
         world.receive(Command::MoveForward(1000), 0.0);
         world.advance_to(100.0);
         world.receive(Command::MoveBackward(120), 100.0);
         world.advance_to(1500.0);
         // Five steps forward (20 to 100 ms), five back (120 to 200 ms, the timer ending at
         // 220): the forward move's timer no longer counts.
-        assert!(close(world.robot_position().y, 10.5), "{:?}", world.robot_position());
+        assert!(
+            close(world.robot_position().y, 10.5),
+            "{:?}",
+            world.robot_position()
+        );
         world.receive(Command::MoveForward(-1), world.time_ms());
         world.advance_to(1600.0);
         world.receive(Command::Alarm, world.time_ms());
@@ -892,7 +944,10 @@ mod tests {
             .collect();
         assert_eq!(reports, vec![("sonar1".to_owned(), -4); 3]);
         let mut outside = room(3.1, 4.7, |_| {});
-        assert!(outside.advance_to(2000.0).is_empty(), "out of its 1.5-unit band");
+        assert!(
+            outside.advance_to(2000.0).is_empty(),
+            "out of its 1.5-unit band"
+        );
     }
 
     #[test]

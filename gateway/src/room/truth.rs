@@ -50,9 +50,9 @@ pub fn tiles_a_mover_can_block(config: &RoomConfig, across: u16, down: u16) -> V
         .filter(|&pos| {
             let (x, y) = tile_center(config, across, down, pos);
             config.moving_obstacles.iter().any(|o| {
-                let side = o
-                    .size
-                    .map_or(DEFAULT_MOVING_OBSTACLE_SIDE, |s| (s.x * floor.x).max(s.y * floor.y));
+                let side = o.size.map_or(DEFAULT_MOVING_OBSTACLE_SIDE, |s| {
+                    (s.x * floor.x).max(s.y * floor.y)
+                });
                 let reach = config.physics.mover_reach * side / 2.0;
                 // The swing is a segment through its position, along its axes.
                 let (ox, oy) = (o.position.x * floor.x, o.position.y * floor.y);

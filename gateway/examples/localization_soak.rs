@@ -1,0 +1,400 @@
+//! Localization soak: complete runs of the real gateway against the built-in room under the
+//! original environment's physics, to measure how well the gateway knows where the robot is.
+//!
+//! `cargo run --release -p gateway --example localization_soak -- --runs N [--seed S] [--scale X]`
+//!
+//! Each run picks the next of a set of scenes (empty; single boxes at most 1 unit wide, each on
+//! a tile's centre; a table on a tile corner; a moving obstacle), a frame rate from 25–60 frames
+//! per second (the page's rate jitters over a 5 fps band around it, frame by frame) and a seed
+//! for the room's randomness, all from `--seed`. Then, as a user would:
+//!
+//! 1. **Calibration.** `gateway::calibrate::measure` drives a twin of the run's room (the same
+//!    scene and frame rate, its own seed) from the start-point and measures `tile_ms`. The run's
+//!    room then starts fresh, with the robot on the start tile's centre, as if it had been
+//!    carried back. Should calibration fail, the run says so and takes `tile_ms` from the mean
+//!    frame rate instead (`derived`).
+//! 2. **The run.** `gateway::serve::System::start` starts the whole gateway (robot link, app,
+//!    cleaner, sensors, lamp; no web server) with its built-in room in original physics
+//!    (`[room] physics = "original"`), the calibrated `[robot] tile_ms`, every other key at its
+//!    default, and a fresh maps folder. Once START is possible it starts through the app, and
+//!    waits, on the app's state watch, for the run to end.
+//!
+//! Per run it prints the scene, the frame rate, the outcome, whether sonar2 confirmed the end,
+//! whether the learned map is correct, its false obstacles, the end error and the wall time.
+//! Last, exactly one summary line:
+//! `runs N completed C confirmed K maps_correct M false_obstacles F end_error_p50 E units`.
+//!
+//! - A map is correct when the run completed and its obstacles (`x`) are exactly the tiles whose
+//!   centre the scene's static obstacles, padded, keep the robot's centre off
+//!   (`room::truth::tiles_blocked_by_static_obstacles`), plus, in scenes with a moving obstacle,
+//!   tiles it can block somewhere on its swing (`room::truth::tiles_a_mover_can_block`; the
+//!   cleaner marks such a tile only after it was blocked twice).
+//! - False obstacles are `x` tiles that are neither, counted over every run of a scene without a
+//!   moving obstacle.
+//! - The end error is the distance, in floor units, from the robot's true centre (the room's
+//!   snapshot) when the run ended to the centre of the tile the gateway believes it is on; its
+//!   median is over the completed runs.
+//!
+//! The room's frames are simulated, so the time scale (`--scale`, default 10) changes only how
+//! precisely real-time delays (the gateway's timers, loopback TCP) land between frames. Not
+//! part of CI; it stops by itself (every run is bounded by the gateway's working window, and by
+//! ten minutes of real time).
+
+use gateway::calibrate::{self, Plan};
+use gateway::clock::Clock;
+use gateway::config::Config;
+use gateway::robot;
+use gateway::room::config::{MovingObstacleConfig, Range, StaticObstacleConfig, Vec2};
+use gateway::room::{self, truth, PhysicsModel, RoomConfig};
+use gateway::serve::System;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use shared::state::{EndReason, Phase, State};
+use shared::{Pos, Tile};
+use std::collections::BTreeSet;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+use tokio_util::sync::CancellationToken;
+
+/// The grid the gateway divides the room into, by default: 8 × 8 tiles of 3 units.
+const TILES: u16 = 8;
+/// The longest a run may take in real time before it counts as stuck.
+const RUN_PATIENCE: Duration = Duration::from_secs(600);
+/// The width of the band the frame rate jitters in, frames per second.
+const FPS_BAND: f64 = 5.0;
+
+struct Options {
+    runs: usize,
+    seed: u64,
+    scale: f64,
+}
+
+fn options() -> anyhow::Result<Options> {
+    let mut o = Options {
+        runs: 10,
+        seed: 1,
+        scale: 10.0,
+    };
+    let mut args = std::env::args().skip(1);
+    while let Some(flag) = args.next() {
+        let value = args
+            .next()
+            .ok_or_else(|| anyhow::anyhow!("{flag} needs a value"))?;
+        match flag.as_str() {
+            "--runs" => o.runs = value.parse::<usize>()?.clamp(1, 10_000),
+            "--seed" => o.seed = value.parse()?,
+            "--scale" => o.scale = value.parse()?,
+            _ => anyhow::bail!("unknown flag {flag}; use --runs N --seed S --scale X"),
+        }
+    }
+    if !(o.scale.is_finite() && o.scale > 0.0) {
+        anyhow::bail!("--scale must be above 0");
+    }
+    Ok(o)
+}
+
+/// A room to clean.
+struct Scene {
+    name: &'static str,
+    room: RoomConfig,
+}
+
+/// The shipped room's floor, start and sonars with nothing on it but `statics` (centre and size
+/// in floor units) and `movers`.
+fn scene(
+    name: &'static str,
+    statics: &[((f64, f64), (f64, f64))],
+    movers: Vec<MovingObstacleConfig>,
+) -> anyhow::Result<Scene> {
+    let mut room = RoomConfig::default_room()?;
+    let floor = room.floor.size;
+    room.static_obstacles = statics
+        .iter()
+        .enumerate()
+        .map(|(i, &((x, y), (w, d)))| StaticObstacleConfig {
+            name: format!("{name}-{i}"),
+            center_position: Vec2 {
+                x: x / floor.x,
+                y: y / floor.y,
+            },
+            size: Vec2 {
+                x: w / floor.x,
+                y: d / floor.y,
+            },
+        })
+        .collect();
+    room.moving_obstacles = movers;
+    room.validate()?;
+    Ok(Scene { name, room })
+}
+
+/// Column 0 (sonar1's) and row 7 (sonar2's) stay free, and so does every tile's centre but
+/// those the scene means to block.
+fn scenes() -> anyhow::Result<Vec<Scene>> {
+    let cat = MovingObstacleConfig {
+        name: "cat".into(),
+        // Swings along row 4 between columns 2 and 6; 2 units wide, it reaches 3 units.
+        position: Vec2 {
+            x: 13.5 / 24.0,
+            y: 13.5 / 24.0,
+        },
+        direction_axis: room::config::AxisFlags { x: true, y: false },
+        speed: 0.5,
+        range: 6.0,
+        size: None,
+    };
+    Ok(vec![
+        scene("empty", &[], vec![])?,
+        scene("box-1x1", &[((10.5, 7.5), (1.0, 1.0))], vec![])?,
+        scene("box-0.8x0.8", &[((16.5, 13.5), (0.8, 0.8))], vec![])?,
+        scene("box-1x0.5", &[((7.5, 16.5), (1.0, 0.5))], vec![])?,
+        scene("table", &[((12.0, 12.0), (3.0, 2.0))], vec![])?,
+        scene("cat", &[], vec![cat])?,
+    ])
+}
+
+/// What one run found.
+struct Finding {
+    scene: &'static str,
+    fps: Range,
+    tile_ms: u64,
+    calibrated: bool,
+    outcome: String,
+    completed: bool,
+    confirmed: bool,
+    map_correct: bool,
+    has_movers: bool,
+    false_obstacles: usize,
+    end_error: f64,
+    wall: Duration,
+}
+
+/// The room of one run: the scene under the original physics at `fps`, seeded.
+fn physical(scene: &Scene, fps: Range, seed: u64) -> RoomConfig {
+    let mut room = scene.room.clone();
+    room.physics.model = PhysicsModel::Original;
+    room.physics.fps = fps;
+    room.physics.seed = seed;
+    room
+}
+
+/// `tile_ms` measured by `ddr calibrate`'s procedure against a twin of the run's room.
+async fn calibrate_against(room: RoomConfig, config: &Config) -> anyhow::Result<u64> {
+    let twin = room::spawn(
+        room,
+        SocketAddr::from(([127, 0, 0, 1], 0)),
+        config.time_scale,
+    )
+    .await?;
+    let clock = Clock::scaled(config.time_scale)?;
+    let end = CancellationToken::new();
+    let mut link = robot::spawn(
+        config.robot.clone(),
+        twin.local_addr().to_string(),
+        clock,
+        end.clone(),
+    );
+    let plan = Plan::for_room(u32::from(TILES), 24.0);
+    let measured = calibrate::measure(&mut link, clock, &config.robot, plan).await;
+    end.cancel();
+    twin.shutdown().await;
+    Ok(measured?.tile_ms)
+}
+
+/// The defaults, on free loopback ports, in scaled time, saving maps in `dir`.
+fn base_config(dir: &std::path::Path, scale: f64) -> Config {
+    let mut config = Config {
+        time_scale: scale,
+        maps_dir: dir.to_path_buf(),
+        ..Config::default()
+    };
+    config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.room.physics = Some(PhysicsModel::Original);
+    config
+}
+
+/// Waits on the app's state watch until `done` holds, and returns that state.
+async fn wait_for(system: &System, done: impl Fn(&State) -> bool) -> anyhow::Result<State> {
+    let mut watch = system.app.watch();
+    loop {
+        {
+            let published = watch.borrow_and_update();
+            if done(&published.state) {
+                return Ok(published.state.clone());
+            }
+        }
+        watch.changed().await?;
+    }
+}
+
+fn tile_center(pos: Pos) -> (f64, f64) {
+    let tile = 24.0 / f64::from(TILES);
+    (
+        (f64::from(pos.x) + 0.5) * tile,
+        (f64::from(pos.y) + 0.5) * tile,
+    )
+}
+
+async fn one_run(scene: &Scene, fps: Range, seed: u64, scale: f64) -> anyhow::Result<Finding> {
+    let began = Instant::now();
+    let dir = tempfile::tempdir()?;
+    let room = physical(scene, fps, seed);
+    let mut config = base_config(dir.path(), scale);
+    let (tile_ms, calibrated) =
+        match calibrate_against(physical(scene, fps, seed ^ 0x5eed), &config).await {
+            Ok(tile_ms) => (tile_ms, true),
+            Err(error) => {
+                eprintln!("calibration failed ({error}); tile_ms from the mean frame rate");
+                let speed_per_ms = room.player.speed * (fps.min + fps.max) / 2.0 / 1000.0;
+                (
+                    (24.0 / f64::from(TILES) / speed_per_ms).round() as u64,
+                    false,
+                )
+            }
+        };
+    config.robot.tile_ms = tile_ms;
+    let room_file = dir.path().join("room.json");
+    std::fs::write(&room_file, serde_json::to_string_pretty(&room)?)?;
+    config.room.config = Some(room_file);
+
+    let system = System::start(config).await?;
+    let ended = tokio::time::timeout(RUN_PATIENCE, async {
+        wait_for(&system, |s| s.conditions.refusals(&s.settings).is_empty()).await?;
+        system.app.start("soak").await?;
+        wait_for(&system, |s| s.run.phase == Phase::Ended).await
+    })
+    .await;
+    let truth_position = system
+        .room
+        .as_ref()
+        .map(|r| r.snapshot().robot.position)
+        .ok_or_else(|| anyhow::anyhow!("the built-in room is not running"))?;
+    let state = match ended {
+        Ok(state) => state?,
+        Err(_) => {
+            let _ = system.app.stop("soak").await;
+            wait_for(&system, |s| s.run.phase == Phase::Ended).await?
+        }
+    };
+    system.shutdown().await;
+
+    let (outcome, completed, confirmed) = match &state.run.reason {
+        Some(EndReason::Completed { confirmed_by_sonar }) => {
+            ("completed".to_owned(), true, *confirmed_by_sonar)
+        }
+        Some(other) => (other.to_string(), false, false),
+        None => ("no reason".to_owned(), false, false),
+    };
+    let learned: BTreeSet<Pos> = state
+        .map
+        .iter()
+        .filter(|&(_, tile)| tile == Tile::Obstacle)
+        .map(|(pos, _)| pos)
+        .collect();
+    let fixed: BTreeSet<Pos> = truth::tiles_blocked_by_static_obstacles(&scene.room, TILES, TILES)
+        .into_iter()
+        .collect();
+    let mover: BTreeSet<Pos> = truth::tiles_a_mover_can_block(&scene.room, TILES, TILES)
+        .into_iter()
+        .collect();
+    let has_movers = !scene.room.moving_obstacles.is_empty();
+    let unexplained = learned
+        .iter()
+        .filter(|p| !fixed.contains(p) && !mover.contains(p))
+        .count();
+    let map_correct = completed && fixed.is_subset(&learned) && unexplained == 0;
+    let (cx, cy) = tile_center(state.pose.pos);
+    Ok(Finding {
+        scene: scene.name,
+        fps,
+        tile_ms,
+        calibrated,
+        outcome,
+        completed,
+        confirmed,
+        map_correct,
+        has_movers,
+        false_obstacles: if has_movers { 0 } else { unexplained },
+        end_error: (truth_position.x - cx).hypot(truth_position.y - cy),
+        wall: began.elapsed(),
+    })
+}
+
+fn main() -> anyhow::Result<()> {
+    let options = options()?;
+    if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
+        tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr)
+            .init();
+    }
+    let scenes = scenes()?;
+    let mut rng = StdRng::seed_from_u64(options.seed);
+    let runtime = tokio::runtime::Runtime::new()?;
+    let mut findings = Vec::new();
+    for run in 0..options.runs {
+        let scene = &scenes[run % scenes.len()];
+        let low = rng.gen_range(25.0..=60.0 - FPS_BAND);
+        let fps = Range {
+            min: low,
+            max: low + FPS_BAND,
+        };
+        let seed = rng.gen();
+        let finding = runtime.block_on(one_run(scene, fps, seed, options.scale))?;
+        println!(
+            "run {run} scene {} fps {:.1}-{:.1} tile_ms {} ({}) outcome {} confirmed {} map {} \
+             false_obstacles {} end_error {:.2} units wall {:.1} s",
+            finding.scene,
+            finding.fps.min,
+            finding.fps.max,
+            finding.tile_ms,
+            if finding.calibrated {
+                "calibrated"
+            } else {
+                "derived"
+            },
+            finding.outcome,
+            if finding.confirmed { "yes" } else { "no" },
+            if finding.map_correct {
+                "correct"
+            } else {
+                "wrong"
+            },
+            if finding.has_movers {
+                "-".to_owned()
+            } else {
+                finding.false_obstacles.to_string()
+            },
+            finding.end_error,
+            finding.wall.as_secs_f64(),
+        );
+        findings.push(finding);
+    }
+    let completed = findings.iter().filter(|f| f.completed).count();
+    let confirmed = findings.iter().filter(|f| f.confirmed).count();
+    let correct = findings.iter().filter(|f| f.map_correct).count();
+    let false_obstacles: usize = findings.iter().map(|f| f.false_obstacles).sum();
+    let mut errors: Vec<f64> = findings
+        .iter()
+        .filter(|f| f.completed)
+        .map(|f| f.end_error)
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    let median = match errors.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => errors[n / 2],
+        n => (errors[n / 2 - 1] + errors[n / 2]) / 2.0,
+    };
+    let wall: f64 = findings.iter().map(|f| f.wall.as_secs_f64()).sum::<f64>();
+    println!(
+        "wall time per run: {:.1} s on average at scale {}",
+        wall / findings.len() as f64,
+        options.scale
+    );
+    println!(
+        "runs {} completed {completed} confirmed {confirmed} maps_correct {correct} \
+         false_obstacles {false_obstacles} end_error_p50 {median:.2} units",
+        findings.len()
+    );
+    Ok(())
+}
