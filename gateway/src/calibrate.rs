@@ -218,7 +218,9 @@ pub async fn measure(
     let driven = samples.last().map_or(0.0, |s| s.moved_ms);
     let sonar_y = config.geometry.sonar_start_at.y;
     let y = sonar_y - (line.intercept + line.slope * driven) + 0.5;
-    let row = (y / plan.tile_size).floor().clamp(0.0, f64::from(plan.steps)) as u16;
+    let row = (y / plan.tile_size)
+        .floor()
+        .clamp(0.0, f64::from(plan.steps)) as u16;
     robot
         .request(RobotRequest::Begin(Pose {
             pos: Pos::new(0, row),

@@ -8,6 +8,7 @@ mod cli;
 mod framing;
 mod kinematics;
 mod moving_obstacles;
+mod original;
 mod snapshot;
 mod sonars;
 mod time_scale;
