@@ -5,8 +5,9 @@
 //! R-Auth (login, wrong password, throttling, a refused token, logout), R-Start, R-Stop,
 //! R-BlinkHue (the lamp indicator follows the lamp) and R-NoManual (a viewer has no START,
 //! nobody has more than START and STOP), on a desktop and at a phone's 360×640; the gateway
-//! going away and coming back. Screenshots go to `target/screenshots/`. Waits are
-//! MutationObservers in the page, not sleeps.
+//! going away and coming back; the live state through a proxy that, like `trunk serve`'s,
+//! upgrades the WebSocket without echoing its subprotocol. Screenshots go to
+//! `target/screenshots/`. Waits are MutationObservers in the page, not sleeps.
 
 mod support;
 
@@ -677,5 +678,162 @@ async fn the_console_draws_and_previews_a_100_by_100_room() {
         summary[2]
     );
     screenshot(&desk, "desktop-preview-100x100").await;
+    desk.close().await.expect("close the browser");
+}
+
+/// A proxy in front of the gateway that forwards the WebSocket upgrade but drops
+/// `Sec-WebSocket-Protocol` from the answer, as trunk's proxy does. Every plain request gets
+/// `connection: close`, so an upgrade is always the first request of its connection and its
+/// answer always goes through the filter.
+struct Proxy {
+    addr: SocketAddr,
+    _task: tokio::task::JoinHandle<()>,
+}
+
+impl Proxy {
+    async fn start(backend: SocketAddr) -> Proxy {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("the proxy binds");
+        let addr = listener.local_addr().expect("the proxy's address");
+        let task = tokio::spawn(async move {
+            while let Ok((client, _)) = listener.accept().await {
+                tokio::spawn(proxy_connection(client, backend));
+            }
+        });
+        Proxy { addr, _task: task }
+    }
+}
+
+/// Reads an HTTP head (up to the blank line); the head and whatever came after it.
+async fn read_head(stream: &mut tokio::net::TcpStream) -> Option<(String, Vec<u8>)> {
+    use tokio::io::AsyncReadExt;
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    loop {
+        if let Some(end) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+            let rest = buf.split_off(end + 4);
+            return Some((String::from_utf8_lossy(&buf).into_owned(), rest));
+        }
+        match stream.read(&mut chunk).await {
+            Ok(0) | Err(_) => return None,
+            Ok(n) => buf.extend_from_slice(&chunk[..n]),
+        }
+    }
+}
+
+/// The head without the headers `drop` names, with `extra` lines added.
+fn rewrite_head(head: &str, drop: &[&str], extra: &[&str]) -> String {
+    let mut lines: Vec<&str> = head
+        .trim_end_matches("\r\n")
+        .split("\r\n")
+        .filter(|line| {
+            let name = line.split(':').next().unwrap_or("").trim();
+            !drop.iter().any(|d| name.eq_ignore_ascii_case(d))
+        })
+        .collect();
+    lines.extend_from_slice(extra);
+    format!("{}\r\n\r\n", lines.join("\r\n"))
+}
+
+async fn proxy_connection(mut client: tokio::net::TcpStream, backend: SocketAddr) {
+    use tokio::io::AsyncWriteExt;
+    let Some((head, rest)) = read_head(&mut client).await else {
+        return;
+    };
+    let Ok(mut server) = tokio::net::TcpStream::connect(backend).await else {
+        return;
+    };
+    let upgrade = head.to_ascii_lowercase().contains("\r\nupgrade: websocket");
+    let request = if upgrade {
+        head
+    } else {
+        rewrite_head(&head, &["connection"], &["connection: close"])
+    };
+    if server.write_all(request.as_bytes()).await.is_err() || server.write_all(&rest).await.is_err()
+    {
+        return;
+    }
+    if upgrade {
+        let Some((answer, rest)) = read_head(&mut server).await else {
+            return;
+        };
+        let answer = rewrite_head(&answer, &["sec-websocket-protocol"], &[]);
+        if client.write_all(answer.as_bytes()).await.is_err()
+            || client.write_all(&rest).await.is_err()
+        {
+            return;
+        }
+    }
+    tokio::io::copy_bidirectional(&mut client, &mut server)
+        .await
+        .ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_start_the_live_state_arrives_through_a_proxy_that_does_not_echo_the_subprotocol() {
+    if !chromium_here() {
+        return;
+    }
+    let _turn = support::my_turn().await;
+    let dir = support::temp_dir("console-proxy");
+    let bundle = bundle();
+    let (_gateway, base) = start_gateway(
+        &dir,
+        &bundle,
+        "127.0.0.1:0",
+        &[("olga", "operator", "olga-secret-1")],
+        &[],
+    );
+    let backend: SocketAddr = base
+        .trim_start_matches("http://")
+        .parse()
+        .expect("the gateway's address");
+    let proxy = Proxy::start(backend).await;
+    let (_driver, driver) = start_chromedriver();
+    let desk = browser(&driver, false).await;
+    desk.goto(&format!("http://{}", proxy.addr))
+        .await
+        .expect("the console loads through the proxy");
+
+    // The proxy is like trunk's: a socket that asks for a subprotocol is refused by the browser.
+    let refused = desk
+        .execute_async(
+            "const done = arguments[arguments.length - 1];
+             const ws = new WebSocket(`ws://${location.host}/ws`, ['ddr.v1']);
+             ws.onopen = () => { ws.close(); done('open'); };
+             ws.onerror = () => done('refused');",
+            vec![],
+        )
+        .await
+        .expect("the probe runs");
+    assert_eq!(refused, json!("refused"), "the proxy drops the subprotocol");
+
+    // The console authenticates with its first message instead, and goes live.
+    log_in(&desk, "olga", "olga-secret-1").await;
+    until(
+        &desk,
+        "START to be possible through the proxy",
+        "document.getElementById('start') && !document.getElementById('start').disabled",
+    )
+    .await;
+    assert!(js(&desk, "return document.getElementById('offline')")
+        .await
+        .is_null());
+    click(&desk, "#start").await;
+    until(
+        &desk,
+        "the run's updates through the proxy",
+        "Number(document.getElementById('progress').getAttribute('aria-valuenow')) >= 3",
+    )
+    .await;
+    screenshot(&desk, "desktop-through-a-proxy").await;
+    click(&desk, "#stop").await;
+    until(
+        &desk,
+        "the run to end",
+        "document.getElementById('run-state').dataset.phase === 'ended'",
+    )
+    .await;
     desk.close().await.expect("close the browser");
 }

@@ -1,11 +1,10 @@
 //! The gateway over HTTP and the WebSocket, with errors in words a user understands.
 
-use futures_util::StreamExt;
+use futures_util::{SinkExt, StreamExt};
 use gloo_net::http::{Request, Response};
 use gloo_net::websocket::{futures::WebSocket, Message};
 use shared::api::{
-    ConfigView, ErrorBody, LoginRequest, LoginResponse, SavedMap, ServerMessage, WS_PROTOCOL,
-    WS_TOKEN_PREFIX,
+    ClientMessage, ConfigView, ErrorBody, LoginRequest, LoginResponse, SavedMap, ServerMessage,
 };
 use shared::state::{Refusal, Refusals};
 use shared::TileMap;
@@ -155,17 +154,32 @@ fn ws_url() -> Option<String> {
     Some(format!("{scheme}://{}/ws", location.host().ok()?))
 }
 
-/// Opens the live socket and reports what it hears until it closes or `generation` moves on
-/// (the console dropped it), then drops it. Frames that do not decode are logged and skipped.
+/// Opens the live socket, authenticates with the first message and reports what it hears until
+/// it closes or `generation` moves on (the console dropped it), then drops it. Frames that do
+/// not decode are logged and skipped.
+///
+/// The socket offers no subprotocol: a proxy that upgrades without echoing one (trunk's does)
+/// makes the browser refuse the handshake. So the token goes in a first `auth` message, never
+/// in the URL, where it would end up in logs and history.
 pub fn open_socket(token: &str, generation: Rc<Cell<u64>>, report: impl Fn(SocketEvent) + 'static) {
     let mine = generation.get();
-    let protocols = [WS_PROTOCOL.to_string(), format!("{WS_TOKEN_PREFIX}{token}")];
-    let socket = ws_url().and_then(|url| WebSocket::open_with_protocols(&url, &protocols).ok());
+    let socket = ws_url().and_then(|url| WebSocket::open(&url).ok());
+    let auth = serde_json::to_string(&ClientMessage::Auth {
+        token: token.to_owned(),
+    })
+    .ok();
     wasm_bindgen_futures::spawn_local(async move {
-        let Some(mut socket) = socket else {
+        let (Some(mut socket), Some(auth)) = (socket, auth) else {
             report(SocketEvent::Closed);
             return;
         };
+        // Sending waits for the socket to open, and fails if it never does.
+        if socket.send(Message::Text(auth)).await.is_err() {
+            if generation.get() == mine {
+                report(SocketEvent::Closed);
+            }
+            return;
+        }
         report(SocketEvent::Opened);
         while let Some(frame) = socket.next().await {
             if generation.get() != mine {
