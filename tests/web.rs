@@ -268,13 +268,17 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
     std::fs::write(root.join("pkg/style.css"), "body{}").unwrap();
     std::fs::write(root.join("pkg/style.css.gz"), b"\x1f\x8bgzipped").unwrap();
     std::fs::write(dir.join("secret.txt"), "not for you").unwrap();
+    std::fs::write(root.join(".env"), "not for you").unwrap();
     let system = start(config).await;
     let web = start_web(&system).await;
 
     let index = web.get("/", None).await;
     assert_eq!(index.status(), 200);
     let headers = index.headers().clone();
-    assert_eq!(headers["content-type"], "text/html; charset=utf-8");
+    assert!(headers["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
     assert_eq!(headers["cache-control"], "no-cache");
     let csp = headers["content-security-policy"].to_str().unwrap();
     assert!(
@@ -300,10 +304,30 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
         wasm.headers()["cache-control"],
         "public, max-age=31536000, immutable"
     );
-    assert_eq!(
-        web.get("/pkg/style.css", None).await.headers()["content-type"],
-        "text/css; charset=utf-8"
-    );
+    let css = web.get("/pkg/style.css", None).await;
+    assert!(css.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/css"));
+    // Revalidation answers 304 when the file has not changed; ranges are served.
+    let modified = css.headers()["last-modified"].clone();
+    let again = web
+        .http
+        .get(web.url("/pkg/style.css"))
+        .header("if-modified-since", modified)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(again.status(), 304);
+    let part = web
+        .http
+        .get(web.url("/pkg/style.css"))
+        .header("range", "bytes=0-3")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(part.status(), 206);
+    assert_eq!(part.text().await.unwrap(), "body");
     // The gzip copy goes to a browser that takes gzip, the file itself to one that does not.
     let gzipped = web
         .http
@@ -313,7 +337,10 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
         .await
         .unwrap();
     assert_eq!(gzipped.headers()["content-encoding"], "gzip");
-    assert_eq!(gzipped.headers()["content-type"], "text/css; charset=utf-8");
+    assert!(gzipped.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/css"));
     assert_eq!(gzipped.headers()["vary"], "accept-encoding");
     assert_eq!(&gzipped.bytes().await.unwrap()[..], b"\x1f\x8bgzipped");
     let plain = web.get("/pkg/style.css", None).await;
@@ -336,6 +363,8 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
         "/..%5csecret.txt",
         &format!("/{}", dir.join("secret.txt").display()),
         &format!("//{}", dir.join("secret.txt").display()),
+        "/.env",
+        "/%2eenv",
     ] {
         let (status, body) = raw_get(web.server.local_addr, path).await;
         assert!(!body.contains("not for you"), "{path} leaked");

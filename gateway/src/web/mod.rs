@@ -9,7 +9,8 @@
 //! - [`throttle`]: failed logins per user name and per address.
 //! - [`routes`]: the REST API and the table of every route it has.
 //! - [`ws`]: the live WebSocket: a snapshot, then updates, resynced when a client falls behind.
-//! - [`static_files`]: the built console from `static/`, confined to that folder.
+//! - [`static_files`]: the built console from `static/` (tower-http's `ServeDir`), confined to
+//!   that folder, with cache headers by name.
 //! - [`errors`]: the JSON error answers.
 //! - [`openapi`]: the OpenAPI 3 document, generated from the handlers.
 //! - [`tls`]: serving over rustls when a certificate is configured.
@@ -205,7 +206,7 @@ pub fn router(web: Arc<Web>) -> Router {
     let config = &web.config.web;
     let (api, _) = routes::api();
     let mut router = api
-        .fallback(static_files::serve)
+        .fallback_service(static_files::service(&config.static_dir))
         .layer(axum::extract::DefaultBodyLimit::max(config.body_limit))
         .with_state(web.clone());
     if !config.cors_origins.is_empty() {
