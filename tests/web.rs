@@ -7,7 +7,7 @@ mod support;
 use gateway::maps::MapStore;
 use gateway::serve::System;
 use gateway::web::tokens::Tokens;
-use shared::api::{ConfigView, Health, SavedMap, Status};
+use shared::api::{ConfigView, ErrorCode, Health, SavedMap, Status};
 use shared::state::{LogEntry, Phase, Refusal};
 use shared::{Tile, TileMap};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -57,7 +57,7 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         "/api/maps/saved",
     ] {
         let body = error_code(web.get(path, None).await, 401).await;
-        assert_eq!(body.error, "unauthorized", "{path}");
+        assert_eq!(body.error, ErrorCode::Unauthorized, "{path}");
     }
 
     // A valid token.
@@ -109,7 +109,7 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
     let viewer = web.token(&web.viewer).await;
     assert_eq!(web.get("/api/status", Some(&viewer)).await.status(), 200);
     let body = error_code(web.post("/api/clean/start", Some(&viewer)).await, 403).await;
-    assert_eq!(body.error, "forbidden");
+    assert_eq!(body.error, ErrorCode::Forbidden);
     error_code(web.post("/api/clean/stop", Some(&viewer)).await, 403).await;
     assert_eq!(system.app.state().state.run.phase, Phase::Idle);
 
@@ -128,10 +128,10 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         .send()
         .await
         .unwrap();
-    assert_eq!(error_code(malformed, 400).await.error, "bad_request");
+    assert_eq!(error_code(malformed, 400).await.error, ErrorCode::BadRequest);
     let huge = "x".repeat(system.config.web.body_limit + 1);
     let oversized = attempt("olga", &huge).await.unwrap();
-    assert_eq!(error_code(oversized, 413).await.error, "payload_too_large");
+    assert_eq!(error_code(oversized, 413).await.error, ErrorCode::PayloadTooLarge);
 
     // Throttling: two failures from this address so far; three more make five, then 429 for
     // every login from here, even a right one, with Retry-After.
@@ -148,7 +148,7 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         .parse()
         .unwrap();
     assert!((1..=60).contains(&retry), "{retry}");
-    assert_eq!(error_code(throttled, 429).await.error, "too_many_requests");
+    assert_eq!(error_code(throttled, 429).await.error, ErrorCode::TooManyRequests);
 
     web.server.shutdown().await;
     system.shutdown().await;
@@ -174,7 +174,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
         error_code(web.get("/api/maps/saved", auth).await, 404)
             .await
             .error,
-        "not_found"
+        ErrorCode::NotFound
     );
     let mut saved = TileMap::new(8, 8).unwrap();
     saved.set(shared::Pos::new(3, 3), Tile::Obstacle);
@@ -207,7 +207,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
     wait_ready(&system).await;
     assert_eq!(web.post("/api/clean/start", auth).await.status(), 202);
     let body = error_code(web.post("/api/clean/start", auth).await, 409).await;
-    assert_eq!(body.error, "already_running");
+    assert_eq!(body.error, ErrorCode::AlreadyRunning);
     let state: Status = web.get("/api/status", auth).await.json().await.unwrap();
     assert_eq!(state.state.run.phase, Phase::Cleaning);
     assert_eq!(state.state.run.started_by.as_deref(), Some("olga"));
@@ -221,7 +221,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
         error_code(web.post("/api/clean/stop", auth).await, 409)
             .await
             .error,
-        "not_running"
+        ErrorCode::NotRunning
     );
 
     // 422 with every reason.
@@ -232,7 +232,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
     })
     .await;
     let body = error_code(web.post("/api/clean/start", auth).await, 422).await;
-    assert_eq!(body.error, "refused");
+    assert_eq!(body.error, ErrorCode::Refused);
     assert!(
         body.refusals.contains(&Refusal::TooHot {
             celsius: 30.0,

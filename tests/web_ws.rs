@@ -6,7 +6,7 @@ mod support;
 
 use futures_util::{SinkExt, StreamExt};
 use gateway::serve::System;
-use shared::api::{ClientMessage, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
+use shared::api::{ClientMessage, ErrorCode, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
 use shared::state::{Phase, State};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use support::*;
@@ -146,7 +146,7 @@ async fn r_auth_no_token_no_feed_and_an_expired_token_closes_the_socket() {
     let ping = serde_json::to_string(&ClientMessage::Ping { nonce: 1 }).unwrap();
     socket.send(Message::Text(ping.into())).await.unwrap();
     match next(&mut socket).await {
-        Some(ServerMessage::Error { error, .. }) => assert_eq!(error, "unauthorized"),
+        Some(ServerMessage::Error { error, .. }) => assert_eq!(error, ErrorCode::Unauthorized),
         other => panic!("{other:?}"),
     }
     assert!(next(&mut socket).await.is_none(), "then it closes");

@@ -84,7 +84,8 @@ pub enum Msg {
     SessionEnded(String),
     Socket(u64, SocketEvent),
     Reconnect,
-    TimeScale(f64),
+    /// The gateway's configuration, or the defaults when it could not be read.
+    Config { time_scale: f64, events_kept: Option<usize> },
     Tick,
     Resized,
     Command(bool),
@@ -247,8 +248,14 @@ impl Component for App {
                 }
                 true
             }
-            Msg::TimeScale(scale) => {
-                self.time_scale = scale;
+            Msg::Config {
+                time_scale,
+                events_kept,
+            } => {
+                self.time_scale = time_scale;
+                if let Some(kept) = events_kept {
+                    self.live.keep_events(kept);
+                }
                 true
             }
             Msg::Tick => {
@@ -342,9 +349,15 @@ impl App {
         let token = session.token.clone();
         ctx.link().send_future(async move {
             match net::config(&token).await {
-                Ok(config) => Msg::TimeScale(config.time_scale),
+                Ok(config) => Msg::Config {
+                    time_scale: config.time_scale,
+                    events_kept: Some(config.events_kept),
+                },
                 Err(CallError::Unauthorized(why)) => Msg::SessionEnded(why),
-                Err(_) => Msg::TimeScale(1.0),
+                Err(_) => Msg::Config {
+                    time_scale: 1.0,
+                    events_kept: None,
+                },
             }
         });
     }

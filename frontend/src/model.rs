@@ -3,11 +3,8 @@
 //! Pure: the WebSocket and the timers live in the UI, which feeds what they report into
 //! [`Live::receive`] and acts on the [`Effect`] it returns. Tested natively.
 
-use shared::api::ServerMessage;
+use shared::api::{ErrorCode, ServerMessage};
 use shared::state::{EndReason, Phase, Run, State};
-
-/// How many events the console keeps, like the gateway's default log.
-pub const EVENTS_KEPT: usize = 200;
 
 /// The state as far as the console knows it, and how it hears of changes.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -22,6 +19,9 @@ pub struct Live {
     /// The gateway's clock as of the last message that told it, and the console's clock then
     /// (both ms), so elapsed time runs on between updates.
     pub gateway_ms: Option<(u64, f64)>,
+    /// How many events the gateway keeps (its `events_kept`), so the console keeps as many;
+    /// `None` until its configuration has been read, and then nothing is dropped.
+    pub events_kept: Option<usize>,
 }
 
 /// The WebSocket as the console sees it.
@@ -71,16 +71,27 @@ impl Live {
                     return Effect::Resync;
                 }
                 self.seq = seq;
-                state.apply(&update, EVENTS_KEPT);
+                state.apply(&update, self.events_kept.unwrap_or(usize::MAX));
                 let latest = latest_stamp(state);
                 self.note_gateway_time(latest, now_ms);
                 Effect::Redraw
             }
             ServerMessage::Pong { .. } => Effect::Nothing,
-            ServerMessage::Error { error, message } => match error.as_str() {
-                "unauthorized" | "token_expired" | "forbidden" => Effect::LogIn(message),
+            // The gateway closes the socket after either: a refused token means logging in
+            // again; anything else (it is shutting down) means connecting again.
+            ServerMessage::Error { error, message } => match error {
+                ErrorCode::Unauthorized => Effect::LogIn(message),
                 _ => Effect::Resync,
             },
+        }
+    }
+
+    /// The gateway's `events_kept`: from now on the log keeps that many, the newest.
+    pub fn keep_events(&mut self, kept: usize) {
+        self.events_kept = Some(kept);
+        if let Some(state) = self.state.as_mut() {
+            let extra = state.events.len().saturating_sub(kept);
+            state.events.drain(..extra);
         }
     }
 
@@ -249,12 +260,50 @@ mod tests {
         let mut live = Live::default();
         let effect = live.receive(
             ServerMessage::Error {
-                error: "unauthorized".into(),
+                error: ErrorCode::Unauthorized,
                 message: "the token has expired".into(),
             },
             0.0,
         );
         assert_eq!(effect, Effect::LogIn("the token has expired".into()));
+        let shutting_down = ServerMessage::Error {
+            error: ErrorCode::Unavailable,
+            message: "the gateway is shutting down".into(),
+        };
+        assert_eq!(live.receive(shutting_down, 0.0), Effect::Resync);
+    }
+
+    fn event(seq: u64, at_ms: u64) -> ServerMessage {
+        ServerMessage::Update {
+            seq,
+            update: Update::Event {
+                entry: shared::state::LogEntry {
+                    at_ms,
+                    level: shared::state::Level::Info,
+                    text: format!("event {at_ms}"),
+                },
+            },
+        }
+    }
+
+    #[test]
+    fn the_log_keeps_as_many_events_as_the_gateway() {
+        let mut live = Live::default();
+        live.receive(snapshot(0), 0.0);
+        for seq in 1..=5 {
+            live.receive(event(seq, seq), 0.0);
+        }
+        // Before the gateway's configuration is known, nothing is dropped.
+        let events = |live: &Live| live.state.as_ref().map_or(0, |s| s.events.len());
+        assert_eq!(events(&live), 5);
+        live.keep_events(3);
+        assert_eq!(events(&live), 3);
+        for seq in 6..=9 {
+            live.receive(event(seq, seq), 0.0);
+        }
+        let state = live.state.as_ref().expect("state");
+        let kept: Vec<u64> = state.events.iter().map(|e| e.at_ms).collect();
+        assert_eq!(kept, [7, 8, 9], "the newest, oldest first");
     }
 
     #[test]

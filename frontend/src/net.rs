@@ -4,7 +4,8 @@ use futures_util::{SinkExt, StreamExt};
 use gloo_net::http::{Request, Response};
 use gloo_net::websocket::{futures::WebSocket, Message};
 use shared::api::{
-    ClientMessage, ConfigView, ErrorBody, LoginRequest, LoginResponse, SavedMap, ServerMessage,
+    route, ClientMessage, ConfigView, ErrorBody, ErrorCode, LoginRequest, LoginResponse, SavedMap,
+    ServerMessage,
 };
 use shared::state::{Refusal, Refusals};
 use shared::TileMap;
@@ -41,26 +42,23 @@ async fn error_of(response: Response) -> CallError {
         .headers()
         .get("retry-after")
         .and_then(|s| s.trim().parse::<u64>().ok());
-    let body: Option<ErrorBody> = response.json().await.ok();
-    let message = body.as_ref().map(|b| b.message.clone());
-    match status {
-        401 => CallError::Unauthorized(
-            message.unwrap_or_else(|| "Your session has ended; please log in again.".into()),
-        ),
-        422 => CallError::Refused(body.map(|b| b.refusals).unwrap_or_default()),
-        429 => CallError::Failed(match retry {
+    let Ok(body) = response.json::<ErrorBody>().await else {
+        return CallError::Failed(format!("The gateway answered {status}."));
+    };
+    match body.error {
+        ErrorCode::Unauthorized => CallError::Unauthorized(body.message),
+        ErrorCode::Refused => CallError::Refused(body.refusals),
+        ErrorCode::TooManyRequests => CallError::Failed(match retry {
             Some(s) => format!("Too many attempts. Try again in {s} s."),
             None => "Too many attempts. Try again in a minute.".into(),
         }),
-        _ => {
-            CallError::Failed(message.unwrap_or_else(|| format!("The gateway answered {status}.")))
-        }
+        _ => CallError::Failed(body.message),
     }
 }
 
 /// `POST /api/login`, with the wrong-password case in plain words.
 pub async fn login(username: String, password: String) -> Result<LoginResponse, String> {
-    let request = Request::post("/api/login")
+    let request = Request::post(route::LOGIN)
         .json(&LoginRequest { username, password })
         .map_err(|e| e.to_string())?;
     let response = request.send().await.map_err(|_| UNREACHABLE.to_string())?;
@@ -75,7 +73,7 @@ pub async fn login(username: String, password: String) -> Result<LoginResponse, 
 
 pub async fn logout(token: &str) {
     // Best effort: the token is forgotten here whatever the gateway says.
-    let _ = Request::post("/api/logout")
+    let _ = Request::post(route::LOGOUT)
         .header("authorization", &format!("Bearer {token}"))
         .send()
         .await;
@@ -84,9 +82,9 @@ pub async fn logout(token: &str) {
 /// `POST /api/clean/start` or `/api/clean/stop`.
 pub async fn command(token: &str, start: bool) -> Result<(), CallError> {
     let path = if start {
-        "/api/clean/start"
+        route::CLEAN_START
     } else {
-        "/api/clean/stop"
+        route::CLEAN_STOP
     };
     let response = Request::post(path)
         .header("authorization", &format!("Bearer {token}"))
@@ -109,9 +107,10 @@ async fn get(token: &str, path: &str) -> Result<Response, CallError> {
     Ok(response)
 }
 
-/// `GET /api/config`: the time scale, for the elapsed time between updates.
+/// `GET /api/config`: the time scale, for the elapsed time between updates, and how many
+/// events the gateway keeps, so the console keeps as many.
 pub async fn config(token: &str) -> Result<ConfigView, CallError> {
-    let response = get(token, "/api/config").await?;
+    let response = get(token, route::CONFIG).await?;
     if !response.ok() {
         return Err(error_of(response).await);
     }
@@ -123,7 +122,7 @@ pub async fn config(token: &str) -> Result<ConfigView, CallError> {
 
 /// `GET /api/maps/saved`: `None` until a run has completed.
 pub async fn saved_map(token: &str) -> Result<Option<TileMap>, CallError> {
-    let response = get(token, "/api/maps/saved").await?;
+    let response = get(token, route::SAVED_MAP).await?;
     match response.status() {
         404 => Ok(None),
         200 => response
@@ -151,7 +150,7 @@ fn ws_url() -> Option<String> {
     } else {
         "ws"
     };
-    Some(format!("{scheme}://{}/ws", location.host().ok()?))
+    Some(format!("{scheme}://{}{}", location.host().ok()?, route::WS))
 }
 
 /// Opens the live socket, authenticates with the first message and reports what it hears until

@@ -7,7 +7,25 @@ use crate::state::{Refusal, Settings, State, Update};
 use crate::TileMap;
 use serde::{Deserialize, Serialize};
 
-/// The WebSocket subprotocol the console speaks; the gateway selects it on upgrade.
+/// Every path the gateway serves, for the gateway's router and the console's calls alike.
+pub mod route {
+    pub const HEALTH: &str = "/api/health";
+    pub const LOGIN: &str = "/api/login";
+    pub const LOGOUT: &str = "/api/logout";
+    pub const STATUS: &str = "/api/status";
+    pub const CLEAN_START: &str = "/api/clean/start";
+    pub const CLEAN_STOP: &str = "/api/clean/stop";
+    pub const MAP: &str = "/api/map";
+    pub const SAVED_MAP: &str = "/api/maps/saved";
+    pub const EVENTS: &str = "/api/events";
+    pub const CONFIG: &str = "/api/config";
+    pub const OPENAPI: &str = "/api/openapi.json";
+    /// The live WebSocket.
+    pub const WS: &str = "/ws";
+}
+
+/// A WebSocket subprotocol a client may offer; the gateway selects it on upgrade. The console
+/// offers none: proxies that do not echo it make browsers refuse the handshake.
 pub const WS_PROTOCOL: &str = "ddr.v1";
 /// A second subprotocol `bearer.<token>` carries the token, so it never appears in a URL.
 pub const WS_TOKEN_PREFIX: &str = "bearer.";
@@ -49,12 +67,42 @@ pub struct LoginResponse {
     pub role: Role,
 }
 
+/// The stable code of an error, in a REST error body and in a WebSocket error message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// A malformed request (400).
+    BadRequest,
+    /// No token, or one that is bad, expired or revoked (401; on the socket, before it
+    /// closes): log in again.
+    Unauthorized,
+    /// A viewer asked for what only operators may do (403).
+    Forbidden,
+    /// No such route, file or saved map (404).
+    NotFound,
+    /// START while a run is going (409).
+    AlreadyRunning,
+    /// STOP with no run going (409).
+    NotRunning,
+    /// START refused by its conditions, with every reason in `refusals` (422).
+    Refused,
+    /// The body is over the limit (413).
+    PayloadTooLarge,
+    /// Too many failed logins; `Retry-After` says when to try again (429).
+    TooManyRequests,
+    /// The gateway is shutting down (503; on the socket, before it closes).
+    Unavailable,
+    /// Something failed inside the gateway (500).
+    Internal,
+    /// A code this build does not know, from a newer gateway.
+    #[serde(other)]
+    Other,
+}
+
 /// Every error answer: a stable code for programs and a sentence for people.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ErrorBody {
-    /// `bad_request`, `unauthorized`, `forbidden`, `not_found`, `already_running`,
-    /// `not_running`, `refused`, `payload_too_large`, `too_many_requests`, `unavailable`.
-    pub error: String,
+    pub error: ErrorCode,
     pub message: String,
     /// Why START was refused: every reason, when `error` is `refused`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -104,8 +152,9 @@ pub enum ServerMessage {
     Update { seq: u64, update: Update },
     /// The answer to a [`ClientMessage::Ping`].
     Pong { nonce: u64 },
-    /// Sent before the gateway closes the socket (bad token, token expired).
-    Error { error: String, message: String },
+    /// Sent before the gateway closes the socket: `unauthorized` (a bad, expired or revoked
+    /// token) or `unavailable` (shutting down).
+    Error { error: ErrorCode, message: String },
 }
 
 /// From a console to the gateway. There is deliberately no command here (R-NoManual):
@@ -143,7 +192,7 @@ mod tests {
             update
         );
         let body = ErrorBody {
-            error: "forbidden".into(),
+            error: ErrorCode::Forbidden,
             message: "operators only".into(),
             refusals: vec![],
         };
@@ -152,5 +201,10 @@ mod tests {
             r#"{"error":"forbidden","message":"operators only"}"#
         );
         assert!(serde_json::from_str::<ClientMessage>(r#"{"type":"forward"}"#).is_err());
+        let unknown: ErrorBody =
+            serde_json::from_str(r#"{"error":"teapot","message":"short and stout"}"#).unwrap();
+        assert_eq!(unknown.error, ErrorCode::Other);
+        let codes = serde_json::to_string(&[ErrorCode::TooManyRequests, ErrorCode::NotRunning]);
+        assert_eq!(codes.unwrap(), r#"["too_many_requests","not_running"]"#);
     }
 }

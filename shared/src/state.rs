@@ -228,14 +228,11 @@ pub enum Level {
     Warning,
 }
 
-/// A change to the [`State`], in the order it happened.
+/// A change to the [`State`], in the order it happened. The whole state travels as a
+/// [`ServerMessage::Snapshot`](crate::api::ServerMessage::Snapshot), never as an update.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Update {
-    /// The whole state: the first message, and the cure for a client that fell behind.
-    Snapshot {
-        state: Box<State>,
-    },
     /// A new run began with this map (all `0` but the saved obstacles and the start).
     Map {
         map: TileMap,
@@ -299,7 +296,6 @@ impl State {
     /// Applies an update, as a console does to its copy.
     pub fn apply(&mut self, update: &Update, max_events: usize) {
         match update {
-            Update::Snapshot { state } => *self = (**state).clone(),
             Update::Map { map } => self.map = map.clone(),
             Update::Tile { pos, tile } => {
                 self.map.set(*pos, *tile);

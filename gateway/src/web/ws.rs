@@ -18,7 +18,7 @@ use axum::extract::State;
 use axum::http::{header, HeaderMap};
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
-use shared::api::{ClientMessage, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
+use shared::api::{route, ClientMessage, ErrorCode, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::sync::broadcast;
@@ -182,7 +182,7 @@ fn offered(headers: &HeaderMap) -> (Option<String>, bool) {
 /// The live state: a `snapshot`, then `update`s (`shared::api::ServerMessage`). The token goes
 /// in `Sec-WebSocket-Protocol: ddr.v1, bearer.<token>` or in a first `auth` message; a bad one
 /// in the header gets 401 before the upgrade.
-#[utoipa::path(get, path = "/ws", responses(
+#[utoipa::path(get, path = route::WS, responses(
     (status = 101, description = "switching to the WebSocket protocol"),
     (status = 401, description = "bad token in Sec-WebSocket-Protocol"),
 ))]
@@ -258,7 +258,7 @@ async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
             Ok(claims) => claims,
             Err(why) => {
                 let error = ServerMessage::Error {
-                    error: "unauthorized".into(),
+                    error: ErrorCode::Unauthorized,
                     message: why.into(),
                 };
                 if let Some(message) = encode(&error) {
@@ -306,17 +306,17 @@ async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
     tokio::pin!(expiry);
     let mut last_heard = Instant::now();
     let mut writer_done = false;
-    let goodbye: Option<(&'static str, u16, &'static str)> = loop {
+    let goodbye: Option<(ErrorCode, u16, &'static str)> = loop {
         tokio::select! {
-            _ = stop.cancelled() => break Some(("unavailable", 1001, "the gateway is shutting down")),
+            _ = stop.cancelled() => break Some((ErrorCode::Unavailable, 1001, "the gateway is shutting down")),
             _ = &mut writer => {
                 writer_done = true;
                 break None;
             }
-            _ = &mut expiry => break Some(("unauthorized", CLOSE_EXPIRED, "the token has expired")),
+            _ = &mut expiry => break Some((ErrorCode::Unauthorized, CLOSE_EXPIRED, "the token has expired")),
             _ = pings.tick() => {
                 if web.tokens.is_revoked(&claims.jti) {
-                    break Some(("unauthorized", CLOSE_UNAUTHORIZED, "the token has been revoked"));
+                    break Some((ErrorCode::Unauthorized, CLOSE_UNAUTHORIZED, "the token has been revoked"));
                 }
                 if last_heard.elapsed() > 2 * ping_every {
                     tracing::debug!(user = %claims.sub, "WebSocket client stopped answering");
@@ -345,7 +345,7 @@ async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
     };
     if let Some((error, code, reason)) = goodbye {
         let message = ServerMessage::Error {
-            error: error.into(),
+            error,
             message: reason.into(),
         };
         if let Some(text) = encode(&message) {
