@@ -7,12 +7,12 @@
 //! - [`users`]: the users file (argon2id hashes, roles) and `ddr user`.
 //! - [`tokens`]: HS256 JWTs, their revocation on logout, the signing secret.
 //! - [`throttle`]: failed logins per user name and per address.
-//! - [`routes`]: the REST API and the table of every route it has.
+//! - [`routes`]: the REST API and the one list of its routes (router and OpenAPI paths).
 //! - [`ws`]: the live WebSocket: a snapshot, then updates, resynced when a client falls behind.
 //! - [`static_files`]: the built console from `static/` (tower-http's `ServeDir`), confined to
 //!   that folder, with cache headers by name.
 //! - [`errors`]: the JSON error answers.
-//! - [`openapi`]: the OpenAPI 3 document, generated from the handlers.
+//! - [`openapi`]: the OpenAPI 3 document, its paths from the route list.
 //! - [`tls`]: serving over rustls when a certificate is configured.
 
 pub mod errors;

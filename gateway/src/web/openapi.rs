@@ -1,36 +1,19 @@
-//! The OpenAPI 3 document, generated from the handlers' `#[utoipa::path]` attributes.
-//!
-//! A test holds its paths against the router's table, so the two cannot drift apart.
+//! The OpenAPI 3 document. Its paths come from the route list in [`super::routes::api`], which
+//! also makes the router, so the two cannot drift apart; this file holds what is not a route.
 
-use super::routes;
+use std::sync::OnceLock;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::OpenApi;
 
 #[derive(OpenApi)]
-#[openapi(
-    info(
-        title = "ddr gateway",
-        description = "START, STOP and the state of an autonomous cleaning robot. Every route but login and health needs `Authorization: Bearer <token>`; errors are `{\"error\", \"message\"}`. The live state is on the WebSocket at /ws."
-    ),
-    paths(
-        routes::health,
-        routes::login,
-        routes::logout,
-        routes::status,
-        routes::clean_start,
-        routes::clean_stop,
-        routes::map,
-        routes::saved_map,
-        routes::events,
-        routes::config,
-        routes::openapi,
-        super::ws::upgrade,
-    )
-)]
+#[openapi(info(
+    title = "ddr gateway",
+    description = "START, STOP and the state of an autonomous cleaning robot. Every route but login and health needs `Authorization: Bearer <token>`; errors are `{\"error\", \"message\"}`. The live state is on the WebSocket at /ws."
+))]
 struct ApiDoc;
 
-/// The document, with the bearer scheme.
-pub fn document() -> utoipa::openapi::OpenApi {
+/// The document without paths, with the bearer scheme; the route list adds the paths.
+pub fn base() -> utoipa::openapi::OpenApi {
     let mut doc = ApiDoc::openapi();
     let components = doc.components.get_or_insert_with(Default::default);
     components.add_security_scheme(
@@ -43,4 +26,10 @@ pub fn document() -> utoipa::openapi::OpenApi {
         ),
     );
     doc
+}
+
+/// The whole document, made once.
+pub fn document() -> &'static utoipa::openapi::OpenApi {
+    static DOCUMENT: OnceLock<utoipa::openapi::OpenApi> = OnceLock::new();
+    DOCUMENT.get_or_init(|| super::routes::api().1)
 }

@@ -1,5 +1,6 @@
-//! The REST API. Every route is registered through [`Table`], which records it, so a test can
-//! hold the list against the requirements (R-NoManual) and the OpenAPI document.
+//! The REST API. Every route is registered once, through utoipa-axum's `routes!`, which takes
+//! the method and path from the handler's `#[utoipa::path]`: the same list makes the router and
+//! the OpenAPI document, and the R-NoManual test holds it against the allowed routes.
 
 use super::errors::{ApiError, ApiJson};
 use super::tokens::{Claims, TokenError};
@@ -7,58 +8,39 @@ use super::Web;
 use crate::app::{StartError, StopError};
 use axum::extract::{ConnectInfo, FromRequestParts, State};
 use axum::http::request::Parts;
-use axum::http::{header, Method, StatusCode};
-use axum::routing::{get, post, MethodRouter};
+use axum::http::{header, StatusCode};
 use axum::{Json, Router};
-use shared::api::{ConfigView, Health, LoginRequest, LoginResponse, Role, SavedMap, Status};
+use shared::api::{
+    route, ConfigView, Health, LoginRequest, LoginResponse, Role, SavedMap, Status,
+};
 use shared::state::LogEntry;
 use shared::TileMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Instant;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 type Shared = Arc<Web>;
 
-/// A router that remembers what it was given.
-pub struct Table {
-    router: Router<Shared>,
-    routes: Vec<(Method, &'static str)>,
-}
-
-impl Table {
-    fn new() -> Table {
-        Table {
-            router: Router::new(),
-            routes: Vec::new(),
-        }
-    }
-
-    fn route(mut self, method: Method, path: &'static str, handler: MethodRouter<Shared>) -> Table {
-        self.routes.push((method, path));
-        self.router = self.router.route(path, handler);
-        self
-    }
-}
-
-/// The API's router and every (method, path) it serves.
-pub fn api() -> (Router<Shared>, Vec<(Method, &'static str)>) {
-    let table = Table::new()
-        .route(Method::GET, "/api/health", get(health))
-        .route(Method::POST, "/api/login", post(login))
-        .route(Method::POST, "/api/logout", post(logout))
-        .route(Method::GET, "/api/status", get(status))
-        .route(Method::POST, "/api/clean/start", post(clean_start))
-        .route(Method::POST, "/api/clean/stop", post(clean_stop))
-        .route(Method::GET, "/api/map", get(map))
-        .route(Method::GET, "/api/maps/saved", get(saved_map))
-        .route(Method::GET, "/api/events", get(events))
-        .route(Method::GET, "/api/config", get(config))
-        .route(Method::GET, "/api/openapi.json", get(openapi))
-        .route(Method::GET, "/ws", get(super::ws::upgrade));
-    let router = table
-        .router
-        .route("/api/{*rest}", axum::routing::any(no_such_route));
-    (router, table.routes)
+/// The API's router and its OpenAPI document, from the one list of routes.
+pub fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
+    let (router, doc) = OpenApiRouter::with_openapi(super::openapi::base())
+        .routes(routes!(health))
+        .routes(routes!(login))
+        .routes(routes!(logout))
+        .routes(routes!(status))
+        .routes(routes!(clean_start))
+        .routes(routes!(clean_stop))
+        .routes(routes!(map))
+        .routes(routes!(saved_map))
+        .routes(routes!(events))
+        .routes(routes!(config))
+        .routes(routes!(openapi))
+        .routes(routes!(super::ws::upgrade))
+        .split_for_parts();
+    let router = router.route("/api/{*rest}", axum::routing::any(no_such_route));
+    (router, doc)
 }
 
 /// Unknown API paths answer JSON 404 rather than the console's index.html.
@@ -110,7 +92,7 @@ impl FromRequestParts<Shared> for Operator {
 }
 
 /// Whether the application is up; needs no token.
-#[utoipa::path(get, path = "/api/health", responses((status = 200, description = "`{status, version}`")))]
+#[utoipa::path(get, path = route::HEALTH, responses((status = 200, description = "`{status, version}`")))]
 pub async fn health() -> Json<Health> {
     Json(Health {
         status: "ok".into(),
@@ -119,7 +101,7 @@ pub async fn health() -> Json<Health> {
 }
 
 /// Exchanges a user name and password for a token.
-#[utoipa::path(post, path = "/api/login", responses(
+#[utoipa::path(post, path = route::LOGIN, responses(
     (status = 200, description = "`{token, token_type, expires_at, username, role}`"),
     (status = 400, description = "malformed body"),
     (status = 401, description = "wrong user name or password"),
@@ -169,7 +151,7 @@ pub async fn login(
 }
 
 /// Revokes the token it is called with.
-#[utoipa::path(post, path = "/api/logout", responses(
+#[utoipa::path(post, path = route::LOGOUT, responses(
     (status = 204, description = "the token is revoked"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
@@ -180,7 +162,7 @@ pub async fn logout(State(web): State<Shared>, Caller(claims): Caller) -> Status
 }
 
 /// The whole current state.
-#[utoipa::path(get, path = "/api/status", responses(
+#[utoipa::path(get, path = route::STATUS, responses(
     (status = 200, description = "`{seq, state}`: the state as of update `seq`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
@@ -193,7 +175,7 @@ pub async fn status(State(web): State<Shared>, _caller: Caller) -> Json<Status> 
 }
 
 /// START (R-Start): operators only.
-#[utoipa::path(post, path = "/api/clean/start", responses(
+#[utoipa::path(post, path = route::CLEAN_START, responses(
     (status = 202, description = "cleaning started"),
     (status = 401, description = "missing, expired or bad token"),
     (status = 403, description = "not an operator"),
@@ -214,7 +196,7 @@ pub async fn clean_start(
 }
 
 /// STOP (R-Stop): operators only.
-#[utoipa::path(post, path = "/api/clean/stop", responses(
+#[utoipa::path(post, path = route::CLEAN_STOP, responses(
     (status = 202, description = "the run is stopping"),
     (status = 401, description = "missing, expired or bad token"),
     (status = 403, description = "not an operator"),
@@ -233,7 +215,7 @@ pub async fn clean_stop(
 }
 
 /// The live map of the current or last run.
-#[utoipa::path(get, path = "/api/map", responses(
+#[utoipa::path(get, path = route::MAP, responses(
     (status = 200, description = "the tile map"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
@@ -242,7 +224,7 @@ pub async fn map(State(web): State<Shared>, _caller: Caller) -> Json<TileMap> {
 }
 
 /// The map the last completed run saved (R-Map).
-#[utoipa::path(get, path = "/api/maps/saved", responses(
+#[utoipa::path(get, path = route::SAVED_MAP, responses(
     (status = 200, description = "`{map, text}`"),
     (status = 401, description = "missing, expired or bad token"),
     (status = 404, description = "no map saved for this grid"),
@@ -274,7 +256,7 @@ pub async fn saved_map(
 }
 
 /// The recent event log, oldest first.
-#[utoipa::path(get, path = "/api/events", responses(
+#[utoipa::path(get, path = route::EVENTS, responses(
     (status = 200, description = "a list of `{at_ms, level, text}`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
@@ -283,7 +265,7 @@ pub async fn events(State(web): State<Shared>, _caller: Caller) -> Json<Vec<LogE
 }
 
 /// The settings that are not secret: grid, thresholds, window.
-#[utoipa::path(get, path = "/api/config", responses(
+#[utoipa::path(get, path = route::CONFIG, responses(
     (status = 200, description = "`{settings, time_scale, events_kept}`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
@@ -296,8 +278,8 @@ pub async fn config(State(web): State<Shared>, _caller: Caller) -> Json<ConfigVi
 }
 
 /// This document.
-#[utoipa::path(get, path = "/api/openapi.json", responses((status = 200, description = "OpenAPI 3")))]
-pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
+#[utoipa::path(get, path = route::OPENAPI, responses((status = 200, description = "OpenAPI 3")))]
+pub async fn openapi() -> Json<&'static utoipa::openapi::OpenApi> {
     Json(super::openapi::document())
 }
 
@@ -308,61 +290,57 @@ mod tests {
     /// Every route the API may have. START and STOP are the only commands (R-NoManual): adding
     /// a route means changing this list, in review, against the requirements.
     const ALLOWED: &[(&str, &str)] = &[
-        ("GET", "/api/health"),
-        ("POST", "/api/login"),
-        ("POST", "/api/logout"),
-        ("GET", "/api/status"),
-        ("POST", "/api/clean/start"),
-        ("POST", "/api/clean/stop"),
-        ("GET", "/api/map"),
-        ("GET", "/api/maps/saved"),
-        ("GET", "/api/events"),
-        ("GET", "/api/config"),
-        ("GET", "/api/openapi.json"),
-        ("GET", "/ws"),
+        ("GET", route::HEALTH),
+        ("POST", route::LOGIN),
+        ("POST", route::LOGOUT),
+        ("GET", route::STATUS),
+        ("POST", route::CLEAN_START),
+        ("POST", route::CLEAN_STOP),
+        ("GET", route::MAP),
+        ("GET", route::SAVED_MAP),
+        ("GET", route::EVENTS),
+        ("GET", route::CONFIG),
+        ("GET", route::OPENAPI),
+        ("GET", route::WS),
     ];
 
+    /// Every (method, path) of the route list, as the router and the document both have it.
     fn table() -> Vec<(String, String)> {
-        let (_, routes) = api();
+        let (_, doc) = api();
+        let mut routes = Vec::new();
+        for (path, item) in &doc.paths.paths {
+            let value = serde_json::to_value(item).expect("a path item");
+            for method in ["get", "put", "post", "delete", "options", "head", "patch", "trace"] {
+                if value.get(method).is_some() {
+                    routes.push((method.to_uppercase(), path.clone()));
+                }
+            }
+        }
+        routes.sort();
         routes
-            .into_iter()
-            .map(|(m, p)| (m.as_str().to_owned(), p.to_owned()))
-            .collect()
     }
 
     #[test]
     fn r_no_manual_the_router_has_only_the_listed_routes() {
-        let allowed: Vec<(String, String)> = ALLOWED
+        let mut allowed: Vec<(String, String)> = ALLOWED
             .iter()
             .map(|(m, p)| (m.to_string(), p.to_string()))
             .collect();
+        allowed.sort();
         assert_eq!(table(), allowed);
         // The only commands are START and STOP.
         let commands: Vec<_> = table()
             .into_iter()
-            .filter(|(m, p)| m == "POST" && !p.ends_with("login") && !p.ends_with("logout"))
+            .filter(|(m, p)| m == "POST" && p != route::LOGIN && p != route::LOGOUT)
             .map(|(_, p)| p)
             .collect();
-        assert_eq!(commands, ["/api/clean/start", "/api/clean/stop"]);
+        assert_eq!(commands, [route::CLEAN_START, route::CLEAN_STOP]);
     }
 
     #[test]
-    fn the_openapi_document_lists_exactly_the_routes() {
-        let doc = super::super::openapi::document();
-        let mut documented: Vec<(String, String)> = Vec::new();
-        for (path, item) in &doc.paths.paths {
-            let value = serde_json::to_value(item).unwrap();
-            for method in ["get", "post", "put", "delete", "patch"] {
-                if value.get(method).is_some() {
-                    documented.push((method.to_uppercase(), path.clone()));
-                }
-            }
-        }
-        let mut routes = table();
-        routes.sort();
-        documented.sort();
-        assert_eq!(documented, routes);
-        let json = serde_json::to_value(&doc).unwrap();
-        assert!(json["openapi"].as_str().unwrap().starts_with("3."));
+    fn the_openapi_document_is_openapi_3_with_the_bearer_scheme() {
+        let json = serde_json::to_value(super::super::openapi::document()).expect("JSON");
+        assert!(json["openapi"].as_str().is_some_and(|v| v.starts_with("3.")));
+        assert_eq!(json["components"]["securitySchemes"]["bearer"]["scheme"], "bearer");
     }
 }
