@@ -40,7 +40,7 @@ fn uncleaned_reachable(state: &State) -> usize {
     uncleaned
 }
 
-fn hue(recorder: &HueRecorder) -> HueConfig {
+fn hue(recorder: &HueBridge) -> HueConfig {
     let mut hue: HueConfig = toml::from_str(&format!(
         "bridge = \"http://{}\"\nuser = \"test-user\"\nlights = [\"1\"]\n",
         recorder.addr
@@ -54,7 +54,7 @@ fn hue(recorder: &HueRecorder) -> HueConfig {
 async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() {
     let _turn = my_turn().await;
     let dir = temp_dir("full");
-    let recorder = HueRecorder::start(Clock::scaled(SCALE).unwrap()).await;
+    let recorder = HueBridge::start(BridgeAnswer::Success, Clock::scaled(SCALE).unwrap()).await;
     let mut config = calm_config(&dir);
     config.lamp.hue = Some(hue(&recorder));
     let system = start(config).await;
@@ -107,15 +107,10 @@ async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() 
     // R-BlinkHue: on, off, on... at the period while cleaning, and off at the end.
     let lamp = wait_for(&system, "the lamp off", |s| !s.lamp_on).await;
     assert!(!lamp.lamp_on);
-    let requests = tokio::time::timeout(PATIENCE, async {
-        loop {
-            let r = recorder.requests();
-            if r.last().is_some_and(|r| r.body["on"] == false) && r.len() >= 4 {
-                return r;
-            }
-            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-        }
-    })
+    let requests = tokio::time::timeout(
+        PATIENCE,
+        recorder.wait_for(|r| r.last().is_some_and(|r| r.body["on"] == false) && r.len() >= 4),
+    )
     .await
     .expect("the bridge hears the lamp go off");
     assert!(requests.iter().all(|r| r.method == "PUT"));

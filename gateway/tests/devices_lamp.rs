@@ -235,7 +235,7 @@ async fn blink_with_hue(hue: HueConfig, n: usize) -> Vec<(bool, Duration)> {
 
 /// Collects the bridge's requests until every light's last one is `off` after `min` requests.
 async fn requests_until_off(
-    bridge: &mut FakeBridge,
+    bridge: &mut HueBridge,
     lights: &[&str],
     min: usize,
 ) -> Vec<HueRequest> {
@@ -278,7 +278,7 @@ fn assert_alternate(requests: &[HueRequest], light: &str) -> usize {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_hue_adapter_puts_alternating_v1_states() {
-    let mut bridge = FakeBridge::start(BridgeAnswer::Success).await;
+    let mut bridge = HueBridge::start(BridgeAnswer::Success, clock()).await;
     let mut hue = hue_config(bridge.url(), HueApi::V1, &["1", "2"]);
     hue.brightness = Some(50);
     hue.color = Some(gateway::lamp::HueColor { x: 0.6, y: 0.3 });
@@ -305,23 +305,23 @@ async fn the_hue_adapter_puts_alternating_v1_states() {
     // Each change reached the bridge (one could be coalesced only if the machine stalled).
     assert!(assert_alternate(&requests, "/lights/1/") >= seen.len() - 2);
     assert!(assert_alternate(&requests, "/lights/2/") >= seen.len() - 2);
-    // The bridge heard the changes at the blinker's pace (real time: period / scale).
+    // The bridge heard the changes at the blinker's pace, in simulated time.
     let light1: Vec<_> = requests
         .iter()
         .filter(|r| r.path.contains("/lights/1/"))
         .collect();
     let span = light1[light1.len() - 2].at - light1[0].at;
     let mean = span / (light1.len() as u32 - 2);
-    let real_period = Duration::from_millis(PERIOD_MS).div_f64(SCALE);
+    let period = Duration::from_millis(PERIOD_MS);
     assert!(
-        mean >= real_period.mul_f64(0.7) && mean <= real_period.mul_f64(1.5),
-        "requests every {mean:?}, blinking every {real_period:?}"
+        mean >= period.mul_f64(0.7) && mean <= period.mul_f64(1.5),
+        "requests every {mean:?} of simulated time, blinking every {period:?}"
     );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_hue_adapter_puts_alternating_v2_states_with_the_application_key() {
-    let mut bridge = FakeBridge::start(BridgeAnswer::Success).await;
+    let mut bridge = HueBridge::start(BridgeAnswer::Success, clock()).await;
     let light = "3f9c1b2a-0000-4000-8000-00000000abcd";
     let mut hue = hue_config(bridge.url(), HueApi::V2, &[light]);
     hue.brightness = Some(80);
@@ -355,7 +355,7 @@ async fn a_bridge_that_is_down_does_not_stop_the_blinker() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bridge_that_answers_errors_is_tried_again_at_every_change() {
     for answer in [BridgeAnswer::Unavailable, BridgeAnswer::V1Error] {
-        let mut bridge = FakeBridge::start(answer).await;
+        let mut bridge = HueBridge::start(answer, clock()).await;
         let hue = hue_config(bridge.url(), HueApi::V1, &["1"]);
         let seen = blink_with_hue(hue, 6).await;
         assert_blinks(&seen[..6]);

@@ -8,10 +8,8 @@ use gateway::serve::System;
 use shared::state::{Phase, State};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
 /// Simulated time runs this much faster than real time in the system tests.
@@ -149,95 +147,10 @@ impl Publisher {
     }
 }
 
-/// One request a fake Hue bridge received.
-#[derive(Clone, Debug)]
-pub struct HueRequest {
-    pub method: String,
-    pub path: String,
-    pub headers: Vec<(String, String)>,
-    pub body: serde_json::Value,
-    /// Simulated time it arrived, per the system's clock.
-    pub at: Duration,
-}
-
-/// A Hue bridge that records what it is asked and answers success.
-pub struct HueRecorder {
-    pub addr: SocketAddr,
-    pub requests: Arc<Mutex<Vec<HueRequest>>>,
-}
-
-impl HueRecorder {
-    pub async fn start(clock: gateway::clock::Clock) -> HueRecorder {
-        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let requests = Arc::new(Mutex::new(Vec::new()));
-        let log = requests.clone();
-        tokio::spawn(async move {
-            while let Ok((mut socket, _)) = listener.accept().await {
-                let log = log.clone();
-                tokio::spawn(async move {
-                    let mut buf = Vec::new();
-                    let mut chunk = [0u8; 4096];
-                    loop {
-                        // Read one request: the head, then Content-Length bytes of body.
-                        let head_end = loop {
-                            if let Some(i) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
-                                break i + 4;
-                            }
-                            match socket.read(&mut chunk).await {
-                                Ok(0) | Err(_) => return,
-                                Ok(n) => buf.extend_from_slice(&chunk[..n]),
-                            }
-                        };
-                        let head = String::from_utf8_lossy(&buf[..head_end]).to_string();
-                        let mut lines = head.split("\r\n");
-                        let mut first = lines.next().unwrap_or("").split(' ');
-                        let method = first.next().unwrap_or("").to_owned();
-                        let path = first.next().unwrap_or("").to_owned();
-                        let headers: Vec<(String, String)> = lines
-                            .filter_map(|l| l.split_once(':'))
-                            .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_owned()))
-                            .collect();
-                        let length: usize = headers
-                            .iter()
-                            .find(|(k, _)| k == "content-length")
-                            .and_then(|(_, v)| v.parse().ok())
-                            .unwrap_or(0);
-                        while buf.len() < head_end + length {
-                            match socket.read(&mut chunk).await {
-                                Ok(0) | Err(_) => return,
-                                Ok(n) => buf.extend_from_slice(&chunk[..n]),
-                            }
-                        }
-                        let body = serde_json::from_slice(&buf[head_end..head_end + length])
-                            .unwrap_or(serde_json::Value::Null);
-                        buf.drain(..head_end + length);
-                        log.lock().unwrap().push(HueRequest {
-                            method,
-                            path,
-                            headers,
-                            body,
-                            at: clock.now(),
-                        });
-                        let answer = r#"[{"success":{}}]"#;
-                        let response = format!(
-                            "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n{answer}",
-                            answer.len()
-                        );
-                        if socket.write_all(response.as_bytes()).await.is_err() {
-                            return;
-                        }
-                    }
-                });
-            }
-        });
-        HueRecorder { addr, requests }
-    }
-
-    pub fn requests(&self) -> Vec<HueRequest> {
-        self.requests.lock().unwrap().clone()
-    }
-}
+#[path = "../../gateway/tests/devices_support/hue_bridge.rs"]
+mod hue_bridge;
+#[allow(unused_imports)] // not every test binary blinks a Hue lamp
+pub use hue_bridge::{BridgeAnswer, HueBridge, HueRequest};
 
 #[path = "../../gateway/tests/devices_support/mosquitto.rs"]
 mod mosquitto;
