@@ -128,10 +128,16 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         .send()
         .await
         .unwrap();
-    assert_eq!(error_code(malformed, 400).await.error, ErrorCode::BadRequest);
+    assert_eq!(
+        error_code(malformed, 400).await.error,
+        ErrorCode::BadRequest
+    );
     let huge = "x".repeat(system.config.web.body_limit + 1);
     let oversized = attempt("olga", &huge).await.unwrap();
-    assert_eq!(error_code(oversized, 413).await.error, ErrorCode::PayloadTooLarge);
+    assert_eq!(
+        error_code(oversized, 413).await.error,
+        ErrorCode::PayloadTooLarge
+    );
 
     // Throttling: two failures from this address so far; three more make five, then 429 for
     // every login from here, even a right one, with Retry-After.
@@ -148,7 +154,10 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         .parse()
         .unwrap();
     assert!((1..=60).contains(&retry), "{retry}");
-    assert_eq!(error_code(throttled, 429).await.error, ErrorCode::TooManyRequests);
+    assert_eq!(
+        error_code(throttled, 429).await.error,
+        ErrorCode::TooManyRequests
+    );
 
     web.server.shutdown().await;
     system.shutdown().await;

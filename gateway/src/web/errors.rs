@@ -44,7 +44,9 @@ impl ApiError {
             ApiError::AlreadyRunning => (StatusCode::CONFLICT, ErrorCode::AlreadyRunning),
             ApiError::NotRunning => (StatusCode::CONFLICT, ErrorCode::NotRunning),
             ApiError::Refused(_) => (StatusCode::UNPROCESSABLE_ENTITY, ErrorCode::Refused),
-            ApiError::PayloadTooLarge => (StatusCode::PAYLOAD_TOO_LARGE, ErrorCode::PayloadTooLarge),
+            ApiError::PayloadTooLarge => {
+                (StatusCode::PAYLOAD_TOO_LARGE, ErrorCode::PayloadTooLarge)
+            }
             ApiError::TooManyRequests(_) => {
                 (StatusCode::TOO_MANY_REQUESTS, ErrorCode::TooManyRequests)
             }

@@ -10,9 +10,7 @@ use axum::extract::{ConnectInfo, FromRequestParts, State};
 use axum::http::request::Parts;
 use axum::http::{header, StatusCode};
 use axum::{Json, Router};
-use shared::api::{
-    route, ConfigView, Health, LoginRequest, LoginResponse, Role, SavedMap, Status,
-};
+use shared::api::{route, ConfigView, Health, LoginRequest, LoginResponse, Role, SavedMap, Status};
 use shared::state::LogEntry;
 use shared::TileMap;
 use std::net::SocketAddr;
@@ -310,7 +308,9 @@ mod tests {
         let mut routes = Vec::new();
         for (path, item) in &doc.paths.paths {
             let value = serde_json::to_value(item).expect("a path item");
-            for method in ["get", "put", "post", "delete", "options", "head", "patch", "trace"] {
+            for method in [
+                "get", "put", "post", "delete", "options", "head", "patch", "trace",
+            ] {
                 if value.get(method).is_some() {
                     routes.push((method.to_uppercase(), path.clone()));
                 }
@@ -340,7 +340,12 @@ mod tests {
     #[test]
     fn the_openapi_document_is_openapi_3_with_the_bearer_scheme() {
         let json = serde_json::to_value(super::super::openapi::document()).expect("JSON");
-        assert!(json["openapi"].as_str().is_some_and(|v| v.starts_with("3.")));
-        assert_eq!(json["components"]["securitySchemes"]["bearer"]["scheme"], "bearer");
+        assert!(json["openapi"]
+            .as_str()
+            .is_some_and(|v| v.starts_with("3.")));
+        assert_eq!(
+            json["components"]["securitySchemes"]["bearer"]["scheme"],
+            "bearer"
+        );
     }
 }

@@ -106,7 +106,13 @@ mod tests {
 
     #[test]
     fn no_path_leaves_the_folder_or_shows_a_hidden_file() {
-        for good in ["/", "/pkg/app.wasm", "//etc/passwd", "/runs/latest", "/a%20b.js"] {
+        for good in [
+            "/",
+            "/pkg/app.wasm",
+            "//etc/passwd",
+            "/runs/latest",
+            "/a%20b.js",
+        ] {
             assert!(is_confined(good), "{good}");
         }
         for bad in [

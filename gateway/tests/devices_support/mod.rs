@@ -170,6 +170,7 @@ pub fn free_port() -> u16 {
 }
 
 mod hue_bridge;
+#[allow(unused_imports)] // not every test binary blinks a Hue lamp
 pub use hue_bridge::{BridgeAnswer, HueBridge, HueRequest};
 
 mod mosquitto;
