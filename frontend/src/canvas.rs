@@ -1,23 +1,63 @@
 //! The map canvas: paints the [`Scene`](crate::draw::Scene) for the map it is given, the
 //! robot, the sonars, start and end points and a path, at the device's pixel ratio.
 
+use crate::browser::precise_ms;
 use crate::draw::{self, Layout, Scene};
+use crate::model::Shared;
+use crate::preview::Preview;
+use shared::state::State;
 use shared::{Pos, Pose, TileMap};
 use wasm_bindgen::JsCast;
 use web_sys::{CanvasRenderingContext2d, HtmlCanvasElement};
 use yew::prelude::*;
 
+/// What a canvas shows: shared with the rest of the page, never copied for it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Drawing {
+    /// The live map, the robot and the tiles it plans to drive over next.
+    Live(Shared<State>),
+    /// The saved map and the path the cleaner would take over it.
+    Preview(Shared<Preview>),
+}
+
+impl Drawing {
+    fn map(&self) -> &TileMap {
+        match self {
+            Drawing::Live(state) => &state.map,
+            Drawing::Preview(preview) => &preview.map,
+        }
+    }
+
+    fn pose(&self) -> Option<Pose> {
+        match self {
+            Drawing::Live(state) => Some(state.pose),
+            Drawing::Preview(_) => None,
+        }
+    }
+
+    /// Tiles to join with a line from the robot (or the start).
+    fn path(&self) -> &[Pos] {
+        match self {
+            Drawing::Live(state) => &state.planned,
+            Drawing::Preview(preview) => &preview.path,
+        }
+    }
+
+    fn path_colour(&self) -> &'static str {
+        match self {
+            Drawing::Live(_) => draw::PATH_COLOUR,
+            Drawing::Preview(_) => draw::PREVIEW_COLOUR,
+        }
+    }
+}
+
 #[derive(Properties, PartialEq, Clone)]
 pub struct Props {
-    pub map: TileMap,
-    pub pose: Option<Pose>,
-    /// Tiles to join with a line from the robot (or the start): the plan, or a preview.
-    pub path: Vec<Pos>,
-    pub path_colour: &'static str,
+    pub drawing: Drawing,
     /// Changes when the window is resized, so the canvas is fitted again.
     pub generation: u32,
     pub id: &'static str,
-    pub label: String,
+    pub label: AttrValue,
 }
 
 pub struct MapCanvas {
@@ -36,7 +76,7 @@ impl Component for MapCanvas {
 
     fn view(&self, ctx: &Context<Self>) -> Html {
         let p = ctx.props();
-        let cleaned = p.map.count(shared::Tile::Cleaned);
+        let cleaned = p.drawing.map().count(shared::Tile::Cleaned);
         html! {
             <div class="canvas-box">
                 <canvas id={p.id} ref={self.canvas.clone()} role="img"
@@ -47,10 +87,10 @@ impl Component for MapCanvas {
 
     fn rendered(&mut self, ctx: &Context<Self>, _first: bool) {
         if let Some(canvas) = self.canvas.cast::<HtmlCanvasElement>() {
-            let started = crate::app::precise_ms();
-            paint(&canvas, ctx.props());
+            let started = precise_ms();
+            paint(&canvas, &ctx.props().drawing);
             // How long the last frame took, for anyone checking the console keeps up.
-            let took = crate::app::precise_ms() - started;
+            let took = precise_ms() - started;
             canvas
                 .set_attribute("data-paint-ms", &format!("{took:.2}"))
                 .ok();
@@ -58,7 +98,8 @@ impl Component for MapCanvas {
     }
 }
 
-fn paint(canvas: &HtmlCanvasElement, p: &Props) {
+fn paint(canvas: &HtmlCanvasElement, drawing: &Drawing) {
+    let map = drawing.map();
     let Some(window) = web_sys::window() else {
         return;
     };
@@ -71,7 +112,7 @@ fn paint(canvas: &HtmlCanvasElement, p: &Props) {
         .ok()
         .and_then(|h| h.as_f64())
         .map_or(600.0, |h| h * 0.72);
-    let height = Layout::height_for(width, p.map.width(), p.map.height(), max_h);
+    let height = Layout::height_for(width, map.width(), map.height(), max_h);
     let (px_w, px_h) = ((width * dpr).round() as u32, (height * dpr).round() as u32);
     if canvas.width() != px_w || canvas.height() != px_h {
         canvas.set_width(px_w);
@@ -89,7 +130,7 @@ fn paint(canvas: &HtmlCanvasElement, p: &Props) {
     };
     ctx.set_transform(dpr, 0.0, 0.0, dpr, 0.0, 0.0).ok();
     ctx.clear_rect(0.0, 0.0, width, height);
-    let scene = Scene::of(&p.map, width, height);
+    let scene = Scene::of(map, width, height);
     let l = scene.layout;
     for (tile, rects) in &scene.fills {
         ctx.set_fill_style_str(draw::colour(*tile));
@@ -133,11 +174,12 @@ fn paint(canvas: &HtmlCanvasElement, p: &Props) {
     for s in l.sonars() {
         ctx.fill_rect(s.x, s.y, s.w, s.h);
     }
-    let from = p.pose.map(|pose| pose.pos).or(Some(shared::Pos::new(0, 0)));
-    let path = l.path(from, &p.path);
+    let pose = drawing.pose();
+    let from = pose.map(|pose| pose.pos).or(Some(shared::Pos::new(0, 0)));
+    let path = l.path(from, drawing.path());
     if path.len() > 1 {
         ctx.begin_path();
-        ctx.set_stroke_style_str(p.path_colour);
+        ctx.set_stroke_style_str(drawing.path_colour());
         ctx.set_line_width((l.tile * 0.12).clamp(1.0, 4.0));
         for (i, (x, y)) in path.iter().enumerate() {
             if i == 0 {
@@ -148,7 +190,7 @@ fn paint(canvas: &HtmlCanvasElement, p: &Props) {
         }
         ctx.stroke();
     }
-    if let Some(pose) = p.pose {
+    if let Some(pose) = pose {
         let [a, b, c] = l.robot(pose);
         ctx.begin_path();
         ctx.move_to(a.0, a.1);

@@ -4,7 +4,13 @@
 //! - [`model`]: the console's copy of the state and the rules that keep it current.
 //! - [`draw`]: where everything goes on the map canvas.
 //! - [`preview`]: the coverage path over the saved map.
-//! - `app` (wasm only): the Yew components, the REST calls and the WebSocket.
+//!
+//! The browser-only parts (wasm32):
+//! - `app`: the root component: the session, the live socket, the REST calls.
+//! - `view`: the components it draws with, one per file.
+//! - `canvas`: the map canvas.
+//! - `net`: the gateway over HTTP and the WebSocket.
+//! - `session`, `browser`: the session in the tab's storage; the browser's clocks.
 
 pub mod draw;
 pub mod model;
@@ -13,9 +19,15 @@ pub mod preview;
 #[cfg(target_arch = "wasm32")]
 mod app;
 #[cfg(target_arch = "wasm32")]
+mod browser;
+#[cfg(target_arch = "wasm32")]
 mod canvas;
 #[cfg(target_arch = "wasm32")]
 mod net;
+#[cfg(target_arch = "wasm32")]
+mod session;
+#[cfg(target_arch = "wasm32")]
+mod view;
 
 /// The entry point the bundle's loader calls.
 #[cfg(target_arch = "wasm32")]

@@ -1,8 +1,8 @@
 //! The gateway over HTTP and the WebSocket, with errors in words a user understands.
 
 use futures_util::{SinkExt, StreamExt};
-use gloo_net::http::{Request, Response};
-use gloo_net::websocket::{futures::WebSocket, Message};
+use gloo::net::http::{Request, Response};
+use gloo::net::websocket::{futures::WebSocket, Message};
 use shared::api::{
     route, ClientMessage, ConfigView, ErrorBody, ErrorCode, LoginRequest, LoginResponse, SavedMap,
     ServerMessage,

@@ -1,0 +1,38 @@
+//! The bar across the top: the tabs, who is logged in, and logging out.
+
+use super::Tab;
+use shared::api::Role;
+use yew::prelude::*;
+
+/// What it shows and where what the user does goes.
+pub struct Props {
+    pub tab: Tab,
+    pub username: AttrValue,
+    pub role: Role,
+    pub on_show: Callback<Tab>,
+    pub on_logout: Callback<()>,
+}
+
+pub fn top_bar(props: &Props) -> Html {
+    let tab = |t: Tab, name: &str, id: &str| {
+        let class = if props.tab == t { "tab active" } else { "tab" };
+        let on_show = props.on_show.clone();
+        html! {
+            <button id={id.to_string()} class={class} onclick={move |_| on_show.emit(t)}>
+                { name }
+            </button>
+        }
+    };
+    let on_logout = props.on_logout.clone();
+    html! {
+        <header class="bar">
+            <span class="brand">{ "ddr" }</span>
+            <nav>
+                { tab(Tab::Live, "Live", "tab-live") }
+                { tab(Tab::Preview, "Map preview", "tab-preview") }
+            </nav>
+            <span class="who" id="who">{ format!("{} · {}", props.username, props.role.as_str()) }</span>
+            <button id="logout" class="quiet" onclick={move |_| on_logout.emit(())}>{ "Log out" }</button>
+        </header>
+    }
+}
