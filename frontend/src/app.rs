@@ -3,7 +3,7 @@
 //! [`crate::view`].
 
 use crate::browser::{now_ms, precise_ms};
-use crate::model::{self, Effect, Link, Live, Shared};
+use crate::model::{self, Effect, Link, Live};
 use crate::net::{self, CallError, SocketEvent};
 use crate::preview::{self, Preview};
 use crate::session::Session;
@@ -59,7 +59,7 @@ pub struct App {
     busy: bool,
     command_error: Option<String>,
     tab: Tab,
-    preview: Option<Result<Shared<Preview>, String>>,
+    preview: Option<Result<Rc<Preview>, String>>,
     /// How long working out the preview took in this browser.
     preview_ms: f64,
     resized: u32,
@@ -218,7 +218,7 @@ impl Component for App {
                     .map_or((8, 8), |s| (s.settings.width, s.settings.height));
                 let started = precise_ms();
                 self.preview = Some(match result {
-                    Ok(saved) => preview::coverage(saved.as_ref(), w, h).map(Shared::new),
+                    Ok(saved) => preview::coverage(saved.as_ref(), w, h).map(Rc::new),
                     Err(CallError::Unauthorized(why)) => {
                         self.end_session(Some(why));
                         return true;
@@ -249,7 +249,7 @@ impl Component for App {
                     .as_ref()
                     .and_then(|s| model::elapsed_ms(&s.run, gateway_now));
                 dashboard(&dashboard::Props {
-                    state: self.live.state.clone(),
+                    state: self.live.state.as_ref(),
                     role: session.role,
                     busy: self.busy,
                     command_error: self.command_error.clone(),

@@ -3,34 +3,49 @@
 
 use crate::browser::precise_ms;
 use crate::draw::{self, Layout, Scene};
-use crate::model::Shared;
 use crate::preview::Preview;
 use shared::state::State;
 use shared::{Pos, Pose, TileMap};
+use std::rc::Rc;
 use wasm_bindgen::JsCast;
 use web_sys::{CanvasRenderingContext2d, HtmlCanvasElement};
 use yew::prelude::*;
 
-/// What a canvas shows: shared with the rest of the page, never copied for it.
+/// What a canvas shows.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Drawing {
     /// The live map, the robot and the tiles it plans to drive over next.
-    Live(Shared<State>),
-    /// The saved map and the path the cleaner would take over it.
-    Preview(Shared<Preview>),
+    Live {
+        map: TileMap,
+        pose: Pose,
+        planned: Vec<Pos>,
+    },
+    /// The saved map and the path the cleaner would take over it, worked out once.
+    Preview(Rc<Preview>),
+}
+
+impl Drawing {
+    /// The live part of `state`.
+    pub fn live(state: &State) -> Drawing {
+        Drawing::Live {
+            map: state.map.clone(),
+            pose: state.pose,
+            planned: state.planned.clone(),
+        }
+    }
 }
 
 impl Drawing {
     fn map(&self) -> &TileMap {
         match self {
-            Drawing::Live(state) => &state.map,
+            Drawing::Live { map, .. } => map,
             Drawing::Preview(preview) => &preview.map,
         }
     }
 
     fn pose(&self) -> Option<Pose> {
         match self {
-            Drawing::Live(state) => Some(state.pose),
+            Drawing::Live { pose, .. } => Some(*pose),
             Drawing::Preview(_) => None,
         }
     }
@@ -38,14 +53,14 @@ impl Drawing {
     /// Tiles to join with a line from the robot (or the start).
     fn path(&self) -> &[Pos] {
         match self {
-            Drawing::Live(state) => &state.planned,
+            Drawing::Live { planned, .. } => planned,
             Drawing::Preview(preview) => &preview.path,
         }
     }
 
     fn path_colour(&self) -> &'static str {
         match self {
-            Drawing::Live(_) => draw::PATH_COLOUR,
+            Drawing::Live { .. } => draw::PATH_COLOUR,
             Drawing::Preview(_) => draw::PREVIEW_COLOUR,
         }
     }

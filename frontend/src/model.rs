@@ -5,48 +5,11 @@
 
 use shared::api::{ErrorCode, ServerMessage};
 use shared::state::{EndReason, Phase, Run, State};
-use std::ops::Deref;
-use std::rc::Rc;
-
-/// A value the console shows, shared with every component that shows it and never copied for
-/// them. It compares by identity: the model puts a new one in place for every change, so the
-/// same pointer means the same content, and a component's props compare in constant time
-/// instead of walking the whole map.
-#[derive(Debug)]
-pub struct Shared<T>(Rc<T>);
-
-impl<T> Shared<T> {
-    pub fn new(value: T) -> Shared<T> {
-        Shared(Rc::new(value))
-    }
-}
-
-impl<T> Clone for Shared<T> {
-    fn clone(&self) -> Self {
-        Shared(Rc::clone(&self.0))
-    }
-}
-
-impl<T> PartialEq for Shared<T> {
-    fn eq(&self, other: &Self) -> bool {
-        Rc::ptr_eq(&self.0, &other.0)
-    }
-}
-
-impl<T> Deref for Shared<T> {
-    type Target = T;
-
-    fn deref(&self) -> &T {
-        &self.0
-    }
-}
-
 /// The state as far as the console knows it, and how it hears of changes.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Live {
-    /// `None` until the first snapshot. Every update makes a new one (the components still
-    /// hold the last), so a change is always a new pointer.
-    pub state: Option<Shared<State>>,
+    /// `None` until the first snapshot; updates change it in place.
+    pub state: Option<State>,
     /// The sequence number of the last update applied.
     pub seq: u64,
     pub link: Link,
@@ -93,11 +56,11 @@ impl Live {
                 self.attempts = 0;
                 self.seq = seq;
                 self.note_gateway_time(latest_stamp(&state), now_ms);
-                self.state = Some(Shared::new(*state));
+                self.state = Some(*state);
                 Effect::Redraw
             }
             ServerMessage::Update { seq, update } => {
-                let Some(shared) = self.state.as_mut() else {
+                let Some(state) = self.state.as_mut() else {
                     return Effect::Resync;
                 };
                 if seq <= self.seq {
@@ -107,10 +70,8 @@ impl Live {
                     return Effect::Resync;
                 }
                 self.seq = seq;
-                let mut state = State::clone(shared);
                 state.apply(&update, self.events_kept.unwrap_or(usize::MAX));
-                let latest = latest_stamp(&state);
-                *shared = Shared::new(state);
+                let latest = latest_stamp(state);
                 self.note_gateway_time(latest, now_ms);
                 Effect::Redraw
             }
@@ -127,13 +88,9 @@ impl Live {
     /// The gateway's `events_kept`: from now on the log keeps that many, the newest.
     pub fn keep_events(&mut self, kept: usize) {
         self.events_kept = Some(kept);
-        if let Some(shared) = self.state.as_mut() {
-            let extra = shared.events.len().saturating_sub(kept);
-            if extra > 0 {
-                let mut state = State::clone(shared);
-                state.events.drain(..extra);
-                *shared = Shared::new(state);
-            }
+        if let Some(state) = self.state.as_mut() {
+            let extra = state.events.len().saturating_sub(kept);
+            state.events.drain(..extra);
         }
     }
 

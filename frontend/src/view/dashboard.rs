@@ -5,15 +5,14 @@ use super::events::events_card;
 use super::legend::legend;
 use super::run_card::{self, run_card};
 use crate::canvas::{Drawing, MapCanvas};
-use crate::model::Shared;
 use shared::api::Role;
 use shared::state::State;
 use yew::prelude::*;
 
 /// What it shows and where what the user does goes.
-pub struct Props {
+pub struct Props<'a> {
     /// `None` until the gateway's first snapshot.
-    pub state: Option<Shared<State>>,
+    pub state: Option<&'a State>,
     pub role: Role,
     pub busy: bool,
     pub command_error: Option<String>,
@@ -23,8 +22,8 @@ pub struct Props {
     pub on_command: Callback<bool>,
 }
 
-pub fn dashboard(props: &Props) -> Html {
-    let Some(state) = &props.state else {
+pub fn dashboard(props: &Props<'_>) -> Html {
+    let Some(state) = props.state else {
         return html! { <main class="grid"><p class="muted">{ "Waiting for the gateway's state…" }</p></main> };
     };
     let label = format!(
@@ -37,13 +36,13 @@ pub fn dashboard(props: &Props) -> Html {
         <main class="grid">
             <section class="card map-card">
                 <h2>{ "Map" }</h2>
-                <MapCanvas id="map" drawing={Drawing::Live(state.clone())}
+                <MapCanvas id="map" drawing={Drawing::live(state)}
                     generation={props.resized} label={label} />
                 { legend(true) }
             </section>
             <div class="side">
                 { run_card(&run_card::Props {
-                    state: state.clone(),
+                    state,
                     role: props.role,
                     busy: props.busy,
                     command_error: props.command_error.clone(),

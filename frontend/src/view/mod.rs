@@ -1,11 +1,9 @@
 //! What the console draws, one part per file. Only what owns something is a Yew component:
 //! the login form (its two fields) and the map canvas ([`crate::canvas`], which paints after
 //! rendering). The rest are functions from what they show to markup, because every component
-//! type costs the bundle about a kilobyte and these own nothing. The state goes down as a
-//! [`Shared`], never copied; what the user does goes back through callbacks; the session, the
-//! socket and the REST calls stay in [`crate::app::App`].
-//!
-//! [`Shared`]: crate::model::Shared
+//! type costs the bundle about a kilobyte and these own nothing. The state goes down by
+//! reference (the canvas gets its map and plan); what the user does goes back through
+//! callbacks; the session, the socket and the REST calls stay in [`crate::app::App`].
 
 pub mod banner;
 pub mod conditions;

@@ -3,15 +3,15 @@
 
 use super::legend::legend;
 use crate::canvas::{Drawing, MapCanvas};
-use crate::model::Shared;
 use crate::preview::Preview;
 use shared::Outcome;
+use std::rc::Rc;
 use yew::prelude::*;
 
 /// What it shows and where what the user does goes.
 pub struct Props {
     /// `None` while it is worked out.
-    pub preview: Option<Result<Shared<Preview>, String>>,
+    pub preview: Option<Result<Rc<Preview>, String>>,
     /// How long working it out took in this browser.
     pub compute_ms: f64,
     pub resized: u32,

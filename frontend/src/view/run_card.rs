@@ -2,14 +2,13 @@
 //! for operators (R-Start, R-Stop; nothing else drives the robot, R-NoManual).
 
 use crate::model;
-use crate::model::Shared;
 use shared::api::Role;
 use shared::state::{Phase, Refusals, State};
 use yew::prelude::*;
 
 /// What it shows and where what the user does goes.
-pub struct Props {
-    pub state: Shared<State>,
+pub struct Props<'a> {
+    pub state: &'a State,
     pub role: Role,
     /// A START or STOP is on its way.
     pub busy: bool,
@@ -21,8 +20,8 @@ pub struct Props {
     pub on_command: Callback<bool>,
 }
 
-pub fn run_card(props: &Props) -> Html {
-    let state = &props.state;
+pub fn run_card(props: &Props<'_>) -> Html {
+    let state = props.state;
     let run = &state.run;
     let (cleaned, reachable) = state.progress();
     let percent = if reachable == 0 {
