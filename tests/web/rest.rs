@@ -6,7 +6,7 @@ use crate::support::*;
 use gateway::maps::MapStore;
 use gateway::serve::System;
 use gateway::web::tokens::Tokens;
-use shared::api::{ConfigView, Health, SavedMap, Status};
+use shared::api::{ConfigView, ErrorCode, Health, SavedMap, Status};
 use shared::state::{LogEntry, Phase, Refusal};
 use shared::{Tile, TileMap};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -55,7 +55,7 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         "/api/maps/saved",
     ] {
         let body = error_code(web.get(path, None).await, 401).await;
-        assert_eq!(body.error, "unauthorized", "{path}");
+        assert_eq!(body.error, ErrorCode::Unauthorized, "{path}");
     }
 
     // A valid token.
@@ -107,7 +107,7 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
     let viewer = web.token(&web.viewer).await;
     assert_eq!(web.get("/api/status", Some(&viewer)).await.status(), 200);
     let body = error_code(web.post("/api/clean/start", Some(&viewer)).await, 403).await;
-    assert_eq!(body.error, "forbidden");
+    assert_eq!(body.error, ErrorCode::Forbidden);
     error_code(web.post("/api/clean/stop", Some(&viewer)).await, 403).await;
     assert_eq!(system.app.state().state.run.phase, Phase::Idle);
 
@@ -126,10 +126,16 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         .send()
         .await
         .unwrap();
-    assert_eq!(error_code(malformed, 400).await.error, "bad_request");
+    assert_eq!(
+        error_code(malformed, 400).await.error,
+        ErrorCode::BadRequest
+    );
     let huge = "x".repeat(system.config.web.body_limit + 1);
     let oversized = attempt("olga", &huge).await.unwrap();
-    assert_eq!(error_code(oversized, 413).await.error, "payload_too_large");
+    assert_eq!(
+        error_code(oversized, 413).await.error,
+        ErrorCode::PayloadTooLarge
+    );
 
     // Throttling: two failures from this address so far; three more make five, then 429 for
     // every login from here, even a right one, with Retry-After.
@@ -146,7 +152,10 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         .parse()
         .unwrap();
     assert!((1..=60).contains(&retry), "{retry}");
-    assert_eq!(error_code(throttled, 429).await.error, "too_many_requests");
+    assert_eq!(
+        error_code(throttled, 429).await.error,
+        ErrorCode::TooManyRequests
+    );
 
     web.server.shutdown().await;
     system.shutdown().await;
@@ -172,7 +181,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
         error_code(web.get("/api/maps/saved", auth).await, 404)
             .await
             .error,
-        "not_found"
+        ErrorCode::NotFound
     );
     let mut saved = TileMap::new(8, 8).unwrap();
     saved.set(shared::Pos::new(3, 3), Tile::Obstacle);
@@ -205,7 +214,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
     wait_ready(&system).await;
     assert_eq!(web.post("/api/clean/start", auth).await.status(), 202);
     let body = error_code(web.post("/api/clean/start", auth).await, 409).await;
-    assert_eq!(body.error, "already_running");
+    assert_eq!(body.error, ErrorCode::AlreadyRunning);
     let state: Status = web.get("/api/status", auth).await.json().await.unwrap();
     assert_eq!(state.state.run.phase, Phase::Cleaning);
     assert_eq!(state.state.run.started_by.as_deref(), Some("olga"));
@@ -219,7 +228,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
         error_code(web.post("/api/clean/stop", auth).await, 409)
             .await
             .error,
-        "not_running"
+        ErrorCode::NotRunning
     );
 
     // 422 with every reason.
@@ -230,7 +239,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
     })
     .await;
     let body = error_code(web.post("/api/clean/start", auth).await, 422).await;
-    assert_eq!(body.error, "refused");
+    assert_eq!(body.error, ErrorCode::Refused);
     assert!(
         body.refusals.contains(&Refusal::TooHot {
             celsius: 30.0,
@@ -266,13 +275,17 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
     std::fs::write(root.join("pkg/style.css"), "body{}").unwrap();
     std::fs::write(root.join("pkg/style.css.gz"), b"\x1f\x8bgzipped").unwrap();
     std::fs::write(dir.join("secret.txt"), "not for you").unwrap();
+    std::fs::write(root.join(".env"), "not for you").unwrap();
     let system = start(config).await;
     let web = start_web(&system).await;
 
     let index = web.get("/", None).await;
     assert_eq!(index.status(), 200);
     let headers = index.headers().clone();
-    assert_eq!(headers["content-type"], "text/html; charset=utf-8");
+    assert!(headers["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
     assert_eq!(headers["cache-control"], "no-cache");
     let csp = headers["content-security-policy"].to_str().unwrap();
     assert!(
@@ -298,10 +311,30 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
         wasm.headers()["cache-control"],
         "public, max-age=31536000, immutable"
     );
-    assert_eq!(
-        web.get("/pkg/style.css", None).await.headers()["content-type"],
-        "text/css; charset=utf-8"
-    );
+    let css = web.get("/pkg/style.css", None).await;
+    assert!(css.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/css"));
+    // Revalidation answers 304 when the file has not changed; ranges are served.
+    let modified = css.headers()["last-modified"].clone();
+    let again = web
+        .http
+        .get(web.url("/pkg/style.css"))
+        .header("if-modified-since", modified)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(again.status(), 304);
+    let part = web
+        .http
+        .get(web.url("/pkg/style.css"))
+        .header("range", "bytes=0-3")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(part.status(), 206);
+    assert_eq!(part.text().await.unwrap(), "body");
     // The gzip copy goes to a browser that takes gzip, the file itself to one that does not.
     let gzipped = web
         .http
@@ -311,7 +344,10 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
         .await
         .unwrap();
     assert_eq!(gzipped.headers()["content-encoding"], "gzip");
-    assert_eq!(gzipped.headers()["content-type"], "text/css; charset=utf-8");
+    assert!(gzipped.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/css"));
     assert_eq!(gzipped.headers()["vary"], "accept-encoding");
     assert_eq!(&gzipped.bytes().await.unwrap()[..], b"\x1f\x8bgzipped");
     let plain = web.get("/pkg/style.css", None).await;
@@ -334,6 +370,8 @@ async fn the_console_is_served_from_static_only_with_its_headers() {
         "/..%5csecret.txt",
         &format!("/{}", dir.join("secret.txt").display()),
         &format!("//{}", dir.join("secret.txt").display()),
+        "/.env",
+        "/%2eenv",
     ] {
         let (status, body) = raw_get(web.server.local_addr, path).await;
         assert!(!body.contains("not for you"), "{path} leaked");

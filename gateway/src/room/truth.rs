@@ -81,7 +81,10 @@ mod tests {
 
     /// The default room's floor and sonars, with only `obstacles` (centre and size in floor
     /// units) standing on it.
-    fn room_with(obstacles: &[((f64, f64), (f64, f64))]) -> RoomConfig {
+    /// A box: its centre and size in floor units.
+    type Box2 = ((f64, f64), (f64, f64));
+
+    fn room_with(obstacles: &[Box2]) -> RoomConfig {
         let mut room = RoomConfig::default_room().unwrap();
         room.moving_obstacles.clear();
         room.static_obstacles = obstacles
