@@ -99,11 +99,13 @@ struct Scene {
     room: RoomConfig,
 }
 
-/// The shipped room's floor, start and sonars with nothing on it but `statics` (centre and size
-/// in floor units) and `movers`.
+/// A box's centre and size, in floor units.
+type Placed = ((f64, f64), (f64, f64));
+
+/// The shipped room's floor, start and sonars with nothing on it but `statics` and `movers`.
 fn scene(
     name: &'static str,
-    statics: &[((f64, f64), (f64, f64))],
+    statics: &[Placed],
     movers: Vec<MovingObstacleConfig>,
 ) -> anyhow::Result<Scene> {
     let mut room = RoomConfig::default_room()?;

@@ -432,7 +432,7 @@ impl OriginalWorld {
             Command::MoveForward(ms) | Command::MoveBackward(ms) => {
                 self.robot.drive = Some(Drive {
                     forward: matches!(command, Command::MoveForward(_)),
-                    until_ms: (ms >= 0).then(|| at_ms + ms as f64),
+                    until_ms: (ms >= 0).then_some(at_ms + ms as f64),
                 });
             }
             Command::TurnLeft(ms) | Command::TurnRight(ms) => {

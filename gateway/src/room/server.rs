@@ -115,7 +115,7 @@ pub async fn spawn(
     }
     let world = match config.physics.model {
         PhysicsModel::Square => Physics::Square(World::new(&config)?),
-        PhysicsModel::Original => Physics::Original(OriginalWorld::new(&config)?),
+        PhysicsModel::Original => Physics::Original(Box::new(OriginalWorld::new(&config)?)),
     };
     let listener = TcpListener::bind(listen)
         .await
@@ -147,7 +147,7 @@ pub async fn spawn(
             cancel.clone(),
         )),
         Physics::Original(world) => tasks.spawn(simulate_original(
-            world,
+            *world,
             time_scale,
             command_rx,
             events.clone(),
@@ -176,7 +176,7 @@ pub async fn spawn(
 /// The rules a room runs by, each with its own world.
 enum Physics {
     Square(World),
-    Original(OriginalWorld),
+    Original(Box<OriginalWorld>),
 }
 
 /// Steps the world in step with the clock: simulated time is real time × `time_scale`.

@@ -79,9 +79,11 @@ mod tests {
     use super::*;
     use crate::room::config::{StaticObstacleConfig, Vec2};
 
-    /// The default room's floor and sonars, with only `obstacles` (centre and size in floor
-    /// units) standing on it.
-    fn room_with(obstacles: &[((f64, f64), (f64, f64))]) -> RoomConfig {
+    /// A box's centre and size, in floor units.
+    type Placed = ((f64, f64), (f64, f64));
+
+    /// The default room's floor and sonars, with only `obstacles` standing on it.
+    fn room_with(obstacles: &[Placed]) -> RoomConfig {
         let mut room = RoomConfig::default_room().unwrap();
         room.moving_obstacles.clear();
         room.static_obstacles = obstacles
