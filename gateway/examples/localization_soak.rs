@@ -99,13 +99,13 @@ struct Scene {
     room: RoomConfig,
 }
 
-/// A static box: its centre and its size, in floor units.
-type Box2 = ((f64, f64), (f64, f64));
+/// A box's centre and size, in floor units.
+type Placed = ((f64, f64), (f64, f64));
 
 /// The shipped room's floor, start and sonars with nothing on it but `statics` and `movers`.
 fn scene(
     name: &'static str,
-    statics: &[Box2],
+    statics: &[Placed],
     movers: Vec<MovingObstacleConfig>,
 ) -> anyhow::Result<Scene> {
     let mut room = RoomConfig::default_room()?;
