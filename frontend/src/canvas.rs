@@ -4,6 +4,7 @@
 use crate::browser::precise_ms;
 use crate::draw::{self, Layout, Scene};
 use crate::preview::Preview;
+use shared::pose::Estimate;
 use shared::state::State;
 use shared::{Pos, Pose, TileMap};
 use std::rc::Rc;
@@ -18,6 +19,8 @@ pub enum Drawing {
     Live {
         map: TileMap,
         pose: Pose,
+        /// Where the gateway believes the robot is, in floor units, when it keeps an estimate.
+        estimate: Option<Estimate>,
         planned: Vec<Pos>,
     },
     /// The saved map and the path the cleaner would take over it, worked out once.
@@ -30,6 +33,7 @@ impl Drawing {
         Drawing::Live {
             map: state.map.clone(),
             pose: state.pose,
+            estimate: state.estimate,
             planned: state.planned.clone(),
         }
     }
@@ -205,8 +209,33 @@ fn paint(canvas: &HtmlCanvasElement, drawing: &Drawing) {
         }
         ctx.stroke();
     }
+    let estimate = match drawing {
+        Drawing::Live { estimate, .. } => *estimate,
+        Drawing::Preview(_) => None,
+    };
     if let Some(pose) = pose {
-        let [a, b, c] = l.robot(pose);
+        // Where the gateway believes the robot is, with a ring of its doubt; else on its tile.
+        let [a, b, c] = match &estimate {
+            Some(e) => {
+                let (at, (rx, ry)) = l.estimated(e);
+                ctx.begin_path();
+                ctx.ellipse(
+                    at.0,
+                    at.1,
+                    rx.max(1.0),
+                    ry.max(1.0),
+                    0.0,
+                    0.0,
+                    std::f64::consts::TAU,
+                )
+                .ok();
+                ctx.set_stroke_style_str(draw::ROBOT_COLOUR);
+                ctx.set_line_width(1.0);
+                ctx.stroke();
+                l.arrow(at, e.heading)
+            }
+            None => l.robot(pose),
+        };
         ctx.begin_path();
         ctx.move_to(a.0, a.1);
         ctx.line_to(b.0, b.1);

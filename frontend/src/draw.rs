@@ -5,6 +5,7 @@
 //! Tiles of one kind that touch along a row are merged into one rectangle, so a 100×100 map
 //! of long clean lanes paints a few hundred rectangles rather than ten thousand.
 
+use shared::pose::Estimate;
 use shared::{Heading, Pos, Pose, Tile, TileMap};
 
 /// Room around the grid, in tiles: sonar1 sits above the start-point, sonar2 right of the
@@ -106,11 +107,26 @@ impl Layout {
         }
     }
 
-    /// The three corners of the robot's arrow: nose towards the heading.
+    /// The three corners of the robot's arrow on its tile: nose towards the heading.
     pub fn robot(&self, pose: Pose) -> [(f64, f64); 3] {
-        let (cx, cy) = self.centre(pose.pos);
+        self.arrow(self.centre(pose.pos), pose.heading)
+    }
+
+    /// Where the gateway believes the robot's centre is, in pixels (between tile centres when
+    /// it is), and its doubt as pixel radii across and down (two standard deviations).
+    pub fn estimated(&self, e: &Estimate) -> ((f64, f64), (f64, f64)) {
+        let per_x = f64::from(self.width) * self.tile / e.floor.0.max(f64::EPSILON);
+        let per_y = f64::from(self.height) * self.tile / e.floor.1.max(f64::EPSILON);
+        (
+            (self.left + e.x * per_x, self.top + e.y * per_y),
+            (2.0 * e.sigma_x * per_x, 2.0 * e.sigma_y * per_y),
+        )
+    }
+
+    /// The robot's arrow centred on `(cx, cy)`.
+    pub fn arrow(&self, (cx, cy): (f64, f64), heading: Heading) -> [(f64, f64); 3] {
         let r = self.tile * 0.38;
-        let (dx, dy) = match pose.heading {
+        let (dx, dy) = match heading {
             Heading::North => (0.0, -1.0),
             Heading::East => (1.0, 0.0),
             Heading::South => (0.0, 1.0),
@@ -239,6 +255,33 @@ mod tests {
         assert!(phone.tile > 3.5 && phone.grid().w <= 360.0);
         assert!(close(Layout::height_for(870.0, 8, 8, 2000.0), 870.0));
         assert!(close(Layout::height_for(870.0, 8, 8, 500.0), 500.0));
+    }
+
+    #[test]
+    fn the_estimate_lands_between_tile_centres_with_its_doubt() {
+        let l = Layout::fit(800.0, 800.0, 8, 8);
+        let on_tile = Estimate {
+            x: 4.5,
+            y: 1.5,
+            sigma_x: 0.0,
+            sigma_y: 0.0,
+            heading: Heading::East,
+            floor: (24.0, 24.0),
+        };
+        let (at, _) = l.estimated(&on_tile);
+        assert_eq!(at, l.centre(Pos::new(1, 0)));
+        let between = Estimate {
+            x: 6.0,
+            sigma_x: 0.75,
+            ..on_tile
+        };
+        let ((x, _), (rx, _)) = l.estimated(&between);
+        let (a, b) = (l.centre(Pos::new(1, 0)).0, l.centre(Pos::new(2, 0)).0);
+        assert!((x - (a + b) / 2.0).abs() < 1e-9);
+        assert!(
+            (rx - l.tile / 2.0).abs() < 1e-9,
+            "2σ of 0.75 units is half a tile"
+        );
     }
 
     #[test]

@@ -67,6 +67,7 @@ struct Options {
     runs: usize,
     seed: u64,
     scale: f64,
+    correction: bool,
 }
 
 fn options() -> anyhow::Result<Options> {
@@ -74,9 +75,14 @@ fn options() -> anyhow::Result<Options> {
         runs: 10,
         seed: 1,
         scale: 10.0,
+        correction: true,
     };
     let mut args = std::env::args().skip(1);
     while let Some(flag) = args.next() {
+        if flag == "--no-correction" {
+            o.correction = false;
+            continue;
+        }
         let value = args
             .next()
             .ok_or_else(|| anyhow::anyhow!("{flag} needs a value"))?;
@@ -84,7 +90,9 @@ fn options() -> anyhow::Result<Options> {
             "--runs" => o.runs = value.parse::<usize>()?.clamp(1, 10_000),
             "--seed" => o.seed = value.parse()?,
             "--scale" => o.scale = value.parse()?,
-            _ => anyhow::bail!("unknown flag {flag}; use --runs N --seed S --scale X"),
+            _ => anyhow::bail!(
+                "unknown flag {flag}; use --runs N --seed S --scale X --no-correction"
+            ),
         }
     }
     if !(o.scale.is_finite() && o.scale > 0.0) {
@@ -205,7 +213,10 @@ async fn calibrate_against(room: RoomConfig, config: &Config) -> anyhow::Result<
 }
 
 /// The defaults, on free loopback ports, in scaled time, saving maps in `dir`.
-fn base_config(dir: &std::path::Path, scale: f64) -> Config {
+/// The configuration a user writes for the original environment: its point robot stops at the
+/// wall and two units from a box, and its first frame comes 7–160 ms after a command. Those
+/// delays are the room's simulated time, while `latency_ms` is real time: divided by the scale.
+fn base_config(dir: &std::path::Path, scale: f64, correction: bool) -> Config {
     let mut config = Config {
         time_scale: scale,
         maps_dir: dir.to_path_buf(),
@@ -213,6 +224,12 @@ fn base_config(dir: &std::path::Path, scale: f64) -> Config {
     };
     config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
     config.room.physics = Some(PhysicsModel::Original);
+    let robot = &mut config.robot;
+    robot.pose_correction = correction;
+    robot.wall_clearance = 0.0;
+    robot.obstacle_clearance = 2.0;
+    robot.latency_ms = (85.0 / scale).round() as u64;
+    robot.latency_jitter_ms = (45.0 / scale).round() as u64;
     config
 }
 
@@ -238,11 +255,17 @@ fn tile_center(pos: Pos) -> (f64, f64) {
     )
 }
 
-async fn one_run(scene: &Scene, fps: Range, seed: u64, scale: f64) -> anyhow::Result<Finding> {
+async fn one_run(
+    scene: &Scene,
+    fps: Range,
+    seed: u64,
+    scale: f64,
+    correction: bool,
+) -> anyhow::Result<Finding> {
     let began = Instant::now();
     let dir = tempfile::tempdir()?;
     let room = physical(scene, fps, seed);
-    let mut config = base_config(dir.path(), scale);
+    let mut config = base_config(dir.path(), scale, correction);
     let (tile_ms, calibrated) =
         match calibrate_against(physical(scene, fps, seed ^ 0x5eed), &config).await {
             Ok(tile_ms) => (tile_ms, true),
@@ -342,7 +365,8 @@ fn main() -> anyhow::Result<()> {
             max: low + FPS_BAND,
         };
         let seed = rng.gen();
-        let finding = runtime.block_on(one_run(scene, fps, seed, options.scale))?;
+        let finding =
+            runtime.block_on(one_run(scene, fps, seed, options.scale, options.correction))?;
         println!(
             "run {run} scene {} fps {:.1}-{:.1} tile_ms {} ({}) outcome {} confirmed {} map {} \
              false_obstacles {} end_error {:.2} units wall {:.1} s",

@@ -111,6 +111,8 @@ pub struct Estimate {
     pub sigma_x: f64,
     pub sigma_y: f64,
     pub heading: Heading,
+    /// The floor's size these units are of, so a view can place the robot on its grid.
+    pub floor: (f64, f64),
 }
 
 /// What an absolute signal changed.
@@ -212,6 +214,7 @@ impl PoseEstimator {
             sigma_x: self.x.var.sqrt(),
             sigma_y: self.y.var.sqrt(),
             heading: self.heading,
+            floor: self.geometry.floor,
         }
     }
 
