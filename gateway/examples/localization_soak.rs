@@ -216,6 +216,7 @@ async fn calibrate_against(room: RoomConfig, config: &Config) -> anyhow::Result<
 /// The configuration a user writes for the original environment: its point robot stops at the
 /// wall and two units from a box, and its first frame comes 7–160 ms after a command. Those
 /// delays are the room's simulated time, while `latency_ms` is real time: divided by the scale.
+/// `--no-correction` keeps all of it but the pose estimate.
 fn base_config(dir: &std::path::Path, scale: f64, correction: bool) -> Config {
     let mut config = Config {
         time_scale: scale,
@@ -230,6 +231,9 @@ fn base_config(dir: &std::path::Path, scale: f64, correction: bool) -> Config {
     robot.obstacle_clearance = 2.0;
     robot.latency_ms = (85.0 / scale).round() as u64;
     robot.latency_jitter_ms = (45.0 / scale).round() as u64;
+    // A command reaches the page up to 160 ms after it is sent, each delay drawn anew: wait
+    // that long after a move before the next command, or the next one may overtake its end.
+    robot.settle_ms = 160;
     config
 }
 
