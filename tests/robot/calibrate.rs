@@ -157,3 +157,34 @@ fn write_needs_a_config_file() {
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("--config"));
 }
+
+#[tokio::test]
+async fn r_start_calibration_under_the_originals_physics_ends_centred_on_the_start_tile() {
+    // The original's point robot at 25–60 frames a second, its commands relayed 7–160 ms late:
+    // the user's [robot] table for it, then `ddr calibrate`.
+    for (seed, fps) in [(1, (55.0, 60.0)), (2, (25.0, 30.0)), (3, (40.0, 45.0))] {
+        let mut room_config = default_room();
+        room_config.physics.model = room::PhysicsModel::Original;
+        room_config.physics.fps = room::config::Range {
+            min: fps.0,
+            max: fps.1,
+        };
+        room_config.physics.seed = seed;
+        let robot = RobotConfig {
+            wall_clearance: 0.0,
+            obstacle_clearance: 2.0,
+            settle_ms: 160,
+            latency_ms: 2,
+            latency_jitter_ms: 1,
+            ..RobotConfig::default()
+        };
+        let (result, snapshot) = calibrate_in(room_config, robot).await;
+        let calibration = result.unwrap();
+        let at = snapshot.robot.position;
+        let off = (at.x - 1.5).hypot(at.y - 1.5);
+        assert!(
+            off <= 0.3,
+            "{fps:?} fps: {off:.2} units from the start tile's centre, at {at:?}; {calibration:?}"
+        );
+    }
+}
