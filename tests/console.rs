@@ -13,7 +13,7 @@ mod support;
 use fantoccini::{Client, ClientBuilder, Locator};
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Write};
-use std::net::{SocketAddr, TcpListener};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
@@ -73,13 +73,6 @@ fn build_console(out: &Path) {
         .expect("cargo runs");
     assert!(status.success(), "cargo xtask console failed");
     assert!(out.join("index.html").is_file());
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
 }
 
 /// `ddr user add` for each user, then `ddr serve` in `dir` on `listen`, with `env` on top of
@@ -161,7 +154,7 @@ fn strip_ansi(line: &str) -> String {
 }
 
 fn start_chromedriver() -> (Killed, String) {
-    let port = free_port();
+    let port = support::free_port();
     let mut child = Command::new(CHROMEDRIVER)
         .arg(format!("--port={port}"))
         .stdout(Stdio::piped())

@@ -73,17 +73,18 @@ async fn the_blinker_alternates_at_the_period_and_ends_off_and_the_mock_lamp_fol
     )
     .await
     .unwrap();
-    // Let the mock lamp come up too: it shows a state only after an event, so use one.
-    control
-        .publish("ddr/lamp/ctrl", r#"{"target":"lamp","on":false}"#)
-        .await;
-    within(
-        "the mock lamp hears the control topic",
-        mock.wait_for(|s| *s == Some(false)),
-    )
-    .await
-    .unwrap();
-    control.next_message().await;
+    // Let the mock lamp come up too: it shows a state only after an event, so send one until
+    // it hears it (a QoS 0 event sent before its subscription is up is lost by design).
+    within("the mock lamp hears the control topic", async {
+        while mock.borrow().is_none() {
+            control
+                .publish("ddr/lamp/ctrl", r#"{"target":"lamp","on":false}"#)
+                .await;
+            let _ = tokio::time::timeout(Duration::from_millis(100), mock.changed()).await;
+        }
+    })
+    .await;
+    assert_eq!(*mock.borrow(), Some(false));
 
     lamps
         .blinker
@@ -101,7 +102,7 @@ async fn the_blinker_alternates_at_the_period_and_ends_off_and_the_mock_lamp_fol
     let seen = changes(&mut lamp, clock, 7).await;
     assert_blinks(&seen);
     // Every change went out on the control topic as a ctrlEvent, in order. Before the first
-    // "on" there may be an "off": the blinker tells its state when its connection comes up.
+    // "on" there are "off"s: the test's own, and the blinker's when its connection comes up.
     let mut events = Vec::new();
     while events.len() < seen.len() {
         let message = control.next_message().await;
@@ -276,7 +277,7 @@ fn assert_alternate(requests: &[HueRequest], light: &str) -> usize {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_hue_adapter_puts_alternating_v1_states() {
-    let mut bridge = FakeBridge::start(BridgeAnswer::Success).await;
+    let mut bridge = FakeBridge::start(BridgeAnswer::Success, clock()).await;
     let mut hue = hue_config(bridge.url(), HueApi::V1, &["1", "2"]);
     hue.brightness = Some(50);
     hue.color = Some(gateway::lamp::HueColor { x: 0.6, y: 0.3 });
@@ -303,23 +304,23 @@ async fn the_hue_adapter_puts_alternating_v1_states() {
     // Each change reached the bridge (one could be coalesced only if the machine stalled).
     assert!(assert_alternate(&requests, "/lights/1/") >= seen.len() - 2);
     assert!(assert_alternate(&requests, "/lights/2/") >= seen.len() - 2);
-    // The bridge heard the changes at the blinker's pace (real time: period / scale).
+    // The bridge heard the changes at the blinker's pace (in simulated time).
     let light1: Vec<_> = requests
         .iter()
         .filter(|r| r.path.contains("/lights/1/"))
         .collect();
     let span = light1[light1.len() - 2].at - light1[0].at;
     let mean = span / (light1.len() as u32 - 2);
-    let real_period = Duration::from_millis(PERIOD_MS).div_f64(SCALE);
+    let period = Duration::from_millis(PERIOD_MS);
     assert!(
-        mean >= real_period.mul_f64(0.7) && mean <= real_period.mul_f64(1.5),
-        "requests every {mean:?}, blinking every {real_period:?}"
+        mean >= period.mul_f64(0.7) && mean <= period.mul_f64(1.5),
+        "requests every {mean:?}, blinking every {period:?}"
     );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_hue_adapter_puts_alternating_v2_states_with_the_application_key() {
-    let mut bridge = FakeBridge::start(BridgeAnswer::Success).await;
+    let mut bridge = FakeBridge::start(BridgeAnswer::Success, clock()).await;
     let light = "3f9c1b2a-0000-4000-8000-00000000abcd";
     let mut hue = hue_config(bridge.url(), HueApi::V2, &[light]);
     hue.brightness = Some(80);
@@ -353,7 +354,7 @@ async fn a_bridge_that_is_down_does_not_stop_the_blinker() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bridge_that_answers_errors_is_tried_again_at_every_change() {
     for answer in [BridgeAnswer::Unavailable, BridgeAnswer::V1Error] {
-        let mut bridge = FakeBridge::start(answer).await;
+        let mut bridge = FakeBridge::start(answer, clock()).await;
         let hue = hue_config(bridge.url(), HueApi::V1, &["1"]);
         let seen = blink_with_hue(hue, 6).await;
         assert_blinks(&seen[..6]);

@@ -9,7 +9,7 @@ const THERMOMETER: &str = "ddr/sensors/thermometer";
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_sensors_work_against_mosquitto_and_survive_its_restart() {
-    init_logs();
+    show_logs();
     let Some(binary) = mosquitto_binary() else {
         assert!(
             std::env::var_os("CI").is_none(),

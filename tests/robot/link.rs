@@ -4,6 +4,7 @@
 //! Time runs at a scale of 50, in the room and in the link's clock alike. Timeouts are only
 //! guards; every wait is for an event or for the room's ground truth.
 
+use crate::support::{show_logs, within};
 use gateway::clock::Clock;
 use gateway::protocol::{Command, JsonFrames};
 use gateway::robot::{self, RobotConfig, RobotEvent, RobotLink, RobotRequest, Sonar, SonarReading};
@@ -11,7 +12,6 @@ use gateway::room::config::Heading;
 use gateway::room::snapshot::{Activity, RoomSnapshot};
 use gateway::room::{self as virtual_room, RoomConfig, RoomHandle};
 use shared::Action;
-use std::future::Future;
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -21,25 +21,6 @@ use tokio_util::codec::Decoder;
 use tokio_util::sync::CancellationToken;
 
 const SCALE: f64 = 50.0;
-
-/// How long a test waits for anything before it fails; only a guard, never a pacing.
-const PATIENCE: Duration = Duration::from_secs(10);
-
-fn show_logs() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_test_writer()
-        .try_init();
-}
-
-async fn within<T>(what: &str, future: impl Future<Output = T>) -> T {
-    match tokio::time::timeout(PATIENCE, future).await {
-        Ok(value) => value,
-        Err(_) => panic!("timed out waiting for {what}"),
-    }
-}
 
 fn room_config(json: &str) -> RoomConfig {
     RoomConfig::from_json(json).unwrap()

@@ -1,5 +1,7 @@
-//! What the system tests share: a system on loopback in scaled time, a way to wait for the
-//! state to reach a condition, a sensor publisher, and a recording Hue bridge.
+//! What the integration tests share, defined once: logs, a guard on every wait, free ports, a
+//! fake Hue bridge, a mosquitto of a test's own; for the system and web tests, a system on
+//! loopback in scaled time, a way to wait for the state to reach a condition and a sensor
+//! publisher. `devices` and `room` hold what only those areas use.
 
 #![allow(dead_code)]
 
@@ -8,7 +10,7 @@ use gateway::serve::System;
 use shared::state::{Phase, State};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
@@ -16,23 +18,45 @@ use tokio_util::sync::CancellationToken;
 
 /// Simulated time runs this much faster than real time in the system tests.
 pub const SCALE: f64 = 4.0;
-/// The longest any wait may take, in real time, before the test fails.
+/// The longest any wait may take, in real time, before the test fails; only a guard, never a
+/// pacing.
 pub const PATIENCE: Duration = Duration::from_secs(60);
+
+/// Shows the gateway's logs in a failing test's output (`RUST_LOG` filters them, warnings by
+/// default).
+pub fn show_logs() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_test_writer()
+        .try_init();
+}
+
+/// Fails the test with `what` if `future` takes longer than [`PATIENCE`].
+pub async fn within<T>(what: &str, future: impl std::future::Future<Output = T>) -> T {
+    match tokio::time::timeout(PATIENCE, future).await {
+        Ok(value) => value,
+        Err(_) => panic!("timed out waiting for {what}"),
+    }
+}
+
+/// A free loopback port (bound and released; fine for tests).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|listener| listener.local_addr())
+        .map(|addr| addr.port())
+        .expect("a free port")
+}
 
 /// System tests take turns: each drives a robot in scaled time, where a busy machine's delays
 /// are scaled up too, so two at once would disturb each other's timing.
 static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 /// Waits for this test's turn; hold the guard for the whole test. Also shows the gateway's
-/// logs when `RUST_LOG` asks for them.
+/// logs.
 pub async fn my_turn() -> tokio::sync::MutexGuard<'static, ()> {
-    if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
-        tracing_subscriber::fmt()
-            .with_env_filter(filter)
-            .with_test_writer()
-            .try_init()
-            .ok();
-    }
+    show_logs();
     TURN.lock().await
 }
 
@@ -149,93 +173,161 @@ impl Publisher {
     }
 }
 
-/// One request a fake Hue bridge received.
+/// One request the fake Hue bridge received.
 #[derive(Clone, Debug)]
 pub struct HueRequest {
     pub method: String,
     pub path: String,
+    /// Header names in lower case.
     pub headers: Vec<(String, String)>,
     pub body: serde_json::Value,
-    /// Simulated time it arrived, per the system's clock.
+    /// Simulated time it arrived, per the test's clock.
     pub at: Duration,
 }
 
-/// A Hue bridge that records what it is asked and answers success.
-pub struct HueRecorder {
-    pub addr: SocketAddr,
-    pub requests: Arc<Mutex<Vec<HueRequest>>>,
-}
-
-impl HueRecorder {
-    pub async fn start(clock: gateway::clock::Clock) -> HueRecorder {
-        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let requests = Arc::new(Mutex::new(Vec::new()));
-        let log = requests.clone();
-        tokio::spawn(async move {
-            while let Ok((mut socket, _)) = listener.accept().await {
-                let log = log.clone();
-                tokio::spawn(async move {
-                    let mut buf = Vec::new();
-                    let mut chunk = [0u8; 4096];
-                    loop {
-                        // Read one request: the head, then Content-Length bytes of body.
-                        let head_end = loop {
-                            if let Some(i) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
-                                break i + 4;
-                            }
-                            match socket.read(&mut chunk).await {
-                                Ok(0) | Err(_) => return,
-                                Ok(n) => buf.extend_from_slice(&chunk[..n]),
-                            }
-                        };
-                        let head = String::from_utf8_lossy(&buf[..head_end]).to_string();
-                        let mut lines = head.split("\r\n");
-                        let mut first = lines.next().unwrap_or("").split(' ');
-                        let method = first.next().unwrap_or("").to_owned();
-                        let path = first.next().unwrap_or("").to_owned();
-                        let headers: Vec<(String, String)> = lines
-                            .filter_map(|l| l.split_once(':'))
-                            .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_owned()))
-                            .collect();
-                        let length: usize = headers
-                            .iter()
-                            .find(|(k, _)| k == "content-length")
-                            .and_then(|(_, v)| v.parse().ok())
-                            .unwrap_or(0);
-                        while buf.len() < head_end + length {
-                            match socket.read(&mut chunk).await {
-                                Ok(0) | Err(_) => return,
-                                Ok(n) => buf.extend_from_slice(&chunk[..n]),
-                            }
-                        }
-                        let body = serde_json::from_slice(&buf[head_end..head_end + length])
-                            .unwrap_or(serde_json::Value::Null);
-                        buf.drain(..head_end + length);
-                        log.lock().unwrap().push(HueRequest {
-                            method,
-                            path,
-                            headers,
-                            body,
-                            at: clock.now(),
-                        });
-                        let answer = r#"[{"success":{}}]"#;
-                        let response = format!(
-                            "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n{answer}",
-                            answer.len()
-                        );
-                        if socket.write_all(response.as_bytes()).await.is_err() {
-                            return;
-                        }
-                    }
-                });
-            }
-        });
-        HueRecorder { addr, requests }
+impl HueRequest {
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_str())
     }
 
+    /// The `on` a v1 (`{"on":true}`) or v2 (`{"on":{"on":true}}`) body asks for.
+    pub fn on(&self) -> bool {
+        match &self.body["on"] {
+            serde_json::Value::Bool(on) => *on,
+            other => other["on"].as_bool().expect("an on field"),
+        }
+    }
+}
+
+/// What the fake Hue bridge answers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BridgeAnswer {
+    /// 200 with a v1 success list.
+    Success,
+    /// 200 with a v1 error list, as a bridge does for an unknown user.
+    V1Error,
+    /// 503.
+    Unavailable,
+}
+
+/// A Hue bridge (an axum router on loopback) that records every request and answers as told.
+pub struct FakeBridge {
+    pub addr: SocketAddr,
+    requests: tokio::sync::watch::Receiver<Vec<HueRequest>>,
+    /// How many requests [`FakeBridge::next_request`] has handed out.
+    taken: usize,
+}
+
+#[derive(Clone)]
+struct Bridge {
+    answer: BridgeAnswer,
+    clock: gateway::clock::Clock,
+    log: Arc<tokio::sync::watch::Sender<Vec<HueRequest>>>,
+}
+
+async fn record(
+    axum::extract::State(bridge): axum::extract::State<Bridge>,
+    method: axum::http::Method,
+    uri: axum::http::Uri,
+    headers: axum::http::HeaderMap,
+    body: axum::body::Bytes,
+) -> (
+    axum::http::StatusCode,
+    [(&'static str, &'static str); 1],
+    &'static str,
+) {
+    let request = HueRequest {
+        method: method.to_string(),
+        path: uri.path().to_owned(),
+        headers: headers
+            .iter()
+            .map(|(name, value)| {
+                let value = String::from_utf8_lossy(value.as_bytes()).into_owned();
+                (name.as_str().to_owned(), value)
+            })
+            .collect(),
+        body: serde_json::from_slice(&body).unwrap_or(serde_json::Value::Null),
+        at: bridge.clock.now(),
+    };
+    bridge.log.send_modify(|log| log.push(request));
+    let json = [("content-type", "application/json")];
+    match bridge.answer {
+        BridgeAnswer::Success => (
+            axum::http::StatusCode::OK,
+            json,
+            r#"[{"success":{"/lights/1/state/on":true}}]"#,
+        ),
+        BridgeAnswer::V1Error => (
+            axum::http::StatusCode::OK,
+            json,
+            r#"[{"error":{"type":1,"address":"/lights/1/state","description":"unauthorized user"}}]"#,
+        ),
+        BridgeAnswer::Unavailable => (
+            axum::http::StatusCode::SERVICE_UNAVAILABLE,
+            json,
+            r#"{"errors":[{"description":"busy"}]}"#,
+        ),
+    }
+}
+
+impl FakeBridge {
+    /// A bridge on a free loopback port that answers `answer` to everything and stamps each
+    /// request with `clock`.
+    pub async fn start(answer: BridgeAnswer, clock: gateway::clock::Clock) -> FakeBridge {
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (log, requests) = tokio::sync::watch::channel(Vec::new());
+        let bridge = Bridge {
+            answer,
+            clock,
+            log: Arc::new(log),
+        };
+        let router = axum::Router::new().fallback(record).with_state(bridge);
+        tokio::spawn(async move { axum::serve(listener, router).await });
+        FakeBridge {
+            addr,
+            requests,
+            taken: 0,
+        }
+    }
+
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Every request so far.
     pub fn requests(&self) -> Vec<HueRequest> {
-        self.requests.lock().unwrap().clone()
+        self.requests.borrow().clone()
+    }
+
+    /// The first request not handed out yet, waiting for it if need be.
+    pub async fn next_request(&mut self) -> HueRequest {
+        let taken = self.taken;
+        let log = within(
+            "the bridge gets a request",
+            self.requests.wait_for(|log| log.len() > taken),
+        )
+        .await
+        .expect("the bridge is running");
+        let request = log[taken].clone();
+        drop(log);
+        self.taken += 1;
+        request
+    }
+
+    /// Waits until the requests so far satisfy `done`, and returns them.
+    pub async fn wait_for(
+        &mut self,
+        what: &str,
+        done: impl Fn(&[HueRequest]) -> bool,
+    ) -> Vec<HueRequest> {
+        within(what, self.requests.wait_for(|log| done(log)))
+            .await
+            .expect("the bridge is running")
+            .clone()
     }
 }
 

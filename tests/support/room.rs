@@ -6,23 +6,8 @@ use gateway::protocol::{Command, Event, JsonFrames};
 use gateway::room::config::Heading;
 use gateway::room::snapshot::{Activity, RoomSnapshot};
 use gateway::room::{RoomConfig, RoomHandle, World};
-use std::future::Future;
-use std::time::Duration;
 use tokio::net::TcpStream;
 use tokio_util::codec::Framed;
-
-/// How long a test waits for anything before it fails; only a guard, never a pacing.
-pub const PATIENCE: Duration = Duration::from_secs(10);
-
-/// Shows the room's logs in a failing test's output (`RUST_LOG` filters them, warnings by default).
-pub fn show_logs() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_test_writer()
-        .try_init();
-}
 
 pub fn room(name: &str) -> RoomConfig {
     let text = match name {
@@ -68,14 +53,6 @@ pub fn collisions(events: &[Event]) -> Vec<String> {
             _ => None,
         })
         .collect()
-}
-
-/// Fails the test if `future` takes longer than [`PATIENCE`].
-pub async fn within<T>(what: &str, future: impl Future<Output = T>) -> T {
-    match tokio::time::timeout(PATIENCE, future).await {
-        Ok(value) => value,
-        Err(_) => panic!("timed out waiting for {what}"),
-    }
 }
 
 /// Waits until the room's ground truth satisfies `done`.
@@ -148,3 +125,6 @@ impl Client {
         }
     }
 }
+
+#[allow(unused_imports)] // each test binary uses some
+pub use super::{show_logs, within};

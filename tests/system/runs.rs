@@ -38,7 +38,7 @@ fn uncleaned_reachable(state: &State) -> usize {
     uncleaned
 }
 
-fn hue(recorder: &HueRecorder) -> HueConfig {
+fn hue(recorder: &FakeBridge) -> HueConfig {
     let mut hue: HueConfig = toml::from_str(&format!(
         "bridge = \"http://{}\"\nuser = \"test-user\"\nlights = [\"1\"]\n",
         recorder.addr
@@ -52,7 +52,7 @@ fn hue(recorder: &HueRecorder) -> HueConfig {
 async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() {
     let _turn = my_turn().await;
     let dir = temp_dir("full");
-    let recorder = HueRecorder::start(Clock::scaled(SCALE).unwrap()).await;
+    let recorder = FakeBridge::start(BridgeAnswer::Success, Clock::scaled(SCALE).unwrap()).await;
     let mut config = calm_config(&dir);
     config.lamp.hue = Some(hue(&recorder));
     let system = start(config).await;
