@@ -5,23 +5,37 @@
 
 use shared::api::ServerMessage;
 use shared::state::{EndReason, Phase, Run, State};
+use shared::Backoff;
+use std::time::Duration;
 
 /// How many events the console keeps, like the gateway's default log.
 pub const EVENTS_KEPT: usize = 200;
 
 /// The state as far as the console knows it, and how it hears of changes.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Live {
     /// `None` until the first snapshot.
     pub state: Option<State>,
     /// The sequence number of the last update applied.
     pub seq: u64,
     pub link: Link,
-    /// Failed connection attempts since the last good one, for the backoff.
-    pub attempts: u32,
+    /// The waits between reconnection attempts: 0.5 s doubling to 15 s, jittered.
+    pub backoff: Backoff,
     /// The gateway's clock as of the last message that told it, and the console's clock then
     /// (both ms), so elapsed time runs on between updates.
     pub gateway_ms: Option<(u64, f64)>,
+}
+
+impl Default for Live {
+    fn default() -> Self {
+        Live {
+            state: None,
+            seq: 0,
+            link: Link::default(),
+            backoff: Backoff::new(Duration::from_millis(500), Duration::from_secs(15)),
+            gateway_ms: None,
+        }
+    }
 }
 
 /// The WebSocket as the console sees it.
@@ -54,7 +68,7 @@ impl Live {
         match message {
             ServerMessage::Snapshot { seq, state } => {
                 self.link = Link::Live;
-                self.attempts = 0;
+                self.backoff.reset();
                 self.seq = seq;
                 self.note_gateway_time(latest_stamp(&state), now_ms);
                 self.state = Some(*state);
@@ -92,8 +106,7 @@ impl Live {
     /// The socket closed or failed at `now_ms`; `jitter` in `0..1` spreads reconnecting
     /// consoles apart. Returns the delay before the next attempt.
     pub fn closed(&mut self, now_ms: f64, jitter: f64) -> f64 {
-        let delay = backoff_ms(self.attempts, jitter);
-        self.attempts = self.attempts.saturating_add(1);
+        let delay = self.backoff.next_wait(jitter).as_secs_f64() * 1000.0;
         self.link = Link::Down {
             retry_at_ms: now_ms + delay,
         };
@@ -127,12 +140,6 @@ fn latest_stamp(state: &State) -> Option<u64> {
         .chain(state.run.started_at_ms)
         .chain(state.run.ended_at_ms)
         .max()
-}
-
-/// Exponential backoff: 0.5 s, 1 s, 2 s … capped at 15 s, each scaled by 0.5–1.0.
-pub fn backoff_ms(attempts: u32, jitter: f64) -> f64 {
-    let base = 500.0 * 2f64.powi(attempts.min(5) as i32);
-    base.min(15_000.0) * (0.5 + 0.5 * jitter.clamp(0.0, 1.0))
 }
 
 /// How long the run has gone on, or went on, in gateway ms.
@@ -270,9 +277,13 @@ mod tests {
                 retry_at_ms: 15_000.0
             }
         );
-        assert_eq!(backoff_ms(0, 0.0), 250.0, "jitter halves at most");
+        assert_eq!(
+            Live::default().closed(0.0, 0.0),
+            250.0,
+            "jitter halves at most"
+        );
         live.receive(snapshot(1), 0.0);
-        assert_eq!(live.attempts, 0);
+        assert_eq!(live.backoff.attempts(), 0);
         assert_eq!(live.closed(0.0, 1.0), 500.0);
     }
 

@@ -601,7 +601,7 @@ struct Session {
 }
 
 async fn run_session(mut s: Session) {
-    let mut backoff = BACKOFF_MIN;
+    let mut backoff = shared::Backoff::new(BACKOFF_MIN, BACKOFF_MAX);
     // Warn once per outage, not at every attempt.
     let mut outage_reported = false;
     loop {
@@ -612,7 +612,7 @@ async fn run_session(mut s: Session) {
         };
         match event {
             Ok(Event::Incoming(Packet::ConnAck(_))) => {
-                backoff = BACKOFF_MIN;
+                backoff.reset();
                 if outage_reported {
                     tracing::info!(session = %s.name, broker = %s.broker, "reconnected to the MQTT broker");
                 } else {
@@ -673,9 +673,8 @@ async fn run_session(mut s: Session) {
                 }
                 tokio::select! {
                     _ = s.shutdown.cancelled() => break,
-                    _ = tokio::time::sleep(backoff) => {}
+                    _ = tokio::time::sleep(backoff.next_wait(rand::random())) => {}
                 }
-                backoff = (backoff * 2).min(BACKOFF_MAX);
             }
         }
     }

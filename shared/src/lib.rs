@@ -12,10 +12,12 @@
 //! - [`cleaner`]: the cleaner as a state machine: events in, robot actions and map changes out.
 //! - [`state`]: the state the gateway publishes and the updates to it, for every view.
 //! - [`api`]: the REST and WebSocket messages between the gateway and the console.
+//! - [`backoff`]: the waits between reconnection attempts, doubling, with jitter.
 //! - [`sim`]: a ground-truth room in memory that answers the cleaner's actions, for tests and
 //!   `ddr simulate`.
 
 pub mod api;
+pub mod backoff;
 pub mod cleaner;
 pub mod geom;
 pub mod map;
@@ -24,6 +26,7 @@ pub mod planner;
 pub mod sim;
 pub mod state;
 
+pub use backoff::Backoff;
 pub use cleaner::{Cleaner, CleanerError, Input, Outcome, Output};
 pub use geom::{Action, Heading, Pos, Pose};
 pub use map::{Tile, TileMap};

@@ -12,6 +12,7 @@ use super::{RobotEvent, RobotRequest, Sonar, SonarReading};
 use crate::clock::Clock;
 use crate::protocol::{Axis, Command, Event, JsonFrames, SonarReport};
 use futures_util::{SinkExt, StreamExt};
+use shared::Backoff;
 use std::future::Future;
 use std::time::Duration;
 use tokio::net::tcp::OwnedWriteHalf;
@@ -46,7 +47,10 @@ pub async fn run(
         start: config.sonar_start.clone(),
         end: config.sonar_end.clone(),
     };
-    let mut backoff = Backoff::new(config.reconnect_min_ms, config.reconnect_max_ms);
+    let mut backoff = Backoff::new(
+        Duration::from_millis(config.reconnect_min_ms),
+        Duration::from_millis(config.reconnect_max_ms),
+    );
     // `None` until the first attempt, so the first failure is reported too.
     let mut connected: Option<bool> = None;
     loop {
@@ -92,7 +96,7 @@ pub async fn run(
         } else {
             debug!(%reason, "robot still unreachable");
         }
-        let wait = backoff.next_wait();
+        let wait = backoff.next_wait(rand::random());
         if disconnected(clock.sleep(wait), &mut requests, &shutdown)
             .await
             .is_none()
@@ -119,36 +123,6 @@ async fn disconnected<T>(
                 None => return None,
             },
         }
-    }
-}
-
-/// Doubling waits between connection attempts.
-#[derive(Debug)]
-struct Backoff {
-    min: Duration,
-    max: Duration,
-    next: Duration,
-}
-
-impl Backoff {
-    fn new(min_ms: u64, max_ms: u64) -> Self {
-        let min = Duration::from_millis(min_ms.max(1));
-        let max = Duration::from_millis(max_ms).max(min);
-        Backoff {
-            min,
-            max,
-            next: min,
-        }
-    }
-
-    fn next_wait(&mut self) -> Duration {
-        let wait = self.next;
-        self.next = (self.next * 2).min(self.max);
-        wait
-    }
-
-    fn reset(&mut self) {
-        self.next = self.min;
     }
 }
 
@@ -305,17 +279,6 @@ async fn until(clock: Clock, deadline: Option<Duration>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn backoff_doubles_up_to_the_maximum_and_starts_over_after_a_connection() {
-        let mut backoff = Backoff::new(200, 1000);
-        let waits: Vec<u64> = (0..5)
-            .map(|_| backoff.next_wait().as_millis() as u64)
-            .collect();
-        assert_eq!(waits, [200, 400, 800, 1000, 1000]);
-        backoff.reset();
-        assert_eq!(backoff.next_wait(), Duration::from_millis(200));
-    }
 
     #[test]
     fn sonars_are_told_apart_by_their_configured_names() {
