@@ -16,12 +16,12 @@
 //! is backed up and ends the measurement; the moves before it are enough.
 
 use crate::clock::Clock;
+use crate::files::{write_atomic, Access};
 use crate::robot::{self, RobotConfig, RobotEvent, RobotLink, RobotRequest, Sonar};
 use crate::room::{self, RoomConfig};
 use anyhow::Context;
 use serde::Deserialize;
 use shared::Action;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -402,9 +402,9 @@ pub fn write_tile_ms(path: &Path, tile_ms: u64) -> Result<(), CalibrateError> {
         path: path.into(),
         source,
     };
-    let (text, permissions) = match std::fs::read_to_string(path) {
-        Ok(text) => (text, std::fs::metadata(path).ok().map(|m| m.permissions())),
-        Err(error) if error.kind() == std::io::ErrorKind::NotFound => (String::new(), None),
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => String::new(),
         Err(error) => return Err(io(error)),
     };
     let mut document: toml_edit::DocumentMut =
@@ -436,27 +436,7 @@ pub fn write_tile_ms(path: &Path, tile_ms: u64) -> Result<(), CalibrateError> {
             robot.insert("tile_ms", toml_edit::value(value));
         }
     }
-    let folder = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
-    let mut temporary = tempfile::NamedTempFile::new_in(folder).map_err(io)?;
-    temporary
-        .write_all(document.to_string().as_bytes())
-        .map_err(io)?;
-    if let Some(permissions) = permissions {
-        temporary
-            .as_file()
-            .set_permissions(permissions)
-            .map_err(io)?;
-    }
-    temporary.as_file().sync_all().map_err(io)?;
-    temporary.persist(path).map_err(|error| io(error.error))?;
-    // The rename is durable once the folder is synced; not every platform can open one.
-    if let Ok(dir) = std::fs::File::open(folder) {
-        let _ = dir.sync_all();
-    }
-    Ok(())
+    write_atomic(path, document.to_string().as_bytes(), Access::AsBefore).map_err(io)
 }
 
 /// Runs `ddr calibrate`.

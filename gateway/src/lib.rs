@@ -12,6 +12,7 @@
 //! - [`sensor_cmd`]: `ddr sensor`, publishing one sensor value to watch the system react.
 //! - [`lamp`]: the blinker, the `ctrlEvent` control topic, the mock lamp and the Hue adapter.
 //! - [`config`]: the configuration, from a TOML file, the environment and flags.
+//! - [`files`]: files replaced whole (temporary file, sync, rename, sync the folder).
 //! - [`maps`]: the saved map on disk, written atomically.
 //! - [`app`]: the application logic: START/STOP, the conditions, the run and the state.
 //! - [`serve`]: `ddr serve`, every part wired together.
@@ -21,6 +22,7 @@ pub mod app;
 pub mod calibrate;
 pub mod clock;
 pub mod config;
+pub mod files;
 pub mod lamp;
 pub mod maps;
 pub mod mqtt;

@@ -1,13 +1,13 @@
 //! The saved map on disk (R-Map): written atomically after a completed run, read at the next.
 //!
-//! A crash in the middle of a save must never lose the map already there, so a save writes a
-//! temporary file beside it, syncs it, and renames it over the old one (a rename within one
-//! folder is atomic), then syncs the folder. A file that does not parse or is for another grid
+//! A crash in the middle of a save must never lose the map already there, so a save replaces
+//! the file whole ([`crate::files::write_atomic`]). A file that does not parse or is for another grid
 //! is reported and moved aside, and the run starts from an empty map.
 
+use crate::files::{write_atomic, Access};
 use shared::{mapfile, TileMap};
-use std::fs::{self, File};
-use std::io::{self, Write};
+use std::fs;
+use std::io;
 use std::path::{Path, PathBuf};
 
 /// Where the map of a `width`×`height` grid lives.
@@ -106,29 +106,7 @@ impl MapStore {
             path: path.clone(),
             source,
         };
-        fs::create_dir_all(&self.dir).map_err(err)?;
-        let tmp = self.dir.join(format!(
-            ".map-{}x{}.map.tmp-{}",
-            self.width,
-            self.height,
-            std::process::id()
-        ));
-        let result = (|| {
-            let mut file = File::create(&tmp)?;
-            file.write_all(mapfile::render(map).as_bytes())?;
-            file.sync_all()?;
-            drop(file);
-            fs::rename(&tmp, &path)?;
-            // The rename is durable once the folder is synced.
-            if let Ok(dir) = File::open(&self.dir) {
-                dir.sync_all().ok();
-            }
-            Ok(())
-        })();
-        if result.is_err() {
-            fs::remove_file(&tmp).ok();
-        }
-        result.map_err(err)?;
+        write_atomic(&path, mapfile::render(map).as_bytes(), Access::Shared).map_err(err)?;
         Ok(path)
     }
 }
@@ -203,12 +181,11 @@ mod tests {
         let store = MapStore::new(&dir, 2, 2);
         let map = TileMap::new(2, 2).unwrap();
         store.save(&map).unwrap();
-        // Make the temporary file's name a folder, so writing it fails.
-        let tmp = dir.join(format!(".map-2x2.map.tmp-{}", std::process::id()));
-        fs::create_dir_all(&tmp).unwrap();
+        // A save that cannot write leaves the map as it was.
+        let readonly = MapStore::new(store.path(), 2, 2);
         let mut other = map.clone();
         other.set(Pos::new(1, 0), Tile::Obstacle);
-        assert!(store.save(&other).is_err());
+        assert!(readonly.save(&other).is_err(), "the folder is a file");
         match store.load() {
             Loaded::Map(loaded) => assert_eq!(loaded, map),
             l => panic!("{l:?}"),

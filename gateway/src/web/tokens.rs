@@ -1,7 +1,7 @@
 //! Login tokens: HS256 JWTs with `sub`, `role`, `iat`, `exp` and `jti`, a revocation set for
 //! logout, and the signing secret's source (configuration, environment, or a private file).
 
-use super::users::write_private;
+use crate::files::{write_atomic, Access};
 use jsonwebtoken::{Algorithm, DecodingKey, EncodingKey, Header, Validation};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
@@ -84,7 +84,7 @@ pub fn load_or_create_secret(
                 let mut raw = [0u8; 32];
                 rand::rngs::OsRng.fill_bytes(&mut raw);
                 let hex: String = raw.iter().map(|b| format!("{b:02x}")).collect();
-                write_private(file, hex.as_bytes()).map_err(err)?;
+                write_atomic(file, hex.as_bytes(), Access::Private).map_err(err)?;
                 tracing::info!(file = %file.display(), "generated a new JWT secret");
                 hex.into_bytes()
             }

@@ -3,13 +3,13 @@
 //! Only hashes are stored. Verifying an unknown user runs the same hash against a dummy, so
 //! the answer and its timing say nothing about which names exist.
 
+use crate::files::{write_atomic, Access};
 use argon2::password_hash::rand_core::OsRng;
 use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use argon2::Argon2;
 use rand::distributions::{Alphanumeric, DistString};
 use serde::{Deserialize, Serialize};
 pub use shared::api::Role;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// One user as stored.
@@ -193,28 +193,8 @@ impl Users {
             users: self.users.clone(),
         })
         .map_err(|e| err(std::io::Error::other(e)))?;
-        write_private(&self.path, text.as_bytes()).map_err(err)
+        write_atomic(&self.path, text.as_bytes(), Access::Private).map_err(err)
     }
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same folder, mode 0600.
-pub(crate) fn write_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(dir)?;
-    let mut file = tempfile::NamedTempFile::new_in(dir)?;
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        file.as_file()
-            .set_permissions(std::fs::Permissions::from_mode(0o600))?;
-    }
-    file.write_all(bytes)?;
-    file.as_file().sync_all()?;
-    file.persist(path).map_err(|e| e.error)?;
-    Ok(())
 }
 
 /// `ddr user`: manage the console's users.
