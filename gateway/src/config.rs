@@ -9,7 +9,7 @@ use crate::lamp::LampConfig;
 use crate::mqtt::MqttConfig;
 use crate::robot::RobotConfig;
 use crate::sensors::SensorsConfig;
-use crate::web::WebConfig;
+use crate::web::config::WebConfig;
 use figment::providers::{Env, Format, Serialized, Toml};
 use figment::Figment;
 use serde::{Deserialize, Serialize};

@@ -1,0 +1,96 @@
+//! The `[web]` table of the configuration. Apart from the web server, so the configuration
+//! (which holds it) and the web server (which reads the whole configuration) do not import
+//! each other.
+
+use axum::http::HeaderValue;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+/// The `[web]` section of the configuration.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct WebConfig {
+    /// Where the web server listens; port 0 picks a free one.
+    pub listen: SocketAddr,
+    /// The built console (index.html, the wasm bundle), served at `/`.
+    pub static_dir: PathBuf,
+    /// The users file; created with one operator `admin` and a random password if missing.
+    pub users_file: PathBuf,
+    /// The token signing secret (at least 32 bytes). Better from the environment,
+    /// `DDR_WEB__JWT_SECRET`, than in a file others may read. Unset: `secret_file`.
+    pub jwt_secret: Option<String>,
+    /// Where the secret is kept when none is configured; generated at first start, mode 0600.
+    pub secret_file: PathBuf,
+    /// How long a login token is good for, in seconds.
+    pub token_ttl_secs: u64,
+    /// The largest request body accepted, in bytes (larger: 413).
+    pub body_limit: usize,
+    /// Origins other than the gateway's own that browsers may call the API from. Empty: none.
+    pub cors_origins: Vec<String>,
+    /// A PEM certificate chain; with `tls_key`, the server speaks HTTPS (and WSS) only.
+    pub tls_cert: Option<PathBuf>,
+    /// The PEM private key of `tls_cert`.
+    pub tls_key: Option<PathBuf>,
+    /// Failed logins allowed per user name or address within `login_window_secs`.
+    pub login_max_failures: usize,
+    /// The window failed logins are counted in, in seconds.
+    pub login_window_secs: u64,
+    /// Updates queued for one WebSocket client; past this it gets a fresh snapshot instead.
+    pub ws_queue: usize,
+    /// How often the server pings a WebSocket client, in seconds; two missed pongs close it.
+    pub ws_ping_secs: u64,
+}
+
+impl Default for WebConfig {
+    fn default() -> Self {
+        WebConfig {
+            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            static_dir: PathBuf::from("static"),
+            users_file: PathBuf::from("users.toml"),
+            jwt_secret: None,
+            secret_file: PathBuf::from("jwt-secret"),
+            token_ttl_secs: 12 * 3600,
+            body_limit: 16 * 1024,
+            cors_origins: Vec::new(),
+            tls_cert: None,
+            tls_key: None,
+            login_max_failures: 5,
+            login_window_secs: 60,
+            ws_queue: 256,
+            ws_ping_secs: 20,
+        }
+    }
+}
+
+impl WebConfig {
+    /// Checks what serde cannot.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.token_ttl_secs == 0 {
+            return Err("token_ttl_secs is zero".into());
+        }
+        if self.login_max_failures == 0 || self.login_window_secs == 0 {
+            return Err("login_max_failures and login_window_secs must be above zero".into());
+        }
+        if self.ws_queue == 0 || self.ws_ping_secs == 0 {
+            return Err("ws_queue and ws_ping_secs must be above zero".into());
+        }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err("tls_cert and tls_key go together".into());
+        }
+        if let Some(secret) = &self.jwt_secret {
+            if secret.len() < super::tokens::MIN_SECRET {
+                return Err(format!(
+                    "jwt_secret must have at least {} bytes",
+                    super::tokens::MIN_SECRET
+                ));
+            }
+        }
+        for origin in &self.cors_origins {
+            if HeaderValue::from_str(origin).is_err() || !origin.contains("://") {
+                return Err(format!("cors_origins: {origin:?} is not an origin"));
+            }
+        }
+        Ok(())
+    }
+}
