@@ -16,11 +16,11 @@
 //! is backed up and ends the measurement; the moves before it are enough.
 
 use crate::clock::Clock;
+use crate::config::{Config, Overrides, RobotOverride, DEFAULT_FILE};
 use crate::files::{write_atomic, Access};
 use crate::robot::{self, RobotConfig, RobotEvent, RobotLink, RobotRequest, Sonar};
 use crate::room::{self, RoomConfig};
 use anyhow::Context;
-use serde::Deserialize;
 use shared::Action;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -363,33 +363,22 @@ impl Driving<'_> {
     }
 }
 
-/// The part of the configuration file calibration reads; every other table is left alone.
-#[derive(Deserialize, Default)]
-struct ConfigFile {
-    #[serde(default)]
-    robot: RobotConfig,
-}
-
-/// The `[robot]` table of the configuration file at `path`; defaults if the file is missing.
-pub fn read_robot_config(path: &Path) -> Result<RobotConfig, CalibrateError> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(text) => text,
-        Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
-            return Ok(RobotConfig::default())
-        }
-        Err(source) => {
-            return Err(CalibrateError::Io {
-                path: path.into(),
-                source,
-            })
-        }
+/// The robot's configuration, loaded as `ddr serve` loads it (the file at `path` if it exists,
+/// the `DDR_` environment, then `overrides`); defaults where nothing says otherwise.
+pub fn read_robot_config(
+    path: Option<&Path>,
+    overrides: &Overrides,
+) -> Result<RobotConfig, CalibrateError> {
+    let loaded = match path {
+        Some(path) => Config::load_if_there(path, overrides),
+        None => Config::load(None, overrides),
     };
-    let file: ConfigFile =
-        toml_edit::de::from_str(&text).map_err(|error| CalibrateError::ConfigFile {
-            path: path.into(),
+    loaded
+        .map(|config| config.robot)
+        .map_err(|error| CalibrateError::ConfigFile {
+            path: path.unwrap_or(Path::new(DEFAULT_FILE)).into(),
             problem: error.to_string(),
-        })?;
-    Ok(file.robot)
+        })
 }
 
 /// Sets `tile_ms` in the `[robot]` table of the TOML file at `path`, keeping everything else
@@ -444,11 +433,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.tiles < 2 || !(args.floor_size.is_finite() && args.floor_size > 0.0) {
         anyhow::bail!("--tiles must be at least 2 and --floor-size above 0");
     }
-    let config = match &args.config {
-        Some(path) => read_robot_config(path)?,
-        None => RobotConfig::default(),
+    let overrides = Overrides {
+        robot: args.robot.clone().map(|address| RobotOverride { address }),
+        ..Overrides::default()
     };
-    config.validate()?;
+    let config = read_robot_config(args.config.as_deref(), &overrides)?;
     let clock = Clock::scaled(args.time_scale)?;
     let plan = Plan::for_room(args.tiles, args.floor_size);
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
@@ -578,12 +567,17 @@ mod tests {
     fn writing_keeps_comments_and_other_keys() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("ddr.toml");
-        let original = "# My gateway.\n[robot]\n# measured on the lab PC\ntile_ms = 400 # old\nturn_ms = 300\n\n[mqtt]\nurl = \"mqtt://localhost\"\n";
+        let original = "# My gateway.\n[robot]\n# measured on the lab PC\ntile_ms = 400 # old\nturn_ms = 300\n\n[mqtt]\nbroker = \"mqtt://localhost\"\n";
         std::fs::write(&path, original).unwrap();
         write_tile_ms(&path, 251).unwrap();
         let written = std::fs::read_to_string(&path).unwrap();
         assert_eq!(written, original.replace("tile_ms = 400", "tile_ms = 251"));
-        assert_eq!(read_robot_config(&path).unwrap().tile_ms, 251);
+        assert_eq!(
+            read_robot_config(Some(&path), &Overrides::default())
+                .unwrap()
+                .tile_ms,
+            251
+        );
     }
 
     #[test]
@@ -591,13 +585,23 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("new.toml");
         write_tile_ms(&path, 260).unwrap();
-        assert_eq!(read_robot_config(&path).unwrap().tile_ms, 260);
+        assert_eq!(
+            read_robot_config(Some(&path), &Overrides::default())
+                .unwrap()
+                .tile_ms,
+            260
+        );
         let other = dir.path().join("other.toml");
         std::fs::write(&other, "[lamp]\nperiod_ms = 1000\n").unwrap();
         write_tile_ms(&other, 270).unwrap();
         let text = std::fs::read_to_string(&other).unwrap();
         assert!(text.starts_with("[lamp]\nperiod_ms = 1000\n"), "{text}");
-        assert_eq!(read_robot_config(&other).unwrap().tile_ms, 270);
+        assert_eq!(
+            read_robot_config(Some(&other), &Overrides::default())
+                .unwrap()
+                .tile_ms,
+            270
+        );
         assert_eq!(
             std::fs::read_dir(dir.path()).unwrap().count(),
             2,
@@ -619,5 +623,29 @@ mod tests {
             std::fs::read_to_string(&path).unwrap(),
             "robot = { tile_ms = 250 }\n"
         );
+    }
+
+    #[test]
+    #[allow(clippy::result_large_err)] // figment's Jail decides the closure's error type
+    fn the_robot_configuration_takes_the_environment_and_the_robot_flag() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file("mine.toml", "[robot]\ntile_ms = 251\n")?;
+            jail.set_env("DDR_ROBOT__TURN_MS", "333");
+            let path = Path::new("mine.toml");
+            let robot =
+                read_robot_config(Some(path), &Overrides::default()).map_err(|e| e.to_string())?;
+            assert_eq!((robot.tile_ms, robot.turn_ms), (251, 333));
+            let flag = Overrides {
+                robot: Some(RobotOverride {
+                    address: "10.0.0.5:8999".into(),
+                }),
+                ..Overrides::default()
+            };
+            let robot = read_robot_config(Some(Path::new("not-yet.toml")), &flag)
+                .map_err(|e| e.to_string())?;
+            assert_eq!(robot.address.as_deref(), Some("10.0.0.5:8999"));
+            assert_eq!(robot.turn_ms, 333);
+            Ok(())
+        });
     }
 }

@@ -153,12 +153,24 @@ impl Config {
     /// Loads the configuration: defaults, then `file` (or `ddr.toml` if it exists), then the
     /// `DDR_` environment, then `overrides`. A named file that is missing is an error.
     pub fn load(file: Option<&Path>, overrides: &Overrides) -> Result<Config, ConfigError> {
-        let mut figment = Figment::from(Serialized::defaults(Config::default()));
         match file {
-            Some(path) => figment = figment.merge(Toml::file_exact(path)),
-            None => figment = figment.merge(Toml::file(DEFAULT_FILE)),
+            Some(path) => Self::load_from(Toml::file_exact(path), overrides),
+            None => Self::load_from(Toml::file(DEFAULT_FILE), overrides),
         }
-        let config: Config = figment
+    }
+
+    /// As [`Config::load`], from `file` if it exists: for `ddr calibrate --write`, which
+    /// creates the file it is given.
+    pub fn load_if_there(file: &Path, overrides: &Overrides) -> Result<Config, ConfigError> {
+        Self::load_from(Toml::file(file), overrides)
+    }
+
+    fn load_from(
+        file: figment::providers::Data<Toml>,
+        overrides: &Overrides,
+    ) -> Result<Config, ConfigError> {
+        let config: Config = Figment::from(Serialized::defaults(Config::default()))
+            .merge(file)
             .merge(Env::prefixed("DDR_").split("__"))
             .merge(Serialized::defaults(overrides))
             .extract()

@@ -5,13 +5,13 @@
 //! value is checked the way the sensors task will check it, and published (QoS 1, so the broker
 //! has it before the command exits) in the format the virtual sensors use.
 
-use crate::mqtt::{BrokerAddress, Mqtt, MqttConfig};
+use crate::config::{Config, MqttOverride, Overrides};
+use crate::mqtt::{BrokerAddress, Mqtt};
 use crate::sensors::{
     parse_temperature, parse_time_of_day, temperature_payload, time_of_day_payload, SensorsConfig,
 };
 use anyhow::{bail, Context};
 use rumqttc::{Event, Outgoing, Packet, QoS};
-use serde::Deserialize;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -45,22 +45,14 @@ pub enum SensorKind {
     Time,
 }
 
-/// The two tables of the configuration file this command reads; the rest is not its business.
-#[derive(Deserialize, Default)]
-struct Tables {
-    #[serde(default)]
-    mqtt: MqttConfig,
-    #[serde(default)]
-    sensors: SensorsConfig,
-}
-
-fn read_tables(path: Option<&PathBuf>) -> anyhow::Result<Tables> {
-    let Some(path) = path else {
-        return Ok(Tables::default());
+/// The configuration, loaded as `ddr serve` loads it (file, `DDR_` environment, then
+/// `--broker`), so the command reaches the broker and topics the gateway uses.
+fn load_config(args: &Args) -> anyhow::Result<Config> {
+    let overrides = Overrides {
+        mqtt: args.broker.clone().map(|broker| MqttOverride { broker }),
+        ..Overrides::default()
     };
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the configuration {}", path.display()))?;
-    toml::from_str(&text).with_context(|| format!("in the configuration {}", path.display()))
+    Ok(Config::load(args.config.as_deref(), &overrides)?)
 }
 
 /// The topic and payload to publish, once the value is known to be good.
@@ -90,13 +82,13 @@ fn publication(
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let tables = read_tables(args.config.as_ref())?;
-    let (topic, payload) = publication(args.sensor, &args.value, &tables.sensors)?;
-    let broker = match args.broker.as_ref().or(tables.mqtt.broker.as_ref()) {
+    let config = load_config(&args)?;
+    let (topic, payload) = publication(args.sensor, &args.value, &config.sensors)?;
+    let broker = match &config.mqtt.broker {
         Some(url) => BrokerAddress::parse(url)?,
-        None => BrokerAddress::tcp(tables.mqtt.embedded_listen),
+        None => BrokerAddress::tcp(config.mqtt.embedded_listen),
     };
-    let mqtt = Mqtt::new(&tables.mqtt, broker.clone())?;
+    let mqtt = Mqtt::new(&config.mqtt, broker.clone())?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -172,14 +164,43 @@ mod tests {
         assert!(publication(SensorKind::Time, "25:00", &sensors).is_err());
     }
 
+    fn args(list: &[&str]) -> Args {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: Args,
+        }
+        let mut argv = vec!["ddr-sensor"];
+        argv.extend_from_slice(list);
+        <Cli as clap::Parser>::parse_from(argv).args
+    }
+
     #[test]
-    fn the_config_file_gives_topics_and_broker_and_ignores_other_tables() {
-        let tables: Tables = toml::from_str(
-            "[mqtt]\nbroker = \"mqtt://10.0.0.1:1999\"\n[sensors]\nclock_topic = \"c\"\n[robot]\naddress = \"x\"\n",
-        )
-        .unwrap();
-        assert_eq!(tables.mqtt.broker.as_deref(), Some("mqtt://10.0.0.1:1999"));
-        assert_eq!(tables.sensors.clock_topic, "c");
-        assert!(toml::from_str::<Tables>("[sensors]\nclok_topic = \"c\"\n").is_err());
+    #[allow(clippy::result_large_err)] // figment's Jail decides the closure's error type
+    fn the_configuration_is_the_gateways_file_then_environment_then_broker_flag() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file(
+                "mine.toml",
+                "[mqtt]\nbroker = \"mqtt://10.0.0.1:1999\"\n[sensors]\nclock_topic = \"c\"\n[robot]\naddress = \"x:1\"\n",
+            )?;
+            let config = load_config(&args(&["time", "10:00", "--config", "mine.toml"]))
+                .map_err(|e| e.to_string())?;
+            assert_eq!(config.mqtt.broker.as_deref(), Some("mqtt://10.0.0.1:1999"));
+            assert_eq!(config.sensors.clock_topic, "c");
+            // DDR_ keys reach the command, as they reach `ddr serve`...
+            jail.set_env("DDR_MQTT__BROKER", "mqtt://10.0.0.2:1883");
+            jail.set_env("DDR_SENSORS__TEMPERATURE_TOPIC", "t");
+            let config = load_config(&args(&["temperature", "30", "--config", "mine.toml"]))
+                .map_err(|e| e.to_string())?;
+            assert_eq!(config.mqtt.broker.as_deref(), Some("mqtt://10.0.0.2:1883"));
+            assert_eq!(config.sensors.temperature_topic, "t");
+            // ...and --broker overrides them.
+            let flagged = args(&["temperature", "30", "--broker", "mqtt://127.0.0.1:1"]);
+            let config = load_config(&flagged).map_err(|e| e.to_string())?;
+            assert_eq!(config.mqtt.broker.as_deref(), Some("mqtt://127.0.0.1:1"));
+            jail.create_file("typo.toml", "[sensors]\nclok_topic = \"c\"\n")?;
+            assert!(load_config(&args(&["time", "10:00", "--config", "typo.toml"])).is_err());
+            Ok(())
+        });
     }
 }

@@ -139,7 +139,9 @@ fn write_stores_tile_ms_and_keeps_the_users_comments() {
     ] {
         assert!(written.contains(kept), "{written}");
     }
-    let tile_ms = calibrate::read_robot_config(&path).unwrap().tile_ms;
+    let tile_ms = calibrate::read_robot_config(Some(&path), &Default::default())
+        .unwrap()
+        .tile_ms;
     assert!(within_ten_percent_of_250(tile_ms), "{written}");
     assert!(
         stdout.contains(&format!("wrote tile_ms = {tile_ms}")),
