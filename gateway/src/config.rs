@@ -13,6 +13,7 @@ use crate::web::config::WebConfig;
 use figment::providers::{Env, Format, Serialized, Toml};
 use figment::Figment;
 use serde::{Deserialize, Serialize};
+use shared::TimeOfDay;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
@@ -202,8 +203,8 @@ impl Config {
             ("cleaning.window_start", &c.window_start),
             ("cleaning.window_end", &c.window_end),
         ] {
-            if parse_time_of_day(value).is_none() {
-                return invalid(key, format!("{value:?} is not HH:MM or HH:MM:SS"));
+            if let Err(error) = TimeOfDay::parse(value) {
+                return invalid(key, error.to_string());
             }
         }
         if c.sonar_distance < 0 {
@@ -233,39 +234,26 @@ impl Config {
     }
 }
 
+// Thin wrappers over [`TimeOfDay`] in seconds since midnight, for the application logic until
+// it holds `TimeOfDay`s itself.
+
 /// Seconds since midnight from `HH:MM` or `HH:MM:SS`.
 pub fn parse_time_of_day(text: &str) -> Option<u32> {
-    let mut parts = text.trim().split(':');
-    let field = |p: Option<&str>, max: u32| {
-        p.filter(|s| (1..=2).contains(&s.len()) && s.bytes().all(|b| b.is_ascii_digit()))
-            .and_then(|s| s.parse::<u32>().ok())
-            .filter(|&v| v < max)
-    };
-    let h = field(parts.next(), 24)?;
-    let m = field(parts.next(), 60)?;
-    let s = match parts.next() {
-        None => 0,
-        some => field(some, 60)?,
-    };
-    if parts.next().is_some() {
-        return None;
-    }
-    Some(h * 3600 + m * 60 + s)
+    TimeOfDay::parse(text).ok().map(TimeOfDay::seconds)
 }
 
 /// `HH:MM:SS` from seconds since midnight.
 pub fn format_time_of_day(secs: u32) -> String {
-    let secs = secs % 86_400;
-    format!("{:02}:{:02}:{:02}", secs / 3600, secs / 60 % 60, secs % 60)
+    time_of_day(secs).to_string()
 }
 
 /// Whether `t` is inside the window `[start, end)`, which may run across midnight.
 pub fn in_window(t: u32, start: u32, end: u32) -> bool {
-    if start <= end {
-        start <= t && t < end
-    } else {
-        t >= start || t < end
-    }
+    time_of_day(t).in_window(time_of_day(start), time_of_day(end))
+}
+
+fn time_of_day(secs: u32) -> TimeOfDay {
+    TimeOfDay::from_seconds(secs % shared::time::SECONDS_PER_DAY).unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -273,23 +261,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn times_of_day() {
+    fn the_seconds_wrappers_follow_time_of_day() {
         assert_eq!(parse_time_of_day("09:00"), Some(9 * 3600));
-        assert_eq!(parse_time_of_day("23:59:59"), Some(86_399));
-        assert_eq!(parse_time_of_day("9:05"), Some(9 * 3600 + 300));
-        for bad in [
-            "24:00",
-            "12:60",
-            "12",
-            "12:00:00:00",
-            "ab:cd",
-            "",
-            "-1:00",
-            "123:00",
-        ] {
-            assert_eq!(parse_time_of_day(bad), None, "{bad}");
-        }
+        assert_eq!(parse_time_of_day("24:00"), None);
         assert_eq!(format_time_of_day(9 * 3600 + 61), "09:01:01");
+        assert_eq!(format_time_of_day(86_400 + 1), "00:00:01");
     }
 
     #[test]

@@ -20,6 +20,7 @@
 use crate::clock::Clock;
 use crate::mqtt::{Message, Mqtt, Publisher};
 use serde::{Deserialize, Serialize};
+use shared::TimeOfDay;
 use std::collections::VecDeque;
 use std::time::Duration;
 use tokio::sync::mpsc;
@@ -32,7 +33,7 @@ pub const MAX_TEMPERATURE: f64 = 100.0;
 /// Payloads longer than this are refused unread: a sensor value is a few bytes.
 pub const MAX_PAYLOAD_LEN: usize = 1024;
 /// Seconds in a day; a time of day is below this.
-pub const SECONDS_PER_DAY: u32 = 86_400;
+pub use shared::time::SECONDS_PER_DAY;
 
 /// The `[sensors]` table of the configuration.
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
@@ -235,28 +236,15 @@ pub fn parse_temperature(payload: &[u8], field: Option<&str>) -> Result<f64, Pay
     check_temperature(celsius)
 }
 
-/// Parses `HH:MM`, `HH:MM:SS` or whole seconds since midnight.
+/// Parses `HH:MM`, `HH:MM:SS` (as [`TimeOfDay`] does) or whole seconds since midnight.
 fn parse_time_text(text: &str) -> Result<u32, PayloadError> {
     let bad = || PayloadError::NotATime(excerpt(text));
     if !text.contains(':') {
         return seconds_of_day(parse_number(text).map_err(|_| bad())?).ok_or_else(bad);
     }
-    let parts: Vec<&str> = text.split(':').collect();
-    let field = |part: &str, max: u32| -> Option<u32> {
-        if part.is_empty() || part.len() > 2 || !part.bytes().all(|b| b.is_ascii_digit()) {
-            return None;
-        }
-        part.parse().ok().filter(|value| *value <= max)
-    };
-    let (hours, minutes, seconds) = match parts.as_slice() {
-        [h, m] => (field(h, 23), field(m, 59), Some(0)),
-        [h, m, s] => (field(h, 23), field(m, 59), field(s, 59)),
-        _ => return Err(bad()),
-    };
-    match (hours, minutes, seconds) {
-        (Some(h), Some(m), Some(s)) => Ok(h * 3600 + m * 60 + s),
-        _ => Err(bad()),
-    }
+    TimeOfDay::parse(text)
+        .map(TimeOfDay::seconds)
+        .map_err(|_| bad())
 }
 
 /// Seconds since midnight from a number: non-negative, below a day; a fraction is dropped.
@@ -282,15 +270,11 @@ pub fn parse_time_of_day(payload: &[u8], field: Option<&str>) -> Result<u32, Pay
     }
 }
 
-/// `HH:MM:SS` for a time of day.
+/// `HH:MM:SS` for a time of day in seconds since midnight (past a day, the day is dropped).
 pub fn format_time_of_day(seconds: u32) -> String {
-    let seconds = seconds % SECONDS_PER_DAY;
-    format!(
-        "{:02}:{:02}:{:02}",
-        seconds / 3600,
-        seconds / 60 % 60,
-        seconds % 60
-    )
+    TimeOfDay::from_seconds(seconds % SECONDS_PER_DAY)
+        .unwrap_or_default()
+        .to_string()
 }
 
 /// The payload a thermometer publishes: `{"<field>": 21.5}`, or a plain number with no field.

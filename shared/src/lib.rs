@@ -13,6 +13,7 @@
 //! - [`state`]: the state the gateway publishes and the updates to it, for every view.
 //! - [`api`]: the REST and WebSocket messages between the gateway and the console.
 //! - [`backoff`]: the waits between reconnection attempts, doubling, with jitter.
+//! - [`time`]: the time of day (`HH:MM[:SS]`) and the working window.
 //! - [`sim`]: a ground-truth room in memory that answers the cleaner's actions, for tests and
 //!   `ddr simulate`.
 
@@ -25,8 +26,10 @@ pub mod mapfile;
 pub mod planner;
 pub mod sim;
 pub mod state;
+pub mod time;
 
 pub use backoff::Backoff;
 pub use cleaner::{Cleaner, CleanerError, Input, Outcome, Output};
 pub use geom::{Action, Heading, Pos, Pose};
 pub use map::{Tile, TileMap};
+pub use time::TimeOfDay;
