@@ -466,6 +466,7 @@ impl Mqtt {
         let (messages_tx, messages_rx) = mpsc::channel(INCOMING_CAPACITY);
         let (connected_tx, connected_rx) = watch::channel(false);
         let (subscribed_tx, subscribed_rx) = watch::channel(false);
+        let (acknowledged_tx, acknowledged_rx) = watch::channel(0);
         let name = client_id_suffix.to_owned();
         let broker = self.broker.clone();
         tokio::spawn(run_session(Session {
@@ -477,6 +478,7 @@ impl Mqtt {
             messages: messages_tx,
             connected: connected_tx,
             subscribed: subscribed_tx,
+            acknowledged: acknowledged_tx,
             shutdown,
         }));
         MqttSession {
@@ -487,6 +489,7 @@ impl Mqtt {
             messages: messages_rx,
             connected: connected_rx,
             subscribed: subscribed_rx,
+            acknowledged: acknowledged_rx,
         }
     }
 }
@@ -541,6 +544,8 @@ pub struct MqttSession {
     /// Whether the broker has acknowledged the subscriptions of this connection (at CONNACK for
     /// a session without topics): from then on, nothing published on them is missed.
     pub subscribed: watch::Receiver<bool>,
+    /// How many QoS 1 publications the broker has acknowledged on this session.
+    pub acknowledged: watch::Receiver<u64>,
 }
 
 impl MqttSession {
@@ -566,14 +571,23 @@ impl Publisher {
     /// is away or the connection is backed up. Device messages are periodic or "latest state", so
     /// the next one makes up for it.
     pub fn publish(&self, topic: &str, payload: impl Into<Vec<u8>>) -> bool {
+        self.send(topic, payload.into(), QoS::AtMostOnce, false)
+    }
+
+    /// Publishes at QoS 1, retained if `retain`: for a state that a consumer connecting later
+    /// must find, or a value the sender waits to see acknowledged
+    /// ([`MqttSession::acknowledged`]). Dropped, like [`Publisher::publish`], while the broker
+    /// is away: the caller publishes again once [`MqttSession::connected`] says it is back.
+    pub fn publish_reliably(&self, topic: &str, payload: impl Into<Vec<u8>>, retain: bool) -> bool {
+        self.send(topic, payload.into(), QoS::AtLeastOnce, retain)
+    }
+
+    fn send(&self, topic: &str, payload: Vec<u8>, qos: QoS, retain: bool) -> bool {
         if !*self.connected.borrow() {
             tracing::debug!(topic, "not connected to the broker; message dropped");
             return false;
         }
-        match self
-            .client
-            .try_publish(topic, QoS::AtMostOnce, false, payload.into())
-        {
+        match self.client.try_publish(topic, qos, retain, payload) {
             Ok(()) => true,
             Err(err) => {
                 tracing::debug!(topic, %err, "message dropped");
@@ -597,6 +611,7 @@ struct Session {
     messages: mpsc::Sender<Message>,
     connected: watch::Sender<bool>,
     subscribed: watch::Sender<bool>,
+    acknowledged: watch::Sender<u64>,
     shutdown: CancellationToken,
 }
 
@@ -649,6 +664,9 @@ async fn run_session(mut s: Session) {
                 {
                     tracing::warn!(session = %s.name, topic = %message.topic, "too many messages waiting; one dropped");
                 }
+            }
+            Ok(Event::Incoming(Packet::PubAck(_))) => {
+                s.acknowledged.send_modify(|count| *count += 1);
             }
             Ok(Event::Incoming(Packet::SubAck(ack))) => {
                 let refused = ack

@@ -10,11 +10,11 @@ use crate::mqtt::{BrokerAddress, Mqtt};
 use crate::sensors::{
     parse_temperature, parse_time_of_day, temperature_payload, time_of_day_payload, SensorsConfig,
 };
-use anyhow::{bail, Context};
-use rumqttc::{Event, Outgoing, Packet, QoS};
+use anyhow::Context;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
+use tokio_util::sync::CancellationToken;
 
 /// How long to try to reach the broker and have the value acknowledged.
 const DEADLINE: Duration = Duration::from_secs(5);
@@ -103,31 +103,39 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Connects, publishes at QoS 1, waits for the broker's PUBACK, and disconnects.
+/// Publishes at QoS 1 on a session of its own once it is connected, waits for the broker's
+/// acknowledgement, then ends the session (which says goodbye to the broker).
 async fn publish_once(mqtt: &Mqtt, topic: &str, payload: String) -> anyhow::Result<()> {
-    let (client, mut eventloop) = mqtt.client("sensor-cmd");
-    client
-        .publish(topic, QoS::AtLeastOnce, false, payload.into_bytes())
-        .await?;
-    loop {
-        match eventloop.poll().await {
-            Ok(Event::Incoming(Packet::ConnAck(ack))) => {
-                if ack.code != rumqttc::ConnectReturnCode::Success {
-                    bail!("the broker refused the connection: {:?}", ack.code);
-                }
-            }
-            Ok(Event::Incoming(Packet::PubAck(_))) => break,
-            Ok(_) => {}
-            // The first failure is the answer; a command line does not retry for long.
-            Err(err) => return Err(err.into()),
+    let end = CancellationToken::new();
+    let mut session = mqtt.session("sensor-cmd", Vec::new(), end.clone());
+    let sent = loop {
+        session
+            .connected
+            .wait_for(|up| *up)
+            .await
+            .context("the MQTT session ended")?;
+        let before = *session.acknowledged.borrow_and_update();
+        if session
+            .publisher
+            .publish_reliably(topic, payload.as_bytes().to_vec(), false)
+        {
+            break before;
         }
-    }
-    client.disconnect().await?;
-    while let Ok(event) = eventloop.poll().await {
-        if matches!(event, Event::Outgoing(Outgoing::Disconnect)) {
-            break;
-        }
-    }
+        // Dropped (the connection went down meanwhile): wait for the next one.
+        session
+            .connected
+            .changed()
+            .await
+            .context("the MQTT session ended")?;
+    };
+    session
+        .acknowledged
+        .wait_for(|count| *count > sent)
+        .await
+        .context("the MQTT session ended")?;
+    end.cancel();
+    // The session's task ends once it has disconnected; then its message channel closes.
+    while session.messages.recv().await.is_some() {}
     Ok(())
 }
 

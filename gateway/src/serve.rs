@@ -213,41 +213,32 @@ impl System {
 }
 
 /// Publishes the state, retained, on `topic` for other consumers: at most four times a second,
-/// and always the latest.
+/// always the latest, and again on every new connection (a restarted broker has lost it).
 fn spawn_state_topic(
     mqtt: &mqtt::Mqtt,
     topic: String,
     app: AppHandle,
     shutdown: CancellationToken,
 ) {
-    let (client, mut eventloop) = mqtt.client("state");
-    let end = shutdown.clone();
+    let session = mqtt.session("state", Vec::new(), shutdown.clone());
     tokio::spawn(async move {
-        // The event loop must be polled for anything to go out; it reconnects by itself.
-        loop {
-            tokio::select! {
-                _ = end.cancelled() => break,
-                event = eventloop.poll() => if let Err(e) = event {
-                    tracing::debug!("state topic: {e}");
-                    tokio::time::sleep(Duration::from_millis(500)).await;
-                },
-            }
-        }
-    });
-    tokio::spawn(async move {
+        // The whole session, not only the fields used: it ends when its receiver is dropped.
+        let mut session = session;
         let mut watch = app.watch();
         loop {
             tokio::select! {
                 _ = shutdown.cancelled() => break,
                 changed = watch.changed() => if changed.is_err() { break },
+                up = session.connected.changed() => if up.is_err() { break },
+            }
+            if !session.publisher.is_connected() {
+                continue;
             }
             let published = watch.borrow_and_update().clone();
             match serde_json::to_vec(&published.state) {
                 Ok(json) => {
-                    if let Err(e) =
-                        client.try_publish(&topic, rumqttc::QoS::AtLeastOnce, true, json)
-                    {
-                        tracing::debug!("state not published: {e}");
+                    if !session.publisher.publish_reliably(&topic, json, true) {
+                        tracing::debug!("state not published");
                     }
                 }
                 Err(e) => tracing::warn!("cannot encode the state: {e}"),
