@@ -1,6 +1,5 @@
-//! Shared by the device tests: a real broker on a free loopback port, a test MQTT client, a
-//! scaled clock, a recording Hue bridge (shared with the system tests), and a mosquitto of the
-//! test's own.
+//! What the device tests use: a real broker on a free loopback port, a test MQTT client, a
+//! scaled clock (and, from the module above, the fake Hue bridge and mosquitto).
 #![allow(dead_code)]
 
 use gateway::clock::Clock;
@@ -8,7 +7,6 @@ use gateway::mqtt::{
     start_embedded_broker, BrokerAddress, EmbeddedBroker, Mqtt, MqttConfig, MqttSession,
 };
 use gateway::sensors::{Reading, SensorReading};
-use std::future::Future;
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::sync::mpsc;
@@ -17,26 +15,13 @@ use tokio_util::sync::CancellationToken;
 /// Every device test runs time this much faster than real time.
 pub const SCALE: f64 = 50.0;
 
-/// A failure guard: nothing here should take this long in real time.
-pub const GUARD: Duration = Duration::from_secs(20);
-
-pub fn init_logs() {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_test_writer()
-        .try_init();
-}
-
 pub fn clock() -> Clock {
     Clock::scaled(SCALE).unwrap()
 }
 
 /// The embedded broker on a free loopback port.
 pub fn broker() -> EmbeddedBroker {
-    init_logs();
+    show_logs();
     start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0))).unwrap()
 }
 
@@ -49,14 +34,6 @@ pub async fn stop_broker(broker: EmbeddedBroker) {
 
 pub fn mqtt(address: BrokerAddress) -> Mqtt {
     Mqtt::new(&MqttConfig::default(), address).unwrap()
-}
-
-/// Fails the test with `what` if `future` takes longer than the guard.
-pub async fn within<T>(what: &str, future: impl Future<Output = T>) -> T {
-    match tokio::time::timeout(GUARD, future).await {
-        Ok(value) => value,
-        Err(_) => panic!("timed out: {what}"),
-    }
 }
 
 /// A client of the test's own, subscribed to `topics`.
@@ -160,17 +137,7 @@ pub fn is_time(reading: &Reading) -> bool {
     matches!(reading, Reading::TimeOfDay(_))
 }
 
-/// A free loopback port (bound and released; fine for tests).
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-#[allow(unused_imports)] // not every test binary blinks a Hue lamp
-pub use super::hue_bridge::{BridgeAnswer, HueBridge, HueRequest};
-
 #[allow(unused_imports)] // not every test binary starts a mosquitto
 pub use super::mosquitto::{mosquitto_binary, Mosquitto};
+#[allow(unused_imports)] // each test binary uses some
+pub use super::{free_port, show_logs, within, BridgeAnswer, FakeBridge, HueRequest};
