@@ -118,7 +118,8 @@ pub struct Parts {
     pub lamp: watch::Receiver<bool>,
 }
 
-/// Starts the application task.
+/// Starts the application task; its handle ends once a run going at shutdown has ended and
+/// its last requests (the robot's alarm, the lamp off) are on their way.
 pub fn spawn(
     cleaning: CleaningConfig,
     lamp_period_ms: u64,
@@ -126,7 +127,7 @@ pub fn spawn(
     parts: Parts,
     clock: Clock,
     shutdown: CancellationToken,
-) -> Result<AppHandle, shared::map::SizeError> {
+) -> Result<(AppHandle, tokio::task::JoinHandle<()>), shared::map::SizeError> {
     let supervisor = Supervisor::new(cleaning, lamp_period_ms)?;
     let (watch_tx, watch_rx) = watch::channel(Arc::new(Published {
         seq: 0,
@@ -146,18 +147,19 @@ pub fn spawn(
         start_reply: None,
         stop_reply: None,
     };
-    tokio::spawn(app.run(
+    let task = tokio::spawn(app.run(
         command_rx,
         parts.robot_events,
         parts.sensors,
         parts.lamp,
         shutdown,
     ));
-    Ok(AppHandle {
+    let handle = AppHandle {
         commands,
         state: watch_rx,
         updates,
-    })
+    };
+    Ok((handle, task))
 }
 
 struct App {

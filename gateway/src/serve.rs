@@ -105,7 +105,12 @@ pub struct System {
     pub mqtt: mqtt::Mqtt,
     broker: Option<EmbeddedBroker>,
     shutdown: CancellationToken,
+    /// The tasks whose last words (alarm, lamp off, state) the shutdown waits for.
+    last_words: Vec<tokio::task::JoinHandle<()>>,
 }
+
+/// The longest the shutdown waits for a task's last words (real time).
+pub const LAST_WORDS: Duration = Duration::from_secs(5);
 
 impl System {
     /// Starts every part the configuration asks for. Must run inside a tokio runtime.
@@ -166,7 +171,7 @@ impl System {
             config.cleaning.width,
             config.cleaning.height,
         );
-        let app = app::spawn(
+        let (app, app_task) = app::spawn(
             config.cleaning.clone(),
             config.lamp.period_ms,
             store,
@@ -180,12 +185,15 @@ impl System {
             clock,
             shutdown.child_token(),
         )?;
-        spawn_state_topic(
+        let state_task = spawn_state_topic(
             &mqtt,
             config.cleaning.state_topic.clone(),
             app.clone(),
             shutdown.child_token(),
         );
+        // Joined in this order at shutdown: the app's last words go to the link and the
+        // blinker, which pass them on before they end.
+        let last_words = vec![app_task, link.task, lamps.blinker.task, state_task];
         Ok(System {
             app,
             clock,
@@ -196,14 +204,19 @@ impl System {
             mqtt,
             broker,
             shutdown,
+            last_words,
         })
     }
 
-    /// Stops every task: a run going ends, the robot gets its alarm, the lamp goes off.
+    /// Stops every task: a run going ends, the robot gets its alarm, the lamp goes off. Waits
+    /// for the tasks that have last words to end (each for at most [`LAST_WORDS`]).
     pub async fn shutdown(self) {
         self.shutdown.cancel();
-        // Give the tasks a moment to send their last words (alarm, lamp off, state).
-        tokio::time::sleep(Duration::from_millis(200)).await;
+        for task in self.last_words {
+            if tokio::time::timeout(LAST_WORDS, task).await.is_err() {
+                tracing::warn!("a task did not end within {LAST_WORDS:?} of the shutdown");
+            }
+        }
         if let Some(room) = self.room {
             room.shutdown().await;
         }
@@ -223,7 +236,7 @@ fn spawn_state_topic(
     topic: String,
     app: AppHandle,
     shutdown: CancellationToken,
-) {
+) -> tokio::task::JoinHandle<()> {
     let session = mqtt.session("state", Vec::new(), shutdown.clone());
     tokio::spawn(async move {
         // The whole session, not only the fields used: it ends when its receiver is dropped.
@@ -249,5 +262,5 @@ fn spawn_state_topic(
             }
             tokio::time::sleep(Duration::from_millis(250)).await;
         }
-    });
+    })
 }

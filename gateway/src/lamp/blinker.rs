@@ -27,6 +27,8 @@ pub struct Blinker {
     pub commands: mpsc::Sender<BlinkerCommand>,
     /// The lamp as the blinker last set it: `true` is on.
     pub lamp: watch::Receiver<bool>,
+    /// The blinker's task: it ends once the lamp's last "off" is out.
+    pub task: tokio::task::JoinHandle<()>,
 }
 
 /// Starts the blinker, and the Hue adapter when `config.hue` is set. The lamp starts off. On
@@ -65,7 +67,7 @@ pub fn spawn_blinker(
     };
     // The session's messages receiver must live as long as the blinker, or the session ends.
     let messages = session.messages;
-    tokio::spawn(async move {
+    let task = tokio::spawn(async move {
         let _messages = messages;
         task.run(commands_rx, connected, shutdown).await;
         session_end.cancel();
@@ -73,6 +75,7 @@ pub fn spawn_blinker(
     Blinker {
         commands: commands_tx,
         lamp: lamp_rx,
+        task,
     }
 }
 

@@ -123,6 +123,8 @@ pub struct RobotLink {
     pub requests: mpsc::Sender<RobotRequest>,
     /// Where events come from.
     pub events: mpsc::Receiver<RobotEvent>,
+    /// The link's task: it ends after its last alarm at shutdown.
+    pub task: tokio::task::JoinHandle<()>,
 }
 
 /// Starts the link to the robot at `address` (`host:port`) for a grid of `tiles`, timed by
@@ -139,8 +141,12 @@ pub fn spawn(
 ) -> RobotLink {
     let (requests, request_rx) = mpsc::channel(REQUEST_BACKLOG);
     let (event_tx, events) = mpsc::channel(EVENT_BACKLOG);
-    tokio::spawn(link::run(
+    let task = tokio::spawn(link::run(
         config, tiles, address, clock, shutdown, request_rx, event_tx,
     ));
-    RobotLink { requests, events }
+    RobotLink {
+        requests,
+        events,
+        task,
+    }
 }
