@@ -99,6 +99,8 @@ fn ensure_wasm_target(root: &Path) -> Result<()> {
     let added = Command::new("rustup")
         .current_dir(root)
         .args(["target", "add", WASM_TARGET])
+        // Its reason in a few lines, not a backtrace.
+        .env_remove("RUST_BACKTRACE")
         .status();
     match added {
         Ok(status) if status.success() && wasm_target_installed(root) => Ok(()),
