@@ -237,50 +237,9 @@ impl Config {
     }
 }
 
-// Thin wrappers over [`TimeOfDay`] in seconds since midnight, for the application logic until
-// it holds `TimeOfDay`s itself.
-
-/// Seconds since midnight from `HH:MM` or `HH:MM:SS`.
-pub fn parse_time_of_day(text: &str) -> Option<u32> {
-    TimeOfDay::parse(text).ok().map(TimeOfDay::seconds)
-}
-
-/// `HH:MM:SS` from seconds since midnight.
-pub fn format_time_of_day(secs: u32) -> String {
-    time_of_day(secs).to_string()
-}
-
-/// Whether `t` is inside the window `[start, end)`, which may run across midnight.
-pub fn in_window(t: u32, start: u32, end: u32) -> bool {
-    time_of_day(t).in_window(time_of_day(start), time_of_day(end))
-}
-
-fn time_of_day(secs: u32) -> TimeOfDay {
-    TimeOfDay::from_seconds(secs % shared::time::SECONDS_PER_DAY).unwrap_or_default()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_seconds_wrappers_follow_time_of_day() {
-        assert_eq!(parse_time_of_day("09:00"), Some(9 * 3600));
-        assert_eq!(parse_time_of_day("24:00"), None);
-        assert_eq!(format_time_of_day(9 * 3600 + 61), "09:01:01");
-        assert_eq!(format_time_of_day(86_400 + 1), "00:00:01");
-    }
-
-    #[test]
-    fn windows_may_cross_midnight() {
-        let (nine, eleven) = (9 * 3600, 11 * 3600);
-        assert!(in_window(nine, nine, eleven));
-        assert!(!in_window(eleven, nine, eleven));
-        assert!(!in_window(8 * 3600, nine, eleven));
-        assert!(in_window(23 * 3600, 22 * 3600, 2 * 3600));
-        assert!(in_window(3600, 22 * 3600, 2 * 3600));
-        assert!(!in_window(12 * 3600, 22 * 3600, 2 * 3600));
-    }
 
     #[test]
     fn defaults_follow_the_2018_design() {

@@ -17,7 +17,7 @@
 //! - Every change of the published [`State`] is an [`Update`], applied here with
 //!   [`State::apply`] and emitted, so a console applying the same updates holds the same state.
 
-use crate::config::{format_time_of_day, in_window, parse_time_of_day, CleaningConfig};
+use crate::config::CleaningConfig;
 use crate::lamp::BlinkerCommand;
 use crate::maps::Loaded;
 use crate::robot::{RobotEvent, RobotRequest, Sonar};
@@ -25,7 +25,9 @@ use crate::sensors::{Reading, SensorReading};
 use shared::state::{
     Conditions, EndReason, Level, LogEntry, Phase, Refusal, Refusals, Run, Settings, State, Update,
 };
-use shared::{Cleaner, Input as CleanerInput, Outcome, Output as CleanerOutput, TileMap};
+use shared::{
+    Cleaner, Input as CleanerInput, Outcome, Output as CleanerOutput, TileMap, TimeOfDay,
+};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -105,8 +107,8 @@ struct Confirming {
 #[derive(Debug)]
 pub struct Supervisor {
     cfg: CleaningConfig,
-    /// The working window in seconds since midnight.
-    window: (u32, u32),
+    /// The working window (the configuration is validated, so both parse).
+    window: (TimeOfDay, TimeOfDay),
     cleaner: Cleaner,
     /// The last temperature and when it arrived.
     temperature: Option<(f64, Duration)>,
@@ -127,8 +129,8 @@ impl Supervisor {
     pub fn new(cfg: CleaningConfig, lamp_period_ms: u64) -> Result<Self, shared::map::SizeError> {
         let cleaner = Cleaner::new(usize::from(cfg.width), usize::from(cfg.height))?;
         let window = (
-            parse_time_of_day(&cfg.window_start).unwrap_or(0),
-            parse_time_of_day(&cfg.window_end).unwrap_or(0),
+            TimeOfDay::parse(&cfg.window_start).unwrap_or_default(),
+            TimeOfDay::parse(&cfg.window_end).unwrap_or_default(),
         );
         let settings = Settings {
             width: cfg.width,
@@ -232,10 +234,10 @@ impl Supervisor {
             .filter(|&(_, at)| fresh(at))
             .map(|(c, _)| c);
         // Between two readings the time of day moves on with the clock.
-        let time = self
-            .time
-            .filter(|&(_, at)| fresh(at))
-            .map(|(t, at)| (t + now.saturating_sub(at).as_secs() as u32) % 86_400);
+        let time = self.time.filter(|&(_, at)| fresh(at)).and_then(|(t, at)| {
+            let secs = t + now.saturating_sub(at).as_secs() as u32;
+            TimeOfDay::from_seconds(secs % shared::time::SECONDS_PER_DAY)
+        });
         let within = Duration::from_millis(self.cfg.start_seen_within_ms);
         let at_start = self.sonar_start.is_some_and(|(d, at)| {
             d.abs() <= self.cfg.sonar_distance && now.saturating_sub(at) <= within
@@ -243,8 +245,8 @@ impl Supervisor {
         Conditions {
             temperature,
             temperature_ok: temperature.is_some_and(|c| c <= self.cfg.max_temperature),
-            time: time.map(format_time_of_day),
-            time_ok: time.is_some_and(|t| in_window(t, self.window.0, self.window.1)),
+            time: time.map(|t| t.to_string()),
+            time_ok: time.is_some_and(|t| t.in_window(self.window.0, self.window.1)),
             at_start,
             robot_connected: self.connected,
         }
