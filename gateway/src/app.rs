@@ -257,7 +257,7 @@ impl App {
     /// inputs that result.
     async fn carry_out(&mut self, outputs: Vec<Output>) -> Vec<Input> {
         let mut follow_up = Vec::new();
-        let mut changed = false;
+        let mut updates = Vec::new();
         for output in outputs {
             match output {
                 Output::Answer(Answer::Start(answer)) => {
@@ -293,23 +293,25 @@ impl App {
                     follow_up.push(Input::MapSaved(saved));
                 }
                 Output::Update(update) => {
-                    changed = true;
                     self.seq += 1;
-                    // No subscriber is fine: the watch still carries the state.
-                    self.updates
-                        .send(Arc::new(Stamped {
-                            seq: self.seq,
-                            update,
-                        }))
-                        .ok();
+                    updates.push(Arc::new(Stamped {
+                        seq: self.seq,
+                        update,
+                    }));
                 }
             }
         }
-        if changed {
+        if !updates.is_empty() {
+            // The whole state first, then the updates: a client that resyncs from the watch
+            // never gets a snapshot older than an update it has already been sent.
             self.watch.send_replace(Arc::new(Published {
                 seq: self.seq,
                 state: self.supervisor.state().clone(),
             }));
+            for stamped in updates {
+                // No subscriber is fine: the watch still carries the state.
+                self.updates.send(stamped).ok();
+            }
         }
         follow_up
     }
