@@ -110,24 +110,10 @@ fn start_gateway(
         .spawn()
         .expect("ddr serve runs");
     let stderr = serve.stderr.take().expect("stderr");
-    let (found, address) = mpsc::channel();
-    let log = dir.join("ddr.log");
-    std::thread::spawn(move || {
-        // Keep reading to the end, so the gateway never blocks on a full pipe.
-        let mut file = std::fs::File::create(log).ok();
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let plain = strip_ansi(&line);
-            if plain.contains("the web server is listening") {
-                if let Some(addr) = plain
-                    .split_whitespace()
-                    .find_map(|w| w.strip_prefix("local_addr="))
-                {
-                    found.send(addr.to_string()).ok();
-                }
-            }
-            if let Some(f) = file.as_mut() {
-                writeln!(f, "{plain}").ok();
-            }
+    let mut file = std::fs::File::create(dir.join("ddr.log")).ok();
+    let address = support::follow_serve_log(stderr, move |line| {
+        if let Some(f) = file.as_mut() {
+            writeln!(f, "{line}").ok();
         }
     });
     let addr = address
@@ -135,23 +121,6 @@ fn start_gateway(
         .expect("ddr serve reports its address");
     let addr: SocketAddr = addr.parse().expect("an address");
     (Killed(serve), format!("http://{addr}"))
-}
-
-fn strip_ansi(line: &str) -> String {
-    let mut out = String::new();
-    let mut chars = line.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for c in chars.by_ref() {
-                if c.is_ascii_alphabetic() {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
 }
 
 fn start_chromedriver() -> (Killed, String) {
@@ -437,6 +406,18 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     .await;
     let events = text(&desk, "events").await;
     assert!(events.contains("olga"), "{events}");
+    // Event times are the time of day, the browser's own within minutes.
+    until(
+        &desk,
+        "the newest event's time of day",
+        "(() => { const t = document.querySelector('#events time').textContent; \
+          if (!/^\\d\\d:\\d\\d:\\d\\d$/.test(t)) return false; \
+          const [h, m, s] = t.split(':').map(Number); const d = new Date(); \
+          const diff = Math.abs(d.getHours() * 3600 + d.getMinutes() * 60 + d.getSeconds() \
+            - (h * 3600 + m * 60 + s)); \
+          return diff < 300 || diff > 86100; })()",
+    )
+    .await;
     screenshot(&desk, "desktop-stopped").await;
 
     // The map preview: the cleaner's path over the saved map (none yet: an empty room).

@@ -206,10 +206,13 @@ mod tests {
             width: 4,
             height: 3,
             max_temperature: 25.0,
-            window_start: "09:00".into(),
-            window_end: "11:00".into(),
+            window_start: shared::time::TimeOfDay::hm(9, 0),
+            window_end: shared::time::TimeOfDay::hm(11, 0),
             sonar_distance: 5,
             lamp_period_ms: 1000,
+            start_sonar: "sonar1".to_owned(),
+            virtual_clock: true,
+            virtual_thermometer: true,
         };
         State::idle(TileMap::new(4, 3).expect("size"), settings)
     }
@@ -287,6 +290,7 @@ mod tests {
             update: Update::Event {
                 entry: shared::state::LogEntry {
                     at_ms,
+                    wall_ms: 0,
                     level: shared::state::Level::Info,
                     text: format!("event {at_ms}"),
                 },

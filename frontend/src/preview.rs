@@ -1,7 +1,10 @@
 //! The map preview: the path the cleaner would take over the saved map, worked out in the
 //! browser by the very cleaner the gateway runs (`shared`, compiled to wasm).
 //!
-//! The saved map is taken as the truth: its obstacles are fixed, everything else is free.
+//! With a saved map it is the next run's route: the cleaner starts from that map, plans over
+//! the floor it knows and tries each saved obstacle once where the route passes it. The saved
+//! map is taken as the truth: its obstacles are fixed, everything else is free. Without one it
+//! is a first run over an empty room.
 
 use shared::sim::{self, Cell, Room};
 use shared::{Action, Heading, Outcome, Pos, Pose, Tile, TileMap};
@@ -15,8 +18,11 @@ pub struct Preview {
     pub actions: usize,
     pub forward: usize,
     pub turns: usize,
+    /// Forward moves into obstacles: on a second run, the saved obstacles tried.
     pub bumps: usize,
     pub outcome: Outcome,
+    /// Whether this is a second run, from the saved map.
+    pub second_run: bool,
 }
 
 /// The cleaner's run over `saved`, or over an empty room of `width`×`height` when there is no
@@ -72,6 +78,7 @@ pub fn coverage(saved: Option<&TileMap>, width: u16, height: u16) -> Result<Prev
         turns: report.turns,
         bumps: report.bumps,
         outcome: report.outcome,
+        second_run: saved.is_some(),
     })
 }
 
@@ -83,6 +90,7 @@ mod tests {
     #[test]
     fn an_empty_room_is_swept_in_lanes_to_the_end_point() {
         let p = coverage(None, 8, 8).expect("preview");
+        assert!(!p.second_run);
         assert_eq!(p.actions, 87);
         assert_eq!(p.outcome, Outcome::Completed);
         assert_eq!(p.path.first(), Some(&Pos::new(0, 0)));
@@ -101,6 +109,7 @@ mod tests {
         let text = "ddr-map v1 4x3\n0000\n0xx0\n0000\n";
         let saved = mapfile::parse(text).expect("map");
         let p = coverage(Some(&saved), 4, 3).expect("preview");
+        assert!(p.second_run);
         assert_eq!(p.outcome, Outcome::Completed);
         assert_eq!(p.bumps, 2, "each saved obstacle is tried once");
         assert!(!p.path.contains(&Pos::new(1, 1)));

@@ -2,6 +2,7 @@
 //! original environment's physics, to measure how well the gateway knows where the robot is.
 //!
 //! `cargo run --release -p gateway --example localization_soak -- --runs N [--seed S] [--scale X]`
+//! (`--only K` runs only the K-th of them, to look into it with `RUST_LOG`)
 //!
 //! Each run picks the next of a set of scenes (empty; single boxes at most 1 unit wide, each on
 //! a tile's centre; a table on a tile corner; a moving obstacle), a frame rate from 25–60 frames
@@ -20,7 +21,8 @@
 //!    waits, on the app's state watch, for the run to end.
 //!
 //! Per run it prints the scene, the frame rate, the outcome, whether sonar2 confirmed the end,
-//! whether the learned map is correct, its false obstacles, the end error and the wall time.
+//! whether the learned map is correct, its false obstacles, the end error, the worst distance
+//! between the published estimate and the robot standing still, and the wall time.
 //! Last, exactly one summary line:
 //! `runs N completed C confirmed K maps_correct M false_obstacles F end_error_p50 E units`.
 //!
@@ -63,38 +65,28 @@ const RUN_PATIENCE: Duration = Duration::from_secs(600);
 /// The width of the band the frame rate jitters in, frames per second.
 const FPS_BAND: f64 = 5.0;
 
+/// Complete runs of the gateway against the built-in room in the original's physics.
+#[derive(clap::Parser)]
 struct Options {
-    runs: usize,
+    /// How many runs.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    runs: u32,
+    /// The seed every run's scene, frame rate and room seed are drawn from.
+    #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// How much faster than real time the room runs.
+    #[arg(long, default_value_t = 10.0)]
     scale: f64,
+    /// Run without the gateway's pose correction, for comparison.
+    #[arg(long = "no-correction", action = clap::ArgAction::SetFalse)]
     correction: bool,
+    /// Run only this one of the runs, the others' draws skipped, to look into it.
+    #[arg(long)]
+    only: Option<usize>,
 }
 
 fn options() -> anyhow::Result<Options> {
-    let mut o = Options {
-        runs: 10,
-        seed: 1,
-        scale: 10.0,
-        correction: true,
-    };
-    let mut args = std::env::args().skip(1);
-    while let Some(flag) = args.next() {
-        if flag == "--no-correction" {
-            o.correction = false;
-            continue;
-        }
-        let value = args
-            .next()
-            .ok_or_else(|| anyhow::anyhow!("{flag} needs a value"))?;
-        match flag.as_str() {
-            "--runs" => o.runs = value.parse::<usize>()?.clamp(1, 10_000),
-            "--seed" => o.seed = value.parse()?,
-            "--scale" => o.scale = value.parse()?,
-            _ => anyhow::bail!(
-                "unknown flag {flag}; use --runs N --seed S --scale X --no-correction"
-            ),
-        }
-    }
+    let o = <Options as clap::Parser>::parse();
     if !(o.scale.is_finite() && o.scale > 0.0) {
         anyhow::bail!("--scale must be above 0");
     }
@@ -143,15 +135,22 @@ fn scene(
 fn scenes() -> anyhow::Result<Vec<Scene>> {
     let cat = MovingObstacleConfig {
         name: "cat".into(),
-        // Swings along row 4 between columns 2 and 6; 2 units wide, it reaches 3 units.
+        // Swings along row 4's centre line, 4.5 units either side of column 4's centre; 1.5
+        // units wide, it collides within 2.25 units. So it can block row 4 from column 2 to 6
+        // and never comes within 0.75 units of a centre of rows 3 and 5, or within 2.25 of
+        // columns 1 and 7: the tiles it can block are clear-cut, and rows 0 to 7 stay joined
+        // through columns 0, 1 and 7.
         position: Vec2 {
             x: 13.5 / 24.0,
             y: 13.5 / 24.0,
         },
         direction_axis: room::config::AxisFlags { x: true, y: false },
         speed: 0.5,
-        range: 6.0,
-        size: None,
+        range: 4.5,
+        size: Some(Vec2 {
+            x: 1.5 / 24.0,
+            y: 1.5 / 24.0,
+        }),
     };
     Ok(vec![
         scene("empty", &[], vec![])?,
@@ -176,6 +175,8 @@ struct Finding {
     has_movers: bool,
     false_obstacles: usize,
     end_error: f64,
+    /// The largest distance between the estimate and the robot standing still, in units.
+    worst_error: f64,
     wall: Duration,
 }
 
@@ -202,6 +203,7 @@ async fn calibrate_against(room: RoomConfig, config: &Config) -> anyhow::Result<
         config.robot.clone(),
         (TILES, TILES),
         twin.local_addr().to_string(),
+        None,
         clock,
         end.clone(),
     );
@@ -224,6 +226,7 @@ fn base_config(dir: &std::path::Path, scale: f64, correction: bool) -> Config {
         ..Config::default()
     };
     config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.mqtt.credentials_file = dir.join("mqtt-credentials.toml");
     config.room.physics = Some(PhysicsModel::Original);
     let robot = &mut config.robot;
     robot.pose_correction = correction;
@@ -288,10 +291,34 @@ async fn one_run(
     config.room.config = Some(room_file);
 
     let system = System::start(config).await?;
+    let mut worst = 0.0_f64;
     let ended = tokio::time::timeout(RUN_PATIENCE, async {
         wait_for(&system, |s| s.conditions.refusals(&s.settings).is_empty()).await?;
         system.app.start("soak").await?;
-        wait_for(&system, |s| s.run.phase == Phase::Ended).await
+        // Until the run ends, every estimate published while the robot stands still is set
+        // against where the room has it.
+        let mut watch = system.app.watch();
+        let mut last = None;
+        loop {
+            let (phase, estimate) = {
+                let published = watch.borrow_and_update();
+                (published.state.run.phase, published.state.estimate)
+            };
+            if phase == Phase::Ended {
+                return anyhow::Ok(watch.borrow().state.clone());
+            }
+            // Only a new estimate: an old one stays published while the robot moves on.
+            let fresh = estimate.filter(|_| estimate != last);
+            last = estimate;
+            if let (Some(e), Some(room)) = (fresh, system.room.as_ref()) {
+                let robot = room.snapshot().robot;
+                if robot.activity == room::snapshot::Activity::Idle {
+                    let error = (robot.position.x - e.x).hypot(robot.position.y - e.y);
+                    worst = worst.max(error);
+                }
+            }
+            watch.changed().await?;
+        }
     })
     .await;
     let truth_position = system
@@ -332,6 +359,21 @@ async fn one_run(
         .filter(|p| !fixed.contains(p) && !mover.contains(p))
         .count();
     let map_correct = completed && fixed.is_subset(&learned) && unexplained == 0;
+    if !map_correct {
+        let show = |set: &BTreeSet<Pos>| {
+            set.iter()
+                .map(|p| format!("({},{})", p.x, p.y))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        eprintln!(
+            "{}: learned x {} | fixed {} | a mover can block {}",
+            scene.name,
+            show(&learned),
+            show(&fixed),
+            show(&mover)
+        );
+    }
     let (cx, cy) = tile_center(state.pose.pos);
     Ok(Finding {
         scene: scene.name,
@@ -345,6 +387,7 @@ async fn one_run(
         has_movers,
         false_obstacles: if has_movers { 0 } else { unexplained },
         end_error: (truth_position.x - cx).hypot(truth_position.y - cy),
+        worst_error: worst,
         wall: began.elapsed(),
     })
 }
@@ -361,7 +404,7 @@ fn main() -> anyhow::Result<()> {
     let mut rng = StdRng::seed_from_u64(options.seed);
     let runtime = tokio::runtime::Runtime::new()?;
     let mut findings = Vec::new();
-    for run in 0..options.runs {
+    for run in 0..options.runs as usize {
         let scene = &scenes[run % scenes.len()];
         let low = rng.gen_range(25.0..=60.0 - FPS_BAND);
         let fps = Range {
@@ -369,11 +412,14 @@ fn main() -> anyhow::Result<()> {
             max: low + FPS_BAND,
         };
         let seed = rng.gen();
+        if options.only.is_some_and(|only| only != run) {
+            continue;
+        }
         let finding =
             runtime.block_on(one_run(scene, fps, seed, options.scale, options.correction))?;
         println!(
             "run {run} scene {} fps {:.1}-{:.1} tile_ms {} ({}) outcome {} confirmed {} map {} \
-             false_obstacles {} end_error {:.2} units wall {:.1} s",
+             false_obstacles {} end_error {:.2} units worst_estimate_error {:.2} wall {:.1} s",
             finding.scene,
             finding.fps.min,
             finding.fps.max,
@@ -396,6 +442,7 @@ fn main() -> anyhow::Result<()> {
                 finding.false_obstacles.to_string()
             },
             finding.end_error,
+            finding.worst_error,
             finding.wall.as_secs_f64(),
         );
         findings.push(finding);

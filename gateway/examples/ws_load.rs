@@ -22,31 +22,22 @@ use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 
+/// WebSocket clients against an in-process gateway that is cleaning.
+#[derive(clap::Parser)]
 struct Options {
+    /// How many clients.
+    #[arg(long, default_value_t = 1000)]
     clients: usize,
+    /// How long to measure, in seconds.
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(..=600))]
     secs: u64,
+    /// How much faster than real time the room runs.
+    #[arg(long, default_value_t = 3.0)]
     scale: f64,
 }
 
 fn options() -> anyhow::Result<Options> {
-    let mut o = Options {
-        clients: 1000,
-        secs: 30,
-        scale: 3.0,
-    };
-    let mut args = std::env::args().skip(1);
-    while let Some(flag) = args.next() {
-        let value = args
-            .next()
-            .ok_or_else(|| anyhow::anyhow!("{flag} needs a value"))?;
-        match flag.as_str() {
-            "--clients" => o.clients = value.parse()?,
-            "--secs" => o.secs = value.parse::<u64>()?.min(600),
-            "--scale" => o.scale = value.parse()?,
-            _ => anyhow::bail!("unknown flag {flag}; use --clients N --secs S --scale F"),
-        }
-    }
-    Ok(o)
+    Ok(<Options as clap::Parser>::parse())
 }
 
 fn rss_mib() -> f64 {
@@ -126,7 +117,9 @@ fn main() -> anyhow::Result<()> {
 }
 
 async fn run(o: Options) -> anyhow::Result<()> {
-    use rand::RngCore;
+    use gateway::web::users::{random_password, Users};
+    use rand::distributions::{Alphanumeric, DistString};
+    use rand::rngs::OsRng;
     let dir = tempfile::tempdir()?;
     let mut config = Config {
         time_scale: o.scale,
@@ -134,12 +127,19 @@ async fn run(o: Options) -> anyhow::Result<()> {
         ..Config::default()
     };
     config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.mqtt.credentials_file = dir.path().join("mqtt-credentials.toml");
     config.web.listen = SocketAddr::from(([127, 0, 0, 1], 0));
     config.web.users_file = dir.path().join("users.toml");
     config.web.secret_file = dir.path().join("jwt-secret");
-    let mut secret = [0u8; 32];
-    rand::rngs::OsRng.fill_bytes(&mut secret);
-    config.web.jwt_secret = Some(secret.iter().map(|b| format!("{b:02x}")).collect());
+    config.web.revoked_file = dir.path().join("revoked-tokens.json");
+    config.web.jwt_secret = Some(Alphanumeric.sample_string(&mut OsRng, 64));
+    // Every client comes from loopback: make room for them all.
+    config.web.max_ws_clients = o.clients + 16;
+    config.web.max_connections = o.clients + 64;
+    config.web.max_connections_per_address = o.clients + 64;
+    let mut users = Users::load(&config.web.users_file)?;
+    users.add("load", Role::Viewer, &random_password())?;
+    users.save()?;
 
     let system = System::start(config).await?;
     let web = gateway::web::start(system.app.clone(), &system.config).await?;
@@ -147,7 +147,13 @@ async fn run(o: Options) -> anyhow::Result<()> {
     let (token, _) = web
         .web
         .tokens
-        .issue("load", Role::Viewer)
+        .issue(
+            web.web
+                .users
+                .current()
+                .find("load")
+                .ok_or_else(|| anyhow::anyhow!("no user load"))?,
+        )
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let end = tokio_util::sync::CancellationToken::new();
 

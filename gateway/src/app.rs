@@ -116,19 +116,21 @@ pub struct Parts {
     pub sensors: mpsc::Receiver<SensorReading>,
     pub blinker: mpsc::Sender<BlinkerCommand>,
     pub lamp: watch::Receiver<bool>,
+    /// The Hue adapter's news of the bridge, when one is configured.
+    pub bridge: Option<watch::Receiver<crate::lamp::hue::BridgeHealth>>,
 }
 
 /// Starts the application task; its handle ends once a run going at shutdown has ended and
 /// its last requests (the robot's alarm, the lamp off) are on their way.
 pub fn spawn(
     cleaning: CleaningConfig,
-    lamp_period_ms: u64,
+    setup: crate::supervisor::Setup,
     store: MapStore,
     parts: Parts,
     clock: Clock,
     shutdown: CancellationToken,
 ) -> Result<(AppHandle, tokio::task::JoinHandle<()>), shared::map::SizeError> {
-    let supervisor = Supervisor::new(cleaning, lamp_period_ms)?;
+    let supervisor = Supervisor::new(cleaning, setup)?;
     let (watch_tx, watch_rx) = watch::channel(Arc::new(Published {
         seq: 0,
         state: supervisor.state().clone(),
@@ -152,6 +154,7 @@ pub fn spawn(
         parts.robot_events,
         parts.sensors,
         parts.lamp,
+        parts.bridge,
         shutdown,
     ));
     let handle = AppHandle {
@@ -183,6 +186,7 @@ impl App {
         robot_events: mpsc::Receiver<RobotEvent>,
         mut sensors: mpsc::Receiver<SensorReading>,
         mut lamp: watch::Receiver<bool>,
+        mut bridge: Option<watch::Receiver<crate::lamp::hue::BridgeHealth>>,
         shutdown: CancellationToken,
     ) {
         let mut robot_events = Some(robot_events);
@@ -234,6 +238,13 @@ impl App {
                     Ok(()) => Input::Lamp { on: *lamp.borrow_and_update() },
                     Err(_) => {
                         lamp_open = false;
+                        continue;
+                    }
+                },
+                report = next_report(&mut bridge) => match report {
+                    Some(report) => Input::Bridge(report),
+                    None => {
+                        bridge = None;
                         continue;
                     }
                 },
@@ -314,6 +325,19 @@ impl App {
             }
         }
         follow_up
+    }
+}
+
+/// The bridge's next report; `None` once the adapter has ended.
+async fn next_report(
+    bridge: &mut Option<watch::Receiver<crate::lamp::hue::BridgeHealth>>,
+) -> Option<crate::lamp::hue::BridgeHealth> {
+    match bridge {
+        Some(rx) => match rx.changed().await {
+            Ok(()) => Some(rx.borrow_and_update().clone()),
+            Err(_) => None,
+        },
+        None => std::future::pending().await,
     }
 }
 

@@ -490,6 +490,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             config.clone(),
             (side, side),
             address,
+            None,
             clock,
             shutdown.clone(),
         );

@@ -13,7 +13,17 @@ use tokio::time::Instant;
 #[derive(Clone, Copy, Debug)]
 pub struct Clock {
     origin: Instant,
+    /// The wall-clock time at `origin`, in milliseconds since the Unix epoch.
+    origin_wall_ms: u64,
     scale: f64,
+}
+
+fn wall_now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |since| {
+            u64::try_from(since.as_millis()).unwrap_or(u64::MAX)
+        })
 }
 
 /// A scale that is not a finite number above zero.
@@ -26,6 +36,7 @@ impl Clock {
     pub fn real() -> Self {
         Clock {
             origin: Instant::now(),
+            origin_wall_ms: wall_now_ms(),
             scale: 1.0,
         }
     }
@@ -37,12 +48,19 @@ impl Clock {
         }
         Ok(Clock {
             origin: Instant::now(),
+            origin_wall_ms: wall_now_ms(),
             scale,
         })
     }
 
     pub fn scale(&self) -> f64 {
         self.scale
+    }
+
+    /// The wall-clock time when the clock was made, in milliseconds since the Unix epoch: with
+    /// the scale, what turns a simulated time into the time of day it happened at.
+    pub fn origin_wall_ms(&self) -> u64 {
+        self.origin_wall_ms
     }
 
     /// Simulated time since the clock was made.

@@ -63,9 +63,9 @@ pub struct CleaningConfig {
     pub max_temperature: f64,
     /// The working window's start, `HH:MM` or `HH:MM:SS` (R-TimeOk). A window whose start is
     /// after its end runs across midnight.
-    pub window_start: String,
+    pub window_start: TimeOfDay,
     /// The working window's end (exclusive).
-    pub window_end: String,
+    pub window_end: TimeOfDay,
     /// START needs sonar1 to have seen the robot within this distance (floor units) (R-Start).
     pub sonar_distance: i64,
     /// ...and that recently, in milliseconds (the sonar reports every 0.8 s while it sees it).
@@ -87,8 +87,8 @@ impl Default for CleaningConfig {
             width: 8,
             height: 8,
             max_temperature: 25.0,
-            window_start: "09:00".into(),
-            window_end: "11:00".into(),
+            window_start: TimeOfDay::hm(9, 0),
+            window_end: TimeOfDay::hm(11, 0),
             sonar_distance: 5,
             start_seen_within_ms: 3000,
             stale_after_ms: 10_000,
@@ -144,8 +144,9 @@ pub struct MqttOverride {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
+    /// Not `#[from]`: a source would make `{:#}` print figment's message twice.
     #[error("configuration: {0}")]
-    Load(#[from] Box<figment::Error>),
+    Load(Box<figment::Error>),
     #[error("configuration: {key}: {problem}")]
     Invalid { key: &'static str, problem: String },
 }
@@ -178,7 +179,7 @@ impl Config {
             .merge(Env::prefixed("DDR_").split("__"))
             .merge(Serialized::defaults(overrides))
             .extract()
-            .map_err(Box::new)?;
+            .map_err(|e| ConfigError::Load(Box::new(e)))?;
         config.validate()?;
         Ok(config)
     }
@@ -202,14 +203,6 @@ impl Config {
         if !c.max_temperature.is_finite() {
             return invalid("cleaning.max_temperature", "not a number".into());
         }
-        for (key, value) in [
-            ("cleaning.window_start", &c.window_start),
-            ("cleaning.window_end", &c.window_end),
-        ] {
-            if let Err(error) = TimeOfDay::parse(value) {
-                return invalid(key, error.to_string());
-            }
-        }
         if c.sonar_distance < 0 {
             return invalid("cleaning.sonar_distance", "below zero".into());
         }
@@ -218,6 +211,15 @@ impl Config {
         }
         if let Err(e) = self.robot.validate() {
             return invalid("robot", e.to_string());
+        }
+        if let Some(listen) = self.room.listen {
+            if !listen.ip().is_loopback() {
+                // Whoever reaches the port drives the robot: the protocol has no login.
+                return invalid(
+                    "room.listen",
+                    format!("{listen} is not a loopback address: the robot's port takes commands from anyone who reaches it"),
+                );
+            }
         }
         if let Err(e) = self.sensors.validate() {
             return invalid("sensors", e.to_string());
@@ -246,9 +248,19 @@ mod tests {
         let c = Config::default();
         assert_eq!((c.cleaning.width, c.cleaning.height), (8, 8));
         assert_eq!(c.cleaning.max_temperature, 25.0);
-        assert_eq!(c.cleaning.window_start, "09:00");
-        assert_eq!(c.cleaning.window_end, "11:00");
+        assert_eq!(c.cleaning.window_start, TimeOfDay::hm(9, 0));
+        assert_eq!(c.cleaning.window_end, TimeOfDay::hm(11, 0));
         assert_eq!(c.lamp.period_ms, 1000);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn a_built_in_room_off_loopback_is_refused() {
+        let mut c = Config::default();
+        c.room.listen = Some("0.0.0.0:8999".parse().unwrap());
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("room.listen"), "{err}");
+        c.room.listen = Some("127.0.0.1:8999".parse().unwrap());
         c.validate().unwrap();
     }
 

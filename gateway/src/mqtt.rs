@@ -47,15 +47,20 @@ pub struct MqttConfig {
     /// An external broker, `mqtt://host:port` or `mqtts://host:port` (TLS). Unset: the gateway
     /// starts its own broker on `embedded_listen`.
     pub broker: Option<String>,
-    /// Where the embedded broker listens (MQTT 3.1.1, no authentication: keep it on loopback).
+    /// Where the embedded broker listens (MQTT 3.1.1, plain TCP: the password travels in the
+    /// clear, so keep it on loopback unless the network is trusted).
     pub embedded_listen: SocketAddr,
-    /// The user name to log in to the broker with, if it wants one.
+    /// The user name to log in to the broker with, if it wants one. For the embedded broker,
+    /// the one user it accepts; unset, it is made up and kept in `credentials_file`.
     pub username: Option<String>,
     /// The password that goes with `username`.
     pub password: Option<String>,
     /// A PEM file of the certificate authorities to trust for `mqtts://`; unset: the usual
     /// public roots.
     pub ca_file: Option<PathBuf>,
+    /// The embedded broker's user name and password, generated at first start (mode 0600), for
+    /// the gateway's own clients, `ddr sensor` and the user's sensors.
+    pub credentials_file: PathBuf,
     /// The start of every MQTT client id the gateway uses (`ddr-sensors-...`), so a shared broker's
     /// logs tell its clients apart.
     pub client_prefix: String,
@@ -69,7 +74,77 @@ impl Default for MqttConfig {
             username: None,
             password: None,
             ca_file: None,
+            credentials_file: PathBuf::from("mqtt-credentials.toml"),
             client_prefix: "ddr".to_owned(),
+        }
+    }
+}
+
+/// A user name and password for the embedded broker.
+#[derive(Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Credentials {
+    pub username: String,
+    pub password: String,
+}
+
+impl fmt::Debug for Credentials {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Credentials")
+            .field("username", &self.username)
+            .finish_non_exhaustive()
+    }
+}
+
+impl MqttConfig {
+    /// The embedded broker's credentials: the configured ones, else those in
+    /// `credentials_file`, made up and written there (0600) if it does not exist yet.
+    pub fn embedded_credentials(&self) -> Result<Credentials, MqttError> {
+        if let (Some(username), Some(password)) = (&self.username, &self.password) {
+            return Ok(Credentials {
+                username: username.clone(),
+                password: password.clone(),
+            });
+        }
+        if let Some(credentials) = self.stored_credentials()? {
+            return Ok(credentials);
+        }
+        use rand::distributions::{Alphanumeric, DistString};
+        let credentials = Credentials {
+            username: self.username.clone().unwrap_or_else(|| "ddr".to_owned()),
+            password: Alphanumeric.sample_string(&mut rand::rngs::OsRng, 24),
+        };
+        let err = |e: String| MqttError::Credentials {
+            path: self.credentials_file.clone(),
+            problem: e,
+        };
+        let text = toml::to_string(&credentials).map_err(|e| err(e.to_string()))?;
+        crate::files::write_atomic(
+            &self.credentials_file,
+            text.as_bytes(),
+            crate::files::Access::Private,
+        )
+        .map_err(|e| err(e.to_string()))?;
+        tracing::warn!(
+            file = %self.credentials_file.display(),
+            user = %credentials.username,
+            "generated the embedded MQTT broker's credentials; give them to your own sensors"
+        );
+        Ok(credentials)
+    }
+
+    /// The credentials in `credentials_file`, if it exists.
+    pub fn stored_credentials(&self) -> Result<Option<Credentials>, MqttError> {
+        let err = |e: String| MqttError::Credentials {
+            path: self.credentials_file.clone(),
+            problem: e,
+        };
+        match std::fs::read_to_string(&self.credentials_file) {
+            Ok(text) => toml::from_str(&text)
+                .map(Some)
+                .map_err(|e| err(e.to_string())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(err(e.to_string())),
         }
     }
 }
@@ -79,6 +154,10 @@ impl Default for MqttConfig {
 pub enum MqttError {
     #[error("`{0}` is not a broker address: expected mqtt://host:port or mqtts://host:port")]
     BadAddress(String),
+    #[error("the embedded broker's credentials {path}: {problem}")]
+    Credentials { path: PathBuf, problem: String },
+    #[error("the embedded broker would listen on {0}, off loopback, without credentials")]
+    Anonymous(SocketAddr),
     #[error("the embedded broker cannot listen on {addr}: {source}")]
     Listen {
         addr: SocketAddr,
@@ -182,9 +261,23 @@ pub struct EmbeddedBroker {
     thread: Option<JoinHandle<()>>,
 }
 
-/// Starts the embedded broker on `listen`. Port 0 picks a free port; [`EmbeddedBroker::address`]
-/// tells which. Fails if something already listens there (say, a mosquitto already running).
-pub fn start_embedded_broker(listen: SocketAddr) -> Result<EmbeddedBroker, MqttError> {
+/// Starts the embedded broker on `listen`, accepting only clients that log in with
+/// `credentials` (without them, anyone on loopback; off loopback that is refused). Port 0 picks
+/// a free port; [`EmbeddedBroker::address`] tells which. Fails if something already listens
+/// there (say, a mosquitto already running).
+///
+/// rumqttd checks the user name and password at CONNECT (in constant time); it has no topic
+/// ACLs, so every client that logs in may publish and subscribe to every topic.
+pub fn start_embedded_broker(
+    listen: SocketAddr,
+    credentials: Option<&Credentials>,
+) -> Result<EmbeddedBroker, MqttError> {
+    if credentials.is_none() && !listen.ip().is_loopback() {
+        return Err(MqttError::Anonymous(listen));
+    }
+    if !listen.ip().is_loopback() {
+        tracing::warn!(%listen, "the embedded MQTT broker listens off loopback, without TLS: its password travels in the clear");
+    }
     // rumqttd binds inside its server task and reports a failure only in its log, so bind here
     // first: this learns the port when 0 was asked for and fails early if the port is taken.
     let addr = TcpListener::bind(listen)
@@ -198,7 +291,7 @@ pub fn start_embedded_broker(listen: SocketAddr) -> Result<EmbeddedBroker, MqttE
         connection_timeout_ms: 5_000,
         max_payload_size: MAX_PACKET_SIZE,
         max_inflight_count: 100,
-        auth: None,
+        auth: credentials.map(|c| [(c.username.clone(), c.password.clone())].into()),
         external_auth: None,
         dynamic_filters: true,
     };
@@ -227,12 +320,47 @@ pub fn start_embedded_broker(listen: SocketAddr) -> Result<EmbeddedBroker, MqttE
         stop: Some(stop_tx),
         thread: Some(thread),
     };
-    if let Err(source) = wait_until_ready(&broker) {
+    if let Err(source) = wait_until_ready(&broker, credentials) {
         broker.shut_down();
         return Err(MqttError::Listen { addr, source });
     }
     tracing::info!(%addr, "embedded MQTT broker started");
     Ok(broker)
+}
+
+/// The readiness probe's CONNECT: MQTT 3.1.1, clean session, keep-alive 10 s, client id
+/// "ddr-ready", logging in with `credentials` if the broker wants them.
+fn ready_connect(credentials: Option<&Credentials>) -> Vec<u8> {
+    fn string(out: &mut Vec<u8>, s: &[u8]) {
+        let len = u16::try_from(s.len()).unwrap_or(u16::MAX);
+        out.extend_from_slice(&len.to_be_bytes());
+        out.extend_from_slice(&s[..usize::from(len)]);
+    }
+    let mut flags = 0x02;
+    if credentials.is_some() {
+        flags |= 0x80 | 0x40;
+    }
+    let mut body = Vec::new();
+    string(&mut body, b"MQTT");
+    body.extend_from_slice(&[4, flags, 0, 10]);
+    string(&mut body, b"ddr-ready");
+    if let Some(c) = credentials {
+        string(&mut body, c.username.as_bytes());
+        string(&mut body, c.password.as_bytes());
+    }
+    let mut packet = vec![0x10];
+    // The remaining length, seven bits at a time.
+    let mut len = body.len();
+    loop {
+        let byte = (len % 128) as u8;
+        len /= 128;
+        packet.push(if len > 0 { byte | 0x80 } else { byte });
+        if len == 0 {
+            break;
+        }
+    }
+    packet.extend_from_slice(&body);
+    packet
 }
 
 /// How long the embedded broker may take to start listening.
@@ -242,14 +370,13 @@ const READY_TIMEOUT: Duration = Duration::from_secs(5);
 /// [`start_embedded_broker`] returns (and a second broker on the same port is refused). rumqttd
 /// says nothing when it is ready, so this asks it, every few milliseconds, with a real MQTT
 /// handshake: a bare TCP probe would show up in its log as a failed connection.
-fn wait_until_ready(broker: &EmbeddedBroker) -> std::io::Result<()> {
+fn wait_until_ready(
+    broker: &EmbeddedBroker,
+    credentials: Option<&Credentials>,
+) -> std::io::Result<()> {
     use std::io::{Error, ErrorKind, Read, Write};
 
-    // CONNECT, MQTT 3.1.1, clean session, keep-alive 10 s, client id "ddr-ready".
-    const CONNECT: &[u8] = &[
-        0x10, 21, 0, 4, b'M', b'Q', b'T', b'T', 4, 0x02, 0, 10, 0, 9, b'd', b'd', b'r', b'-', b'r',
-        b'e', b'a', b'd', b'y',
-    ];
+    let connect = ready_connect(credentials);
     const CONNACK: [u8; 4] = [0x20, 2, 0, 0];
     const PINGREQ: &[u8] = &[0xc0, 0];
     const DISCONNECT: &[u8] = &[0xe0, 0];
@@ -267,7 +394,7 @@ fn wait_until_ready(broker: &EmbeddedBroker) -> std::io::Result<()> {
         }
         if let Ok(mut stream) = std::net::TcpStream::connect_timeout(&broker.addr, READY_TIMEOUT) {
             stream.set_read_timeout(Some(READY_TIMEOUT))?;
-            stream.write_all(CONNECT)?;
+            stream.write_all(&connect)?;
             let mut answer = [0u8; 4];
             stream.read_exact(&mut answer)?;
             if answer != CONNACK {
@@ -367,8 +494,10 @@ pub fn start(config: &MqttConfig) -> Result<(Mqtt, Option<EmbeddedBroker>), Mqtt
     match &config.broker {
         Some(url) => Ok((Mqtt::new(config, BrokerAddress::parse(url)?)?, None)),
         None => {
-            let broker = start_embedded_broker(config.embedded_listen)?;
-            Ok((Mqtt::new(config, broker.address())?, Some(broker)))
+            let credentials = config.embedded_credentials()?;
+            let broker = start_embedded_broker(config.embedded_listen, Some(&credentials))?;
+            let mqtt = Mqtt::new(config, broker.address())?.with_credentials(credentials);
+            Ok((mqtt, Some(broker)))
         }
     }
 }
@@ -414,6 +543,12 @@ impl Mqtt {
             credentials,
             tls,
         })
+    }
+
+    /// The same connector, logging in as `credentials`.
+    pub fn with_credentials(mut self, credentials: Credentials) -> Self {
+        self.credentials = Some((credentials.username, credentials.password));
+        self
     }
 
     pub fn broker(&self) -> &BrokerAddress {

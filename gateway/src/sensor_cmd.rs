@@ -88,7 +88,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(url) => BrokerAddress::parse(url)?,
         None => BrokerAddress::tcp(config.mqtt.embedded_listen),
     };
-    let mqtt = Mqtt::new(&config.mqtt, broker.clone())?;
+    let mut mqtt = Mqtt::new(&config.mqtt, broker.clone())?;
+    if config.mqtt.broker.is_none() {
+        // The embedded broker asks who we are: as the gateway that made it says.
+        let credentials = match (&config.mqtt.username, &config.mqtt.password) {
+            (Some(_), Some(_)) => config.mqtt.embedded_credentials()?,
+            _ => config.mqtt.stored_credentials()?.with_context(|| {
+                format!(
+                    "no credentials for the embedded broker in {}: start `ddr serve` first, or set [mqtt] username and password",
+                    config.mqtt.credentials_file.display()
+                )
+            })?,
+        };
+        mqtt = mqtt.with_credentials(credentials);
+    }
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -59,7 +59,7 @@ pub struct SensorsConfig {
     pub initial_temperature: f64,
     /// The virtual clock's first time of day, `HH:MM[:SS]`; inside the default working window so
     /// a new user can start cleaning at once.
-    pub initial_time: String,
+    pub initial_time: TimeOfDay,
     /// How often the virtual sensors publish, in milliseconds of simulated time.
     pub publish_period_ms: u64,
 }
@@ -74,7 +74,7 @@ impl Default for SensorsConfig {
             virtual_thermometer: true,
             virtual_clock: true,
             initial_temperature: 21.0,
-            initial_time: "09:30:00".to_owned(),
+            initial_time: TimeOfDay::hm(9, 30),
             publish_period_ms: 1000,
         }
     }
@@ -85,8 +85,6 @@ impl Default for SensorsConfig {
 pub enum SensorsConfigError {
     #[error("sensors.initial_temperature: {0}")]
     InitialTemperature(PayloadError),
-    #[error("sensors.initial_time: {0}")]
-    InitialTime(PayloadError),
     #[error("sensors.publish_period_ms must be above 0")]
     ZeroPeriod,
     #[error("sensors.{0} must not be empty")]
@@ -98,7 +96,6 @@ impl SensorsConfig {
     pub fn validate(&self) -> Result<(), SensorsConfigError> {
         check_temperature(self.initial_temperature)
             .map_err(SensorsConfigError::InitialTemperature)?;
-        parse_time_text(self.initial_time.trim()).map_err(SensorsConfigError::InitialTime)?;
         if self.publish_period_ms == 0 {
             return Err(SensorsConfigError::ZeroPeriod);
         }
@@ -438,10 +435,8 @@ pub fn spawn_virtual_sensors(
             vec![config.clock_topic.clone()],
             shutdown.clone(),
         );
-        let start =
-            parse_time_text(config.initial_time.trim()).map_err(SensorsConfigError::InitialTime)?;
         let state = VirtualClock {
-            set_to: start,
+            set_to: config.initial_time.seconds(),
             set_at: clock.now(),
         };
         tokio::spawn(run_virtual(state, session, config, clock, shutdown));
@@ -760,17 +755,9 @@ mod tests {
     fn the_default_config_is_valid_and_starts_inside_the_working_window() {
         let config = SensorsConfig::default();
         assert_eq!(config.validate(), Ok(()));
-        let start = parse_time_text(&config.initial_time).unwrap();
-        assert!((9 * 3600..11 * 3600).contains(&start));
+        let start = config.initial_time;
+        assert!(start.in_window(TimeOfDay::hm(9, 0), TimeOfDay::hm(11, 0)));
         assert!(config.initial_temperature <= 25.0);
-        let bad = SensorsConfig {
-            initial_time: "25:00".into(),
-            ..SensorsConfig::default()
-        };
-        assert!(matches!(
-            bad.validate(),
-            Err(SensorsConfigError::InitialTime(_))
-        ));
         let bad = SensorsConfig {
             initial_temperature: f64::NAN,
             ..SensorsConfig::default()

@@ -57,37 +57,87 @@ impl Args {
     }
 }
 
-/// Runs `ddr serve` until Ctrl-C.
+/// Runs `ddr serve` until SIGTERM or SIGINT (Ctrl-C); either runs the orderly shutdown (the
+/// run ends, the robot gets its alarm, the lamp goes off, the state is published) and exits 0.
+/// A second signal during it exits at once.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let config = Config::load(args.config.as_deref(), &args.overrides())?;
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     runtime.block_on(async {
+        // Listening from the start: a signal that comes while starting up still shuts down
+        // in order.
+        let mut signals = Signals::new().context("cannot listen for signals")?;
         let system = System::start(config).await?;
         let web = crate::web::start(system.app.clone(), &system.config)
             .await
             .context("cannot start the web server")?;
-        if let Some(password) = &web.first_password {
-            // Shown once, on the terminal only: the users file keeps just its hash.
-            eprintln!(
-                "created the operator \"admin\" with the password {password}\n\
-                 (in {}; change it with `ddr user`)",
-                system.config.web.users_file.display()
+        if let Some(file) = &web.first_password {
+            // The password itself stays out of the log stream, which may end up in a journal.
+            tracing::warn!(
+                "created the operator \"admin\"; its password is in {} (readable only by you): \
+                 log in, then delete the file or change the password with `ddr user password admin`",
+                file.display()
             );
         }
         tracing::info!(
             robot = %system.robot_address,
             broker = %system.broker_address,
             console = %web.local_addr,
-            "the gateway is running; Ctrl-C stops it"
+            "the gateway is running; Ctrl-C or SIGTERM stops it"
         );
-        tokio::signal::ctrl_c()
-            .await
-            .context("cannot listen for Ctrl-C")?;
-        tracing::info!("shutting down");
+        let signal = signals.next().await;
+        tracing::info!("{signal}: shutting down (a second signal exits at once)");
+        tokio::spawn(async move {
+            let signal = signals.next().await;
+            tracing::warn!("{signal} again: exiting without finishing the shutdown");
+            std::process::exit(1);
+        });
         web.shutdown().await;
         system.shutdown().await;
+        tracing::info!("shut down");
         Ok(ExitCode::SUCCESS)
     })
+}
+
+/// The signals that stop the gateway: SIGTERM (systemd, Docker, `kill`) and SIGINT (Ctrl-C).
+struct Signals {
+    #[cfg(unix)]
+    terminate: tokio::signal::unix::Signal,
+    #[cfg(unix)]
+    interrupt: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn new() -> std::io::Result<Self> {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            Ok(Signals {
+                terminate: signal(SignalKind::terminate())?,
+                interrupt: signal(SignalKind::interrupt())?,
+            })
+        }
+        #[cfg(not(unix))]
+        Ok(Signals {})
+    }
+
+    /// Waits for the next signal and names it.
+    async fn next(&mut self) -> &'static str {
+        #[cfg(unix)]
+        {
+            tokio::select! {
+                _ = self.terminate.recv() => "SIGTERM",
+                _ = self.interrupt.recv() => "SIGINT",
+            }
+        }
+        #[cfg(not(unix))]
+        {
+            match tokio::signal::ctrl_c().await {
+                Ok(()) => "Ctrl-C",
+                Err(_) => std::future::pending().await,
+            }
+        }
+    }
 }
 
 /// A running system.
@@ -105,6 +155,9 @@ pub struct System {
     pub mqtt: mqtt::Mqtt,
     broker: Option<EmbeddedBroker>,
     shutdown: CancellationToken,
+    /// Ends the app first, so its last words (the run's end, the alarm, the lamp off) reach
+    /// the other tasks before they are told to end.
+    app_shutdown: CancellationToken,
     /// The tasks whose last words (alarm, lamp off, state) the shutdown waits for.
     last_words: Vec<tokio::task::JoinHandle<()>>,
 }
@@ -154,6 +207,8 @@ impl System {
             config.robot.clone(),
             (config.cleaning.width, config.cleaning.height),
             robot_address.clone(),
+            room.as_ref()
+                .map(|room| -> robot::link::Announce { std::sync::Arc::new(room.reserve_for()) }),
             clock,
             shutdown.child_token(),
         );
@@ -171,9 +226,10 @@ impl System {
             config.cleaning.width,
             config.cleaning.height,
         );
+        let app_shutdown = shutdown.child_token();
         let (app, app_task) = app::spawn(
             config.cleaning.clone(),
-            config.lamp.period_ms,
+            crate::supervisor::Setup::new(&config, &clock),
             store,
             app::Parts {
                 robot_requests: link.requests,
@@ -181,9 +237,10 @@ impl System {
                 sensors: readings,
                 blinker: lamps.blinker.commands,
                 lamp: lamps.blinker.lamp,
+                bridge: lamps.blinker.bridge,
             },
             clock,
-            shutdown.child_token(),
+            app_shutdown.clone(),
         )?;
         let state_task = spawn_state_topic(
             &mqtt,
@@ -204,6 +261,7 @@ impl System {
             mqtt,
             broker,
             shutdown,
+            app_shutdown,
             last_words,
         })
     }
@@ -211,8 +269,17 @@ impl System {
     /// Stops every task: a run going ends, the robot gets its alarm, the lamp goes off. Waits
     /// for the tasks that have last words to end (each for at most [`LAST_WORDS`]).
     pub async fn shutdown(self) {
+        // The app first: it ends a run going ("gateway shutting down") and hands the alarm
+        // and the lamp's "off" to the link and the blinker while they still listen.
+        self.app_shutdown.cancel();
+        let mut last_words = self.last_words.into_iter();
+        if let Some(app) = last_words.next() {
+            if tokio::time::timeout(LAST_WORDS, app).await.is_err() {
+                tracing::warn!("the app did not end within {LAST_WORDS:?} of the shutdown");
+            }
+        }
         self.shutdown.cancel();
-        for task in self.last_words {
+        for task in last_words {
             if tokio::time::timeout(LAST_WORDS, task).await.is_err() {
                 tracing::warn!("a task did not end within {LAST_WORDS:?} of the shutdown");
             }
@@ -229,38 +296,106 @@ impl System {
     }
 }
 
-/// Publishes the state, retained, on `topic` for other consumers: at most four times a second,
-/// always the latest, and again on every new connection (a restarted broker has lost it).
+/// How often the state topic may carry a new state.
+const STATE_INTERVAL: Duration = Duration::from_millis(250);
+
+/// How long the state topic's last publication, at shutdown, may wait for the broker.
+const LAST_STATE_WAIT: Duration = Duration::from_secs(2);
+
+/// Publishes the state, retained, on `topic` for other consumers: only ever the latest. At most
+/// one publication is in flight: the next waits for the broker's acknowledgement, and the state
+/// is read only when it is sent, so a broker that stalls gets one stale state, never a queue of
+/// them, and a reconnection gets the current state once. It ends after the application, with
+/// its final state published (for at most [`LAST_STATE_WAIT`]).
 fn spawn_state_topic(
     mqtt: &mqtt::Mqtt,
     topic: String,
     app: AppHandle,
     shutdown: CancellationToken,
 ) -> tokio::task::JoinHandle<()> {
-    let session = mqtt.session("state", Vec::new(), shutdown.clone());
+    // Its own end, after the last state is out.
+    let session_end = CancellationToken::new();
+    let session = mqtt.session("state", Vec::new(), session_end.clone());
     tokio::spawn(async move {
         // The whole session, not only the fields used: it ends when its receiver is dropped.
         let mut session = session;
         let mut watch = app.watch();
+        drop(app);
+        // The state has changed since it was last published on this connection.
+        let mut dirty = true;
+        // The acknowledgement count that marks the publication in flight as taken.
+        let mut in_flight: Option<u64> = None;
+        let mut next_at = tokio::time::Instant::now();
+        // Set once the application has ended: the time to stop waiting for the broker.
+        let mut last_by: Option<tokio::time::Instant> = None;
+        let mut hard_by: Option<tokio::time::Instant> = None;
         loop {
-            tokio::select! {
-                _ = shutdown.cancelled() => break,
-                changed = watch.changed() => if changed.is_err() { break },
-                up = session.connected.changed() => if up.is_err() { break },
+            let connected = session.publisher.is_connected();
+            if let Some(by) = last_by {
+                let done = !dirty && in_flight.is_none();
+                if done || !connected || tokio::time::Instant::now() >= by {
+                    if !done {
+                        tracing::warn!("the final state may not have reached the broker");
+                    }
+                    break;
+                }
             }
-            if !session.publisher.is_connected() {
-                continue;
-            }
-            let published = watch.borrow_and_update().clone();
-            match serde_json::to_vec(&published.state) {
-                Ok(json) => {
-                    if !session.publisher.publish_reliably(&topic, json, true) {
-                        tracing::debug!("state not published");
+            let now = tokio::time::Instant::now();
+            if connected && dirty && in_flight.is_none() && now >= next_at {
+                let published = watch.borrow_and_update().clone();
+                match serde_json::to_vec(&published.state) {
+                    Ok(json) => {
+                        let acknowledged = *session.acknowledged.borrow();
+                        if session.publisher.publish_reliably(&topic, json, true) {
+                            in_flight = Some(acknowledged + 1);
+                            dirty = false;
+                            next_at = now + STATE_INTERVAL;
+                        } else {
+                            tracing::debug!("state not published");
+                        }
+                    }
+                    Err(e) => {
+                        tracing::warn!("cannot encode the state: {e}");
+                        dirty = false;
                     }
                 }
-                Err(e) => tracing::warn!("cannot encode the state: {e}"),
             }
-            tokio::time::sleep(Duration::from_millis(250)).await;
+            let wait_turn = dirty && in_flight.is_none() && connected && now < next_at;
+            tokio::select! {
+                changed = watch.changed(), if last_by.is_none() => {
+                    dirty = true;
+                    if changed.is_err() {
+                        // The application has ended; its final state goes out last.
+                        last_by = Some(tokio::time::Instant::now() + LAST_STATE_WAIT);
+                    }
+                }
+                up = session.connected.changed() => {
+                    if up.is_err() {
+                        break;
+                    }
+                    // A new connection is a clean session: nothing of the old one is in
+                    // flight, and the broker may have lost the retained state.
+                    in_flight = None;
+                    dirty = true;
+                }
+                acked = session.acknowledged.changed() => {
+                    if acked.is_err() {
+                        break;
+                    }
+                    let count = *session.acknowledged.borrow_and_update();
+                    if in_flight.is_some_and(|wanted| count >= wanted) {
+                        in_flight = None;
+                    }
+                }
+                _ = tokio::time::sleep_until(next_at), if wait_turn => {}
+                _ = tokio::time::sleep_until(last_by.unwrap_or(now)), if last_by.is_some() => {}
+                // Should the application not end, the shutdown still ends this.
+                _ = shutdown.cancelled(), if hard_by.is_none() => {
+                    hard_by = Some(tokio::time::Instant::now() + LAST_WORDS);
+                }
+                _ = tokio::time::sleep_until(hard_by.unwrap_or(now)), if hard_by.is_some() => break,
+            }
         }
+        session_end.cancel();
     })
 }

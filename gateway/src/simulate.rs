@@ -64,18 +64,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         std::fs::write(path, mapfile::render(map))
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
-    if args.json {
+    let text = if args.json {
         let json = JsonReport {
             report: &report,
             map: report.map.rows().collect(),
             plan_time_us_total: round2(total),
             plan_time_us_max: round2(max),
         };
-        println!("{}", serde_json::to_string(&json)?);
+        format!("{}\n", serde_json::to_string(&json)?)
     } else {
-        print!("{}", readable(&report, total, max));
-    }
+        readable(&report, total, max)
+    };
+    write_out(&text)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// Writes the report to stdout. A reader that stops early (`ddr simulate --json | head`) has
+/// what it wanted: a closed pipe ends quietly, where `print!` would panic.
+fn write_out(text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::new(e).context("cannot write the report"))
+        }
+        _ => Ok(()),
+    }
 }
 
 fn read_map(path: &PathBuf) -> anyhow::Result<TileMap> {

@@ -18,15 +18,17 @@
 //!   [`State::apply`] and emitted, so a console applying the same updates holds the same state.
 
 use crate::config::CleaningConfig;
+use crate::lamp::hue::BridgeHealth;
 use crate::lamp::BlinkerCommand;
 use crate::maps::Loaded;
 use crate::robot::{RobotEvent, RobotRequest, Sonar};
 use crate::sensors::{Reading, SensorReading};
 use shared::state::{
-    Conditions, EndReason, Level, LogEntry, Phase, Refusal, Refusals, Run, Settings, State, Update,
+    Conditions, EndReason, LampHealth, Level, LogEntry, Phase, Refusal, Refusals, Run, Settings,
+    State, Update,
 };
 use shared::{
-    Cleaner, Input as CleanerInput, Outcome, Output as CleanerOutput, TileMap, TimeOfDay,
+    Action, Cleaner, Input as CleanerInput, Outcome, Output as CleanerOutput, TileMap, TimeOfDay,
 };
 use std::path::PathBuf;
 use std::time::Duration;
@@ -64,6 +66,8 @@ pub enum Input {
     Robot(RobotEvent),
     /// The lamp is now lit or dark.
     Lamp { on: bool },
+    /// The Hue adapter's latest news of the bridge.
+    Bridge(BridgeHealth),
     /// Time has passed: judge the conditions again.
     Tick,
     /// How saving the map went: where it was written, or why not.
@@ -107,8 +111,7 @@ struct Confirming {
 #[derive(Debug)]
 pub struct Supervisor {
     cfg: CleaningConfig,
-    /// The working window (the configuration is validated, so both parse).
-    window: (TimeOfDay, TimeOfDay),
+    setup: Setup,
     cleaner: Cleaner,
     /// The last temperature and when it arrived.
     temperature: Option<(f64, Duration)>,
@@ -120,31 +123,67 @@ pub struct Supervisor {
     sonar_end_at: Option<Duration>,
     connected: bool,
     confirming: Option<Confirming>,
+    /// The Hue adapter's last report, to tell what changed.
+    bridge: Option<BridgeHealth>,
     state: State,
     out: Vec<Output>,
 }
 
+/// What the published settings tell beyond the cleaning itself: the rest of the configuration
+/// a user sees in the console and in START's refusals.
+#[derive(Clone, Debug)]
+pub struct Setup {
+    pub lamp_period_ms: u64,
+    /// The name sonar1 reports with.
+    pub start_sonar: String,
+    /// The gateway's virtual clock and thermometer run (so `ddr sensor` can set them).
+    pub virtual_clock: bool,
+    pub virtual_thermometer: bool,
+    /// The wall-clock time at the clock's zero (ms since the Unix epoch) and the clock's scale:
+    /// what stamps each event with the time of day it happened at.
+    pub wall_origin_ms: u64,
+    pub time_scale: f64,
+}
+
+impl Setup {
+    pub fn new(config: &crate::config::Config, clock: &crate::clock::Clock) -> Setup {
+        Setup {
+            lamp_period_ms: config.lamp.period_ms,
+            start_sonar: config.robot.sonar_start.clone(),
+            virtual_clock: config.sensors.virtual_clock,
+            virtual_thermometer: config.sensors.virtual_thermometer,
+            wall_origin_ms: clock.origin_wall_ms(),
+            time_scale: clock.scale(),
+        }
+    }
+
+    /// The wall-clock time of the simulated time `at`, in ms since the Unix epoch.
+    fn wall_ms(&self, at: Duration) -> u64 {
+        let real = at.as_secs_f64() * 1000.0 / self.time_scale;
+        self.wall_origin_ms.saturating_add(real as u64)
+    }
+}
+
 impl Supervisor {
     /// A supervisor for the room `cfg` describes, before anything has been heard.
-    pub fn new(cfg: CleaningConfig, lamp_period_ms: u64) -> Result<Self, shared::map::SizeError> {
+    pub fn new(cfg: CleaningConfig, setup: Setup) -> Result<Self, shared::map::SizeError> {
         let cleaner = Cleaner::new(usize::from(cfg.width), usize::from(cfg.height))?;
-        let window = (
-            TimeOfDay::parse(&cfg.window_start).unwrap_or_default(),
-            TimeOfDay::parse(&cfg.window_end).unwrap_or_default(),
-        );
         let settings = Settings {
             width: cfg.width,
             height: cfg.height,
             max_temperature: cfg.max_temperature,
-            window_start: cfg.window_start.clone(),
-            window_end: cfg.window_end.clone(),
+            window_start: cfg.window_start,
+            window_end: cfg.window_end,
             sonar_distance: cfg.sonar_distance,
-            lamp_period_ms,
+            lamp_period_ms: setup.lamp_period_ms,
+            start_sonar: setup.start_sonar.clone(),
+            virtual_clock: setup.virtual_clock,
+            virtual_thermometer: setup.virtual_thermometer,
         };
         let state = State::idle(cleaner.map().clone(), settings);
         Ok(Supervisor {
             cfg,
-            window,
+            setup,
             cleaner,
             temperature: None,
             time: None,
@@ -152,6 +191,7 @@ impl Supervisor {
             sonar_end_at: None,
             connected: false,
             confirming: None,
+            bridge: None,
             state,
             out: Vec::new(),
         })
@@ -207,6 +247,7 @@ impl Supervisor {
                     self.emit(Update::Lamp { on });
                 }
             }
+            Input::Bridge(report) => self.bridge_report(now, report),
             Input::Tick => {
                 self.refresh_conditions(now);
                 self.check_run_conditions(now);
@@ -245,8 +286,8 @@ impl Supervisor {
         Conditions {
             temperature,
             temperature_ok: temperature.is_some_and(|c| c <= self.cfg.max_temperature),
-            time: time.map(|t| t.to_string()),
-            time_ok: time.is_some_and(|t| t.in_window(self.window.0, self.window.1)),
+            time,
+            time_ok: time.is_some_and(|t| t.in_window(self.cfg.window_start, self.cfg.window_end)),
             at_start,
             robot_connected: self.connected,
         }
@@ -273,7 +314,7 @@ impl Supervisor {
             (_, None) => Some(EndReason::SensorLost {
                 sensor: "clock".into(),
             }),
-            (_, Some(time)) if !c.time_ok => Some(EndReason::OutOfHours { time: time.clone() }),
+            (_, Some(time)) if !c.time_ok => Some(EndReason::OutOfHours { time: *time }),
             _ => None,
         };
         if let Some(reason) = reason {
@@ -337,6 +378,12 @@ impl Supervisor {
         let blank = TileMap::new(usize::from(self.cfg.width), usize::from(self.cfg.height))
             .unwrap_or_else(|_| self.cleaner.map().clone());
         self.emit(Update::Map { map: blank });
+        // The robot stands where this run starts, not where the last one left it.
+        if self.state.pose != self.cleaner.pose() {
+            self.emit(Update::Pose {
+                pose: self.cleaner.pose(),
+            });
+        }
         self.emit(Update::Run {
             run: Run {
                 phase: Phase::Cleaning,
@@ -426,6 +473,68 @@ impl Supervisor {
         }
     }
 
+    /// Turns the Hue adapter's report into the lamp health of the state, and logs an event
+    /// once per change of health (the check at start, a new failure, the recovery), never per
+    /// attempt.
+    fn bridge_report(&mut self, now: Duration, report: BridgeHealth) {
+        let before = self
+            .bridge
+            .replace(report.clone())
+            .unwrap_or_else(|| BridgeHealth {
+                bridge: report.bridge.clone(),
+                ..BridgeHealth::default()
+            });
+        let name = &report.bridge;
+        if report.check != before.check {
+            match &report.check {
+                Some(Ok(found)) => {
+                    self.log(now, Level::Info, format!("Hue bridge {name}: {found}"))
+                }
+                Some(Err(problem)) => {
+                    self.log(now, Level::Warning, format!("Hue bridge {name}: {problem}"))
+                }
+                None => {}
+            }
+        } else if report.error != before.error {
+            match &report.error {
+                Some(error) => self.log(
+                    now,
+                    Level::Warning,
+                    format!("Hue bridge {name}: {error}; retrying"),
+                ),
+                None => self.log(
+                    now,
+                    Level::Info,
+                    format!("Hue bridge {name} answering again"),
+                ),
+            }
+        }
+        let mut health = self
+            .state
+            .lamp_health
+            .clone()
+            .unwrap_or_else(|| LampHealth {
+                bridge: name.clone(),
+                ..LampHealth::default()
+            });
+        if report.confirmed > before.confirmed {
+            health.ok = true;
+            health.last_success_ms = Some(millis(now));
+        }
+        if let Some(error) = report
+            .error
+            .as_ref()
+            .filter(|_| report.error != before.error)
+        {
+            health.ok = false;
+            health.last_error = Some(error.clone());
+            health.last_error_ms = Some(millis(now));
+        }
+        if self.state.lamp_health.as_ref() != Some(&health) {
+            self.emit(Update::LampHealth { health });
+        }
+    }
+
     /// Whether the tile the robot is moving onto lies against the room's edge, so that meeting
     /// the wall means it arrived rather than that something is in the way.
     fn ahead_is_against_a_wall(&self) -> bool {
@@ -496,8 +605,18 @@ impl Supervisor {
 
     /// Ends the run for `reason`: the robot stops, the lamp stops blinking.
     fn end_run(&mut self, now: Duration, reason: EndReason) {
+        // A turn cannot be cut short (the robot takes an alarm only once it is over): one under
+        // way leaves the robot facing where it was turning to.
+        let turning = self
+            .cleaner
+            .pending()
+            .filter(|a| matches!(a, Action::TurnLeft | Action::TurnRight));
         if self.cleaner.is_running() {
             self.cleaner.handle(CleanerInput::Stop).ok();
+        }
+        let (width, height) = (self.cfg.width, self.cfg.height);
+        if let Some(pose) = turning.and_then(|turn| self.state.pose.after(turn, width, height)) {
+            self.emit(Update::Pose { pose });
         }
         self.confirming = None;
         // A run that ended on its own has its robot standing still; any other may be moving.
@@ -527,6 +646,7 @@ impl Supervisor {
         }
         let entry = LogEntry {
             at_ms: millis(now),
+            wall_ms: self.setup.wall_ms(now),
             level,
             text,
         };

@@ -15,8 +15,11 @@
 //!    robot backs up to realign with the grid, drops its plan and plans again.
 //! 3. **Recheck.** When no `0` tile can be reached, every `t` becomes `p` and the robot tries
 //!    each `p` it can reach, along a short tour planned over all of them from where it stands
-//!    to the end-point: a free one is cleaned (`1`), a blocked one becomes `x`. Any `0` tiles a
-//!    freed `p` opens up are swept as in step 1.
+//!    to the end-point, each `p` reached from the tile it was bumped from (a tour that may
+//!    arrive on one side of a thin wall and leave from the other would pass through it): a free
+//!    one is cleaned (`1`), a blocked one becomes `x`. Any `0` tiles a freed `p` opens up are
+//!    swept as in step 1. A round too large to plan a tour for within a few milliseconds tries
+//!    its `p` tiles nearest first.
 //! 4. **Finish.** Then it drives to the end-point and finishes [`Outcome::Completed`], with the
 //!    map to save; if the end-point cannot be reached, it finishes
 //!    [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
@@ -26,11 +29,15 @@
 //!
 //! # Saved maps
 //!
-//! A run may start from the map saved by the last completed one. Its obstacles start as `t`:
-//! the sweep plans around them without bumping into them, and the recheck round tries each one
-//! it can reach once. An obstacle that is still there costs one bump and becomes `x`; one that
-//! has gone costs nothing more, and its tile is cleaned. So a stale saved map can never make a
-//! tile uncleanable or the end-point unreachable.
+//! A run may start from the map saved by the last completed one. Its obstacles load as `x`,
+//! known obstacles that need not be found again (R-Map), so the route plans around them over
+//! the floor it knows. Each is also a goal like a `0` tile, tried once where the route passes
+//! it rather than in a round at the end: one still there costs one bump and stays `x`; one that
+//! has gone is cleaned. Tiles the saved map calls free but that block now are new findings, and
+//! R-AvoidMobile's `t` → `p` → `x` applies to them. So a stale saved map can never make a tile
+//! uncleanable or the end-point unreachable, except a tile where a mobile obstacle happens to
+//! stand on a saved obstacle's place when it is tried: that stays the obstacle the map knew
+//! until a later run finds it gone.
 
 use crate::geom::{Action, Heading, Pos, Pose};
 use crate::map::{SizeError, Tile, TileMap};
@@ -114,17 +121,86 @@ pub struct Cleaner {
     running: bool,
     /// Blocked forward moves into each tile during this run.
     blocks: Vec<u8>,
+    /// Obstacles of the saved map not yet tried in this run: goals like `0` tiles, tried once
+    /// where the route passes them.
+    unconfirmed: Vec<bool>,
+    /// Per tile, the index of the tile the robot last bumped into it from: where a recheck
+    /// tour tries it again.
+    bumped_from: Vec<u32>,
     /// How many tiles are `t`, so deciding whether to recheck costs nothing.
     detected: usize,
     /// The `p` tiles of the recheck round in tour order, the next one last.
     tour: Vec<Pos>,
     /// Per tile, its index in `tour`: how far down the tour a `p` tile comes.
     tour_index: Vec<u32>,
+    flood: Flood,
 }
 
-/// Rounds with more `p` tiles than this try them nearest first instead, to bound the pause: the
-/// tour costs a search of the room per tile (tens of milliseconds on 100×100 at this many).
-const MAX_TOUR: usize = 512;
+/// A breadth-first flood over tiles, its buffers reused: whether any goal can be reached at
+/// all, before a search over poses that would otherwise try every pose of the room to learn
+/// that none can (milliseconds on 100×100, and it happens at every round's end).
+#[derive(Clone, Debug, Default)]
+struct Flood {
+    seen: Vec<u32>,
+    generation: u32,
+    queue: Vec<u32>,
+}
+
+impl Flood {
+    /// Whether a tile `is_goal` accepts is next to a passable tile the robot can reach from
+    /// `from`. Stops at the first, so a goal nearby costs little.
+    fn reaches(&mut self, map: &TileMap, from: Pos, is_goal: impl Fn(usize, Tile) -> bool) -> bool {
+        if self.seen.len() != map.len() {
+            self.seen = vec![0; map.len()];
+            self.generation = 0;
+        }
+        self.generation = self.generation.wrapping_add(1);
+        if self.generation == 0 {
+            self.seen.fill(0);
+            self.generation = 1;
+        }
+        let (w, len) = (usize::from(map.width()), map.len());
+        let tiles = map.tiles();
+        self.queue.clear();
+        let start = map.index(from);
+        self.seen[start] = self.generation;
+        self.queue.push(start as u32);
+        let mut head = 0;
+        while let Some(&at) = self.queue.get(head) {
+            head += 1;
+            for next in neighbours(at as usize, w, len) {
+                if self.seen[next] == self.generation {
+                    continue;
+                }
+                self.seen[next] = self.generation;
+                let tile = tiles[next];
+                if is_goal(next, tile) {
+                    return true;
+                }
+                if passable(tile) {
+                    self.queue.push(next as u32);
+                }
+            }
+        }
+        false
+    }
+}
+
+/// Rounds whose tour would take more than this many tile visits to work out (a search of the
+/// room per `p` tile) try the `p` tiles nearest first instead, so no decision pauses the robot:
+/// a few milliseconds' work at most.
+const TOUR_WORK: usize = 100_000;
+
+/// Rounds with more `p` tiles than this try them nearest first: improving the tour costs the
+/// square of its length per pass.
+const MAX_TOUR: usize = 250;
+
+/// Node pairs the tour's improvement may look at in all, to bound its pause as [`TOUR_WORK`]
+/// bounds the distances'.
+const TOUR_PAIRS: usize = 200_000;
+
+/// No tile.
+const NO_TILE: u32 = u32::MAX;
 
 /// Actions a `p` tile later in the tour must save to be tried before the next one, per place
 /// it comes later. A tour counts tiles, not turns; this lets a nearby tile that is cheap to
@@ -150,6 +226,9 @@ impl Cleaner {
             pending: None,
             running: false,
             tour_index: vec![0; blocks.len()],
+            bumped_from: vec![NO_TILE; blocks.len()],
+            unconfirmed: vec![false; blocks.len()],
+            flood: Flood::default(),
             blocks,
             detected: 0,
             tour: Vec::new(),
@@ -243,6 +322,8 @@ impl Cleaner {
         }
         self.map.fill(Tile::Uncleaned);
         self.blocks.fill(0);
+        self.bumped_from.fill(NO_TILE);
+        self.unconfirmed.fill(false);
         self.detected = 0;
         self.tour.clear();
         self.plan.clear();
@@ -257,7 +338,9 @@ impl Cleaner {
             // No obstacle stands on the start- or end-point; a map that says so is ignored there.
             for (pos, tile) in saved.iter() {
                 if tile.is_blocked() && pos != start && pos != end {
-                    self.set(pos, Tile::Detected, out);
+                    self.set(pos, Tile::Obstacle, out);
+                    let i = self.map.index(pos);
+                    self.unconfirmed[i] = true;
                 }
             }
         }
@@ -283,6 +366,8 @@ impl Cleaner {
         };
         self.pose = pose;
         if action == Action::Forward && self.map.get(pose.pos) != Some(Tile::Cleaned) {
+            let i = self.map.index(pose.pos);
+            self.unconfirmed[i] = false; // a saved obstacle that has gone
             self.set(pose.pos, Tile::Cleaned, out);
         }
         out.push(Output::Pose(pose));
@@ -294,6 +379,12 @@ impl Cleaner {
         if let Some(ahead) = self.map.neighbor(self.pose.pos, self.pose.heading) {
             let i = self.map.index(ahead);
             self.blocks[i] = self.blocks[i].saturating_add(1);
+            self.bumped_from[i] = self.map.index(self.pose.pos) as u32;
+            if std::mem::take(&mut self.unconfirmed[i]) {
+                // A saved obstacle, still there: it stays `x`.
+                self.send(Action::BackUp, out);
+                return;
+            }
             let was = self.map.get(ahead);
             let tile = if was == Some(Tile::Rechecking) || self.blocks[i] >= BLOCKS_TO_OBSTACLE {
                 Tile::Obstacle
@@ -312,7 +403,7 @@ impl Cleaner {
                 self.send(action, out);
                 return;
             }
-            if self.plan_lane_step() || self.plan_to(Goal::Nearest(Tile::Uncleaned)) {
+            if self.plan_lane_step() || self.plan_uncleaned() {
                 continue;
             }
             if self.detected > 0 {
@@ -350,7 +441,7 @@ impl Cleaner {
             let Some(next) = self.map.neighbor(self.pose.pos, heading) else {
                 continue;
             };
-            if self.map.get(next) != Some(Tile::Uncleaned) {
+            if !self.is_to_clean(next) {
                 continue;
             }
             // The plan is kept last action first.
@@ -366,6 +457,32 @@ impl Cleaner {
         false
     }
 
+    /// Whether the route still has to visit `pos`: a `0` tile, or a saved obstacle to try.
+    fn is_to_clean(&self, pos: Pos) -> bool {
+        self.map.get(pos) == Some(Tile::Uncleaned) || self.unconfirmed[self.map.index(pos)]
+    }
+
+    /// Plans to the nearest `0` tile or saved obstacle to try, if one can be reached.
+    fn plan_uncleaned(&mut self) -> bool {
+        let unconfirmed = &self.unconfirmed;
+        let to_clean = |i: usize, t: Tile| t == Tile::Uncleaned || unconfirmed[i];
+        if !self.flood.reaches(&self.map, self.pose.pos, to_clean) {
+            return false;
+        }
+        let map = &self.map;
+        let is_goal = |pos: Pos, t: Tile| to_clean(map.index(pos), t);
+        match self
+            .planner
+            .plan_best(map, self.pose, is_goal, |_| 0, passable)
+        {
+            Some((_, path)) if !path.is_empty() => {
+                self.plan.extend(path.iter().rev());
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// Orders the `p` tiles into a short tour from the robot to the end-point. Nearest first
     /// leaves stragglers that cost long drives back at the end.
     fn plan_tour(&mut self) {
@@ -377,11 +494,14 @@ impl Cleaner {
                 .filter(|&(_, t)| t == Tile::Rechecking)
                 .map(|(p, _)| p),
         );
-        if nodes.len() == 1 || nodes.len() > MAX_TOUR {
+        if nodes.len() == 1 || nodes.len() > MAX_TOUR || nodes.len() * self.map.len() > TOUR_WORK {
             return;
         }
         nodes.push(self.map.end());
-        let order = short_path(&distances(&self.map, &nodes), nodes.len());
+        let order = short_path(
+            &distances(&self.map, &nodes, &self.bumped_from),
+            nodes.len(),
+        );
         self.tour.extend(order.iter().rev().map(|&i| nodes[i]));
         for (i, &pos) in self.tour.iter().enumerate() {
             self.tour_index[self.map.index(pos)] = i as u32;
@@ -396,6 +516,12 @@ impl Cleaner {
                 break;
             }
             self.tour.pop();
+        }
+        let reachable = self
+            .flood
+            .reaches(&self.map, self.pose.pos, |_, t| t == Tile::Rechecking);
+        if !reachable {
+            return false;
         }
         let next = self
             .tour
@@ -467,66 +593,103 @@ fn passable(t: Tile) -> bool {
 }
 
 /// Distances in tiles between all `nodes` (row-major), over passable tiles the first node (the
-/// robot) can reach: from a free node its own tile, from a `p` the reachable tiles next to it.
-/// Only reachable ones: the unknown inside of a piece of furniture would make its far side look
-/// next door.
-fn distances(map: &TileMap, nodes: &[Pos]) -> Vec<u32> {
+/// robot) can reach: from a free node its own tile, from a `p` the tile it was bumped from
+/// (`bumped_from`), else the reachable tiles next to it. One tile per `p` where it can be: a
+/// tour that may arrive on one side of a thin wall and leave from the other would pass
+/// through it. Only reachable ones: the unknown inside of a piece of furniture would make its
+/// far side look next door.
+fn distances(map: &TileMap, nodes: &[Pos], bumped_from: &[u32]) -> Vec<u32> {
     let (w, len) = (usize::from(map.width()), map.len());
-    let neighbours = |k: usize| {
-        let (x, y) = (k % w, k / w);
-        [
-            (x > 0).then(|| k - 1),
-            (x + 1 < w).then(|| k + 1),
-            (y > 0).then(|| k - w),
-            (k + w < len).then(|| k + w),
-        ]
-        .into_iter()
-        .flatten()
-    };
-    let mut queue = Vec::with_capacity(len);
-    let mut bfs = |sources: &[usize], dist: &mut Vec<u32>, open: &[bool]| {
-        dist.clear();
-        dist.resize(len, FAR);
-        queue.clear();
-        for &s in sources {
-            dist[s] = 0;
-            queue.push(s);
-        }
-        let mut head = 0;
-        while let Some(&at) = queue.get(head) {
-            head += 1;
-            for k in neighbours(at) {
-                if open[k] && dist[k] == FAR {
-                    dist[k] = dist[at] + 1;
-                    queue.push(k);
-                }
+    let neighbours = |k: usize| neighbours(k, w, len);
+    // The passable tiles the robot can reach.
+    let tiles = map.tiles();
+    let mut reachable = vec![false; len];
+    let mut queue = vec![map.index(nodes[0])];
+    reachable[queue[0]] = true;
+    let mut head = 0;
+    while let Some(&at) = queue.get(head) {
+        head += 1;
+        for k in neighbours(at) {
+            if !reachable[k] && passable(tiles[k]) {
+                reachable[k] = true;
+                queue.push(k);
             }
         }
-    };
-    let free: Vec<bool> = map.tiles().iter().map(|&t| passable(t)).collect();
-    let mut dist = Vec::new();
-    bfs(&[map.index(nodes[0])], &mut dist, &free);
-    let reachable: Vec<bool> = dist.iter().map(|&d| d != FAR).collect();
+    }
     let seeds: Vec<Vec<usize>> = nodes
         .iter()
         .map(|&pos| {
             let k = map.index(pos);
+            let from = bumped_from[k] as usize;
             if reachable[k] {
                 vec![k]
+            } else if from < len && reachable[from] {
+                vec![from]
             } else {
                 neighbours(k).filter(|&j| reachable[j]).collect()
             }
         })
         .collect();
+    // The reachable tiles as a graph of their own, numbered in order, so each search from a
+    // node walks only them, without grid arithmetic.
+    let mut number = vec![NO_TILE; len];
+    let mut count = 0u32;
+    for (k, _) in reachable.iter().enumerate().filter(|&(_, &r)| r) {
+        number[k] = count;
+        count += 1;
+    }
+    let mut links: Vec<[u32; 4]> = Vec::with_capacity(count as usize);
+    for (k, _) in reachable.iter().enumerate().filter(|&(_, &r)| r) {
+        let mut link = [NO_TILE; 4];
+        for (slot, j) in link.iter_mut().zip(neighbours(k)) {
+            *slot = number[j];
+        }
+        links.push(link);
+    }
+    let mut near = vec![FAR; count as usize];
+    let mut queue: Vec<u32> = Vec::with_capacity(count as usize);
     let n = nodes.len();
     let mut d = vec![FAR; n * n];
     for i in 0..n {
-        bfs(&seeds[i], &mut dist, &reachable);
+        near.fill(FAR);
+        queue.clear();
+        for &k in &seeds[i] {
+            near[number[k] as usize] = 0;
+            queue.push(number[k]);
+        }
+        let mut head = 0;
+        while let Some(&at) = queue.get(head) {
+            head += 1;
+            let next = near[at as usize] + 1;
+            for &j in &links[at as usize] {
+                if j != NO_TILE && near[j as usize] == FAR {
+                    near[j as usize] = next;
+                    queue.push(j);
+                }
+            }
+        }
         for j in 0..n {
-            d[i * n + j] = seeds[j].iter().map(|&k| dist[k]).min().unwrap_or(FAR);
+            d[i * n + j] = seeds[j]
+                .iter()
+                .map(|&k| near[number[k] as usize])
+                .min()
+                .unwrap_or(FAR);
         }
     }
     d
+}
+
+/// The indices of the up to four tiles beside tile `k` of a map `w` tiles wide and `len` long.
+fn neighbours(k: usize, w: usize, len: usize) -> impl Iterator<Item = usize> {
+    let (x, y) = (k % w, k / w);
+    [
+        (x > 0).then(|| k - 1),
+        (x + 1 < w).then(|| k + 1),
+        (y > 0).then(|| k - w),
+        (k + w < len).then(|| k + w),
+    ]
+    .into_iter()
+    .flatten()
 }
 
 /// A short path from node 0 through every node to node `n - 1`, over distance table `d`:
@@ -546,7 +709,7 @@ fn short_path(d: &[u32], n: usize) -> Vec<usize> {
     seq.push(n - 1);
     let m = seq.len();
     // Each pass strictly shortens the path; the cap only bounds the work.
-    for _ in 0..100 {
+    for _ in 0..(TOUR_PAIRS / (2 * m * m)).clamp(1, 100) {
         let mut improved = false;
         for i in 0..m - 2 {
             for j in i + 2..m - 1 {

@@ -11,12 +11,12 @@
 
 use crate::geom::{Action, Heading, Pos, Pose};
 use crate::map::{Tile, TileMap};
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
-const STATE_BITS: u32 = 21;
-const STATE_MASK: u64 = (1 << STATE_BITS) - 1;
 const NONE: u32 = u32::MAX;
+
+/// Buckets in the ring of the open set. Every action costs one and moves the heuristic by at
+/// most two, so a state is queued at most three above the lowest `f` queued: four buckets hold
+/// them all, and the open set needs no heap.
+const BUCKETS: usize = 4;
 
 /// A reusable A* search over poses.
 #[derive(Clone, Debug, Default)]
@@ -28,8 +28,11 @@ pub struct Planner {
     parent: Vec<u32>,
     stamp: Vec<u32>,
     generation: u32,
-    /// Entries pack (f, inverted g, state) into one `u64`, so the heap compares integers.
-    open: BinaryHeap<Reverse<u64>>,
+    /// The open set by `f` modulo [`BUCKETS`]; entries pack (g, state) into one `u64`. Each
+    /// bucket is a stack, so among equal `f` the deepest state, nearest the goal, goes first.
+    open: [Vec<u64>; BUCKETS],
+    /// Entries in `open`.
+    queued: usize,
     path: Vec<Action>,
     expanded: usize,
 }
@@ -87,7 +90,8 @@ impl Planner {
 
     /// Plans to the goal tile with the lowest cost plus `penalty`, other than the one the robot
     /// stands on; ties go to the top-most, then left-most. The penalty lets the caller prefer
-    /// some goals without a second search.
+    /// some goals without a second search. `is_goal` alone decides what a goal is, even an
+    /// [`Tile::Obstacle`]: a saved obstacle the cleaner means to try once.
     pub fn plan_best(
         &mut self,
         map: &TileMap,
@@ -126,22 +130,24 @@ impl Planner {
         };
         let heuristic = |pose: Pose| target.map_or(0, |t| lower_bound(pose, t));
         let first_only = target.is_some();
-        let goal_at = |pos: Pos| {
-            let tile = map.get(pos).unwrap_or(Tile::Obstacle);
-            tile != Tile::Obstacle && is_goal(pos, tile)
-        };
+        let goal_at = |pos: Pos| map.get(pos).is_some_and(|tile| is_goal(pos, tile));
         if goal_at(from.pos) {
             return Some((from.pos, &self.path));
         }
 
         let start = state(from.pos, from.heading);
-        self.open_state(start, 0, NONE, heuristic(from));
+        let mut f = heuristic(from);
+        self.open_state(start, 0, NONE, f);
         // The best goal so far: its score (cost plus penalty) and tile.
         let mut best: Option<(u32, Pos)> = None;
-        while let Some(Reverse(key)) = self.open.pop() {
-            let s = (key & STATE_MASK) as u32;
-            let g = ((key >> STATE_BITS) & STATE_MASK) as u32;
-            let g = (STATE_MASK as u32) - g;
+        while self.queued > 0 {
+            let Some(key) = self.open[f as usize % BUCKETS].pop() else {
+                f += 1;
+                continue;
+            };
+            self.queued -= 1;
+            let s = key as u32;
+            let g = (key >> 32) as u32;
             if g > self.cost[s as usize] {
                 continue; // stale: a cheaper way here was found after this entry
             }
@@ -192,7 +198,7 @@ impl Planner {
                 }
             }
         }
-        self.open.clear();
+        self.clear_open();
         let (_, pos) = best?;
         Some((pos, &self.path))
     }
@@ -214,7 +220,14 @@ impl Planner {
             self.stamp.fill(0);
             self.generation = 1;
         }
-        self.open.clear();
+        self.clear_open();
+    }
+
+    fn clear_open(&mut self) {
+        for bucket in &mut self.open {
+            bucket.clear();
+        }
+        self.queued = 0;
     }
 
     /// Records a way to state `s` at cost `g` if it beats what is known, and queues it.
@@ -226,11 +239,8 @@ impl Planner {
         self.stamp[i] = self.generation;
         self.cost[i] = g;
         self.parent[i] = parent;
-        let f = u64::from(g + h);
-        let inverted_g = STATE_MASK - u64::from(g);
-        self.open.push(Reverse(
-            (f << (2 * STATE_BITS)) | (inverted_g << STATE_BITS) | u64::from(s),
-        ));
+        self.open[(g + h) as usize % BUCKETS].push((u64::from(g) << 32) | u64::from(s));
+        self.queued += 1;
     }
 
     /// Rebuilds the actions that lead to state `end` into `self.path`.

@@ -257,9 +257,24 @@ impl PoseEstimator {
     /// `sigma` units.
     pub fn moved(&mut self, distance: f64, sigma: f64) {
         let sign = sign_of(self.heading);
-        let c = self.coord(axis_of(self.heading));
+        let axis = axis_of(self.heading);
+        let (lo, hi) = self.reachable(axis);
+        let c = self.coord(axis);
         c.mean += sign * distance;
         c.var += sigma * sigma;
+        // The walls stop the robot: a move timed past one ended at it.
+        c.mean = c.mean.clamp(lo, hi);
+    }
+
+    /// Where the robot's centre can be along `axis`: inside the walls by `wall_clearance`.
+    fn reachable(&self, axis: Axis) -> (f64, f64) {
+        let (fx, fy) = self.geometry.floor;
+        let limit = match axis {
+            Axis::X => fx,
+            Axis::Y => fy,
+        };
+        let clearance = self.geometry.wall_clearance.min(limit / 2.0);
+        (clearance, limit - clearance)
     }
 
     /// The robot turned a quarter: exactly, as the original does.
@@ -270,14 +285,24 @@ impl PoseEstimator {
     /// A forward move was stopped by the wall ahead: the centre stands `wall_clearance` short
     /// of it, less up to `step` units (the last step not taken).
     pub fn at_wall(&mut self, step: f64) -> Correction {
-        let axis = axis_of(self.heading);
+        self.at_wall_towards(self.heading, step)
+    }
+
+    /// A backward move was stopped by the wall behind: as [`PoseEstimator::at_wall`], on the
+    /// other side.
+    pub fn at_wall_behind(&mut self, step: f64) -> Correction {
+        self.at_wall_towards(self.heading.opposite(), step)
+    }
+
+    fn at_wall_towards(&mut self, heading: Heading, step: f64) -> Correction {
+        let axis = axis_of(heading);
         let (fx, fy) = self.geometry.floor;
         let limit = match axis {
             Axis::X => fx,
             Axis::Y => fy,
         };
         let clearance = self.geometry.wall_clearance;
-        let (near, far) = if sign_of(self.heading) > 0.0 {
+        let (near, far) = if sign_of(heading) > 0.0 {
             (limit - clearance - step, limit - clearance)
         } else {
             (clearance, clearance + step)
@@ -432,6 +457,30 @@ mod tests {
         e.moved(-e.offset_along(Pos::new(2, 1)), 0.05);
         assert!(close(e.estimate().y, 4.5, 1e-9));
         assert!(e.estimate().sigma_y > 0.3, "the bump's doubt remains");
+    }
+
+    #[test]
+    fn r_floor_clean_a_move_timed_past_the_wall_ends_at_it() {
+        let mut e = PoseEstimator::new(geometry(), Pos::new(6, 0), Heading::East);
+        e.moved(5.0, 0.2);
+        assert!(close(e.estimate().x, 24.0, 1e-9), "{:?}", e.estimate());
+        e.turned(Heading::North);
+        e.moved(3.0, 0.2);
+        assert!(close(e.estimate().y, 0.0, 1e-9));
+    }
+
+    #[test]
+    fn r_avoid_fix_a_bump_s_doubt_is_cleared_by_the_wall_behind() {
+        // Facing east on (3, 2) after a bump whose timing left a unit of doubt; backing up
+        // until the west wall stops the robot puts it at x = 0 plus up to a step.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(3, 2), Heading::East);
+        e.moved(0.8, 1.0);
+        let c = e.at_wall_behind(0.2);
+        assert_eq!(c.axis, Axis::X);
+        assert!(close(e.estimate().x, 0.1, 1e-9), "{:?}", e.estimate());
+        assert!(e.estimate().sigma_x < 0.1);
+        assert_eq!(e.heading(), Heading::East, "it still faces the obstacle");
+        assert!(close(e.offset_along(Pos::new(3, 2)), -10.4, 1e-9));
     }
 
     #[test]

@@ -7,6 +7,7 @@
 use crate::geom::{Pos, Pose};
 use crate::map::{Tile, TileMap};
 use crate::pose::Estimate;
+use crate::time::TimeOfDay;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -29,6 +30,24 @@ pub struct State {
     pub lamp_on: bool,
     /// The most recent events, oldest first.
     pub events: Vec<LogEntry>,
+    /// How the Hue bridge is doing; `None` when no bridge is configured.
+    #[serde(default)]
+    pub lamp_health: Option<LampHealth>,
+}
+
+/// How the Hue bridge that blinks the lamp is doing: a lamp can fail to go off, and the user
+/// must be able to see that.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LampHealth {
+    /// The bridge's address (never its credential).
+    pub bridge: String,
+    /// Whether the bridge took the last request (false until it has taken one).
+    pub ok: bool,
+    /// Gateway time (ms) when the bridge last confirmed a state.
+    pub last_success_ms: Option<u64>,
+    /// The last failure, in words ("connection refused"), and when (gateway ms).
+    pub last_error: Option<String>,
+    pub last_error_ms: Option<u64>,
 }
 
 /// The cleaning run: going, or how the last one ended.
@@ -70,7 +89,7 @@ pub enum EndReason {
     /// The temperature rose above the threshold (R-TempKo).
     TooHot { celsius: f64 },
     /// The time left the working window (R-TimeKo).
-    OutOfHours { time: String },
+    OutOfHours { time: TimeOfDay },
     /// A sensor went quiet for longer than its staleness limit: unknown is not OK.
     SensorLost { sensor: String },
     /// The end-point cannot be reached past the obstacles (R-Obstacle).
@@ -95,7 +114,7 @@ impl fmt::Display for EndReason {
             EndReason::SensorLost { sensor } => write!(f, "the {sensor} stopped reporting"),
             EndReason::EndUnreachable => f.write_str("the end-point cannot be reached"),
             EndReason::RobotLinkLost { reason } => write!(f, "robot link lost: {reason}"),
-            EndReason::Shutdown => f.write_str("the gateway shut down"),
+            EndReason::Shutdown => f.write_str("gateway shutting down"),
         }
     }
 }
@@ -106,8 +125,8 @@ pub struct Conditions {
     /// The last temperature, if it is fresh.
     pub temperature: Option<f64>,
     pub temperature_ok: bool,
-    /// The last time of day, as `HH:MM:SS`, if it is fresh.
-    pub time: Option<String>,
+    /// The last time of day, if it is fresh.
+    pub time: Option<TimeOfDay>,
     pub time_ok: bool,
     /// sonar1 has seen the robot within the start distance recently.
     pub at_start: bool,
@@ -123,15 +142,17 @@ impl Conditions {
             Some(c) if !self.temperature_ok => why.push(Refusal::TooHot {
                 celsius: c,
                 max: settings.max_temperature,
+                virtual_thermometer: settings.virtual_thermometer,
             }),
             Some(_) => {}
         }
         match &self.time {
             None => why.push(Refusal::TimeUnknown),
             Some(t) if !self.time_ok => why.push(Refusal::OutOfHours {
-                time: t.clone(),
-                from: settings.window_start.clone(),
-                to: settings.window_end.clone(),
+                time: *t,
+                from: settings.window_start,
+                to: settings.window_end,
+                virtual_clock: settings.virtual_clock,
             }),
             Some(_) => {}
         }
@@ -139,6 +160,7 @@ impl Conditions {
             why.push(Refusal::RobotUnreachable);
         } else if !self.at_start {
             why.push(Refusal::NotAtStart {
+                sonar: settings.start_sonar.clone(),
                 distance: settings.sonar_distance,
             });
         }
@@ -154,15 +176,23 @@ pub enum Refusal {
     TooHot {
         celsius: f64,
         max: f64,
+        /// The gateway's virtual thermometer reads it.
+        #[serde(default)]
+        virtual_thermometer: bool,
     },
     TimeUnknown,
     OutOfHours {
-        time: String,
-        from: String,
-        to: String,
+        time: TimeOfDay,
+        from: TimeOfDay,
+        to: TimeOfDay,
+        /// The gateway's virtual clock tells the time.
+        #[serde(default)]
+        virtual_clock: bool,
     },
-    /// sonar1 has not seen the robot within this distance recently.
+    /// sonar1 (named `sonar` in this room) has not seen the robot within this distance
+    /// recently.
     NotAtStart {
+        sonar: String,
         distance: i64,
     },
     RobotUnreachable,
@@ -173,16 +203,36 @@ impl fmt::Display for Refusal {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Refusal::TemperatureUnknown => f.write_str("the temperature is unknown"),
-            Refusal::TooHot { celsius, max } => {
-                write!(f, "too hot: {celsius:.1} °C is above {max:.1} °C")
+            Refusal::TooHot {
+                celsius,
+                max,
+                virtual_thermometer,
+            } => {
+                write!(f, "too hot: {celsius:.1} °C is above {max:.1} °C")?;
+                if *virtual_thermometer {
+                    write!(
+                        f,
+                        " (`ddr sensor temperature {max:.1}` sets the virtual thermometer)"
+                    )?;
+                }
+                Ok(())
             }
             Refusal::TimeUnknown => f.write_str("the time is unknown"),
-            Refusal::OutOfHours { time, from, to } => {
-                write!(f, "{time} is outside the working hours {from}–{to}")
+            Refusal::OutOfHours {
+                time,
+                from,
+                to,
+                virtual_clock,
+            } => {
+                write!(f, "{time} is outside the working hours {from}–{to}")?;
+                if *virtual_clock {
+                    write!(f, " (`ddr sensor time {from}` sets the virtual clock)")?;
+                }
+                Ok(())
             }
-            Refusal::NotAtStart { distance } => write!(
+            Refusal::NotAtStart { sonar, distance } => write!(
                 f,
-                "sonar1 does not see the robot at the start-point (within {distance})"
+                "{sonar} does not see the robot at the start-point (within {distance})"
             ),
             Refusal::RobotUnreachable => f.write_str("the robot is not connected"),
         }
@@ -212,11 +262,17 @@ pub struct Settings {
     pub width: u16,
     pub height: u16,
     pub max_temperature: f64,
-    /// The working window, `HH:MM` or `HH:MM:SS`.
-    pub window_start: String,
-    pub window_end: String,
+    /// The working window; a start after the end runs across midnight.
+    pub window_start: TimeOfDay,
+    pub window_end: TimeOfDay,
     pub sonar_distance: i64,
     pub lamp_period_ms: u64,
+    /// The name sonar1 reports with, as configured, so a refusal names the sonar the user knows.
+    pub start_sonar: String,
+    /// The time of day and the temperature come from the gateway's virtual sensors, which
+    /// `ddr sensor` can set: a refusal then says how.
+    pub virtual_clock: bool,
+    pub virtual_thermometer: bool,
 }
 
 /// One line of the event log.
@@ -224,6 +280,9 @@ pub struct Settings {
 pub struct LogEntry {
     /// Gateway time in milliseconds.
     pub at_ms: u64,
+    /// The wall-clock time it happened at, in milliseconds since the Unix epoch (0: unknown).
+    #[serde(default)]
+    pub wall_ms: u64,
     pub level: Level,
     pub text: String,
 }
@@ -269,6 +328,9 @@ pub enum Update {
     Event {
         entry: LogEntry,
     },
+    LampHealth {
+        health: LampHealth,
+    },
 }
 
 impl State {
@@ -301,6 +363,7 @@ impl State {
             settings,
             lamp_on: false,
             events: Vec::new(),
+            lamp_health: None,
         }
     }
 
@@ -317,6 +380,7 @@ impl State {
             Update::Run { run } => self.run = run.clone(),
             Update::Conditions { conditions } => self.conditions = conditions.clone(),
             Update::Lamp { on } => self.lamp_on = *on,
+            Update::LampHealth { health } => self.lamp_health = Some(health.clone()),
             Update::Event { entry } => {
                 self.events.push(entry.clone());
                 if self.events.len() > max_events {
@@ -367,10 +431,13 @@ mod tests {
             width: 4,
             height: 4,
             max_temperature: 25.0,
-            window_start: "09:00".into(),
-            window_end: "11:00".into(),
+            window_start: TimeOfDay::hm(9, 0),
+            window_end: TimeOfDay::hm(11, 0),
             sonar_distance: 5,
             lamp_period_ms: 1000,
+            start_sonar: "sonar-1".to_owned(),
+            virtual_clock: false,
+            virtual_thermometer: false,
         }
     }
 
@@ -390,14 +457,50 @@ mod tests {
             vec![
                 Refusal::TooHot {
                     celsius: 30.0,
-                    max: 25.0
+                    max: 25.0,
+                    virtual_thermometer: false,
                 },
                 Refusal::TimeUnknown,
-                Refusal::NotAtStart { distance: 5 }
+                Refusal::NotAtStart {
+                    sonar: "sonar-1".to_owned(),
+                    distance: 5
+                }
             ]
         );
         let json = serde_json::to_string(&why[0]).unwrap();
-        assert_eq!(json, r#"{"kind":"too_hot","celsius":30.0,"max":25.0}"#);
+        assert_eq!(
+            json,
+            r#"{"kind":"too_hot","celsius":30.0,"max":25.0,"virtual_thermometer":false}"#
+        );
+    }
+
+    #[test]
+    fn refusals_name_the_configured_sonar_and_say_how_to_set_the_virtual_sensors() {
+        let c = Conditions {
+            temperature: Some(30.0),
+            temperature_ok: false,
+            time: Some(TimeOfDay::hm(12, 0)),
+            time_ok: false,
+            at_start: false,
+            robot_connected: true,
+        };
+        let real = Refusals(&c.refusals(&settings())).to_string();
+        assert!(real.contains("sonar-1 does not see the robot"), "{real}");
+        assert!(!real.contains("ddr sensor"), "{real}");
+        let virtual_sensors = Settings {
+            virtual_clock: true,
+            virtual_thermometer: true,
+            ..settings()
+        };
+        let told = Refusals(&c.refusals(&virtual_sensors)).to_string();
+        assert!(
+            told.contains("`ddr sensor time 09:00:00` sets the virtual clock"),
+            "{told}"
+        );
+        assert!(
+            told.contains("`ddr sensor temperature 25.0` sets the virtual thermometer"),
+            "{told}"
+        );
     }
 
     #[test]
@@ -417,6 +520,7 @@ mod tests {
                 &Update::Event {
                     entry: LogEntry {
                         at_ms: i,
+                        wall_ms: 0,
                         level: Level::Info,
                         text: format!("{i}"),
                     },

@@ -22,6 +22,13 @@ impl TimeOfDay {
     /// Midnight.
     pub const MIDNIGHT: TimeOfDay = TimeOfDay(0);
 
+    /// `hours:minutes`, for constants; a time outside the day fails to compile where it is a
+    /// constant and panics elsewhere, so take outside input through [`TimeOfDay::parse`].
+    pub const fn hm(hours: u32, minutes: u32) -> TimeOfDay {
+        assert!(hours < 24 && minutes < 60, "not a time of day");
+        TimeOfDay(hours * 3600 + minutes * 60)
+    }
+
     /// The time `seconds` after midnight; `None` from a day on.
     pub fn from_seconds(seconds: u32) -> Option<TimeOfDay> {
         (seconds < SECONDS_PER_DAY).then_some(TimeOfDay(seconds))
@@ -111,6 +118,7 @@ mod tests {
         assert_eq!(t("9:05").seconds(), 9 * 3600 + 300);
         assert_eq!(t(" 23:59:59 ").seconds(), 86_399);
         assert_eq!(t("00:00"), TimeOfDay::MIDNIGHT);
+        assert_eq!(TimeOfDay::hm(9, 5), t("09:05"));
         for bad in [
             "24:00",
             "12:60",

@@ -396,6 +396,34 @@ fn r_map_the_saved_map_spares_the_bumps_of_finding_obstacles_again() {
 }
 
 #[test]
+fn r_map_saved_obstacles_are_tried_once_on_the_way_not_in_a_round_at_the_end() {
+    let r = room(
+        "........\n\
+         ..##....\n\
+         ..##..#.\n\
+         ......#.\n\
+         ........\n",
+    );
+    let saved = simulate(&r, None).saved.unwrap();
+    let mut rounds = 0;
+    let report = sim::run(&r, Some(saved.clone()), 10_000, |c, i| {
+        let out = c.handle(i)?;
+        rounds += tiles(&out)
+            .iter()
+            .filter(|&&(_, t)| t == Tile::Rechecking || t == Tile::Detected)
+            .count();
+        Ok(out)
+    })
+    .unwrap();
+    assert_eq!(rounds, 0, "no saved obstacle is found again or rechecked");
+    assert_eq!(report.outcome, Outcome::Completed);
+    assert_eq!(report.cleaned_tiles, report.reachable_tiles);
+    // Every saved obstacle here touches the floor, and each is bumped exactly once.
+    assert_eq!(report.bumps, saved.count(Tile::Obstacle));
+    assert_eq!(report.saved, Some(saved));
+}
+
+#[test]
 fn r_map_an_obstacle_that_has_gone_is_cleaned_and_forgotten() {
     let r = room(
         "......\n\

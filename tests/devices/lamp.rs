@@ -1,6 +1,7 @@
 //! The blinker, the mock lamp and the Hue adapter, in scaled time, on the embedded broker.
 
 use crate::support::devices::*;
+use gateway::lamp::hue::{BridgeHealth, Hue};
 use gateway::lamp::{spawn_lamps, BlinkerCommand, HueApi, HueConfig, LampConfig};
 use std::time::Duration;
 use tokio::sync::watch;
@@ -323,6 +324,8 @@ async fn the_hue_adapter_puts_alternating_v2_states_with_the_application_key() {
     let mut bridge = FakeBridge::start(BridgeAnswer::Success, clock()).await;
     let light = "3f9c1b2a-0000-4000-8000-00000000abcd";
     let mut hue = hue_config(bridge.url(), HueApi::V2, &[light]);
+    // The fake bridge speaks plain HTTP.
+    hue.allow_plain_http = true;
     hue.brightness = Some(80);
     let seen = blink_with_hue(hue, 6).await;
     let requests = requests_until_off(&mut bridge, &[light], 6).await;
@@ -352,18 +355,212 @@ async fn a_bridge_that_is_down_does_not_stop_the_blinker() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_bridge_that_answers_errors_is_tried_again_at_every_change() {
+async fn a_bridge_that_answers_errors_is_tried_again_until_it_takes_the_state() {
     for answer in [BridgeAnswer::Unavailable, BridgeAnswer::V1Error] {
         let mut bridge = FakeBridge::start(answer, clock()).await;
         let hue = hue_config(bridge.url(), HueApi::V1, &["1"]);
         let seen = blink_with_hue(hue, 6).await;
         assert_blinks(&seen[..6]);
-        // Nothing was ever applied, so no change was skipped as "already so": every change
-        // (on, off, on, ...) reached the bridge once more, ending with off.
-        let requests = requests_until_off(&mut bridge, &["/lights/1/"], seen.len() - 2).await;
-        assert!(
-            assert_alternate(&requests, "/lights/1/") >= seen.len() - 2,
-            "{answer:?}"
-        );
+        // Nothing is ever confirmed, so the adapter keeps trying the latest state: the bridge
+        // hears the changes in order, each possibly more than once, ending with off.
+        let requests = requests_until_off(&mut bridge, &["/lights/1/"], seen.len()).await;
+        let mut changes: Vec<bool> = requests.iter().map(|r| r.on()).collect();
+        changes.dedup();
+        assert!(changes.len() >= 3, "{answer:?}: {changes:?}");
+        assert!(!changes[changes.len() - 1], "{answer:?} ends off");
     }
+}
+
+/// The adapter on its own, with its health.
+fn hue_adapter(hue: HueConfig) -> Hue {
+    gateway::lamp::hue::spawn_hue(hue).expect("the adapter starts")
+}
+
+async fn health_until(
+    hue: &mut Hue,
+    what: &str,
+    done: impl Fn(&BridgeHealth) -> bool,
+) -> BridgeHealth {
+    within(what, hue.health.wait_for(|h| done(h)))
+        .await
+        .expect("the adapter runs")
+        .clone()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lamp_ends_off_when_bridge_returns_after_the_run() {
+    let mut bridge = FakeBridge::start(BridgeAnswer::Success, clock()).await;
+    let mut hue = hue_adapter(hue_config(bridge.url(), HueApi::V1, &["1", "2"]));
+    health_until(&mut hue, "the check", |h| h.check.is_some()).await;
+    hue.wanted.send_replace(Some(true));
+    health_until(&mut hue, "the lamp on", |h| h.confirmed == 1).await;
+    // The bridge goes away; the run ends meanwhile: the "off" fails.
+    bridge.go_down().await;
+    hue.wanted.send_replace(Some(false));
+    let down = health_until(&mut hue, "the failure", |h| h.error.is_some()).await;
+    let error = down.error.unwrap();
+    assert!(error.contains("connection refused"), "{error}");
+    assert!(!error.contains("testuser"), "no credential: {error}");
+    // Nothing changes any more, yet when the bridge is back the lamp goes off.
+    let before = bridge.switches().len();
+    bridge.come_back().await;
+    let back = health_until(&mut hue, "the bridge to confirm the off", |h| {
+        h.confirmed == 2 && h.error.is_none()
+    })
+    .await;
+    assert_eq!(back.check.as_ref().map(|c| c.is_ok()), Some(true));
+    let after: Vec<_> = bridge.switches().into_iter().skip(before).collect();
+    for light in ["/lights/1/", "/lights/2/"] {
+        let last = after.iter().rev().find(|r| r.path.contains(light));
+        assert!(last.is_some_and(|r| !r.on()), "{light} ends off: {after:?}");
+    }
+    // Converged: no further requests once confirmed; and dropping the sender ends the adapter.
+    drop(hue.wanted);
+    within("the adapter ends", hue.task).await.unwrap();
+    assert_eq!(bridge.switches().len(), before + after.len());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_adapter_still_switches_the_lamp_off_at_shutdown_when_the_bridge_returns() {
+    let mut bridge = FakeBridge::start(BridgeAnswer::Success, clock()).await;
+    let mut hue = hue_adapter(hue_config(bridge.url(), HueApi::V1, &["1"]));
+    hue.wanted.send_replace(Some(true));
+    health_until(&mut hue, "the lamp on", |h| h.confirmed == 1).await;
+    bridge.go_down().await;
+    hue.wanted.send_replace(Some(false));
+    health_until(&mut hue, "the failure", |h| h.error.is_some()).await;
+    // The owner is gone (the gateway is stopping); the bridge returns within the final wait.
+    drop(hue.wanted);
+    bridge.come_back().await;
+    within("the adapter ends", hue.task).await.unwrap();
+    let last = bridge.switches().pop().expect("a request");
+    assert!(!last.on(), "the last request is off: {last:?}");
+}
+
+/// A TCP server that accepts and never answers.
+async fn silent_server() -> (std::net::SocketAddr, tokio::task::JoinHandle<()>) {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let task = tokio::spawn(async move {
+        let mut held = Vec::new();
+        while let Ok((socket, _)) = listener.accept().await {
+            held.push(socket);
+        }
+    });
+    (addr, task)
+}
+
+/// An HTTPS server with a self-signed certificate, as a v2 bridge has.
+async fn self_signed_server() -> (std::net::SocketAddr, tokio::task::JoinHandle<()>) {
+    let cert = rcgen::generate_simple_self_signed(vec!["localhost".to_owned()]).unwrap();
+    let key = rustls::pki_types::PrivateKeyDer::Pkcs8(cert.key_pair.serialize_der().into());
+    #[allow(deprecated)] // ring, as the gateway uses
+    let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+    let config = rustls::ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .unwrap()
+        .with_no_client_auth()
+        .with_single_cert(vec![cert.cert.der().clone()], key)
+        .unwrap();
+    let acceptor = tokio_rustls::TlsAcceptor::from(std::sync::Arc::new(config));
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let task = tokio::spawn(async move {
+        while let Ok((socket, _)) = listener.accept().await {
+            let acceptor = acceptor.clone();
+            tokio::spawn(async move {
+                // The client gives up at the certificate; nothing more to do.
+                let _ = acceptor.accept(socket).await;
+            });
+        }
+    });
+    (addr, task)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bridge_errors_name_their_cause() {
+    // Refused: nothing listens there.
+    let port = free_port();
+    let mut refused = hue_adapter(hue_config(
+        format!("http://127.0.0.1:{port}"),
+        HueApi::V1,
+        &["1"],
+    ));
+    let check = health_until(&mut refused, "the check", |h| h.check.is_some()).await;
+    assert_eq!(check.check, Some(Err("connection refused".to_owned())));
+
+    // Timed out: a bridge that takes the connection and never answers.
+    let (addr, _silent) = silent_server().await;
+    let mut hue = hue_config(format!("http://{addr}"), HueApi::V1, &["1"]);
+    hue.timeout_ms = 300;
+    let mut silent = hue_adapter(hue);
+    let check = health_until(&mut silent, "the check", |h| h.check.is_some()).await;
+    assert_eq!(check.check, Some(Err("timed out after 300 ms".to_owned())));
+
+    // A self-signed certificate, not accepted: the words say what to set.
+    let (addr, _tls) = self_signed_server().await;
+    let mut untrusted = hue_adapter(hue_config(format!("https://{addr}"), HueApi::V2, &["a"]));
+    let check = health_until(&mut untrusted, "the check", |h| h.check.is_some()).await;
+    let problem = check.check.unwrap().unwrap_err();
+    assert!(
+        problem.starts_with("certificate not trusted") && problem.contains("accept_invalid_certs"),
+        "{problem}"
+    );
+
+    // The user refused, a light missing, and an error status, each in words.
+    let bridge = FakeBridge::start(BridgeAnswer::V1Error, clock()).await;
+    let mut unknown_user = hue_adapter(hue_config(bridge.url(), HueApi::V1, &["1"]));
+    let check = health_until(&mut unknown_user, "the check", |h| h.check.is_some()).await;
+    assert_eq!(
+        check.check,
+        Some(Err(
+            "the bridge refused the user: unauthorized user".to_owned()
+        ))
+    );
+    let bridge = FakeBridge::start(BridgeAnswer::Success, clock()).await;
+    let mut missing = hue_adapter(hue_config(bridge.url(), HueApi::V1, &["1", "9"]));
+    let check = health_until(&mut missing, "the check", |h| h.check.is_some()).await;
+    let problem = check.check.unwrap().unwrap_err();
+    assert!(
+        problem.starts_with("the bridge has no light 9"),
+        "{problem}"
+    );
+    let bridge = FakeBridge::start(BridgeAnswer::Unavailable, clock()).await;
+    let mut busy = hue_adapter(hue_config(bridge.url(), HueApi::V1, &["1"]));
+    busy.wanted.send_replace(Some(true));
+    let failing = health_until(&mut busy, "a failed switch", |h| {
+        h.error
+            .as_deref()
+            .is_some_and(|e| e.starts_with("light 1:"))
+    })
+    .await;
+    assert_eq!(
+        failing.error.as_deref(),
+        Some("light 1: the bridge answered 503 Service Unavailable")
+    );
+
+    // No word of any of them carries the credential.
+    for health in [
+        refused.health.borrow().clone(),
+        silent.health.borrow().clone(),
+        untrusted.health.borrow().clone(),
+        unknown_user.health.borrow().clone(),
+        missing.health.borrow().clone(),
+        busy.health.borrow().clone(),
+    ] {
+        let words = format!("{health:?}");
+        assert!(!words.contains("testuser"), "{words}");
+    }
+
+    // v2 over plain HTTP would send the key in clear: refused unless allowed.
+    let plain = hue_config("http://127.0.0.1:1".into(), HueApi::V2, &["a"]);
+    assert!(matches!(
+        gateway::lamp::hue::spawn_hue(plain.clone()),
+        Err(gateway::lamp::hue::HueError::KeyInClear)
+    ));
+    let allowed = HueConfig {
+        allow_plain_http: true,
+        ..plain
+    };
+    assert!(gateway::lamp::hue::spawn_hue(allowed).is_ok());
 }

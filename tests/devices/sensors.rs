@@ -164,7 +164,7 @@ async fn the_sensors_resubscribe_after_the_broker_restarts() {
         )
         .await
         .unwrap();
-        broker = start_embedded_broker(addr).unwrap();
+        broker = start_embedded_broker(addr, None).unwrap();
         assert_eq!(broker.local_addr(), addr);
         // The restarted broker knows no subscription: a reading arrives only if the sensors
         // task subscribed again.
@@ -188,5 +188,5 @@ async fn the_sensors_resubscribe_after_the_broker_restarts() {
 async fn a_port_in_use_is_refused_and_port_zero_picks_one() {
     let broker = broker();
     assert_ne!(broker.local_addr().port(), 0);
-    assert!(start_embedded_broker(broker.local_addr()).is_err());
+    assert!(start_embedded_broker(broker.local_addr(), None).is_err());
 }

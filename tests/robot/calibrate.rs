@@ -34,6 +34,7 @@ async fn calibrate_in(
         robot.clone(),
         (8, 8),
         room.local_addr().to_string(),
+        None,
         clock,
         shutdown.clone(),
     );

@@ -55,7 +55,14 @@ impl Link {
     fn start(config: RobotConfig, address: SocketAddr, scale: f64) -> Link {
         let shutdown = CancellationToken::new();
         let clock = Clock::scaled(scale).unwrap();
-        let link = robot::spawn(config, (8, 8), address.to_string(), clock, shutdown.clone());
+        let link = robot::spawn(
+            config,
+            (8, 8),
+            address.to_string(),
+            None,
+            clock,
+            shutdown.clone(),
+        );
         Link { link, shutdown }
     }
 

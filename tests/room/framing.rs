@@ -210,3 +210,39 @@ async fn clients_come_and_go_and_the_room_stops_cleanly() {
         "no longer listening"
     );
 }
+
+#[tokio::test]
+async fn a_room_filled_by_local_clients_still_takes_the_gateways_own_link() {
+    let room = start().await;
+    let mut others = Vec::new();
+    for _ in 0..room::MAX_CLIENTS {
+        let mut lines = BufReader::new(raw(&room).await);
+        let mut greeting = String::new();
+        within("a greeting", lines.read_line(&mut greeting))
+            .await
+            .unwrap();
+        others.push(lines);
+    }
+    // One more is turned away: closed without a greeting.
+    let mut refused = raw(&room).await;
+    let mut rest = Vec::new();
+    within("the refusal", refused.read_to_end(&mut rest))
+        .await
+        .unwrap();
+    assert!(rest.is_empty(), "{rest:?}");
+
+    // The gateway's link, announced, is served.
+    let socket = TcpSocket::new_v4().unwrap();
+    socket.bind("127.0.0.1:0".parse().unwrap()).unwrap();
+    room.reserve_for()(socket.local_addr().unwrap());
+    let own = within("connect", socket.connect(room.local_addr()))
+        .await
+        .unwrap();
+    let mut lines = BufReader::new(own);
+    let mut greeting = String::new();
+    within("the link's greeting", lines.read_line(&mut greeting))
+        .await
+        .unwrap();
+    assert_eq!(greeting, ";{\"type\":\"webpage-ready\",\"arg\":{}};\n");
+    drop(others);
+}

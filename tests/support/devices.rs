@@ -22,7 +22,7 @@ pub fn clock() -> Clock {
 /// The embedded broker on a free loopback port.
 pub fn broker() -> EmbeddedBroker {
     show_logs();
-    start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0))).unwrap()
+    start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap()
 }
 
 /// Stops a broker without blocking the runtime's worker.

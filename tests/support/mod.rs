@@ -16,6 +16,53 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
+/// Reads a `ddr serve`'s log from `stderr` to its end on a thread of its own (so the gateway
+/// never blocks on a full pipe), giving each line without colour codes to `sink`; the receiver
+/// gets the address the web server says it listens on.
+pub fn follow_serve_log(
+    stderr: std::process::ChildStderr,
+    mut sink: impl FnMut(String) + Send + 'static,
+) -> std::sync::mpsc::Receiver<String> {
+    use std::io::BufRead;
+    let (found, address) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let plain = strip_ansi(&line);
+            if plain.contains("the web server is listening") {
+                if let Some(addr) = plain
+                    .split_whitespace()
+                    .find_map(|w| w.strip_prefix("local_addr="))
+                {
+                    found.send(addr.to_owned()).ok();
+                }
+            }
+            sink(plain);
+        }
+    });
+    address
+}
+
+/// `line` without its terminal escape sequences.
+pub fn strip_ansi(line: &str) -> String {
+    let mut out = String::new();
+    let mut chars = line.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 /// Simulated time runs this much faster than real time in the system tests.
 pub const SCALE: f64 = 4.0;
 /// The longest any wait may take, in real time, before the test fails; only a guard, never a
@@ -76,6 +123,7 @@ pub fn config(dir: &std::path::Path) -> Config {
         ..Config::default()
     };
     config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.mqtt.credentials_file = dir.join("mqtt-credentials.toml");
     config
 }
 
@@ -205,7 +253,7 @@ impl HueRequest {
 /// What the fake Hue bridge answers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BridgeAnswer {
-    /// 200 with a v1 success list.
+    /// 200 with a v1 success list (or, to a GET, the lights it has).
     Success,
     /// 200 with a v1 error list, as a bridge does for an unknown user.
     V1Error,
@@ -213,17 +261,23 @@ pub enum BridgeAnswer {
     Unavailable,
 }
 
+/// The lights the fake bridge lists when asked (v1 numbers and the v2 id of the tests).
+pub const BRIDGE_LIGHTS: [&str; 4] = ["1", "2", "3", "3f9c1b2a-0000-4000-8000-00000000abcd"];
+
 /// A Hue bridge (an axum router on loopback) that records every request and answers as told.
+/// It can go down (its port refuses connections) and come back on the same port.
 pub struct FakeBridge {
     pub addr: SocketAddr,
     requests: tokio::sync::watch::Receiver<Vec<HueRequest>>,
     /// How many requests [`FakeBridge::next_request`] has handed out.
     taken: usize,
+    bridge: Bridge,
+    server: Option<tokio::task::JoinHandle<()>>,
 }
 
 #[derive(Clone)]
 struct Bridge {
-    answer: BridgeAnswer,
+    answer: Arc<std::sync::Mutex<BridgeAnswer>>,
     clock: gateway::clock::Clock,
     log: Arc<tokio::sync::watch::Sender<Vec<HueRequest>>>,
 }
@@ -236,8 +290,8 @@ async fn record(
     body: axum::body::Bytes,
 ) -> (
     axum::http::StatusCode,
-    [(&'static str, &'static str); 1],
-    &'static str,
+    [(&'static str, &'static str); 2],
+    String,
 ) {
     let request = HueRequest {
         method: method.to_string(),
@@ -252,23 +306,45 @@ async fn record(
         body: serde_json::from_slice(&body).unwrap_or(serde_json::Value::Null),
         at: bridge.clock.now(),
     };
+    let is_list = method == axum::http::Method::GET;
+    let v2 = request.path.starts_with("/clip/v2/");
     bridge.log.send_modify(|log| log.push(request));
-    let json = [("content-type", "application/json")];
-    match bridge.answer {
+    // No keep-alive: once the bridge is down, nothing reaches it over an old connection.
+    let headers = [
+        ("content-type", "application/json"),
+        ("connection", "close"),
+    ];
+    let answer = *bridge.answer.lock().unwrap();
+    match answer {
+        BridgeAnswer::Success if is_list && v2 => {
+            let data: Vec<_> = BRIDGE_LIGHTS
+                .iter()
+                .map(|id| serde_json::json!({ "id": id, "type": "light" }))
+                .collect();
+            let body = serde_json::json!({ "errors": [], "data": data });
+            (axum::http::StatusCode::OK, headers, body.to_string())
+        }
+        BridgeAnswer::Success if is_list => {
+            let lights: serde_json::Map<_, _> = BRIDGE_LIGHTS
+                .iter()
+                .map(|id| (id.to_string(), serde_json::json!({ "name": format!("light {id}") })))
+                .collect();
+            (axum::http::StatusCode::OK, headers, serde_json::Value::Object(lights).to_string())
+        }
         BridgeAnswer::Success => (
             axum::http::StatusCode::OK,
-            json,
-            r#"[{"success":{"/lights/1/state/on":true}}]"#,
+            headers,
+            r#"[{"success":{"/lights/1/state/on":true}}]"#.into(),
         ),
         BridgeAnswer::V1Error => (
             axum::http::StatusCode::OK,
-            json,
-            r#"[{"error":{"type":1,"address":"/lights/1/state","description":"unauthorized user"}}]"#,
+            headers,
+            r#"[{"error":{"type":1,"address":"/lights/1/state","description":"unauthorized user"}}]"#.into(),
         ),
         BridgeAnswer::Unavailable => (
             axum::http::StatusCode::SERVICE_UNAVAILABLE,
-            json,
-            r#"{"errors":[{"description":"busy"}]}"#,
+            headers,
+            r#"{"errors":[{"description":"busy"}]}"#.into(),
         ),
     }
 }
@@ -281,41 +357,85 @@ impl FakeBridge {
         let addr = listener.local_addr().unwrap();
         let (log, requests) = tokio::sync::watch::channel(Vec::new());
         let bridge = Bridge {
-            answer,
+            answer: Arc::new(std::sync::Mutex::new(answer)),
             clock,
             log: Arc::new(log),
         };
-        let router = axum::Router::new().fallback(record).with_state(bridge);
-        tokio::spawn(async move { axum::serve(listener, router).await });
+        let server = Some(Self::serve(listener, bridge.clone()));
         FakeBridge {
             addr,
             requests,
             taken: 0,
+            bridge,
+            server,
         }
+    }
+
+    fn serve(listener: TcpListener, bridge: Bridge) -> tokio::task::JoinHandle<()> {
+        let router = axum::Router::new().fallback(record).with_state(bridge);
+        tokio::spawn(async move {
+            axum::serve(listener, router).await.ok();
+        })
+    }
+
+    /// From now on, answers `answer`.
+    pub fn answer(&self, answer: BridgeAnswer) {
+        *self.bridge.answer.lock().unwrap() = answer;
+    }
+
+    /// Goes down: the port refuses connections until [`FakeBridge::come_back`].
+    pub async fn go_down(&mut self) {
+        if let Some(server) = self.server.take() {
+            server.abort();
+            server.await.ok();
+        }
+    }
+
+    /// Listens again on the same port.
+    pub async fn come_back(&mut self) {
+        let listener = TcpListener::bind(self.addr)
+            .await
+            .expect("the bridge's port");
+        self.server = Some(Self::serve(listener, self.bridge.clone()));
     }
 
     pub fn url(&self) -> String {
         format!("http://{}", self.addr)
     }
 
-    /// Every request so far.
+    /// Every request so far, the checks (GET) included.
     pub fn requests(&self) -> Vec<HueRequest> {
         self.requests.borrow().clone()
     }
 
-    /// The first request not handed out yet, waiting for it if need be.
+    /// Every request that switched a light (PUT) so far.
+    pub fn switches(&self) -> Vec<HueRequest> {
+        self.requests
+            .borrow()
+            .iter()
+            .filter(|r| r.method == "PUT")
+            .cloned()
+            .collect()
+    }
+
+    /// The first request that switches a light (PUT) not handed out yet, waiting for it if need
+    /// be; the checks (GET) are skipped.
     pub async fn next_request(&mut self) -> HueRequest {
-        let taken = self.taken;
-        let log = within(
-            "the bridge gets a request",
-            self.requests.wait_for(|log| log.len() > taken),
-        )
-        .await
-        .expect("the bridge is running");
-        let request = log[taken].clone();
-        drop(log);
-        self.taken += 1;
-        request
+        loop {
+            let taken = self.taken;
+            let log = within(
+                "the bridge gets a request",
+                self.requests.wait_for(|log| log.len() > taken),
+            )
+            .await
+            .expect("the bridge is running");
+            let request = log[taken].clone();
+            drop(log);
+            self.taken += 1;
+            if request.method == "PUT" {
+                return request;
+            }
+        }
     }
 
     /// Waits until the requests so far satisfy `done`, and returns them.
@@ -328,6 +448,115 @@ impl FakeBridge {
             .await
             .expect("the bridge is running")
             .clone()
+    }
+}
+
+/// A TCP proxy on loopback in front of `upstream`, for faults of the network: it records what
+/// the client sends, can freeze (hold everything, as a stalled broker or a pulled cable does:
+/// nothing is lost, nothing arrives) and can cut every connection.
+pub struct Proxy {
+    pub addr: SocketAddr,
+    frozen: tokio::sync::watch::Sender<bool>,
+    cut: tokio::sync::watch::Sender<u64>,
+    sent: Arc<std::sync::Mutex<Vec<u8>>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Proxy {
+    pub async fn start(upstream: SocketAddr) -> Proxy {
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (frozen, frozen_rx) = tokio::sync::watch::channel(false);
+        let (cut, cut_rx) = tokio::sync::watch::channel(0u64);
+        let sent = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let record = sent.clone();
+        let task = tokio::spawn(async move {
+            while let Ok((client, _)) = listener.accept().await {
+                let Ok(server) = tokio::net::TcpStream::connect(upstream).await else {
+                    continue;
+                };
+                let (client_read, client_write) = client.into_split();
+                let (server_read, server_write) = server.into_split();
+                let mut cut = cut_rx.clone();
+                cut.borrow_and_update();
+                let up = pump(
+                    client_read,
+                    server_write,
+                    frozen_rx.clone(),
+                    Some(record.clone()),
+                );
+                let down = pump(server_read, client_write, frozen_rx.clone(), None);
+                tokio::spawn(async move {
+                    // Either side closing closes both.
+                    tokio::select! {
+                        _ = up => {}
+                        _ = down => {}
+                        _ = cut.changed() => {}
+                    }
+                });
+            }
+        });
+        Proxy {
+            addr,
+            frozen,
+            cut,
+            sent,
+            task,
+        }
+    }
+
+    /// Holds every byte in both directions until [`Proxy::thaw`].
+    pub fn freeze(&self) {
+        self.frozen.send_replace(true);
+    }
+
+    pub fn thaw(&self) {
+        self.frozen.send_replace(false);
+    }
+
+    /// Drops every connection; new ones are still accepted.
+    pub fn cut(&self) {
+        self.cut.send_modify(|n| *n += 1);
+    }
+
+    /// Everything the clients have sent upstream so far.
+    pub fn sent(&self) -> Vec<u8> {
+        self.sent.lock().unwrap().clone()
+    }
+}
+
+impl Drop for Proxy {
+    fn drop(&mut self) {
+        self.task.abort();
+        self.cut();
+    }
+}
+
+async fn pump(
+    mut from: tokio::net::tcp::OwnedReadHalf,
+    mut to: tokio::net::tcp::OwnedWriteHalf,
+    mut frozen: tokio::sync::watch::Receiver<bool>,
+    record: Option<Arc<std::sync::Mutex<Vec<u8>>>>,
+) {
+    let mut buf = vec![0u8; 16 * 1024];
+    loop {
+        // While frozen, nothing is read: what the sender writes waits in its socket.
+        if frozen.wait_for(|f| !*f).await.is_err() {
+            return;
+        }
+        let n = match from.read(&mut buf).await {
+            Ok(0) | Err(_) => return,
+            Ok(n) => n,
+        };
+        if frozen.wait_for(|f| !*f).await.is_err() {
+            return;
+        }
+        if let Some(record) = &record {
+            record.lock().unwrap().extend_from_slice(&buf[..n]);
+        }
+        if to.write_all(&buf[..n]).await.is_err() {
+            return;
+        }
     }
 }
 
@@ -355,14 +584,13 @@ pub struct TestWeb {
 /// `config` with the web server on a free loopback port, its files in `dir`, and a secret of
 /// the test's own.
 pub fn web_config(mut config: Config, dir: &std::path::Path) -> Config {
-    use rand::RngCore;
-    let mut secret = [0u8; 32];
-    rand::rngs::OsRng.fill_bytes(&mut secret);
+    use rand::distributions::{Alphanumeric, DistString};
     config.web.listen = SocketAddr::from(([127, 0, 0, 1], 0));
     config.web.users_file = dir.join("users.toml");
     config.web.secret_file = dir.join("jwt-secret");
+    config.web.revoked_file = dir.join("revoked-tokens.json");
     config.web.static_dir = dir.join("static");
-    config.web.jwt_secret = Some(secret.iter().map(|b| format!("{b:02x}")).collect());
+    config.web.jwt_secret = Some(Alphanumeric.sample_string(&mut rand::rngs::OsRng, 64));
     config
 }
 

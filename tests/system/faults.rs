@@ -68,7 +68,7 @@ async fn fault_the_robot_link_drops_mid_run_and_comes_back() {
 async fn fault_the_broker_restarts_mid_run_and_the_sensors_resubscribe() {
     let _turn = my_turn().await;
     let dir = temp_dir("broker-restart");
-    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0))).unwrap();
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap();
     let addr = broker.local_addr();
     let mut config = config(&dir);
     config.mqtt.broker = Some(format!("mqtt://{addr}"));
@@ -81,7 +81,7 @@ async fn fault_the_broker_restarts_mid_run_and_the_sensors_resubscribe() {
     tokio::task::spawn_blocking(move || broker.stop())
         .await
         .unwrap();
-    let _broker = start_embedded_broker(addr).unwrap();
+    let _broker = start_embedded_broker(addr, None).unwrap();
     // Still cleaning, and the sensors hear a value published after the restart.
     let mqtt = Publisher::connect(&system).await;
     let mut published = false;
@@ -292,4 +292,244 @@ async fn r_temp_ko_and_r_end_against_a_real_mosquitto() {
     );
     assert!(dir.join("map-8x8.map").exists());
     system.shutdown().await;
+}
+
+/// The latest states on the broker's state topic, as a consumer sees them.
+struct StateWatcher {
+    client: gateway::mqtt::MqttSession,
+    _end: tokio_util::sync::DropGuard,
+}
+
+impl StateWatcher {
+    async fn connect(mqtt: &gateway::mqtt::Mqtt) -> StateWatcher {
+        let end = tokio_util::sync::CancellationToken::new();
+        let mut client = mqtt.session("test-state", vec!["ddr/state".into()], end.clone());
+        within(
+            "the state watcher subscribes",
+            client.subscribed.wait_for(|s| *s),
+        )
+        .await
+        .unwrap();
+        StateWatcher {
+            client,
+            _end: end.drop_guard(),
+        }
+    }
+
+    /// The next state published.
+    async fn next(&mut self) -> shared::state::State {
+        let message = within("a state on the topic", self.client.messages.recv())
+            .await
+            .expect("the watcher's session runs");
+        serde_json::from_slice(&message.payload).expect("the state topic carries a State")
+    }
+
+    /// States until one satisfies `done`; returns it.
+    async fn until(
+        &mut self,
+        done: impl Fn(&shared::state::State) -> bool,
+    ) -> shared::state::State {
+        loop {
+            let state = self.next().await;
+            if done(&state) {
+                return state;
+            }
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_mid_run_stops_robot_and_lamp() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("sigterm");
+    let room_config =
+        RoomConfig::from_json(&std::fs::read_to_string(calm_room(&dir)).unwrap()).unwrap();
+    let room = room::spawn(room_config, SocketAddr::from(([127, 0, 0, 1], 0)), SCALE)
+        .await
+        .unwrap();
+    // Between the gateway and the robot, to see what the gateway says last.
+    let link = Proxy::start(room.local_addr()).await;
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap();
+    let bridge = FakeBridge::start(
+        BridgeAnswer::Success,
+        gateway::clock::Clock::scaled(SCALE).unwrap(),
+    )
+    .await;
+    let mut config = web_config(config(&dir), &dir);
+    config.robot.address = Some(link.addr.to_string());
+    config.mqtt.broker = Some(format!("mqtt://{}", broker.local_addr()));
+    config.web.listen = SocketAddr::from(([127, 0, 0, 1], free_port()));
+    config.lamp.hue = Some(HueConfig {
+        bridge: bridge.url(),
+        user: "bridge-secret-user".into(),
+        lights: vec!["1".into()],
+        timeout_ms: 500,
+        ..HueConfig::default()
+    });
+    let file = dir.join("ddr.toml");
+    std::fs::write(&file, toml::to_string(&config).unwrap()).unwrap();
+    let mut users = gateway::web::users::Users::load(&config.web.users_file).unwrap();
+    users
+        .add(
+            "olga",
+            gateway::web::users::Role::Operator,
+            "a long enough password",
+        )
+        .unwrap();
+    users.save().unwrap();
+
+    let mqtt = gateway::mqtt::Mqtt::new(&config.mqtt, broker.address()).unwrap();
+    let mut states = StateWatcher::connect(&mqtt).await;
+    let log = std::fs::File::create(dir.join("ddr.log")).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_ddr"))
+        .args(["serve", "--config"])
+        .arg(&file)
+        .env("RUST_LOG", "info")
+        .stderr(log)
+        .spawn()
+        .expect("ddr starts");
+    states
+        .until(|s| s.conditions.refusals(&s.settings).is_empty())
+        .await;
+    let http = reqwest::Client::new();
+    let base = format!("http://{}", config.web.listen);
+    let login: shared::api::LoginResponse = http
+        .post(format!("{base}/api/login"))
+        .json(&serde_json::json!({"username": "olga", "password": "a long enough password"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let started = http
+        .post(format!("{base}/api/clean/start"))
+        .bearer_auth(&login.token)
+        .send()
+        .await
+        .unwrap();
+    assert!(started.status().is_success(), "{:?}", started.text().await);
+    states
+        .until(|s| s.run.phase == Phase::Cleaning && s.map.count(Tile::Cleaned) >= 3)
+        .await;
+    let before = link.sent().len();
+
+    // SAFETY: kill only sends a signal to the child this test started.
+    let pid = i32::try_from(child.id()).unwrap();
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    let status = within(
+        "the gateway to exit",
+        tokio::task::spawn_blocking(move || child.wait()),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    assert_eq!(status.code(), Some(0), "exits 0 after the orderly shutdown");
+
+    // The robot got its alarm after the signal.
+    let said = String::from_utf8_lossy(&link.sent()[before..]).into_owned();
+    assert!(
+        said.contains(r#""type":"alarm""#),
+        "the robot heard: {said}"
+    );
+    // The lamp went off, confirmed by the bridge.
+    let last = bridge.switches().pop().expect("the lamp was switched");
+    assert!(!last.on(), "the lamp ends off: {last:?}");
+    // The last state says why the run ended.
+    let end = states.until(|s| s.run.phase == Phase::Ended).await;
+    assert_eq!(end.run.reason, Some(EndReason::Shutdown));
+    assert_eq!(
+        end.run.reason.as_ref().map(|r| r.to_string()).as_deref(),
+        Some("gateway shutting down")
+    );
+    assert!(!end.lamp_on);
+    // No credential in the log or the events.
+    let logged = std::fs::read_to_string(dir.join("ddr.log")).unwrap();
+    assert!(logged.contains("SIGTERM"), "{logged}");
+    assert!(!logged.contains("bridge-secret-user"), "{logged}");
+    assert!(end
+        .events
+        .iter()
+        .all(|e| !e.text.contains("bridge-secret-user")));
+    assert!(
+        end.events.iter().any(|e| e.text.contains("lights 1 found")),
+        "the bridge check is an event: {:?}",
+        end.events
+    );
+    room.shutdown().await;
+    tokio::task::spawn_blocking(move || broker.stop())
+        .await
+        .unwrap();
+}
+
+/// A state topic that keeps only the latest: through a link to `broker` that stalls while the
+/// run moves on, then breaks, the consumer gets at most the one state in flight before the
+/// current one, never the states made meanwhile.
+async fn assert_no_backlog(broker: SocketAddr, name: &str) {
+    let dir = temp_dir(name);
+    let link = Proxy::start(broker).await;
+    let mut config = calm_config(&dir);
+    config.mqtt.broker = Some(format!("mqtt://{}", link.addr));
+    let system = start(config.clone()).await;
+    let direct =
+        gateway::mqtt::Mqtt::new(&config.mqtt, gateway::mqtt::BrokerAddress::tcp(broker)).unwrap();
+    let mut states = StateWatcher::connect(&direct).await;
+    wait_ready(&system).await;
+    system.app.start("alice").await.unwrap();
+    states.until(|s| s.run.phase == Phase::Cleaning).await;
+    let actions = system.app.state().state.run.actions;
+    // The link stalls: what the gateway publishes now waits in its socket.
+    link.freeze();
+    wait_for(&system, "the run to move on", |s| {
+        s.run.actions >= actions + 16
+    })
+    .await;
+    system.app.stop("alice").await.unwrap();
+    let current = wait_ended(&system).await;
+    // Nothing has reached the broker since the stall: what the watcher holds is older. Now
+    // the link resumes.
+    while states.client.messages.try_recv().is_ok() {}
+    link.thaw();
+    let mut stale = 0;
+    let last = loop {
+        let state = states.next().await;
+        if state.run.phase == Phase::Ended {
+            break state;
+        }
+        stale += 1;
+    };
+    assert!(
+        stale <= 1,
+        "{stale} stale states arrived before the current one"
+    );
+    assert_eq!(last.run, current.run);
+    // And after a break, the new connection carries the current state once.
+    link.cut();
+    let again = states.next().await;
+    assert_eq!(again.run, current.run);
+    system.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn state_topic_has_no_backlog_after_outage() {
+    let _turn = my_turn().await;
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap();
+    assert_no_backlog(broker.local_addr(), "backlog-embedded").await;
+    tokio::task::spawn_blocking(move || broker.stop())
+        .await
+        .unwrap();
+    match mosquitto_binary() {
+        Some(binary) => {
+            let mosquitto = Mosquitto::start(&binary, free_port());
+            let addr = SocketAddr::from(([127, 0, 0, 1], mosquitto.port));
+            assert_no_backlog(addr, "backlog-mosquitto").await;
+        }
+        None => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "mosquitto is not installed, and CI must run this test"
+            );
+            eprintln!("skipped the mosquitto half: mosquitto is not installed");
+        }
+    }
 }

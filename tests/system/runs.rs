@@ -105,7 +105,8 @@ async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() 
     assert!(!lamp.lamp_on);
     let requests = tokio::time::timeout(PATIENCE, async {
         loop {
-            let r = recorder.requests();
+            // The switches; the check at start is a GET of the lights.
+            let r = recorder.switches();
             if r.last().is_some_and(|r| r.body["on"] == false) && r.len() >= 4 {
                 return r;
             }
@@ -173,7 +174,13 @@ async fn r_start_refused_when_sonar1_does_not_see_the_robot() {
     .await;
     match system.app.start("alice").await {
         Err(StartError::Refused(why)) => {
-            assert_eq!(why, vec![Refusal::NotAtStart { distance: 5 }]);
+            assert_eq!(
+                why,
+                vec![Refusal::NotAtStart {
+                    sonar: "sonar1".to_owned(),
+                    distance: 5
+                }]
+            );
         }
         other => panic!("{other:?}"),
     }
@@ -199,10 +206,10 @@ async fn r_temp_ok_and_r_time_ok_start_needs_both() {
     match system.app.start("alice").await {
         Err(StartError::Refused(why)) => {
             assert!(
-                why.contains(&Refusal::TooHot {
-                    celsius: 30.0,
-                    max: 25.0
-                }),
+                why.iter().any(|r| matches!(
+                    r,
+                    Refusal::TooHot { celsius, max, .. } if *celsius == 30.0 && *max == 25.0
+                )),
                 "{why:?}"
             );
             assert!(
@@ -277,13 +284,15 @@ async fn r_time_ko_leaving_the_window_ends_the_run() {
     let dir = temp_dir("time-ko");
     let mut config = config(&dir);
     // The virtual clock starts ten seconds before the window closes.
-    config.sensors.initial_time = "10:59:50".into();
+    config.sensors.initial_time = "10:59:50".parse().unwrap();
     let system = start(config).await;
     wait_ready(&system).await;
     system.app.start("alice").await.unwrap();
     let end = wait_ended(&system).await;
     match &end.run.reason {
-        Some(EndReason::OutOfHours { time }) => assert!(time.starts_with("11:00"), "{time}"),
+        Some(EndReason::OutOfHours { time }) => {
+            assert!(time.to_string().starts_with("11:00"), "{time}")
+        }
         other => panic!("{other:?}"),
     }
     system.shutdown().await;

@@ -1,8 +1,9 @@
 //! The web side against the whole running system: the REST API, login and static files, and
-//! the live WebSocket.
+//! the live WebSocket, and attacks on a running `ddr serve` (security).
 
 #[path = "../support/mod.rs"]
 mod support;
 
 mod rest;
+mod security;
 mod ws;

@@ -81,7 +81,7 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
 
     // Expired, tampered, alg none, another secret: all 401.
     let tokens = &web.server.web.tokens;
-    let claims = |exp: u64| serde_json::json!({"sub": "olga", "role": "operator", "iat": now() - 100, "exp": exp, "jti": "t1"});
+    let claims = |exp: u64| serde_json::json!({"sub": "olga", "role": "operator", "iat": now() - 100, "exp": exp, "jti": "t1", "ver": ""});
     let expired = tokens.sign_raw(&claims(now() - 1)).unwrap();
     let body = error_code(web.get("/api/status", Some(&expired)).await, 401).await;
     assert!(body.message.contains("expired"), "{body:?}");
@@ -93,10 +93,12 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
     let payload = token.split('.').nth(1).unwrap();
     let none = format!("{}.{payload}.", base64url(br#"{"alg":"none","typ":"JWT"}"#));
     error_code(web.get("/api/status", Some(&none)).await, 401).await;
-    let other = Tokens::new(&[7u8; 32], Duration::from_secs(60));
-    let (foreign, _) = other
-        .issue("olga", gateway::web::users::Role::Operator)
-        .unwrap();
+    let other = Tokens::new(
+        b"another-secret-0123456789abcdefghijklmnop",
+        Duration::from_secs(60),
+    );
+    let olga = web.server.web.users.current();
+    let (foreign, _) = other.issue(olga.find("olga").unwrap()).unwrap();
     error_code(web.get("/api/status", Some(&foreign)).await, 401).await;
     let mut escalated = claims(now() + 100);
     escalated["role"] = "emperor".into();
@@ -137,12 +139,17 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         ErrorCode::PayloadTooLarge
     );
 
-    // Throttling: two failures from this address so far; three more make five, then 429 for
-    // every login from here, even a right one, with Retry-After.
-    for _ in 0..3 {
-        error_code(attempt("vic", "wrong-password").await.unwrap(), 401).await;
+    // Throttling: olga's last login was good, which cleared her failures from here; five
+    // failures, then 429 for olga from here, even with the right password, with Retry-After.
+    // Another user from the same address is not locked out by olga's failures.
+    for _ in 0..5 {
+        error_code(attempt("olga", "wrong-password").await.unwrap(), 401).await;
     }
     let throttled = attempt("olga", &web.operator.password).await.unwrap();
+    assert_eq!(
+        attempt("vic", &web.viewer.password).await.unwrap().status(),
+        200
+    );
     let retry: u64 = throttled
         .headers()
         .get("retry-after")
@@ -172,7 +179,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
 
     let config: ConfigView = web.get("/api/config", auth).await.json().await.unwrap();
     assert_eq!(config.settings.max_temperature, 25.0);
-    assert_eq!(config.settings.window_start, "09:00");
+    assert_eq!(config.settings.window_start.to_string(), "09:00:00");
     assert_eq!(config.time_scale, SCALE);
     let map: TileMap = web.get("/api/map", auth).await.json().await.unwrap();
     assert_eq!((map.width(), map.height()), (8, 8));
@@ -241,10 +248,10 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
     let body = error_code(web.post("/api/clean/start", auth).await, 422).await;
     assert_eq!(body.error, ErrorCode::Refused);
     assert!(
-        body.refusals.contains(&Refusal::TooHot {
-            celsius: 30.0,
-            max: 25.0
-        }),
+        body.refusals.iter().any(|r| matches!(
+            r,
+            Refusal::TooHot { celsius, max, .. } if *celsius == 30.0 && *max == 25.0
+        )),
         "{body:?}"
     );
     assert!(body.message.contains("too hot"), "{}", body.message);
@@ -494,6 +501,11 @@ async fn r_auth_over_https_with_a_certificate_from_the_configuration() {
         .await
         .unwrap();
     assert_eq!(health.status(), 200);
+    // Browsers are told to keep to HTTPS.
+    assert!(health.headers()["strict-transport-security"]
+        .to_str()
+        .unwrap()
+        .starts_with("max-age="));
     // Logging in works over HTTPS, and the token opens the API.
     let login = trusting
         .post(format!("{base}/api/login"))

@@ -166,12 +166,13 @@ async fn r_auth_no_token_no_feed_and_an_expired_token_closes_the_socket() {
         .duration_since(UNIX_EPOCH)
         .unwrap()
         .as_secs();
+    let ver = web.server.web.users.current().find("vic").unwrap().stamp();
     let short = web
         .server
         .web
         .tokens
         .sign_raw(&serde_json::json!({
-            "sub": "vic", "role": "viewer", "iat": now, "exp": now + 2, "jti": "short"
+            "sub": "vic", "role": "viewer", "iat": now, "exp": now + 2, "jti": "short", "ver": ver
         }))
         .unwrap();
     let mut socket = connect(&web, &short).await;

@@ -13,6 +13,20 @@ fn item(id: &str, ok: bool, text: String) -> Html {
     }
 }
 
+/// The Hue bridge, when one is configured: not a condition of START, but a lamp that cannot be
+/// switched off must be seen.
+fn lamp_health(state: &State) -> Html {
+    let Some(health) = &state.lamp_health else {
+        return Html::default();
+    };
+    let text = match (&health.last_error, health.ok) {
+        (_, true) => format!("Hue bridge {} answering", health.bridge),
+        (Some(error), false) => format!("Hue bridge {}: {error}", health.bridge),
+        (None, false) => format!("Hue bridge {}: not heard from yet", health.bridge),
+    };
+    item("cond-lamp", health.ok, text)
+}
+
 pub fn conditions_card(state: &State) -> Html {
     let c = &state.conditions;
     let s = &state.settings;
@@ -45,6 +59,7 @@ pub fn conditions_card(state: &State) -> Html {
                 { item("cond-time", c.time_ok, time) }
                 { item("cond-robot", c.robot_connected, robot.into()) }
                 { item("cond-start", c.at_start, at_start.into()) }
+                { lamp_health(state) }
             </ul>
         </section>
     }

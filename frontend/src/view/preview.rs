@@ -26,16 +26,21 @@ pub fn preview_tab(props: &Props) -> Html {
                 Outcome::Completed => "ends at the end-point",
                 _ => "cannot reach the end-point",
             };
-            let label = format!(
-                "The saved map with the cleaner's path: {} actions",
-                p.actions
-            );
+            let (label, tries) = if p.second_run {
+                (
+                    "The saved map with the next run's route",
+                    "saved obstacles tried",
+                )
+            } else {
+                ("No saved map yet: a first run's route", "bumps")
+            };
+            let label = format!("{label}: {} actions", p.actions);
             html! {
                 <>
                 <MapCanvas id="preview" drawing={Drawing::Preview(p.clone())}
                     generation={props.resized} label={label} />
                 <p id="preview-summary" data-compute-ms={format!("{:.1}", props.compute_ms)}>
-                    { format!("{} actions ({} forward, {} turns, {} rechecks); the run {outcome}. \
+                    { format!("{} actions ({} forward, {} turns, {} {tries}); the run {outcome}. \
                         Worked out in {:.0} ms in this browser.",
                         p.actions, p.forward, p.turns, p.bumps, props.compute_ms) }
                 </p>

@@ -27,13 +27,16 @@ pub struct Blinker {
     pub commands: mpsc::Sender<BlinkerCommand>,
     /// The lamp as the blinker last set it: `true` is on.
     pub lamp: watch::Receiver<bool>,
-    /// The blinker's task: it ends once the lamp's last "off" is out.
+    /// How the Hue bridge is doing, when one is configured.
+    pub bridge: Option<watch::Receiver<hue::BridgeHealth>>,
+    /// The blinker's task: it ends once the lamp's last "off" is out and, with a Hue bridge,
+    /// confirmed by it or given up on after [`hue::FINAL_WAIT`].
     pub task: tokio::task::JoinHandle<()>,
 }
 
 /// Starts the blinker, and the Hue adapter when `config.hue` is set. The lamp starts off. On
 /// `shutdown` (or when every command sender is gone) the blinker switches the lamp off and ends,
-/// and the Hue adapter after it, once it has passed that last change on.
+/// once the Hue adapter has that "off" confirmed or has given up on it.
 pub fn spawn_blinker(
     config: LampConfig,
     mqtt: &Mqtt,
@@ -56,6 +59,7 @@ pub fn spawn_blinker(
                 None
             }
         });
+    let bridge = hue.as_ref().map(|hue| hue.health.clone());
     let connected = session.connected.clone();
     let task = BlinkerTask {
         period: Duration::from_millis(config.period_ms.max(1)),
@@ -69,12 +73,21 @@ pub fn spawn_blinker(
     let messages = session.messages;
     let task = tokio::spawn(async move {
         let _messages = messages;
-        task.run(commands_rx, connected, shutdown).await;
+        let hue = task.run(commands_rx, connected, shutdown).await;
         session_end.cancel();
+        if let Some(hue::Hue { wanted, task, .. }) = hue {
+            // Dropping the sender tells the adapter to finish: it ends once the "off" is
+            // confirmed or after FINAL_WAIT (plus one request's timeout).
+            drop(wanted);
+            if task.await.is_err() {
+                tracing::error!("the Hue adapter panicked");
+            }
+        }
     });
     Blinker {
         commands: commands_tx,
         lamp: lamp_rx,
+        bridge,
         task,
     }
 }
@@ -83,7 +96,7 @@ struct BlinkerTask {
     period: Duration,
     control_topic: String,
     publisher: Publisher,
-    hue: Option<watch::Sender<Option<bool>>>,
+    hue: Option<hue::Hue>,
     lamp: watch::Sender<bool>,
     clock: Clock,
 }
@@ -94,7 +107,7 @@ impl BlinkerTask {
         mut commands: mpsc::Receiver<BlinkerCommand>,
         mut connected: watch::Receiver<bool>,
         shutdown: CancellationToken,
-    ) {
+    ) -> Option<hue::Hue> {
         // When blinking, the simulated time of the next change.
         let mut next: Option<Duration> = None;
         loop {
@@ -144,9 +157,10 @@ impl BlinkerTask {
                 }
             }
         }
-        if *self.lamp.borrow() {
-            self.set(false);
-        }
+        // Always say off, even when the lamp is believed off: an earlier "off" may not have
+        // reached it.
+        self.set(false);
+        self.hue
     }
 
     /// Sets the lamp and tells every target.
@@ -154,7 +168,7 @@ impl BlinkerTask {
         self.lamp.send_replace(on);
         self.publish(on);
         if let Some(hue) = &self.hue {
-            hue.send_replace(Some(on));
+            hue.wanted.send_replace(Some(on));
         }
     }
 

@@ -8,9 +8,13 @@
 //!   HTTPS; the bridge's certificate is self-signed, hence [`HueConfig::accept_invalid_certs`].
 //!
 //! Its own task, fed through a watch: a slow or absent bridge never holds up the blinker, and
-//! when changes pile up only the latest is sent. A request that fails (timeout, refused, an
-//! error status or an error in the body) is logged and the next change tries again; nothing here
-//! can stop cleaning.
+//! when changes pile up only the latest is sent. The adapter converges: a state the bridge has
+//! not confirmed (timeout, refused, an error status or an error in the body) is tried again with
+//! backoff until it is, after the run too, and at shutdown for at most [`FINAL_WAIT`], so a
+//! bridge that is away when the run ends cannot leave the lamp on. At start it checks the bridge
+//! (reachable, user accepted, every light there). Failures are said in words from the error's
+//! cause, never with the request's URL, which holds the v1 credential. Nothing here can stop
+//! cleaning.
 
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
@@ -38,6 +42,9 @@ pub struct HueConfig {
     /// Accept a certificate that does not verify. A v2 bridge presents a self-signed one, so v2
     /// over HTTPS needs this; leave it off for anything else.
     pub accept_invalid_certs: bool,
+    /// Allow v2 over plain `http://`, which sends the application key in clear (an emulator on
+    /// the same host, say); refused otherwise.
+    pub allow_plain_http: bool,
 }
 
 impl Default for HueConfig {
@@ -51,6 +58,7 @@ impl Default for HueConfig {
             color: None,
             timeout_ms: 1000,
             accept_invalid_certs: false,
+            allow_plain_http: false,
         }
     }
 }
@@ -77,13 +85,15 @@ pub struct HueColor {
 /// A Hue setting that cannot work.
 #[derive(Debug, thiserror::Error)]
 pub enum HueError {
-    #[error("lamp.hue.bridge must be an http:// or https:// address, not `{0}`")]
+    #[error("bridge must be an http:// or https:// address, not `{0}`")]
     BadBridge(String),
-    #[error("lamp.hue.user must not be empty")]
+    #[error("user must not be empty")]
     NoUser,
-    #[error("lamp.hue.brightness must be 1..=100 (percent), not {0}")]
+    #[error("api = \"v2\" over http:// would send the application key in clear: use https:// (with accept_invalid_certs for the bridge's self-signed certificate), or set allow_plain_http = true")]
+    KeyInClear,
+    #[error("brightness is a percent, 1 to 100, not {0}")]
     BadBrightness(u8),
-    #[error("lamp.hue.color must have x and y within 0..=1")]
+    #[error("color must have x and y within 0 to 1")]
     BadColor,
     #[error("the HTTP client cannot start: {0}")]
     Client(#[from] reqwest::Error),
@@ -97,6 +107,9 @@ impl HueConfig {
         }
         if self.user.is_empty() {
             return Err(HueError::NoUser);
+        }
+        if self.api == HueApi::V2 && self.bridge.starts_with("http://") && !self.allow_plain_http {
+            return Err(HueError::KeyInClear);
         }
         if let Some(percent) = self.brightness {
             if !(1..=100).contains(&percent) {
@@ -117,6 +130,15 @@ impl HueConfig {
         match self.api {
             HueApi::V1 => format!("{bridge}/api/{}/lights/{light}/state", self.user),
             HueApi::V2 => format!("{bridge}/clip/v2/resource/light/{light}"),
+        }
+    }
+
+    /// The URL that lists the bridge's lights, for the check at start.
+    pub fn lights_url(&self) -> String {
+        let bridge = self.bridge.trim_end_matches('/');
+        match self.api {
+            HueApi::V1 => format!("{bridge}/api/{}/lights", self.user),
+            HueApi::V2 => format!("{bridge}/clip/v2/resource/light"),
         }
     }
 
@@ -156,51 +178,153 @@ impl HueConfig {
     }
 }
 
-/// Why one request did not switch a light.
+/// Why one request did not get its answer, in words a user can act on. It never holds the
+/// request's URL, which for v1 carries the bridge's credential.
 #[derive(Debug, thiserror::Error)]
 enum RequestError {
     #[error("{0}")]
-    Http(#[from] reqwest::Error),
+    Network(String),
     #[error("the bridge answered {0}")]
     Status(reqwest::StatusCode),
     #[error("the bridge refused: {0}")]
     Refused(String),
 }
 
+impl RequestError {
+    fn network(err: &reqwest::Error, timeout_ms: u64) -> Self {
+        RequestError::Network(network_words(err, timeout_ms))
+    }
+}
+
+/// What went wrong on the way to the bridge, from the error's source chain: reqwest's own
+/// message names only the URL (and with it the v1 user), and refused, timed out and a bad
+/// certificate all read "error sending request".
+fn network_words(err: &reqwest::Error, timeout_ms: u64) -> String {
+    use std::error::Error as _;
+    let timed_out = format!("timed out after {timeout_ms} ms");
+    let mut innermost: Option<String> = None;
+    let mut source = err.source();
+    while let Some(cause) = source {
+        if let Some(tls) = cause.downcast_ref::<rustls::Error>() {
+            return tls_words(tls);
+        }
+        if let Some(io) = cause.downcast_ref::<std::io::Error>() {
+            if let Some(tls) = io.get_ref().and_then(|e| e.downcast_ref::<rustls::Error>()) {
+                return tls_words(tls);
+            }
+            match io.kind() {
+                std::io::ErrorKind::ConnectionRefused => return "connection refused".into(),
+                std::io::ErrorKind::ConnectionReset => {
+                    return "the bridge closed the connection".into()
+                }
+                std::io::ErrorKind::TimedOut => return timed_out,
+                _ => {}
+            }
+        }
+        innermost = Some(cause.to_string());
+        source = cause.source();
+    }
+    if err.is_timeout() {
+        return timed_out;
+    }
+    // The TLS stack may hand its error on as text only.
+    if let Some(words) = innermost.as_deref() {
+        if words.contains("invalid peer certificate") {
+            return format!(
+                "certificate not trusted ({}; {CERT_HINT})",
+                words.trim_start_matches("invalid peer certificate: ")
+            );
+        }
+    }
+    match innermost {
+        Some(words) if err.is_connect() => format!("cannot connect: {words}"),
+        Some(words) => words,
+        None if err.is_connect() => "cannot connect".into(),
+        None => "the request failed".into(),
+    }
+}
+
+const CERT_HINT: &str = "set accept_invalid_certs for a bridge's self-signed certificate";
+
+fn tls_words(err: &rustls::Error) -> String {
+    match err {
+        rustls::Error::InvalidCertificate(why) => {
+            format!("certificate not trusted ({why:?}; {CERT_HINT})")
+        }
+        other => format!("TLS failed: {other}"),
+    }
+}
+
 /// The errors a bridge reports in a 2xx body: v1 `[{"error": {...}}]`, v2 `{"errors": [...]}`.
 fn body_errors(body: &serde_json::Value) -> Option<String> {
+    let describe = |error: &serde_json::Value| {
+        error
+            .get("description")
+            .and_then(|d| d.as_str())
+            .map(str::to_owned)
+            .unwrap_or_else(|| error.to_string())
+    };
     let errors: Vec<String> = match body {
         serde_json::Value::Array(items) => items
             .iter()
             .filter_map(|item| item.get("error"))
-            .map(|error| {
-                error
-                    .get("description")
-                    .and_then(|d| d.as_str())
-                    .map(str::to_owned)
-                    .unwrap_or_else(|| error.to_string())
-            })
+            .map(describe)
             .collect(),
         serde_json::Value::Object(object) => object
             .get("errors")
             .and_then(|errors| errors.as_array())
-            .map(|errors| {
-                errors
-                    .iter()
-                    .map(|error| {
-                        error
-                            .get("description")
-                            .and_then(|d| d.as_str())
-                            .map(str::to_owned)
-                            .unwrap_or_else(|| error.to_string())
-                    })
-                    .collect()
-            })
+            .map(|errors| errors.iter().map(describe).collect())
             .unwrap_or_default(),
         _ => Vec::new(),
     };
     (!errors.is_empty()).then(|| errors.join("; "))
 }
+
+/// The light ids a bridge lists: v1 `GET /api/<user>/lights` answers an object keyed by id,
+/// v2 `GET /clip/v2/resource/light` answers `{"data": [{"id": ...}]}`.
+fn listed_lights(api: HueApi, body: &serde_json::Value) -> Vec<String> {
+    match api {
+        HueApi::V1 => body
+            .as_object()
+            .map(|lights| lights.keys().cloned().collect())
+            .unwrap_or_default(),
+        HueApi::V2 => body
+            .get("data")
+            .and_then(|data| data.as_array())
+            .map(|lights| {
+                lights
+                    .iter()
+                    .filter_map(|light| light.get("id").and_then(|id| id.as_str()))
+                    .map(str::to_owned)
+                    .collect()
+            })
+            .unwrap_or_default(),
+    }
+}
+
+/// How the bridge is doing, as the adapter last found it; the application logic turns it into
+/// the lamp health of the published state.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct BridgeHealth {
+    /// The bridge's address (never with the credential).
+    pub bridge: String,
+    /// How many wanted states every light has confirmed so far.
+    pub confirmed: u64,
+    /// Why the last attempt failed, in words; `None` once one succeeds.
+    pub error: Option<String>,
+    /// The check at start: what was found, or what is wrong. `None` until it has run.
+    pub check: Option<Result<String, String>>,
+}
+
+/// Retries of an unconfirmed state: soon at first, then at most this far apart (real time, as
+/// a bridge comes back at its own pace), so the lamp follows a returning bridge within about a
+/// second.
+const RETRY_MIN: Duration = Duration::from_millis(100);
+const RETRY_MAX: Duration = Duration::from_millis(1000);
+
+/// How long the adapter keeps trying to get the last wanted state confirmed once it is told
+/// to end (at shutdown), so that a lamp is not left on by a bridge that was briefly away.
+pub const FINAL_WAIT: Duration = Duration::from_secs(3);
 
 struct HueAdapter {
     config: HueConfig,
@@ -208,15 +332,24 @@ struct HueAdapter {
 }
 
 impl HueAdapter {
-    async fn switch(&self, light: &str, on: bool) -> Result<(), RequestError> {
-        let mut request = self
-            .http
-            .put(self.config.light_url(light))
-            .json(&self.config.body(on));
-        if self.config.api == HueApi::V2 {
-            request = request.header("hue-application-key", &self.config.user);
+    fn request(&self, method: reqwest::Method, url: String) -> reqwest::RequestBuilder {
+        let request = self.http.request(method, url);
+        match self.config.api {
+            HueApi::V1 => request,
+            HueApi::V2 => request.header("hue-application-key", &self.config.user),
         }
-        let response = request.send().await?;
+    }
+
+    /// Sends `request` and reads the answer's JSON, with every failure in words.
+    async fn answer(
+        &self,
+        request: reqwest::RequestBuilder,
+    ) -> Result<serde_json::Value, RequestError> {
+        let timeout_ms = self.config.timeout_ms;
+        let response = request
+            .send()
+            .await
+            .map_err(|err| RequestError::network(&err, timeout_ms))?;
         let status = response.status();
         if !status.is_success() {
             return Err(RequestError::Status(status));
@@ -225,11 +358,18 @@ impl HueAdapter {
         let body: serde_json::Value = response.json().await.unwrap_or(serde_json::Value::Null);
         match body_errors(&body) {
             Some(errors) => Err(RequestError::Refused(errors)),
-            None => Ok(()),
+            None => Ok(body),
         }
     }
 
-    /// Switches every light; true when all of them took it.
+    async fn switch(&self, light: &str, on: bool) -> Result<(), RequestError> {
+        let request = self
+            .request(reqwest::Method::PUT, self.config.light_url(light))
+            .json(&self.config.body(on));
+        self.answer(request).await.map(|_| ())
+    }
+
+    /// Switches every light; the lights that did not take it, and why.
     async fn switch_all(&self, on: bool) -> Vec<(String, RequestError)> {
         let requests = self.config.lights.iter().map(|light| async move {
             self.switch(light, on)
@@ -243,53 +383,161 @@ impl HueAdapter {
             .flatten()
             .collect()
     }
+
+    /// Asks the bridge for its lights: it answers, it takes the user, every configured light
+    /// exists.
+    async fn check(&self) -> Result<String, String> {
+        let body = self
+            .answer(self.request(reqwest::Method::GET, self.config.lights_url()))
+            .await
+            .map_err(|err| match err {
+                RequestError::Refused(why) => format!("the bridge refused the user: {why}"),
+                RequestError::Status(status)
+                    if status == reqwest::StatusCode::UNAUTHORIZED
+                        || status == reqwest::StatusCode::FORBIDDEN =>
+                {
+                    format!("the bridge refused the user ({status})")
+                }
+                other => other.to_string(),
+            })?;
+        let listed = listed_lights(self.config.api, &body);
+        let missing: Vec<&str> = self
+            .config
+            .lights
+            .iter()
+            .filter(|light| !listed.contains(light))
+            .map(String::as_str)
+            .collect();
+        if missing.is_empty() {
+            Ok(format!(
+                "reachable, user accepted, lights {} found",
+                self.config.lights.join(", ")
+            ))
+        } else {
+            Err(format!(
+                "the bridge has no light {} (it has {})",
+                missing.join(", "),
+                if listed.is_empty() {
+                    "none".to_owned()
+                } else {
+                    listed.join(", ")
+                }
+            ))
+        }
+    }
 }
 
-/// Starts the adapter. Send `Some(on)` through the returned watch; the adapter ends when it is
-/// dropped, after passing on the last change.
-pub fn spawn_hue(config: HueConfig) -> Result<watch::Sender<Option<bool>>, HueError> {
+/// The running Hue adapter.
+#[derive(Debug)]
+pub struct Hue {
+    /// The state the lights should be in. Dropping it ends the adapter once that state is
+    /// confirmed, or after [`FINAL_WAIT`].
+    pub wanted: watch::Sender<Option<bool>>,
+    /// How the bridge is doing.
+    pub health: watch::Receiver<BridgeHealth>,
+    /// The adapter's task.
+    pub task: tokio::task::JoinHandle<()>,
+}
+
+/// Starts the adapter: it checks the bridge, then converges on the wanted state, trying again
+/// with backoff until every light has confirmed it; only the latest wanted state counts.
+pub fn spawn_hue(config: HueConfig) -> Result<Hue, HueError> {
     config.validate()?;
     let http = reqwest::Client::builder()
         .timeout(Duration::from_millis(config.timeout_ms.max(1)))
         .connect_timeout(Duration::from_millis(config.timeout_ms.max(1)))
         .danger_accept_invalid_certs(config.accept_invalid_certs)
         .build()?;
-    let (tx, mut rx) = watch::channel(None::<bool>);
+    let (wanted, wanted_rx) = watch::channel(None::<bool>);
+    let (health_tx, health) = watch::channel(BridgeHealth {
+        bridge: config.bridge.clone(),
+        ..BridgeHealth::default()
+    });
     let adapter = HueAdapter { config, http };
-    tokio::spawn(async move {
-        // What every light was last switched to, when all took it; a change to the same state
-        // (changes coalesced while a request was out) needs no request.
-        let mut applied: Option<bool> = None;
-        // Warn when the bridge starts failing, not at every blink while it stays down.
-        let mut failing = false;
-        while rx.changed().await.is_ok() {
-            let Some(on) = *rx.borrow_and_update() else {
-                continue;
-            };
-            if applied == Some(on) {
-                continue;
-            }
+    let task = tokio::spawn(converge(adapter, wanted_rx, health_tx));
+    Ok(Hue {
+        wanted,
+        health,
+        task,
+    })
+}
+
+async fn converge(
+    adapter: HueAdapter,
+    mut wanted_rx: watch::Receiver<Option<bool>>,
+    health: watch::Sender<BridgeHealth>,
+) {
+    let bridge = adapter.config.bridge.clone();
+    let checked = adapter.check().await;
+    match &checked {
+        Ok(found) => tracing::info!(%bridge, "Hue bridge: {found}"),
+        Err(problem) => tracing::warn!(%bridge, "Hue bridge: {problem}"),
+    }
+    health.send_modify(|h| {
+        h.error = checked.as_ref().err().cloned();
+        h.check = Some(checked);
+    });
+    let mut wanted = *wanted_rx.borrow_and_update();
+    // What every light last confirmed.
+    let mut confirmed: Option<bool> = None;
+    let mut backoff = shared::Backoff::new(RETRY_MIN, RETRY_MAX);
+    // Set once the owner is gone: the moment to give up on an unconfirmed state.
+    let mut give_up_at: Option<tokio::time::Instant> = None;
+    loop {
+        if let Some(on) = wanted.filter(|&on| confirmed != Some(on)) {
             let failures = adapter.switch_all(on).await;
-            if failures.is_empty() {
-                applied = Some(on);
-                if failing {
-                    tracing::info!(bridge = %adapter.config.bridge, "Hue bridge answering again");
-                    failing = false;
-                }
-            } else {
-                applied = None;
-                for (light, err) in &failures {
-                    if failing {
-                        tracing::debug!(bridge = %adapter.config.bridge, light, %err, "Hue light not switched");
-                    } else {
-                        tracing::warn!(bridge = %adapter.config.bridge, light, %err, "Hue light not switched; trying again at the next change");
+            match failures.first() {
+                None => {
+                    confirmed = Some(on);
+                    backoff.reset();
+                    let was_failing = health.borrow().error.is_some();
+                    if was_failing {
+                        tracing::info!(%bridge, "Hue bridge answering again");
                     }
+                    health.send_modify(|h| {
+                        h.confirmed += 1;
+                        h.error = None;
+                    });
                 }
-                failing = true;
+                Some((light, err)) => {
+                    let words = if failures.len() > 1 {
+                        format!("light {light}: {err} (and {} more)", failures.len() - 1)
+                    } else {
+                        format!("light {light}: {err}")
+                    };
+                    // Logged once per change of health, not at every attempt.
+                    if health.borrow().error.as_deref() != Some(words.as_str()) {
+                        tracing::warn!(%bridge, "Hue lamp not switched {}: {words}; retrying", if on { "on" } else { "off" });
+                    } else {
+                        tracing::debug!(%bridge, "Hue lamp still not switched: {words}");
+                    }
+                    health.send_if_modified(|h| {
+                        let changed = h.error.as_deref() != Some(words.as_str());
+                        h.error = Some(words);
+                        changed
+                    });
+                }
             }
         }
-    });
-    Ok(tx)
+        let settled = wanted.is_none() || confirmed == wanted;
+        if let Some(at) = give_up_at {
+            if settled {
+                break;
+            }
+            if tokio::time::Instant::now() >= at {
+                tracing::warn!(%bridge, "Hue lamp left unconfirmed: the bridge did not answer within {FINAL_WAIT:?} of the shutdown");
+                break;
+            }
+        }
+        let retry = (!settled).then(|| backoff.next_wait(rand::random()));
+        tokio::select! {
+            changed = wanted_rx.changed(), if give_up_at.is_none() => match changed {
+                Ok(()) => wanted = *wanted_rx.borrow_and_update(),
+                Err(_) => give_up_at = Some(tokio::time::Instant::now() + FINAL_WAIT),
+            },
+            _ = tokio::time::sleep(retry.unwrap_or_default()), if retry.is_some() => {}
+        }
+    }
 }
 
 #[cfg(test)]
@@ -369,5 +617,24 @@ mod tests {
         let mut c = config(HueApi::V2);
         c.user.clear();
         assert!(matches!(c.validate(), Err(HueError::NoUser)));
+        // The v2 key goes in a header: never over plain HTTP unless asked for.
+        let mut c = config(HueApi::V2);
+        assert!(matches!(c.validate(), Err(HueError::KeyInClear)));
+        c.allow_plain_http = true;
+        assert!(c.validate().is_ok());
+        c.allow_plain_http = false;
+        c.bridge = "https://10.0.0.2".into();
+        assert!(c.validate().is_ok());
+    }
+
+    #[test]
+    fn the_check_finds_the_listed_lights() {
+        let v1 = json!({"1": {"name": "a"}, "4": {"name": "b"}});
+        assert_eq!(listed_lights(HueApi::V1, &v1), vec!["1", "4"]);
+        let v2 = json!({"errors": [], "data": [{"id": "x-1"}, {"id": "y-2"}]});
+        assert_eq!(listed_lights(HueApi::V2, &v2), vec!["x-1", "y-2"]);
+        assert!(listed_lights(HueApi::V2, &json!([])).is_empty());
+        let c = config(HueApi::V1);
+        assert_eq!(c.lights_url(), "http://10.0.0.2/api/abc/lights");
     }
 }

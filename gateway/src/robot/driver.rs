@@ -35,6 +35,18 @@ use tracing::{debug, info, warn};
 /// would not move the robot at all, so it is not sent.
 pub const FRAME: Duration = Duration::from_micros(16_667);
 
+/// A collision heard this soon before a forward move's command, with no move under way, is a
+/// moving obstacle touching the robot (it sends one every frame while in reach, at 25 fps and
+/// up): a collision right after the command is then more of the same, not the tile ahead.
+const TOUCH_RECENT: Duration = Duration::from_millis(100);
+
+/// How long without a touch before a move the robot gave way with is sent again.
+const TOUCH_QUIET: Duration = Duration::from_millis(250);
+
+/// The longest the robot gives way to a moving obstacle that keeps touching it; then the move
+/// counts as blocked, as any other.
+const MAX_GIVE_WAY: Duration = Duration::from_secs(15);
+
 /// The least real time waited after an action, whatever the clock's scale. Network and
 /// scheduling delays are real time: at a scale of 50 a 30 ms margin would be 0.6 real
 /// milliseconds, less than it takes a command to reach the robot.
@@ -132,6 +144,13 @@ enum Step {
     Recentre { distance: f64 },
     /// A forward move of up to `distance` units towards the wall ahead, to be stopped by it.
     Touch { distance: f64 },
+    /// A backward move of up to `distance` units towards the wall behind, to be stopped by it:
+    /// how a bump's back-up learns where the robot is (see [`Driver::back_up`]).
+    Behind { distance: f64 },
+    /// Nothing sent: a moving obstacle is touching the robot, which waits for it to go and
+    /// then sends its forward move again. A robot in a mover's reach cannot step in any
+    /// direction, so taking those collisions for the tiles around would wall it in.
+    GiveWay { since: Duration },
 }
 
 /// The action under way.
@@ -151,7 +170,7 @@ impl Running {
     fn translating(&self) -> bool {
         !matches!(
             (self.action, self.step),
-            (Action::TurnLeft | Action::TurnRight, Step::Action)
+            (Action::TurnLeft | Action::TurnRight, Step::Action) | (_, Step::GiveWay { .. })
         )
     }
 }
@@ -165,6 +184,42 @@ struct Tracker {
     pose: Option<Pose>,
     /// How far the back-up under way drives back.
     backing: f64,
+    /// The tiles the robot's centre has stood on this run, row by row: free of anything fixed,
+    /// so a move back over them meets nothing but a moving obstacle.
+    visited: Vec<bool>,
+}
+
+impl Tracker {
+    fn index(&self, pos: Pos) -> usize {
+        usize::from(pos.y) * usize::from(self.locale.geometry.tiles.0) + usize::from(pos.x)
+    }
+
+    /// Notes that the robot stands on its tile.
+    fn visit(&mut self) {
+        if let Some(pose) = self.pose {
+            let i = self.index(pose.pos);
+            if let Some(seen) = self.visited.get_mut(i) {
+                *seen = true;
+            }
+        }
+    }
+
+    /// How many tiles lie behind the robot up to the wall, if it has stood on all of them.
+    fn clear_behind(&self) -> Option<u16> {
+        let pose = self.pose?;
+        let (across, down) = self.locale.geometry.tiles;
+        let back = pose.heading.opposite();
+        let mut pos = pose.pos;
+        let mut tiles = 0;
+        while let Some(next) = pos.step(back, across, down) {
+            if !self.visited.get(self.index(next)).copied().unwrap_or(false) {
+                return None;
+            }
+            pos = next;
+            tiles += 1;
+        }
+        Some(tiles)
+    }
 }
 
 /// The action state machine of one connection. A new connection starts a new one, so an action
@@ -177,6 +232,8 @@ pub struct Driver {
     blocked_after: Option<Duration>,
     /// An alarm asked for during a turn: sent, and the turn cancelled, when the turn is over.
     alarm_after_turn: bool,
+    /// The last collision heard with no forward move under way (a moving obstacle in reach).
+    touched_at: Option<Duration>,
     tracker: Option<Tracker>,
 }
 
@@ -188,6 +245,7 @@ impl Driver {
             running: None,
             blocked_after: None,
             alarm_after_turn: false,
+            touched_at: None,
             tracker: None,
         }
     }
@@ -197,6 +255,7 @@ impl Driver {
         let mut driver = Driver::new(timing);
         driver.tracker = locale.map(|locale| Tracker {
             estimate: PoseEstimator::new(locale.geometry.clone(), Pos::new(0, 0), Heading::North),
+            visited: Vec::new(),
             locale,
             pose: None,
             backing: 0.0,
@@ -257,27 +316,33 @@ impl Driver {
             return;
         }
         let timing = self.timing;
-        let took = match action {
+        let (took, step) = match action {
             Action::Forward => {
                 out.push(Output::Send(Command::MoveForward(millis(timing.tile))));
-                timing.tile
+                (timing.tile, Step::Action)
             }
             Action::TurnLeft => {
                 out.push(Output::Send(Command::TurnLeft(millis(timing.turn))));
-                timing.turn
+                (timing.turn, Step::Action)
             }
             Action::TurnRight => {
                 out.push(Output::Send(Command::TurnRight(millis(timing.turn))));
-                timing.turn
+                (timing.turn, Step::Action)
             }
             Action::BackUp => self.back_up(out),
         };
         self.blocked_after = None;
+        // A move meant to be stopped also waits for the collision's way back.
+        let report = if matches!(step, Step::Behind { .. }) {
+            timing.latency
+        } else {
+            Duration::ZERO
+        };
         self.running = Some(Running {
             action,
-            step: Step::Action,
+            step,
             started: now,
-            done_at: now + took + timing.settle,
+            done_at: now + took + timing.settle + report,
         });
     }
 
@@ -288,6 +353,9 @@ impl Driver {
         };
         tracker.estimate.reset(pose.pos, pose.heading);
         tracker.pose = Some(pose);
+        let (across, down) = tracker.locale.geometry.tiles;
+        tracker.visited = vec![false; usize::from(across) * usize::from(down)];
+        tracker.visit();
         let estimate = tracker.estimate.estimate();
         out.push(Output::Emit(RobotEvent::Pose {
             estimate,
@@ -297,19 +365,42 @@ impl Driver {
 
     /// The back-up after a blocked forward move: by the estimate to the tile's centre when
     /// tracking, else for as long as the blocked move had moved.
-    fn back_up(&mut self, out: &mut Vec<Output>) -> Duration {
+    ///
+    /// How far a blocked move got is known only as well as the relay's delay (the original's
+    /// first frame comes 7–160 ms after a command: up to a unit either way), and once the robot
+    /// turns that doubt is across its path, where half a unit is enough to brush the padded
+    /// obstacle beside it. So when the doubt is more than half the tolerance and the robot has
+    /// stood on every tile behind it, it backs up until the wall behind stops it, and the
+    /// follow-up brings it forward to the tile's centre by the corrected estimate.
+    fn back_up(&mut self, out: &mut Vec<Output>) -> (Duration, Step) {
+        let step = self.distance(FRAME);
         if let Some((tracker, pos)) = self.tracked() {
+            let doubt = tracker.estimate.sigma_along();
+            if doubt > tracker.locale.tolerance / 2.0 {
+                if let Some(tiles) = tracker.clear_behind() {
+                    let geometry = &tracker.locale.geometry;
+                    let heading = tracker.estimate.heading();
+                    let side = geometry.tile_along(heading);
+                    let stop = f64::from(tiles) * side + side / 2.0 - geometry.wall_clearance;
+                    let gap = stop + tracker.estimate.offset_along(pos);
+                    let distance = (gap + 3.0 * doubt + 2.0 * step).max(2.0 * step);
+                    let took = self.move_time(distance);
+                    debug!(distance, tiles, "backing up to the wall behind");
+                    out.push(Output::Send(Command::MoveBackward(millis(took))));
+                    return (took, Step::Behind { distance });
+                }
+            }
             let distance = tracker.estimate.offset_along(pos).max(0.0);
             let took = self.move_time(distance);
             let tracker = self.tracker.as_mut().expect("tracked");
             if took >= FRAME {
                 tracker.backing = distance;
                 out.push(Output::Send(Command::MoveBackward(millis(took))));
-                return took;
+                return (took, Step::Action);
             }
             tracker.backing = 0.0;
             debug!(distance, "back-up shorter than a frame: not sent");
-            return Duration::ZERO;
+            return (Duration::ZERO, Step::Action);
         }
         let moved = self.blocked_after.unwrap_or_else(|| {
             warn!("back-up without a blocked forward move: nothing to back up");
@@ -317,10 +408,10 @@ impl Driver {
         });
         if moved >= FRAME {
             out.push(Output::Send(Command::MoveBackward(millis(moved))));
-            moved
+            (moved, Step::Action)
         } else {
             debug!(?moved, "back-up shorter than a frame: not sent");
-            Duration::ZERO
+            (Duration::ZERO, Step::Action)
         }
     }
 
@@ -372,23 +463,67 @@ impl Driver {
     pub fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
         let wall = object == crate::protocol::FLOOR_BORDER;
         let Some(running) = self.running else {
+            if !wall {
+                self.touched_at = Some(now);
+            }
             return debug!(object, "collision ignored: standing still");
         };
         let forward = match running.step {
             Step::Action => running.action == Action::Forward,
             Step::Recentre { distance } => distance > 0.0,
-            Step::Touch { .. } => true,
+            Step::Touch { .. } | Step::Behind { .. } => true,
+            Step::GiveWay { since } => {
+                if now.saturating_sub(since) < MAX_GIVE_WAY {
+                    self.touched_at = Some(now);
+                    self.running = Some(Running {
+                        done_at: now + TOUCH_QUIET,
+                        ..running
+                    });
+                    return;
+                }
+                info!(
+                    object,
+                    "a moving obstacle keeps touching the robot: blocked"
+                );
+                self.running = None;
+                self.blocked_after = Some(Duration::ZERO);
+                if self.tracked().is_some() {
+                    self.emit_estimate(None, out);
+                }
+                return out.push(Output::Emit(RobotEvent::Blocked { wall }));
+            }
         };
         if !forward {
+            if !wall {
+                self.touched_at = Some(now);
+            }
             return debug!(object, action = ?running.action, "collision ignored");
         }
         let elapsed = now.saturating_sub(running.started);
+        let at_once = elapsed <= 2 * FRAME + self.timing.latency;
+        let touched = self
+            .touched_at
+            .is_some_and(|t| t + TOUCH_RECENT >= running.started);
+        if at_once && touched && !wall && running.step == Step::Action {
+            info!(
+                object,
+                "a moving obstacle is touching the robot: waiting for it to go"
+            );
+            self.touched_at = Some(now);
+            self.running = Some(Running {
+                step: Step::GiveWay { since: now },
+                started: now,
+                done_at: now + TOUCH_QUIET,
+                ..running
+            });
+            return;
+        }
         // A collision heard within two frames and the latency of sending the command is one
         // the robot met at once, before moving: the usual bump into a tile-sized obstacle next
         // to it. Backing up then would only push it off the grid. Otherwise the move began at
         // the robot's first frame after the command came, half a frame late on average: take
         // that off with the latency.
-        let moved = if elapsed <= 2 * FRAME + self.timing.latency {
+        let moved = if at_once {
             Duration::ZERO
         } else {
             elapsed.saturating_sub(self.timing.latency + FRAME / 2)
@@ -407,8 +542,17 @@ impl Driver {
         let pose = tracker.pose.expect("tracked");
         let geometry = tracker.locale.geometry.clone();
         let got = speed * moved.as_secs_f64() * 1000.0;
+        let behind = matches!(running.step, Step::Behind { .. });
         let correction = wall.then(|| {
-            let c = tracker.estimate.at_wall(step);
+            // What the wall corrects is where the timing alone would have put the robot.
+            tracker
+                .estimate
+                .moved(if behind { -got } else { got }, jitter);
+            let c = if behind {
+                tracker.estimate.at_wall_behind(step)
+            } else {
+                tracker.estimate.at_wall(step)
+            };
             PoseCorrection {
                 by: c.by,
                 axis: c.axis,
@@ -426,6 +570,7 @@ impl Driver {
                     tracker.pose = pose
                         .after(Action::Forward, geometry.tiles.0, geometry.tiles.1)
                         .or(Some(pose));
+                    tracker.visit();
                     self.note(correction, out);
                     self.follow_up(now, Action::Forward, out);
                     return;
@@ -444,9 +589,17 @@ impl Driver {
                 self.emit_estimate(None, out);
                 out.push(Output::Emit(RobotEvent::Blocked { wall }));
             }
-            Step::Recentre { .. } | Step::Touch { .. } => {
+            // A robot giving way has returned above.
+            Step::Recentre { .. }
+            | Step::Touch { .. }
+            | Step::Behind { .. }
+            | Step::GiveWay { .. } => {
                 if !wall {
-                    tracker.estimate.moved(got.max(0.0), jitter);
+                    // Stopped by something else (a moving obstacle): timed only.
+                    let got = got.max(0.0);
+                    tracker
+                        .estimate
+                        .moved(if behind { -got } else { got }, jitter);
                 }
                 self.note(correction, out);
                 // Back from the wall (or whatever stopped it) to the tile's centre.
@@ -484,7 +637,13 @@ impl Driver {
     fn note(&self, correction: Option<PoseCorrection>, out: &mut Vec<Output>) {
         let Some(tracker) = &self.tracker else { return };
         if correction.is_some() {
-            let worth = correction.filter(|c| c.by.abs() > tracker.locale.tolerance / 2.0);
+            // A wall's correction is measured against the timing of the move it stopped, which
+            // is only as good as the relay's delay: below that it says nothing about drift.
+            let timing = self.distance(2 * tracker.locale.latency_jitter + FRAME);
+            let worth = correction.filter(|c| {
+                let noise = if c.cause == "wall" { timing } else { 0.0 };
+                c.by.abs() > tracker.locale.tolerance / 2.0 + noise
+            });
             self.emit_estimate(worth, out);
         }
     }
@@ -505,8 +664,32 @@ impl Driver {
             return;
         }
         self.running = None;
+        if let Step::GiveWay { .. } = running.step {
+            debug!("no touch for a while: the forward move again");
+            let timing = self.timing;
+            out.push(Output::Send(Command::MoveForward(millis(timing.tile))));
+            self.running = Some(Running {
+                action: running.action,
+                step: Step::Action,
+                started: now,
+                done_at: now + timing.tile + timing.settle,
+            });
+            return;
+        }
         if std::mem::take(&mut self.alarm_after_turn) {
             out.push(Output::Send(Command::Alarm));
+            // The turn ran to its end: the robot faces where it was turning to.
+            if let Some(tracker) = self.tracker.as_mut() {
+                let tiles = tracker.locale.geometry.tiles;
+                if let Some(after) = tracker
+                    .pose
+                    .and_then(|pose| pose.after(running.action, tiles.0, tiles.1))
+                {
+                    tracker.estimate.turned(after.heading);
+                    tracker.pose = Some(after);
+                    self.emit_estimate(None, out);
+                }
+            }
             return;
         }
         let tile_sigma = self.distance(FRAME);
@@ -524,6 +707,7 @@ impl Driver {
                         let tile = tracker.locale.geometry.tile_along(pose.heading);
                         tracker.estimate.moved(tile, tile_sigma);
                         tracker.pose = pose.after(Action::Forward, tiles.0, tiles.1).or(Some(pose));
+                        tracker.visit();
                     }
                     Action::TurnLeft | Action::TurnRight => {
                         if let Some(after) = pose.after(running.action, tiles.0, tiles.1) {
@@ -538,17 +722,22 @@ impl Driver {
                 }
                 self.follow_up(now, running.action, out);
             }
+            // Sent again above.
+            Step::GiveWay { .. } => {}
             Step::Recentre { distance } => {
                 tracker.estimate.moved(distance, tile_sigma / 2.0);
                 self.done(running.action, out);
             }
-            Step::Touch { distance } => {
+            Step::Touch { distance } | Step::Behind { distance } => {
                 // No wall where the geometry puts one: the move ran its course.
                 warn!(
                     distance,
                     speed, "touching the wall: no collision came; check robot.geometry"
                 );
-                tracker.estimate.moved(distance, tile_sigma);
+                let back = matches!(running.step, Step::Behind { .. });
+                tracker
+                    .estimate
+                    .moved(if back { -distance } else { distance }, tile_sigma);
                 if !self.recentre(now, running.action, out) {
                     self.done(running.action, out);
                 }
@@ -759,6 +948,61 @@ mod tests {
     }
 
     #[test]
+    fn r_avoid_mobile_a_mover_touching_the_robot_is_waited_for_not_taken_for_the_tile_ahead() {
+        let mut h = Harness::new();
+        // A moving obstacle in reach of the robot standing still: a collision every frame.
+        for at in [0, 40, 80] {
+            assert_eq!(h.collision(at), vec![], "standing still");
+        }
+        h.act(90, Action::Forward);
+        // More of the same right after the command: the tile ahead is not what stopped it.
+        assert_eq!(h.collision(100), vec![]);
+        assert_eq!(h.collision(140), vec![]);
+        assert_eq!(h.tick(389), vec![], "touched 250 ms ago at most");
+        assert_eq!(
+            h.tick(390),
+            vec![Output::Send(Command::MoveForward(250))],
+            "gone: the move again"
+        );
+        assert_eq!(h.tick(669), vec![]);
+        assert_eq!(h.tick(670), done(Action::Forward));
+    }
+
+    #[test]
+    fn r_avoid_mobile_a_mover_that_stays_in_reach_blocks_the_move_in_the_end() {
+        let mut h = Harness::new();
+        h.collision(0);
+        h.act(10, Action::Forward);
+        let mut at = 20;
+        let blocked = loop {
+            let out = h.collision(at);
+            if !out.is_empty() {
+                break out;
+            }
+            assert!(at < 16_000, "gave way for ever");
+            at += 40;
+        };
+        assert_eq!(
+            blocked,
+            vec![Output::Emit(RobotEvent::Blocked { wall: false })]
+        );
+        assert!(at >= 15_000, "gave way for 15 s first, not {at} ms");
+        // Blocked at once: the back-up has nothing to undo, so sends nothing.
+        assert_eq!(h.act(at, Action::BackUp), vec![]);
+    }
+
+    #[test]
+    fn a_collision_at_once_with_no_touch_before_still_blocks() {
+        let mut h = Harness::new();
+        h.collision(0);
+        h.act(500, Action::Forward);
+        assert_eq!(
+            h.collision(510),
+            vec![Output::Emit(RobotEvent::Blocked { wall: false })]
+        );
+    }
+
+    #[test]
     fn a_collision_during_a_forward_move_blocks_it_and_the_back_up_undoes_it() {
         let mut h = Harness::new();
         h.act(0, Action::Forward);
@@ -912,6 +1156,18 @@ mod tests {
     }
 
     #[test]
+    fn r_stop_an_alarm_during_a_turn_leaves_the_estimate_facing_where_it_turned() {
+        let (mut d, _) = tracking(pose(2, 2, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::TurnRight), &mut out);
+        d.request(ms(100), RobotRequest::Alarm, &mut out);
+        out.clear();
+        d.tick(ms(330), &mut out);
+        assert_eq!(sent(&out), vec![Command::Alarm]);
+        assert_eq!(d.estimate().unwrap().heading, Heading::South);
+    }
+
+    #[test]
     fn r_floor_clean_a_drift_a_sonar_shows_is_recentred_before_the_move_counts_done() {
         // Column 0, row 3 (centre y = 10.5), facing south; sonar1 (y = 0) reads −9: y in
         // [9, 10), a unit short of the centre.
@@ -964,6 +1220,62 @@ mod tests {
         d.tick(at, &mut out);
         assert_eq!(events(&out), vec![RobotEvent::Done(Action::BackUp)]);
         assert!((d.estimate().unwrap().x - 7.5).abs() < 0.05);
+    }
+
+    #[test]
+    fn r_avoid_fix_a_bump_after_a_swept_lane_backs_up_to_the_wall_and_returns_centred() {
+        // Along row 2 from the west wall: (0, 2) and (1, 2) swept, then blocked on the way to
+        // (3, 2) after 90 ms or so, which the relay's delay leaves a unit in doubt.
+        let config = RobotConfig {
+            wall_clearance: 0.0,
+            obstacle_clearance: 2.0,
+            latency_jitter_ms: 80,
+            ..RobotConfig::default()
+        };
+        let mut d = Driver::with_locale(TIMING, Locale::new(&config, (8, 8), 1.0));
+        let mut out = Vec::new();
+        d.request(
+            ms(0),
+            RobotRequest::Begin(pose(0, 2, Heading::East)),
+            &mut out,
+        );
+        let mut now = 0;
+        for _ in 0..2 {
+            d.request(ms(now), RobotRequest::Act(Action::Forward), &mut out);
+            now = d.deadline().unwrap().as_millis() as u64;
+            out.clear();
+            d.tick(ms(now), &mut out);
+            assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
+        }
+        d.request(ms(now), RobotRequest::Act(Action::Forward), &mut out);
+        out.clear();
+        d.collision(ms(now + 100), "table", &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Blocked { wall: false }]);
+        out.clear();
+        now += 150;
+        d.request(ms(now), RobotRequest::Act(Action::BackUp), &mut out);
+        let commands = sent(&out);
+        // Back past the west wall: 7.5 units and more, never a turn.
+        assert!(
+            matches!(commands.as_slice(), [Command::MoveBackward(t)] if *t > 625),
+            "{commands:?}"
+        );
+        // The wall stops it at x = 0, less up to a step: truly the robot was at 8.0, not 8.6.
+        out.clear();
+        d.collision(ms(now + 667), crate::protocol::FLOOR_BORDER, &mut out);
+        assert!(events(&out).is_empty(), "not done until back on the tile");
+        let commands = sent(&out);
+        assert!(
+            matches!(commands.as_slice(), [Command::MoveForward(t)] if (600..=630).contains(t)),
+            "{commands:?}"
+        );
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::BackUp)]);
+        let e = d.estimate().unwrap();
+        assert!((e.x - 7.5).abs() < 0.05 && e.sigma_x < 0.2, "{e:?}");
+        assert_eq!(e.heading, Heading::East);
     }
 
     #[test]

@@ -14,9 +14,10 @@ use crate::protocol::{Axis, Command, Event, JsonFrames, SonarReport};
 use futures_util::{SinkExt, StreamExt};
 use shared::Backoff;
 use std::future::Future;
+use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::net::tcp::OwnedWriteHalf;
-use tokio::net::TcpStream;
+use tokio::net::{TcpSocket, TcpStream};
 use tokio::sync::mpsc;
 use tokio::sync::mpsc::error::TrySendError;
 use tokio_util::codec::{FramedRead, FramedWrite};
@@ -33,11 +34,17 @@ pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 /// Real time a robot may take to accept a command before the connection counts as lost.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
 
+/// Told the local address the link is about to connect from, before it connects: how a
+/// built-in room keeps a place for the gateway's own link.
+pub type Announce = std::sync::Arc<dyn Fn(SocketAddr) + Send + Sync>;
+
 /// Runs the link until shutdown or until the application drops its end.
+#[allow(clippy::too_many_arguments)]
 pub async fn run(
     config: RobotConfig,
     tiles: (u16, u16),
     address: String,
+    announce: Option<Announce>,
     clock: Clock,
     shutdown: CancellationToken,
     mut requests: mpsc::Receiver<RobotRequest>,
@@ -56,7 +63,7 @@ pub async fn run(
     // `None` until the first attempt, so the first failure is reported too.
     let mut connected: Option<bool> = None;
     loop {
-        let attempt = tokio::time::timeout(CONNECT_TIMEOUT, TcpStream::connect(address.as_str()));
+        let attempt = tokio::time::timeout(CONNECT_TIMEOUT, connect(&address, announce.as_ref()));
         let Some(attempt) = disconnected(attempt, &mut requests, &shutdown).await else {
             return;
         };
@@ -106,6 +113,26 @@ pub async fn run(
             return;
         }
     }
+}
+
+/// Connects to `address`; with `announce`, from a local port bound first and announced, which
+/// needs `address` to be an IP address and port.
+async fn connect(address: &str, announce: Option<&Announce>) -> std::io::Result<TcpStream> {
+    let Some(announce) = announce else {
+        return TcpStream::connect(address).await;
+    };
+    let target: SocketAddr = address
+        .parse()
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+    let socket = if target.is_ipv4() {
+        TcpSocket::new_v4()?
+    } else {
+        TcpSocket::new_v6()?
+    };
+    // The room is on loopback: binding to its address picks the address it will see.
+    socket.bind(SocketAddr::new(target.ip(), 0))?;
+    announce(socket.local_addr()?);
+    socket.connect(target).await
 }
 
 /// Runs `work` while no robot is connected, dropping the requests that arrive meanwhile (so a
@@ -191,10 +218,14 @@ impl Session<'_> {
             let deadline = self.driver.deadline();
             tokio::select! {
                 _ = shutdown.cancelled() => {
-                    if !self.driver.is_turning() {
-                        // Best effort: leave the robot standing when the gateway stops.
-                        let _ = send(&mut outgoing, Command::Alarm).await;
+                    if self.driver.is_turning() {
+                        // A turn cannot be interrupted: the alarm goes once it is over, so the
+                        // robot stays put after it (bounded, should the robot go quiet).
+                        let turn = until(self.clock, deadline);
+                        let _ = tokio::time::timeout(Duration::from_secs(2), turn).await;
                     }
+                    // Best effort: leave the robot standing when the gateway stops.
+                    let _ = send(&mut outgoing, Command::Alarm).await;
                     return End::Stopped;
                 }
                 request = requests.recv() => match request {

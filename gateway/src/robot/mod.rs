@@ -136,13 +136,14 @@ pub fn spawn(
     config: RobotConfig,
     tiles: (u16, u16),
     address: String,
+    announce: Option<link::Announce>,
     clock: Clock,
     shutdown: CancellationToken,
 ) -> RobotLink {
     let (requests, request_rx) = mpsc::channel(REQUEST_BACKLOG);
     let (event_tx, events) = mpsc::channel(EVENT_BACKLOG);
     let task = tokio::spawn(link::run(
-        config, tiles, address, clock, shutdown, request_rx, event_tx,
+        config, tiles, address, announce, clock, shutdown, request_rx, event_tx,
     ));
     RobotLink {
         requests,

@@ -23,7 +23,7 @@ pub mod world;
 
 pub use config::{ConfigError, PhysicsModel, RoomConfig};
 pub use original::OriginalWorld;
-pub use server::{spawn, RoomError, RoomHandle};
+pub use server::{spawn, RoomError, RoomHandle, MAX_CLIENTS};
 pub use snapshot::RoomSnapshot;
 pub use world::World;
 

@@ -472,6 +472,13 @@ impl OriginalWorld {
             .map(str::to_owned);
         match blocker {
             Some(name) => {
+                tracing::debug!(
+                    x = self.robot.center.x,
+                    y = self.robot.center.y,
+                    forward = drive.forward,
+                    object = %name,
+                    "the room stopped the robot"
+                );
                 events.push(Event::collision(name));
                 self.robot.drive = None;
             }

@@ -67,6 +67,8 @@ pub enum RoomError {
 #[derive(Debug)]
 pub struct RoomHandle {
     local_addr: SocketAddr,
+    /// Where the gateway's own link connects from, which is served even when the room is full.
+    reserved: Reserved,
     snapshots: watch::Receiver<RoomSnapshot>,
     cancel: CancellationToken,
     tasks: TaskTracker,
@@ -76,6 +78,17 @@ impl RoomHandle {
     /// The address clients connect to (with the port chosen, if port 0 was asked for).
     pub fn local_addr(&self) -> SocketAddr {
         self.local_addr
+    }
+
+    /// Tells the room where the gateway's own link will connect from: that client is served even
+    /// when [`MAX_CLIENTS`] others fill the room, so local clients cannot lock the gateway out.
+    pub fn reserve_for(&self) -> impl Fn(SocketAddr) + Send + Sync + 'static {
+        let reserved = self.reserved.clone();
+        move |from| {
+            if let Ok(mut place) = reserved.0.lock() {
+                *place = Some(from);
+            }
+        }
     }
 
     /// The ground truth now.
@@ -155,6 +168,7 @@ pub async fn spawn(
             cancel.clone(),
         )),
     };
+    let reserved = Reserved::default();
     tasks.spawn(accept(
         listener,
         Shared {
@@ -163,10 +177,12 @@ pub async fn spawn(
             cancel: cancel.clone(),
             tasks: tasks.clone(),
         },
+        reserved.clone(),
     ));
     info!(%local_addr, time_scale, "virtual room listening");
     Ok(RoomHandle {
         local_addr,
+        reserved,
         snapshots,
         cancel,
         tasks,
@@ -280,6 +296,16 @@ async fn simulate_original(
     debug!("world stopped");
 }
 
+/// The address a place is kept for.
+#[derive(Clone, Debug, Default)]
+struct Reserved(Arc<std::sync::Mutex<Option<SocketAddr>>>);
+
+impl Reserved {
+    fn is(&self, client: SocketAddr) -> bool {
+        self.0.lock().is_ok_and(|place| *place == Some(client))
+    }
+}
+
 /// What every connection needs.
 #[derive(Clone)]
 struct Shared {
@@ -289,7 +315,7 @@ struct Shared {
     tasks: TaskTracker,
 }
 
-async fn accept(listener: TcpListener, shared: Shared) {
+async fn accept(listener: TcpListener, shared: Shared, reserved: Reserved) {
     let slots = Arc::new(Semaphore::new(MAX_CLIENTS));
     loop {
         let accepted = tokio::select! {
@@ -298,9 +324,14 @@ async fn accept(listener: TcpListener, shared: Shared) {
         };
         match accepted {
             Ok((stream, client)) => {
-                let Ok(slot) = slots.clone().try_acquire_owned() else {
-                    warn!(%client, max = MAX_CLIENTS, "too many clients, connection refused");
-                    continue;
+                let slot = match slots.clone().try_acquire_owned() {
+                    Ok(slot) => Some(slot),
+                    // The gateway's own link: its place is kept.
+                    Err(_) if reserved.is(client) => None,
+                    Err(_) => {
+                        warn!(%client, max = MAX_CLIENTS, "too many clients, connection refused");
+                        continue;
+                    }
                 };
                 let shared_for_client = shared.clone();
                 shared.tasks.spawn(async move {

@@ -2,7 +2,7 @@
 
 use super::*;
 use crate::robot::SonarReading;
-use shared::{Action, Tile};
+use shared::Tile;
 
 fn ms(n: u64) -> Duration {
     Duration::from_millis(n)
@@ -14,6 +14,20 @@ fn config() -> CleaningConfig {
         width: 3,
         height: 2,
         ..CleaningConfig::default()
+    }
+}
+
+/// 2026-12-15 09:00 UTC, the wall-clock time at the clock's zero.
+const WALL_ORIGIN_MS: u64 = 1_797_325_200_000;
+
+fn setup() -> Setup {
+    Setup {
+        lamp_period_ms: 1000,
+        start_sonar: "sonar1".to_owned(),
+        virtual_clock: false,
+        virtual_thermometer: false,
+        wall_origin_ms: WALL_ORIGIN_MS,
+        time_scale: 1.0,
     }
 }
 
@@ -33,7 +47,7 @@ impl Harness {
     }
 
     fn with(cfg: CleaningConfig) -> Self {
-        let sup = Supervisor::new(cfg.clone(), 1000).unwrap();
+        let sup = Supervisor::new(cfg.clone(), setup()).unwrap();
         let copy = sup.state().clone();
         let mut h = Harness {
             cfg,
@@ -189,6 +203,7 @@ fn r_start_refused_when_sonar1_does_not_see_the_robot_near() {
     assert_eq!(
         h.start().0,
         Err(StartError::Refused(vec![Refusal::NotAtStart {
+            sonar: "sonar1".to_owned(),
             distance: 5
         }]))
     );
@@ -198,6 +213,7 @@ fn r_start_refused_when_sonar1_does_not_see_the_robot_near() {
     assert_eq!(
         h.start().0,
         Err(StartError::Refused(vec![Refusal::NotAtStart {
+            sonar: "sonar1".to_owned(),
             distance: 5
         }]))
     );
@@ -227,7 +243,8 @@ fn r_temp_ok_start_refused_above_the_threshold() {
         h.start().0,
         Err(StartError::Refused(vec![Refusal::TooHot {
             celsius: 25.5,
-            max: 25.0
+            max: 25.0,
+            virtual_thermometer: false,
         }]))
     );
     h.temperature(25.0);
@@ -252,9 +269,10 @@ fn r_time_ok_start_refused_outside_the_window() {
     assert_eq!(
         h.start().0,
         Err(StartError::Refused(vec![Refusal::OutOfHours {
-            time: "11:00:00".into(),
-            from: "09:00".into(),
-            to: "11:00".into(),
+            time: TimeOfDay::hm(11, 0),
+            from: TimeOfDay::hm(9, 0),
+            to: TimeOfDay::hm(11, 0),
+            virtual_clock: false,
         }]))
     );
 }
@@ -271,7 +289,7 @@ fn r_time_ko_a_run_ends_when_the_clock_leaves_the_window_between_readings() {
     assert_eq!(
         h.end_reason(),
         Some(EndReason::OutOfHours {
-            time: "11:00:00".into()
+            time: TimeOfDay::hm(11, 0)
         })
     );
     assert!(asks_alarm(&out) && stops_blinking(&out));
@@ -434,4 +452,83 @@ fn the_lamp_is_published_as_it_changes() {
     assert!(h.sup.state().lamp_on);
     h.send(Input::Lamp { on: false });
     assert!(!h.sup.state().lamp_on);
+}
+
+/// The action the robot was last asked for.
+fn asked(out: &[Output]) -> Option<Action> {
+    out.iter().rev().find_map(|o| match o {
+        Output::Robot(RobotRequest::Act(a)) => Some(*a),
+        _ => None,
+    })
+}
+
+#[test]
+fn r_stop_during_a_turn_leaves_the_pose_facing_where_the_turn_goes() {
+    let mut h = Harness::ready();
+    let (answer, mut out) = h.start();
+    answer.unwrap();
+    let turn = loop {
+        match asked(&out).expect("the run asks for actions") {
+            turn @ (Action::TurnLeft | Action::TurnRight) => break turn,
+            action => {
+                h.now += ms(300);
+                out = h.send(Input::Robot(RobotEvent::Done(action)));
+            }
+        }
+    };
+    let before = h.sup.state().pose;
+    h.send(Input::Stop { by: "bob".into() });
+    let after = before.after(turn, 3, 2).unwrap();
+    assert_eq!(
+        h.sup.state().pose,
+        after,
+        "the turn under way is not undone"
+    );
+    // The turn's report, once the robot has finished it, changes nothing more.
+    h.now += ms(300);
+    h.send(Input::Robot(RobotEvent::Done(turn)));
+    assert_eq!(h.sup.state().pose, after);
+}
+
+#[test]
+fn r_start_a_new_run_shows_the_robot_on_the_start_tile_at_once() {
+    let mut h = Harness::ready();
+    let (answer, out) = h.start();
+    answer.unwrap();
+    let start = h.sup.state().pose;
+    h.now += ms(300);
+    let out = h.send(Input::Robot(RobotEvent::Done(asked(&out).unwrap())));
+    h.now += ms(300);
+    h.send(Input::Robot(RobotEvent::Done(asked(&out).unwrap())));
+    assert_ne!(h.sup.state().pose, start, "the robot has moved on");
+    h.send(Input::Stop { by: "bob".into() });
+    h.sonar(Sonar::Start, -1);
+    h.start().0.unwrap();
+    assert_eq!(h.sup.state().pose, start);
+}
+
+#[test]
+fn events_carry_the_wall_clock_time_they_happened_at() {
+    // At a time scale of 4, eight simulated seconds are two real ones.
+    let mut sup = Supervisor::new(
+        config(),
+        Setup {
+            time_scale: 4.0,
+            ..setup()
+        },
+    )
+    .unwrap();
+    let out = sup.handle(ms(8_000), Input::Robot(RobotEvent::Connected));
+    let entries: Vec<_> = out
+        .iter()
+        .filter_map(|o| match o {
+            Output::Update(Update::Event { entry }) => Some(entry),
+            _ => None,
+        })
+        .collect();
+    assert!(!entries.is_empty(), "{out:?}");
+    for entry in entries {
+        assert_eq!(entry.at_ms, 8_000);
+        assert_eq!(entry.wall_ms, WALL_ORIGIN_MS + 2_000);
+    }
 }

@@ -22,6 +22,9 @@ pub struct WebConfig {
     pub jwt_secret: Option<String>,
     /// Where the secret is kept when none is configured; generated at first start, mode 0600.
     pub secret_file: PathBuf,
+    /// Where the ids of logged-out tokens are kept until they expire (mode 0600), so a restart
+    /// does not bring them back.
+    pub revoked_file: PathBuf,
     /// How long a login token is good for, in seconds.
     pub token_ttl_secs: u64,
     /// The largest request body accepted, in bytes (larger: 413).
@@ -32,10 +35,27 @@ pub struct WebConfig {
     pub tls_cert: Option<PathBuf>,
     /// The PEM private key of `tls_cert`.
     pub tls_key: Option<PathBuf>,
-    /// Failed logins allowed per user name or address within `login_window_secs`.
+    /// Failed logins allowed per user name and address together within `login_window_secs`.
     pub login_max_failures: usize,
+    /// Failed logins allowed per address, whatever the user names, within the window.
+    pub login_max_failures_per_address: usize,
     /// The window failed logins are counted in, in seconds.
     pub login_window_secs: u64,
+    /// Password checks that may run at once; 0: one per CPU. Each takes ~19 MiB and a core.
+    pub login_verifications: usize,
+    /// How long a login waits for a free check before it is answered 503, in milliseconds.
+    pub login_wait_ms: u64,
+    /// How long a client has to send a request's headers, in seconds (also the longest an
+    /// HTTP/1 connection stays open between requests).
+    pub header_timeout_secs: u64,
+    /// A connection that sends nothing for this long is closed, in seconds.
+    pub idle_timeout_secs: u64,
+    /// Connections open at once; past it new ones are closed at once.
+    pub max_connections: usize,
+    /// Connections open at once from one address.
+    pub max_connections_per_address: usize,
+    /// WebSocket clients at once; past it the upgrade is answered 503.
+    pub max_ws_clients: usize,
     /// Updates queued for one WebSocket client; past this it gets a fresh snapshot instead.
     pub ws_queue: usize,
     /// How often the server pings a WebSocket client, in seconds; two missed pongs close it.
@@ -50,13 +70,22 @@ impl Default for WebConfig {
             users_file: PathBuf::from("users.toml"),
             jwt_secret: None,
             secret_file: PathBuf::from("jwt-secret"),
+            revoked_file: PathBuf::from("revoked-tokens.json"),
             token_ttl_secs: 12 * 3600,
             body_limit: 16 * 1024,
             cors_origins: Vec::new(),
             tls_cert: None,
             tls_key: None,
             login_max_failures: 5,
+            login_max_failures_per_address: 20,
             login_window_secs: 60,
+            login_verifications: 0,
+            login_wait_ms: 1000,
+            header_timeout_secs: 10,
+            idle_timeout_secs: 60,
+            max_connections: 1024,
+            max_connections_per_address: 128,
+            max_ws_clients: 256,
             ws_queue: 256,
             ws_ping_secs: 20,
         }
@@ -69,8 +98,22 @@ impl WebConfig {
         if self.token_ttl_secs == 0 {
             return Err("token_ttl_secs is zero".into());
         }
-        if self.login_max_failures == 0 || self.login_window_secs == 0 {
-            return Err("login_max_failures and login_window_secs must be above zero".into());
+        if self.login_max_failures == 0
+            || self.login_max_failures_per_address == 0
+            || self.login_window_secs == 0
+        {
+            return Err("login_max_failures, login_max_failures_per_address and login_window_secs must be above zero".into());
+        }
+        if self.header_timeout_secs == 0 || self.idle_timeout_secs == 0 {
+            return Err("header_timeout_secs and idle_timeout_secs must be above zero".into());
+        }
+        if self.max_connections == 0 || self.max_connections_per_address == 0 {
+            return Err(
+                "max_connections and max_connections_per_address must be above zero".into(),
+            );
+        }
+        if self.idle_timeout_secs <= 2 * self.ws_ping_secs {
+            return Err("idle_timeout_secs must be longer than two ws_ping_secs, or quiet WebSocket clients are cut off".into());
         }
         if self.ws_queue == 0 || self.ws_ping_secs == 0 {
             return Err("ws_queue and ws_ping_secs must be above zero".into());
@@ -79,11 +122,8 @@ impl WebConfig {
             return Err("tls_cert and tls_key go together".into());
         }
         if let Some(secret) = &self.jwt_secret {
-            if secret.len() < super::tokens::MIN_SECRET {
-                return Err(format!(
-                    "jwt_secret must have at least {} bytes",
-                    super::tokens::MIN_SECRET
-                ));
+            if let Some(weakness) = super::tokens::secret_weakness(secret.as_bytes()) {
+                return Err(format!("jwt_secret: {weakness}"));
             }
         }
         for origin in &self.cors_origins {

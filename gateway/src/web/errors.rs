@@ -30,6 +30,8 @@ pub enum ApiError {
     TooManyRequests(Duration),
     #[error("the gateway is shutting down")]
     Unavailable,
+    #[error("too many logins at once; try again shortly")]
+    Busy(Duration),
     #[error("internal error")]
     Internal,
 }
@@ -50,7 +52,9 @@ impl ApiError {
             ApiError::TooManyRequests(_) => {
                 (StatusCode::TOO_MANY_REQUESTS, ErrorCode::TooManyRequests)
             }
-            ApiError::Unavailable => (StatusCode::SERVICE_UNAVAILABLE, ErrorCode::Unavailable),
+            ApiError::Unavailable | ApiError::Busy(_) => {
+                (StatusCode::SERVICE_UNAVAILABLE, ErrorCode::Unavailable)
+            }
             ApiError::Internal => (StatusCode::INTERNAL_SERVER_ERROR, ErrorCode::Internal),
         }
     }
@@ -73,7 +77,7 @@ impl IntoResponse for ApiError {
             refusals,
         };
         let mut response = (status, axum::Json(body)).into_response();
-        if let ApiError::TooManyRequests(wait) = self {
+        if let ApiError::TooManyRequests(wait) | ApiError::Busy(wait) = self {
             let secs = wait.as_secs() + u64::from(wait.subsec_nanos() > 0);
             if let Ok(v) = HeaderValue::from_str(&secs.max(1).to_string()) {
                 response.headers_mut().insert(header::RETRY_AFTER, v);

@@ -5,9 +5,11 @@
 //!
 //! # Layout
 //! - [`config`]: the `[web]` table of the configuration.
-//! - [`users`]: the users file (argon2id hashes, roles) and `ddr user`.
-//! - [`tokens`]: HS256 JWTs, their revocation on logout, the signing secret.
-//! - [`throttle`]: failed logins per user name and per address.
+//! - [`users`]: the users file (argon2id hashes, roles), reread when it changes, and `ddr user`.
+//! - [`tokens`]: HS256 JWTs checked against the live users, their revocation on logout (kept
+//!   across restarts), the signing secret.
+//! - [`throttle`]: login attempts per user name and address, and per address.
+//! - [`server`]: the accept loop: timeouts and caps on connections.
 //! - [`routes`]: the REST API and the one list of its routes (router and OpenAPI paths).
 //! - [`ws`]: the live WebSocket: a snapshot, then updates, resynced when a client falls behind.
 //! - [`static_files`]: the built console from `static/` (tower-http's `ServeDir`), confined to
@@ -20,6 +22,7 @@ pub mod config;
 pub mod errors;
 pub mod openapi;
 pub mod routes;
+pub mod server;
 pub mod static_files;
 pub mod throttle;
 pub mod tls;
@@ -34,8 +37,10 @@ use axum::http::{header, HeaderName, HeaderValue, Method};
 use axum::Router;
 pub use config::WebConfig;
 use std::net::SocketAddr;
-use std::sync::{Arc, RwLock};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
+use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::set_header::SetResponseHeaderLayer;
@@ -48,6 +53,15 @@ pub enum WebError {
     Secret(#[from] tokens::SecretError),
     #[error(transparent)]
     Tls(#[from] tls::TlsError),
+    #[error(transparent)]
+    Revocations(#[from] tokens::RevocationsError),
+    #[error("cannot start the password checkers: {0}")]
+    Checkers(std::io::Error),
+    #[error("cannot write the first password to {path}: {source}")]
+    FirstPassword {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("cannot listen on {addr}: {source}")]
     Listen {
         addr: SocketAddr,
@@ -59,9 +73,13 @@ pub enum WebError {
 pub struct Web {
     pub app: AppHandle,
     pub config: Config,
-    pub users: RwLock<users::Users>,
+    pub users: Arc<users::LiveUsers>,
     pub tokens: tokens::Tokens,
     pub throttle: throttle::Throttle,
+    /// Password checks, a few at once: argon2 takes a core and ~19 MiB each.
+    pub checkers: users::Checkers,
+    /// Places for WebSocket clients.
+    pub ws_clients: Arc<Semaphore>,
     pub maps: MapStore,
     /// Cancelled when the server shuts down; every WebSocket client watches it.
     pub closing: CancellationToken,
@@ -73,8 +91,9 @@ pub struct Web {
 pub struct WebServer {
     /// The address it listens on (useful when the configured port was 0).
     pub local_addr: SocketAddr,
-    /// The password of the `admin` created because there was no users file: show it once.
-    pub first_password: Option<String>,
+    /// The private file holding the password of the `admin` created because there was no
+    /// users file: say where it is, never the password itself (logs end up in journals).
+    pub first_password: Option<PathBuf>,
     pub web: Arc<Web>,
     shutdown: CancellationToken,
     task: tokio::task::JoinHandle<()>,
@@ -87,13 +106,40 @@ impl WebServer {
     }
 }
 
+/// Where the first operator's password is written: beside the users file.
+pub fn first_password_file(users_file: &Path) -> PathBuf {
+    users_file.with_file_name("admin-password")
+}
+
 /// The shared state for handlers: users, the secret and the throttle, from `config.web`.
-/// Must run inside a tokio runtime: it starts the task that encodes updates for the WebSocket.
-pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<String>), WebError> {
+/// Must run inside a tokio runtime: it starts the task that encodes updates for the WebSocket
+/// and the one that watches the users file.
+pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<PathBuf>), WebError> {
     let web = &config.web;
+    let _lock = users::EditLock::take(&web.users_file)?;
     let (users, first_password) = users::Users::load_or_create(&web.users_file)?;
+    drop(_lock);
+    let first_password = match first_password {
+        Some(password) => {
+            let path = first_password_file(&web.users_file);
+            let line = format!("admin {password}\n");
+            crate::files::write_atomic(&path, line.as_bytes(), crate::files::Access::Private)
+                .map_err(|source| WebError::FirstPassword {
+                    path: path.clone(),
+                    source,
+                })?;
+            Some(path)
+        }
+        None => None,
+    };
     let secret = tokens::load_or_create_secret(web.jwt_secret.as_deref(), &web.secret_file)?;
     let closing = CancellationToken::new();
+    let users = Arc::new(users::LiveUsers::new(users));
+    users.clone().watch(closing.clone());
+    let verifications = match web.login_verifications {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    };
     let state = Web {
         maps: MapStore::new(
             &config.maps_dir,
@@ -101,12 +147,16 @@ pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<Stri
             config.cleaning.height,
         ),
         config: config.clone(),
-        users: RwLock::new(users),
-        tokens: tokens::Tokens::new(&secret, Duration::from_secs(web.token_ttl_secs)),
-        throttle: throttle::Throttle::new(
-            web.login_max_failures,
-            Duration::from_secs(web.login_window_secs),
-        ),
+        users,
+        tokens: tokens::Tokens::new(&secret, Duration::from_secs(web.token_ttl_secs))
+            .persisted(&web.revoked_file)?,
+        throttle: throttle::Throttle::new(throttle::Limits {
+            per_user_address: web.login_max_failures,
+            per_address: web.login_max_failures_per_address,
+            window: Duration::from_secs(web.login_window_secs),
+        }),
+        checkers: users::Checkers::start(verifications).map_err(WebError::Checkers)?,
+        ws_clients: Arc::new(Semaphore::new(web.max_ws_clients)),
         updates: ws::Updates::spawn(app.clone(), closing.clone()),
         app,
         closing,
@@ -135,26 +185,58 @@ pub fn router(web: Arc<Web>) -> Router {
                 .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE]),
         );
     }
-    let headers: [(HeaderName, &'static str); 5] = [
+    let headers: [(HeaderName, HeaderValue); 5] = [
         (
             header::CONTENT_SECURITY_POLICY,
-            "default-src 'self'; script-src 'self' 'wasm-unsafe-eval'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self' ws: wss:; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'",
+            content_security_policy(config),
         ),
-        (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
-        (header::REFERRER_POLICY, "no-referrer"),
-        (header::X_FRAME_OPTIONS, "DENY"),
+        (
+            header::X_CONTENT_TYPE_OPTIONS,
+            HeaderValue::from_static("nosniff"),
+        ),
+        (
+            header::REFERRER_POLICY,
+            HeaderValue::from_static("no-referrer"),
+        ),
+        (header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY")),
         (
             HeaderName::from_static("cross-origin-opener-policy"),
-            "same-origin",
+            HeaderValue::from_static("same-origin"),
         ),
     ];
     for (name, value) in headers {
+        router = router.layer(SetResponseHeaderLayer::overriding(name, value));
+    }
+    if config.tls_cert.is_some() {
+        // Browsers that once reached the console over HTTPS never try plain HTTP again.
         router = router.layer(SetResponseHeaderLayer::overriding(
-            name,
-            HeaderValue::from_static(value),
+            header::STRICT_TRANSPORT_SECURITY,
+            HeaderValue::from_static("max-age=31536000"),
         ));
     }
     router
+}
+
+/// The CSP: everything from the gateway itself ('self' covers its own ws:/wss: too), and the
+/// API may also be reached at the configured CORS origins. No script can talk to any other
+/// host.
+pub fn content_security_policy(config: &WebConfig) -> HeaderValue {
+    let mut connect = String::from("'self'");
+    for origin in &config.cors_origins {
+        if origin
+            .bytes()
+            .all(|b| b.is_ascii_graphic() && b != b';' && b != b',')
+        {
+            connect.push(' ');
+            connect.push_str(origin);
+        }
+    }
+    let policy = format!(
+        "default-src 'self'; script-src 'self' 'wasm-unsafe-eval'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src {connect}; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+    );
+    HeaderValue::from_str(&policy).unwrap_or_else(|_| {
+        HeaderValue::from_static("default-src 'self'; script-src 'self' 'wasm-unsafe-eval'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
+    })
 }
 
 /// Starts the web server on `config.web.listen`, with TLS when a certificate is configured.
@@ -169,22 +251,18 @@ pub async fn start(app: AppHandle, config: &Config) -> Result<WebServer, WebErro
         .map_err(|source| WebError::Listen { addr, source })?;
     let shutdown = web.closing.clone();
     let router = router(web.clone());
-    let end = shutdown.clone();
-    let task = match (&config.web.tls_cert, &config.web.tls_key) {
-        (Some(cert), Some(key)) => {
-            let acceptor = tls::acceptor(cert, key)?;
-            tokio::spawn(tls::serve(listener, acceptor, router, end))
-        }
-        _ => tokio::spawn(async move {
-            let service = router.into_make_service_with_connect_info::<SocketAddr>();
-            if let Err(e) = axum::serve(listener, service)
-                .with_graceful_shutdown(end.cancelled_owned())
-                .await
-            {
-                tracing::error!("the web server stopped: {e}");
-            }
-        }),
+    let acceptor = match (&config.web.tls_cert, &config.web.tls_key) {
+        (Some(cert), Some(key)) => Some(tls::acceptor(cert, key)?),
+        _ => None,
     };
+    let bounds = server::Bounds::from_config(&config.web);
+    let task = tokio::spawn(server::serve(
+        listener,
+        acceptor,
+        router,
+        bounds,
+        shutdown.clone(),
+    ));
     tracing::info!(%local_addr, tls = config.web.tls_cert.is_some(), "the web server is listening");
     Ok(WebServer {
         local_addr,

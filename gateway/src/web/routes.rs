@@ -4,6 +4,7 @@
 
 use super::errors::{ApiError, ApiJson};
 use super::tokens::{Claims, TokenError};
+use super::users::for_log;
 use super::Web;
 use crate::app::{StartError, StopError};
 use axum::extract::{ConnectInfo, FromRequestParts, State};
@@ -15,7 +16,7 @@ use shared::state::LogEntry;
 use shared::TileMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -46,7 +47,8 @@ async fn no_such_route() -> ApiError {
     ApiError::NotFound("no such route".into())
 }
 
-/// A caller with a valid, unrevoked token.
+/// A caller with a valid, unrevoked token of a user as they are now; the role is the user's
+/// current one.
 #[derive(Clone, Debug)]
 pub struct Caller(pub Claims);
 
@@ -68,7 +70,7 @@ impl FromRequestParts<Shared> for Caller {
         let token = bearer(parts)
             .ok_or_else(|| ApiError::Unauthorized("log in first: no bearer token".into()))?;
         web.tokens
-            .verify(token)
+            .verify(token, &web.users.current())
             .map(Caller)
             .map_err(|e: TokenError| ApiError::Unauthorized(e.to_string()))
     }
@@ -105,39 +107,40 @@ pub async fn health() -> Json<Health> {
     (status = 401, description = "wrong user name or password"),
     (status = 413, description = "body over the limit"),
     (status = 429, description = "too many failures; see Retry-After"),
+    (status = 503, description = "too many logins at once; see Retry-After"),
 ))]
 pub async fn login(
     State(web): State<Shared>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
     ApiJson(request): ApiJson<LoginRequest>,
 ) -> Result<Json<LoginResponse>, ApiError> {
-    let user_key = format!("user:{}", request.username);
-    let keys = [user_key.clone(), format!("addr:{}", peer.ip())];
-    web.throttle
-        .check(&keys, Instant::now())
-        .map_err(ApiError::TooManyRequests)?;
-    // argon2 is deliberately slow: keep it off the async workers.
-    let checker = web.clone();
-    let (name, password) = (request.username.clone(), request.password);
-    let role = tokio::task::spawn_blocking(move || {
-        checker
-            .users
-            .read()
-            .ok()
-            .and_then(|users| users.verify(&name, &password))
-    })
-    .await
-    .map_err(|_| ApiError::Internal)?;
-    let Some(role) = role else {
-        web.throttle.fail(&keys, Instant::now());
-        tracing::info!(user = %request.username, %peer, "failed login");
+    // Counted before the password is checked, so a burst cannot slip past the limit.
+    let attempt = web
+        .throttle
+        .reserve(&request.username, peer.ip(), Instant::now())
+        .map_err(|wait| {
+            tracing::info!(user = %for_log(&request.username), %peer, "login throttled");
+            ApiError::TooManyRequests(wait)
+        })?;
+    // argon2 is deliberately slow and big: a few at a time, off the async workers.
+    let wait = Duration::from_millis(web.config.web.login_wait_ms);
+    let users = web.users.current();
+    let checked = web
+        .checkers
+        .check(users, request.username.clone(), request.password, wait)
+        .await;
+    let Ok(user) = checked else {
+        attempt.not_checked();
+        return Err(ApiError::Busy(wait.max(Duration::from_secs(1))));
+    };
+    let Some(user) = user else {
+        attempt.failed();
+        tracing::info!(user = %for_log(&request.username), %peer, "failed login");
         return Err(ApiError::Unauthorized("wrong user name or password".into()));
     };
-    web.throttle.succeed(&user_key);
-    let (token, claims) = web
-        .tokens
-        .issue(&request.username, role)
-        .map_err(|_| ApiError::Internal)?;
+    attempt.succeeded();
+    let role = user.role;
+    let (token, claims) = web.tokens.issue(&user).map_err(|_| ApiError::Internal)?;
     tracing::info!(user = %claims.sub, role = role.as_str(), "login");
     Ok(Json(LoginResponse {
         token,
@@ -153,10 +156,22 @@ pub async fn login(
     (status = 204, description = "the token is revoked"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn logout(State(web): State<Shared>, Caller(claims): Caller) -> StatusCode {
-    web.tokens.revoke(&claims);
-    tracing::info!(user = %claims.sub, "logout");
-    StatusCode::NO_CONTENT
+pub async fn logout(
+    State(web): State<Shared>,
+    Caller(claims): Caller,
+) -> Result<StatusCode, ApiError> {
+    let user = claims.sub.clone();
+    let revoking = web.clone();
+    let written = tokio::task::spawn_blocking(move || revoking.tokens.revoke(&claims))
+        .await
+        .map_err(|_| ApiError::Internal)?;
+    if let Err(e) = written {
+        // Revoked for now; a restart would bring it back, so say so.
+        tracing::error!(user = %for_log(&user), "cannot keep the revocation: {e}");
+        return Err(ApiError::Internal);
+    }
+    tracing::info!(user = %for_log(&user), "logout");
+    Ok(StatusCode::NO_CONTENT)
 }
 
 /// The whole current state.

@@ -6,7 +6,8 @@
 //! hidden files, no Windows spellings, answered `400` before the file system is touched), the
 //! console's `index.html` for client-side routes (no file extension), and cache headers:
 //! content-hashed names never change, so they are cached for good; everything else is checked
-//! again every time.
+//! again every time. A symbolic link that leads out of the folder is answered `404`: the
+//! folder's files are what is served, not whatever they point at.
 
 use super::errors::ApiError;
 use axum::extract::Request;
@@ -16,7 +17,8 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::Router;
 use percent_encoding::percent_decode_str;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use tower::ServiceExt;
 use tower_http::services::{ServeDir, ServeFile};
 
@@ -38,10 +40,45 @@ pub fn service(root: &Path) -> Router {
     let files = ServeDir::new(root)
         .precompressed_gzip()
         .fallback(client_route.into_service());
+    // Resolved once: a link is judged by where it leads against where the folder really is.
+    let real_root = Arc::new(std::fs::canonicalize(root).unwrap_or_else(|_| root.to_owned()));
+    let root = Arc::new(root.to_owned());
     Router::new()
         .fallback_service(files)
         .layer(middleware::from_fn(cache_headers))
+        .layer(middleware::from_fn(move |request: Request, next: Next| {
+            let (root, real_root) = (root.clone(), real_root.clone());
+            async move {
+                if stays_inside(&root, &real_root, request.uri().path()).await {
+                    next.run(request).await
+                } else {
+                    ApiError::NotFound("no such file".into()).into_response()
+                }
+            }
+        }))
         .layer(middleware::from_fn(confined))
+}
+
+/// Whether what `ServeDir` would open for `uri_path` (the file, its `.gz` copy, a folder's
+/// `index.html`) resolves, through any links, to somewhere inside `real_root`. A path that
+/// does not exist stays inside: there is nothing to follow.
+async fn stays_inside(root: &Path, real_root: &Path, uri_path: &str) -> bool {
+    let Ok(decoded) = percent_decode_str(uri_path).decode_utf8() else {
+        return false;
+    };
+    let mut target = root.to_path_buf();
+    target.extend(decoded.split('/').filter(|s| !s.is_empty()));
+    let mut gz = target.clone().into_os_string();
+    gz.push(".gz");
+    for candidate in [target.clone(), PathBuf::from(gz), target.join("index.html")] {
+        if let Ok(real) = tokio::fs::canonicalize(&candidate).await {
+            if !real.starts_with(real_root) {
+                tracing::warn!(path = %uri_path.escape_debug(), "refused a link out of the static folder");
+                return false;
+            }
+        }
+    }
+    true
 }
 
 /// Refuses, with `400`, a path with a hidden, `.` or `..` segment, a backslash, a drive

@@ -1,108 +1,246 @@
-//! Login throttling: too many failures in a window, for one user name or one address, and
-//! further attempts are refused until the oldest failure leaves the window.
+//! Login throttling, so that logins cannot be used to guess passwords, burn the CPU, or lock
+//! someone else out.
+//!
+//! Attempts are counted per user name and address together, with a looser limit per address:
+//! an attacker elsewhere cannot lock a user out (their attempts are another pair), and one who
+//! rotates user names from one address still meets the address's limit. An attempt is
+//! reserved, atomically, *before* its password is checked, so a burst of concurrent logins
+//! cannot all pass the check before the first failure is counted. A success gives its
+//! reservation back and clears its pair; an attempt that never got to the check (no
+//! verification slot) gives it back too; anything else counts.
 
 use std::collections::{HashMap, VecDeque};
+use std::net::IpAddr;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// Failures per key within the window.
+/// How many attempts are allowed in a window.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Per user name and address together.
+    pub per_user_address: usize,
+    /// Per address, whatever the user names.
+    pub per_address: usize,
+    pub window: Duration,
+}
+
+/// Attempts per key within the window.
 pub struct Throttle {
-    max_failures: usize,
-    window: Duration,
-    failures: Mutex<HashMap<String, VecDeque<Instant>>>,
+    limits: Limits,
+    state: Mutex<State>,
+}
+
+#[derive(Default)]
+struct State {
+    attempts: HashMap<String, VecDeque<Instant>>,
+    pruned: Option<Instant>,
+}
+
+/// A reserved attempt. Settle it with [`Attempt::succeeded`] or [`Attempt::not_checked`];
+/// dropped otherwise, it counts as a failure.
+pub struct Attempt<'a> {
+    throttle: &'a Throttle,
+    keys: [String; 2],
+    at: Instant,
+}
+
+fn keys(user: &str, address: IpAddr) -> [String; 2] {
+    [format!("{address} {user}"), address.to_string()]
 }
 
 impl Throttle {
-    pub fn new(max_failures: usize, window: Duration) -> Throttle {
+    pub fn new(limits: Limits) -> Throttle {
         Throttle {
-            max_failures: max_failures.max(1),
-            window,
-            failures: Mutex::new(HashMap::new()),
+            limits: Limits {
+                per_user_address: limits.per_user_address.max(1),
+                per_address: limits.per_address.max(1),
+                window: limits.window,
+            },
+            state: Mutex::new(State::default()),
         }
     }
 
-    /// `Err(wait)` if any key has used up its failures: try again after `wait`.
-    pub fn check(&self, keys: &[String], now: Instant) -> Result<(), Duration> {
-        let Ok(mut failures) = self.failures.lock() else {
-            return Err(self.window);
+    /// Reserves an attempt for `user` from `address`, or says how long to wait.
+    pub fn reserve(
+        &self,
+        user: &str,
+        address: IpAddr,
+        now: Instant,
+    ) -> Result<Attempt<'_>, Duration> {
+        let window = self.limits.window;
+        let Ok(mut state) = self.state.lock() else {
+            return Err(window);
         };
+        // Forget keys whose attempts have all left the window, at most once a second, so the
+        // map stays as small as the attempts of one window.
+        if state
+            .pruned
+            .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
+        {
+            state.attempts.retain(|_, times| {
+                times
+                    .back()
+                    .is_some_and(|t| now.duration_since(*t) < window)
+            });
+            state.pruned = Some(now);
+        }
+        let keys = keys(user, address);
+        let limits = [self.limits.per_user_address, self.limits.per_address];
         let mut wait = None::<Duration>;
-        for key in keys {
-            if let Some(times) = failures.get_mut(key) {
+        for (key, limit) in keys.iter().zip(limits) {
+            if let Some(times) = state.attempts.get_mut(key) {
                 while times
                     .front()
-                    .is_some_and(|t| now.duration_since(*t) >= self.window)
+                    .is_some_and(|t| now.duration_since(*t) >= window)
                 {
                     times.pop_front();
                 }
-                if times.len() >= self.max_failures {
-                    if let Some(oldest) = times.front() {
-                        let left = self.window.saturating_sub(now.duration_since(*oldest));
+                if times.len() >= limit {
+                    if let Some(oldest) = times.get(times.len() - limit) {
+                        let left = window.saturating_sub(now.duration_since(*oldest));
                         wait = Some(wait.map_or(left, |w| w.max(left)));
                     }
                 }
             }
         }
-        match wait {
-            Some(w) => Err(w),
-            None => Ok(()),
+        if let Some(wait) = wait {
+            return Err(wait.max(Duration::from_secs(1)));
         }
+        for key in &keys {
+            state
+                .attempts
+                .entry(key.clone())
+                .or_default()
+                .push_back(now);
+        }
+        Ok(Attempt {
+            throttle: self,
+            keys,
+            at: now,
+        })
     }
 
-    pub fn fail(&self, keys: &[String], now: Instant) {
-        if let Ok(mut failures) = self.failures.lock() {
-            // Forget keys whose failures have all left the window, so the map stays small.
-            failures.retain(|_, times| {
-                times
-                    .back()
-                    .is_some_and(|t| now.duration_since(*t) < self.window)
-            });
-            for key in keys {
-                let times = failures.entry(key.clone()).or_default();
-                times.push_back(now);
-                while times.len() > self.max_failures {
-                    times.pop_front();
+    /// Attempts counted for `user` from `address` and for the address, for tests and reports.
+    pub fn counted(&self, user: &str, address: IpAddr) -> (usize, usize) {
+        let [pair, addr] = keys(user, address);
+        let Ok(state) = self.state.lock() else {
+            return (0, 0);
+        };
+        let count = |key: &str| state.attempts.get(key).map_or(0, VecDeque::len);
+        (count(&pair), count(&addr))
+    }
+
+    fn give_back(&self, keys: &[String; 2], at: Instant, clear_pair: bool) {
+        let Ok(mut state) = self.state.lock() else {
+            return;
+        };
+        for key in keys {
+            if let Some(times) = state.attempts.get_mut(key) {
+                if let Some(i) = times.iter().rposition(|t| *t == at) {
+                    times.remove(i);
                 }
             }
         }
-    }
-
-    /// A good login clears its user's failures (not its address's).
-    pub fn succeed(&self, key: &str) {
-        if let Ok(mut failures) = self.failures.lock() {
-            failures.remove(key);
+        if clear_pair {
+            state.attempts.remove(&keys[0]);
         }
     }
+}
+
+impl Attempt<'_> {
+    /// The password was right: the attempt does not count, and the pair starts afresh (the
+    /// address keeps its other attempts).
+    pub fn succeeded(self) {
+        self.throttle.give_back(&self.keys, self.at, true);
+    }
+
+    /// The password was never checked (no slot in time): the attempt does not count.
+    pub fn not_checked(self) {
+        self.throttle.give_back(&self.keys, self.at, false);
+    }
+
+    /// The password was wrong: the attempt stays counted.
+    pub fn failed(self) {}
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn r_auth_five_failures_in_a_minute_lock_the_key_until_the_first_leaves_the_window() {
-        let throttle = Throttle::new(5, Duration::from_secs(60));
-        let t0 = Instant::now();
-        let keys = vec!["user:ann".to_owned(), "addr:1.2.3.4".to_owned()];
-        for i in 0..5 {
-            assert!(throttle.check(&keys, t0 + Duration::from_secs(i)).is_ok());
-            throttle.fail(&keys, t0 + Duration::from_secs(i));
+    fn limits() -> Limits {
+        Limits {
+            per_user_address: 5,
+            per_address: 20,
+            window: Duration::from_secs(60),
         }
+    }
+
+    fn ip(s: &str) -> IpAddr {
+        s.parse().unwrap()
+    }
+
+    #[test]
+    fn concurrent_logins_are_throttled_before_any_password_is_checked() {
+        let throttle = Throttle::new(limits());
+        let t0 = Instant::now();
+        // Sixty at once: five reservations, fifty-five refusals, before any result is known.
+        let held: Vec<_> = (0..60)
+            .filter_map(|_| throttle.reserve("admin", ip("10.0.0.9"), t0).ok())
+            .collect();
+        assert_eq!(held.len(), 5);
         let wait = throttle
-            .check(&keys, t0 + Duration::from_secs(10))
-            .unwrap_err();
+            .reserve("admin", ip("10.0.0.9"), t0 + Duration::from_secs(10))
+            .err()
+            .unwrap();
         assert_eq!(wait, Duration::from_secs(50));
-        // Another user from the same address is locked too; another address for ann as well.
+        held.into_iter().for_each(Attempt::failed);
         assert!(throttle
-            .check(&["addr:1.2.3.4".to_owned()], t0 + Duration::from_secs(10))
-            .is_err());
-        assert!(throttle
-            .check(
-                &["user:ann".to_owned(), "addr:5.6.7.8".to_owned()],
-                t0 + Duration::from_secs(10)
-            )
-            .is_err());
-        assert!(throttle.check(&keys, t0 + Duration::from_secs(60)).is_ok());
-        assert!(throttle.check(&["user:bob".to_owned()], t0).is_ok());
+            .reserve("admin", ip("10.0.0.9"), t0 + Duration::from_secs(60))
+            .is_ok());
+    }
+
+    #[test]
+    fn failures_from_elsewhere_do_not_lock_the_user_out() {
+        let throttle = Throttle::new(limits());
+        let t0 = Instant::now();
+        for attacker in ["10.0.0.1", "10.0.0.2", "10.0.0.3"] {
+            for _ in 0..5 {
+                throttle
+                    .reserve("admin", ip(attacker), t0)
+                    .unwrap()
+                    .failed();
+            }
+            assert!(throttle.reserve("admin", ip(attacker), t0).is_err());
+        }
+        throttle
+            .reserve("admin", ip("192.168.1.20"), t0)
+            .unwrap()
+            .succeeded();
+        assert_eq!(throttle.counted("admin", ip("192.168.1.20")), (0, 0));
+    }
+
+    #[test]
+    fn rotating_user_names_meets_the_address_limit() {
+        let throttle = Throttle::new(limits());
+        let t0 = Instant::now();
+        let passed = (0..100)
+            .filter_map(|i| throttle.reserve(&format!("u{i}"), ip("10.0.0.7"), t0).ok())
+            .map(Attempt::failed)
+            .count();
+        assert_eq!(passed, 20);
+        assert!(throttle.reserve("u0", ip("10.0.0.8"), t0).is_ok());
+    }
+
+    #[test]
+    fn an_attempt_never_checked_or_dropped_is_settled_as_it_should() {
+        let throttle = Throttle::new(limits());
+        let t0 = Instant::now();
+        throttle
+            .reserve("ann", ip("10.0.0.1"), t0)
+            .unwrap()
+            .not_checked();
+        assert_eq!(throttle.counted("ann", ip("10.0.0.1")), (0, 0));
+        drop(throttle.reserve("ann", ip("10.0.0.1"), t0).unwrap());
+        assert_eq!(throttle.counted("ann", ip("10.0.0.1")), (1, 1));
     }
 }

@@ -1,18 +1,44 @@
-//! Login tokens: HS256 JWTs with `sub`, `role`, `iat`, `exp` and `jti`, a revocation set for
-//! logout, and the signing secret's source (configuration, environment, or a private file).
+//! Login tokens: HS256 JWTs with `sub`, `role`, `iat`, `exp`, `jti` and `ver`, a revocation set
+//! for logout, and the signing secret's source (configuration, environment, or a private file).
+//!
+//! A token is only a claim: every request checks it against the users as they are now
+//! ([`Tokens::admit`]). Its user must still exist and its `ver` must be the user's current
+//! [`User::stamp`], so removing a user, or changing a password or role, ends their tokens; the
+//! role comes from the users file, not the token. Revoked ids (logout) are kept in a private
+//! file until the tokens would have expired, so a restart does not bring them back.
 
+use super::users::{User, Users};
 use crate::files::{write_atomic, Access};
 use jsonwebtoken::{Algorithm, DecodingKey, EncodingKey, Header, Validation};
+use rand::distributions::{Alphanumeric, DistString};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
 use shared::api::Role;
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::sync::watch;
 
 /// The shortest secret accepted, in bytes: HS256 wants at least its output size.
 pub const MIN_SECRET: usize = 32;
+/// The fewest different bytes a secret must have: `aaaa…` or `abab…` is long but guessable.
+pub const MIN_DISTINCT: usize = 16;
+
+/// Why a secret is refused, if it is.
+pub fn secret_weakness(secret: &[u8]) -> Option<SecretError> {
+    if secret.len() < MIN_SECRET {
+        return Some(SecretError::TooShort);
+    }
+    let mut seen = [false; 256];
+    for b in secret {
+        seen[usize::from(*b)] = true;
+    }
+    if seen.iter().filter(|s| **s).count() < MIN_DISTINCT {
+        return Some(SecretError::TooRegular);
+    }
+    None
+}
 
 /// What a token says.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -25,12 +51,16 @@ pub struct Claims {
     pub exp: u64,
     /// The token's own id, which logout revokes.
     pub jti: String,
+    /// The user's [`User::stamp`] when it was issued.
+    pub ver: String,
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum SecretError {
     #[error("the JWT secret must have at least {MIN_SECRET} bytes")]
     TooShort,
+    #[error("the JWT secret must have at least {MIN_DISTINCT} different bytes")]
+    TooRegular,
     #[error("the JWT secret file {path}: {source}")]
     File {
         path: std::path::PathBuf,
@@ -47,6 +77,17 @@ pub enum TokenError {
     Revoked,
     #[error("the token is not valid")]
     Invalid,
+    #[error("the token's user does not exist")]
+    UnknownUser,
+    #[error("the user's password or role has changed: log in again")]
+    Changed,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("the revoked tokens file {path}: {problem}")]
+pub struct RevocationsError {
+    path: PathBuf,
+    problem: String,
 }
 
 /// Issues and checks tokens.
@@ -57,6 +98,10 @@ pub struct Tokens {
     ttl: Duration,
     /// Revoked token ids with their expiry; an id is dropped once its token would have expired.
     revoked: Mutex<HashMap<String, u64>>,
+    /// Where the revoked ids are kept; `None` keeps them in memory only (tests).
+    revoked_file: Option<PathBuf>,
+    /// Bumped at every revocation, so open WebSockets check their token again.
+    revocations: watch::Sender<u64>,
 }
 
 fn now_secs() -> u64 {
@@ -81,20 +126,38 @@ pub fn load_or_create_secret(
         None => match std::fs::read(file) {
             Ok(bytes) => trim(bytes),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                let mut raw = [0u8; 32];
-                rand::rngs::OsRng.fill_bytes(&mut raw);
-                let hex: String = raw.iter().map(|b| format!("{b:02x}")).collect();
-                write_atomic(file, hex.as_bytes(), Access::Private).map_err(err)?;
+                // 64 letters and digits: about 380 bits, and text an editor shows as it is.
+                let fresh = Alphanumeric.sample_string(&mut rand::rngs::OsRng, 64);
+                write_atomic(file, fresh.as_bytes(), Access::Private).map_err(err)?;
                 tracing::info!(file = %file.display(), "generated a new JWT secret");
-                hex.into_bytes()
+                fresh.into_bytes()
             }
             Err(e) => return Err(err(e)),
         },
     };
-    if secret.len() < MIN_SECRET {
-        return Err(SecretError::TooShort);
+    if let Some(weakness) = secret_weakness(&secret) {
+        return Err(weakness);
+    }
+    if configured.is_none() {
+        warn_if_shared(file);
     }
     Ok(secret)
+}
+
+/// Warns when a secret's file may be read by others than its owner.
+fn warn_if_shared(file: &Path) {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(metadata) = std::fs::metadata(file) {
+            if metadata.permissions().mode() & 0o077 != 0 {
+                tracing::warn!(
+                    file = %file.display(),
+                    "the JWT secret file may be read by others: chmod 600 it"
+                );
+            }
+        }
+    }
 }
 
 fn trim(mut bytes: Vec<u8>) -> Vec<u8> {
@@ -115,41 +178,84 @@ impl Tokens {
             validation,
             ttl,
             revoked: Mutex::new(HashMap::new()),
+            revoked_file: None,
+            revocations: watch::Sender::new(0),
         }
     }
 
+    /// Keeps the revoked ids in `file` (private), starting from those it holds.
+    pub fn persisted(mut self, file: &Path) -> Result<Tokens, RevocationsError> {
+        let err = |problem: String| RevocationsError {
+            path: file.to_owned(),
+            problem,
+        };
+        let kept: HashMap<String, u64> = match std::fs::read(file) {
+            Ok(bytes) => serde_json::from_slice(&bytes).map_err(|e| err(e.to_string()))?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => HashMap::new(),
+            Err(e) => return Err(err(e.to_string())),
+        };
+        let now = now_secs();
+        self.revoked = Mutex::new(kept.into_iter().filter(|(_, exp)| *exp > now).collect());
+        self.revoked_file = Some(file.to_owned());
+        Ok(self)
+    }
+
+    /// Told of every revocation.
+    pub fn subscribe(&self) -> watch::Receiver<u64> {
+        self.revocations.subscribe()
+    }
+
     /// A new token for `user`, and its claims.
-    pub fn issue(&self, user: &str, role: Role) -> Result<(String, Claims), TokenError> {
+    pub fn issue(&self, user: &User) -> Result<(String, Claims), TokenError> {
         let iat = now_secs();
         let mut id = [0u8; 16];
         rand::rngs::OsRng.fill_bytes(&mut id);
         let claims = Claims {
-            sub: user.to_owned(),
-            role,
+            sub: user.name.clone(),
+            role: user.role,
             iat,
             exp: iat + self.ttl.as_secs().max(1),
             jti: id.iter().map(|b| format!("{b:02x}")).collect(),
+            ver: user.stamp(),
         };
         let token = jsonwebtoken::encode(&Header::new(Algorithm::HS256), &claims, &self.encoding)
             .map_err(|_| TokenError::Invalid)?;
         Ok((token, claims))
     }
 
-    /// The claims of a token that is well signed with HS256, unexpired and not revoked.
-    pub fn verify(&self, token: &str) -> Result<Claims, TokenError> {
+    /// The claims of a token that is well signed with HS256 and admitted by [`Tokens::admit`].
+    pub fn verify(&self, token: &str, users: &Users) -> Result<Claims, TokenError> {
         let data = jsonwebtoken::decode::<Claims>(token, &self.decoding, &self.validation)
             .map_err(|e| match e.kind() {
                 jsonwebtoken::errors::ErrorKind::ExpiredSignature => TokenError::Expired,
                 _ => TokenError::Invalid,
             })?;
-        // jsonwebtoken accepts exp == now; a token is good strictly before its expiry.
-        if data.claims.exp <= now_secs() {
+        self.admit(&data.claims, users)
+    }
+
+    /// Whether well-signed claims are still good: unexpired (strictly before `exp`), not
+    /// issued in the future, not longer-lived than this server issues, not revoked, and their
+    /// user unchanged since. The claims come back with the user's role as it is now.
+    pub fn admit(&self, claims: &Claims, users: &Users) -> Result<Claims, TokenError> {
+        let now = now_secs();
+        if claims.exp <= now {
             return Err(TokenError::Expired);
         }
-        if self.is_revoked(&data.claims.jti) {
+        let lifetime = claims.exp.checked_sub(claims.iat);
+        if claims.iat > now || lifetime.is_none_or(|l| l > self.ttl.as_secs().max(1)) {
+            return Err(TokenError::Invalid);
+        }
+        if self.is_revoked(&claims.jti) {
             return Err(TokenError::Revoked);
         }
-        Ok(data.claims)
+        let user = users.find(&claims.sub).ok_or(TokenError::UnknownUser)?;
+        if user.stamp() != claims.ver {
+            return Err(TokenError::Changed);
+        }
+        Ok(Claims {
+            role: user.role,
+            ..claims.clone()
+        })
     }
 
     pub fn is_revoked(&self, jti: &str) -> bool {
@@ -159,13 +265,25 @@ impl Tokens {
             .unwrap_or(true)
     }
 
-    /// Logout: the token is refused from now until it would have expired anyway.
-    pub fn revoke(&self, claims: &Claims) {
-        if let Ok(mut revoked) = self.revoked.lock() {
-            let now = now_secs();
-            revoked.retain(|_, exp| *exp > now);
-            revoked.insert(claims.jti.clone(), claims.exp);
-        }
+    /// Logout: the token is refused from now until it would have expired anyway, also after
+    /// a restart. Blocks on the file: call it off the async workers.
+    pub fn revoke(&self, claims: &Claims) -> std::io::Result<()> {
+        let written = match self.revoked.lock() {
+            Ok(mut revoked) => {
+                let now = now_secs();
+                revoked.retain(|_, exp| *exp > now);
+                revoked.insert(claims.jti.clone(), claims.exp);
+                match &self.revoked_file {
+                    Some(file) => serde_json::to_vec(&*revoked)
+                        .map_err(std::io::Error::other)
+                        .and_then(|bytes| write_atomic(file, &bytes, Access::Private)),
+                    None => Ok(()),
+                }
+            }
+            Err(_) => Err(std::io::Error::other("the revocation set is poisoned")),
+        };
+        self.revocations.send_modify(|n| *n += 1);
+        written
     }
 
     /// Signs arbitrary claims; for tests that need tokens this server would never issue.
@@ -184,20 +302,82 @@ mod tests {
         s
     }
 
+    fn users(dir: &Path) -> Users {
+        let mut users = Users::load(&dir.join("users.toml")).unwrap();
+        users.add("ann", Role::Operator, "ann-password").unwrap();
+        users
+    }
+
     #[test]
     fn r_auth_tokens_verify_expire_and_revoke() {
+        let dir = tempfile::tempdir().unwrap();
+        let users = users(dir.path());
         let tokens = Tokens::new(&secret(), Duration::from_secs(3600));
-        let (token, claims) = tokens.issue("ann", Role::Operator).unwrap();
-        assert_eq!(tokens.verify(&token).unwrap(), claims);
+        let ann = users.find("ann").unwrap();
+        let (token, claims) = tokens.issue(ann).unwrap();
+        assert_eq!(tokens.verify(&token, &users).unwrap(), claims);
         assert_eq!(claims.exp - claims.iat, 3600);
         let other = Tokens::new(&secret(), Duration::from_secs(3600));
-        assert_eq!(other.verify(&token), Err(TokenError::Invalid));
-        let expired = tokens
-            .sign_raw(&serde_json::json!({"sub":"ann","role":"operator","iat":1,"exp":2,"jti":"x"}))
+        assert_eq!(other.verify(&token, &users), Err(TokenError::Invalid));
+        let raw = |iat: u64, exp: u64, sub: &str, ver: &str| {
+            tokens
+                .sign_raw(&serde_json::json!({"sub":sub,"role":"operator","iat":iat,"exp":exp,"jti":"x","ver":ver}))
+                .unwrap()
+        };
+        let now = now_secs();
+        let ver = ann.stamp();
+        assert_eq!(
+            tokens.verify(&raw(1, 2, "ann", &ver), &users),
+            Err(TokenError::Expired)
+        );
+        // Issued in the future, living longer than issued, for nobody: refused.
+        let future = raw(now + 600, now + 1200, "ann", &ver);
+        assert_eq!(tokens.verify(&future, &users), Err(TokenError::Invalid));
+        let century = raw(now, now + 100 * 365 * 86400, "ann", &ver);
+        assert_eq!(tokens.verify(&century, &users), Err(TokenError::Invalid));
+        let nobody = raw(now, now + 60, "nobody", &ver);
+        assert_eq!(tokens.verify(&nobody, &users), Err(TokenError::UnknownUser));
+        tokens.revoke(&claims).unwrap();
+        assert_eq!(tokens.verify(&token, &users), Err(TokenError::Revoked));
+    }
+
+    #[test]
+    fn changed_users_lose_their_tokens_and_roles_come_from_the_users() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut users = users(dir.path());
+        let tokens = Tokens::new(&secret(), Duration::from_secs(3600));
+        let (token, _) = tokens.issue(users.find("ann").unwrap()).unwrap();
+        users.set_role("ann", Role::Viewer).unwrap();
+        assert_eq!(tokens.verify(&token, &users), Err(TokenError::Changed));
+        let (token, claims) = tokens.issue(users.find("ann").unwrap()).unwrap();
+        assert_eq!(claims.role, Role::Viewer);
+        users.set_password("ann", "a-new-password").unwrap();
+        assert_eq!(tokens.verify(&token, &users), Err(TokenError::Changed));
+        users.remove("ann").unwrap();
+        assert_eq!(tokens.verify(&token, &users), Err(TokenError::UnknownUser));
+    }
+
+    #[test]
+    fn revocations_survive_a_restart() {
+        let dir = tempfile::tempdir().unwrap();
+        let users = users(dir.path());
+        let file = dir.path().join("revoked.json");
+        let key = secret();
+        let tokens = Tokens::new(&key, Duration::from_secs(3600))
+            .persisted(&file)
             .unwrap();
-        assert_eq!(tokens.verify(&expired), Err(TokenError::Expired));
-        tokens.revoke(&claims);
-        assert_eq!(tokens.verify(&token), Err(TokenError::Revoked));
+        let (token, claims) = tokens.issue(users.find("ann").unwrap()).unwrap();
+        tokens.revoke(&claims).unwrap();
+        let again = Tokens::new(&key, Duration::from_secs(3600))
+            .persisted(&file)
+            .unwrap();
+        assert_eq!(again.verify(&token, &users), Err(TokenError::Revoked));
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(&file).unwrap().permissions().mode();
+            assert_eq!(mode & 0o777, 0o600);
+        }
     }
 
     #[test]
@@ -215,6 +395,16 @@ mod tests {
         assert!(matches!(
             load_or_create_secret(Some("short"), &file),
             Err(SecretError::TooShort)
+        ));
+        let repeated = "a".repeat(64);
+        assert!(matches!(
+            load_or_create_secret(Some(&repeated), &file),
+            Err(SecretError::TooRegular)
+        ));
+        let few = "0123456789abcde".repeat(4);
+        assert!(matches!(
+            load_or_create_secret(Some(&few), &file),
+            Err(SecretError::TooRegular)
         ));
     }
 }

@@ -6,6 +6,10 @@
 //! waits for anyone, so a slow client never slows the others: when its queue is full (or it
 //! lags the broadcast) it loses the updates it missed and gets a fresh snapshot instead.
 //!
+//! The token is checked again whenever the users file changes or a token is revoked, so a
+//! removed user, a changed password or role, or a logout closes the socket at once (4401). At
+//! most `max_ws_clients` are open at once; past it an upgrade is answered 503.
+//!
 //! The token comes in the `Sec-WebSocket-Protocol` header (`bearer.<token>` beside
 //! [`WS_PROTOCOL`]) or in a first [`ClientMessage::Auth`]; never in the URL, where it would end
 //! up in logs and history.
@@ -191,9 +195,13 @@ pub async fn upgrade(
     headers: HeaderMap,
     upgrade: WebSocketUpgrade,
 ) -> Response {
+    let Ok(place) = web.ws_clients.clone().try_acquire_owned() else {
+        tracing::warn!("refusing a WebSocket client: max_ws_clients are connected");
+        return super::errors::ApiError::Unavailable.into_response();
+    };
     let (token, ours) = offered(&headers);
     let claims = match token {
-        Some(token) => match web.tokens.verify(&token) {
+        Some(token) => match web.tokens.verify(&token, &web.users.current()) {
             Ok(claims) => Some(claims),
             Err(e) => return super::errors::ApiError::Unauthorized(e.to_string()).into_response(),
         },
@@ -209,7 +217,10 @@ pub async fn upgrade(
         .max_message_size(64 * 1024)
         .read_buffer_size(4 * 1024)
         .write_buffer_size(16 * 1024)
-        .on_upgrade(move |socket| client(web, socket, claims))
+        .on_upgrade(move |socket| async move {
+            let _place = place;
+            client(web, socket, claims).await
+        })
 }
 
 fn encode(message: &ServerMessage) -> Option<Message> {
@@ -237,7 +248,10 @@ async fn first_message_auth(
         return Err("no token");
     };
     match serde_json::from_str::<ClientMessage>(&text) {
-        Ok(ClientMessage::Auth { token }) => web.tokens.verify(&token).map_err(|_| "bad token"),
+        Ok(ClientMessage::Auth { token }) => web
+            .tokens
+            .verify(&token, &web.users.current())
+            .map_err(|_| "bad token"),
         _ => Err("the first message must be auth"),
     }
 }
@@ -272,6 +286,8 @@ async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
         },
     };
     tracing::debug!(user = %claims.sub, "WebSocket client connected");
+    let mut users = web.users.subscribe();
+    let mut revocations = web.tokens.subscribe();
     let config = &web.config.web;
     let stop = web.closing.child_token();
     let (queue, mut queued) = mpsc::channel::<Frame>(config.ws_queue);
@@ -314,10 +330,22 @@ async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
                 break None;
             }
             _ = &mut expiry => break Some((ErrorCode::Unauthorized, CLOSE_EXPIRED, "the token has expired")),
-            _ = pings.tick() => {
+            changed = users.changed() => {
+                if changed.is_err() {
+                    break Some((ErrorCode::Unavailable, 1001, "the gateway is shutting down"));
+                }
+                let now = users.borrow_and_update().clone();
+                if let Err(e) = web.tokens.admit(&claims, &now) {
+                    tracing::info!(user = %claims.sub, "closing a WebSocket: {e}");
+                    break Some((ErrorCode::Unauthorized, CLOSE_UNAUTHORIZED, "the token is no longer good"));
+                }
+            }
+            _ = revocations.changed() => {
                 if web.tokens.is_revoked(&claims.jti) {
                     break Some((ErrorCode::Unauthorized, CLOSE_UNAUTHORIZED, "the token has been revoked"));
                 }
+            }
+            _ = pings.tick() => {
                 if last_heard.elapsed() > 2 * ping_every {
                     tracing::debug!(user = %claims.sub, "WebSocket client stopped answering");
                     break None;

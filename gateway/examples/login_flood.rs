@@ -1,0 +1,274 @@
+//! Floods an in-process gateway with logins and idle connections, and reports what got
+//! through and how the gateway held up.
+//!
+//! 1. `--logins` concurrent wrong logins against one user, then against random users, all from
+//!    127.0.0.1, while an operator logs in from 127.0.0.2: how many reached the password check,
+//!    how many were answered 429 or 503, how long the operator's login took, and the peak
+//!    resident memory (of the whole process, clients included: an upper bound).
+//! 2. `--idle` connections that send nothing, from 127.0.1.x (`--per-address` each), while
+//!    `/api/health` is asked every 20 ms from 127.0.0.2: how many were refused at once, closed
+//!    by the timeouts, or still open, and the health answers' latency (p50, max).
+//!
+//! `cargo run --release -p gateway --example login_flood -- --logins 500 --idle 5000`
+
+use gateway::config::Config;
+use gateway::serve::System;
+use gateway::web::users::{Role, Users};
+use rand::distributions::{Alphanumeric, DistString};
+use rand::rngs::OsRng;
+use std::net::{IpAddr, SocketAddr};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::io::AsyncReadExt;
+use tokio::sync::Semaphore;
+
+/// Login floods and idle connections against an in-process gateway.
+#[derive(clap::Parser)]
+struct Options {
+    /// Concurrent wrong logins in each flood.
+    #[arg(long, default_value_t = 500)]
+    logins: usize,
+    /// Silent connections opened at once.
+    #[arg(long, default_value_t = 5000)]
+    idle: usize,
+    /// The gateway's cap on connections from one address.
+    #[arg(long = "per-address", default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..))]
+    per_address: u32,
+}
+
+fn options() -> anyhow::Result<Options> {
+    Ok(<Options as clap::Parser>::parse())
+}
+
+/// VmRSS and VmHWM (peak), in MiB.
+fn memory_mib() -> (f64, f64) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |name: &str| {
+        status
+            .lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|kb| kb.parse::<f64>().ok())
+            .map_or(f64::NAN, |kb| kb / 1024.0)
+    };
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn client_from(ip: &str) -> anyhow::Result<reqwest::Client> {
+    Ok(reqwest::Client::builder()
+        .local_address(ip.parse::<IpAddr>()?)
+        .build()?)
+}
+
+async fn login(http: &reqwest::Client, addr: SocketAddr, name: &str, password: &str) -> u16 {
+    http.post(format!("http://{addr}/api/login"))
+        .json(&serde_json::json!({"username": name, "password": password}))
+        .send()
+        .await
+        .map_or(0, |r| r.status().as_u16())
+}
+
+/// One flood of wrong logins, with the operator's login in the middle of it.
+async fn flood(
+    addr: SocketAddr,
+    names: Vec<String>,
+    password: &str,
+    what: &str,
+    (from, operator_from): (&str, &str),
+) -> anyhow::Result<()> {
+    let http = client_from(from)?;
+    let operator = client_from(operator_from)?;
+    let started = Instant::now();
+    let attempts = names
+        .iter()
+        .map(|name| login(&http, addr, name, "wrong-password"));
+    let legit = async {
+        // Once the flood is under way.
+        tokio::task::yield_now().await;
+        let t = Instant::now();
+        let status = login(&operator, addr, "admin", password).await;
+        (status, t.elapsed())
+    };
+    let (answers, (legit_status, legit_time)) =
+        tokio::join!(futures_util::future::join_all(attempts), legit);
+    let count = |code: u16| answers.iter().filter(|s| **s == code).count();
+    let (_, peak) = memory_mib();
+    println!(
+        "{what}: {} logins in {:.2}s: checked (401) {}, throttled (429) {}, busy (503) {}, connection refused {}, other {}; \
+         operator's login {} in {:.0} ms; peak RSS {peak:.0} MiB",
+        answers.len(),
+        started.elapsed().as_secs_f64(),
+        count(401),
+        count(429),
+        count(503),
+        count(0),
+        answers.len() - count(0) - count(401) - count(429) - count(503),
+        legit_status,
+        legit_time.as_secs_f64() * 1000.0,
+    );
+    Ok(())
+}
+
+/// Opens a connection from `ip` that sends nothing, and waits for the server to close it:
+/// how long that took, or `None` if it could not connect.
+///
+/// Connects only while holding a place in `connecting`: a burst of thousands of connects at once
+/// overflows the listen queue, and the kernel then drops the handshake's last step silently, so
+/// the client believes it is connected to a server that never saw it.
+async fn idle(
+    addr: SocketAddr,
+    ip: IpAddr,
+    patience: Duration,
+    connecting: Arc<Semaphore>,
+) -> Option<Duration> {
+    let socket = tokio::net::TcpSocket::new_v4().ok()?;
+    socket.bind(SocketAddr::new(ip, 0)).ok()?;
+    let place = connecting.acquire_owned().await.ok()?;
+    let mut stream = socket.connect(addr).await.ok()?;
+    drop(place);
+    let t = Instant::now();
+    let mut buf = [0u8; 64];
+    match tokio::time::timeout(patience, stream.read(&mut buf)).await {
+        Ok(_) => Some(t.elapsed()),
+        Err(_) => Some(Duration::MAX),
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let o = options()?;
+    let runtime = tokio::runtime::Runtime::new()?;
+    runtime.block_on(run(o))
+}
+
+async fn run(o: Options) -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut config = Config {
+        maps_dir: dir.path().to_path_buf(),
+        ..Config::default()
+    };
+    config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.mqtt.credentials_file = dir.path().join("mqtt-credentials.toml");
+    config.web.listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.web.users_file = dir.path().join("users.toml");
+    config.web.secret_file = dir.path().join("jwt-secret");
+    config.web.revoked_file = dir.path().join("revoked-tokens.json");
+    config.web.jwt_secret = Some(Alphanumeric.sample_string(&mut OsRng, 64));
+    let password = Alphanumeric.sample_string(&mut OsRng, 20);
+    let mut users = Users::load(&config.web.users_file)?;
+    users.add("admin", Role::Operator, &password)?;
+    users.save()?;
+    let web_config = config.web.clone();
+    println!(
+        "limits: {} failures per user and address, {} per address, in {} s; {} checks at once \
+         (0: one per CPU, {} CPUs), a login waits {} ms for one; header timeout {} s, idle \
+         timeout {} s; {} connections, {} per address",
+        web_config.login_max_failures,
+        web_config.login_max_failures_per_address,
+        web_config.login_window_secs,
+        web_config.login_verifications,
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
+        web_config.login_wait_ms,
+        web_config.header_timeout_secs,
+        web_config.idle_timeout_secs,
+        web_config.max_connections,
+        web_config.max_connections_per_address,
+    );
+
+    let system = System::start(config).await?;
+    let web = gateway::web::start(system.app.clone(), &system.config).await?;
+    let addr = web.local_addr;
+    let (rss, _) = memory_mib();
+    println!("started: RSS {rss:.0} MiB");
+
+    let one = vec!["admin".to_owned(); o.logins];
+    flood(addr, one, &password, "one user", ("127.0.0.1", "127.0.0.2")).await?;
+    let random = (0..o.logins)
+        .map(|_| Alphanumeric.sample_string(&mut OsRng, 8))
+        .collect();
+    // From another address than the first flood's, which has used its window.
+    let from = ("127.0.0.3", "127.0.0.4");
+    flood(addr, random, &password, "random users", from).await?;
+    let (rss, peak) = memory_mib();
+    println!("after the floods: RSS {rss:.0} MiB, peak {peak:.0} MiB");
+
+    // Idle connections, with health asked all along over a connection opened before.
+    let health = client_from("127.0.0.2")?;
+    let health_url = format!("http://{addr}/api/health");
+    health.get(&health_url).send().await?;
+    let done = tokio_util::sync::CancellationToken::new();
+    let prober = {
+        let done = done.clone();
+        tokio::spawn(async move {
+            let mut latencies = Vec::new();
+            let mut failures = 0usize;
+            let mut tick = tokio::time::interval(Duration::from_millis(20));
+            while !done.is_cancelled() {
+                tick.tick().await;
+                let t = Instant::now();
+                match health.get(&health_url).send().await {
+                    Ok(r) if r.status() == 200 => latencies.push(t.elapsed().as_secs_f64() * 1e3),
+                    _ => failures += 1,
+                }
+            }
+            (latencies, failures)
+        })
+    };
+    let patience = Duration::from_secs(web_config.idle_timeout_secs * 2);
+    let started = Instant::now();
+    let connecting = Arc::new(Semaphore::new(128));
+    let idlers: Vec<_> = (0..o.idle)
+        .map(|i| {
+            let n = i / o.per_address as usize;
+            let ip = IpAddr::from([127, 0, 1 + (n / 250) as u8, 1 + (n % 250) as u8]);
+            tokio::spawn(idle(addr, ip, patience, connecting.clone()))
+        })
+        .collect();
+    let mut refused = 0;
+    let mut closed = 0;
+    let mut open = 0;
+    let mut failed = 0;
+    let mut closed_after = Vec::new();
+    for idler in idlers {
+        match idler.await? {
+            None => failed += 1,
+            Some(Duration::MAX) => open += 1,
+            Some(t) if t < Duration::from_millis(500) => refused += 1,
+            Some(t) => {
+                closed += 1;
+                closed_after.push(t.as_secs_f64());
+            }
+        }
+    }
+    done.cancel();
+    let (mut latencies, health_failures) = prober.await?;
+    latencies.sort_by(f64::total_cmp);
+    closed_after.sort_by(f64::total_cmp);
+    let (rss, peak) = memory_mib();
+    println!(
+        "{} idle connections in {:.1}s: refused at once {refused}, closed by the timeouts {closed} \
+         (after {:.1}-{:.1} s), still open after {} s {open}, could not connect {failed}",
+        o.idle,
+        started.elapsed().as_secs_f64(),
+        closed_after.first().copied().unwrap_or(f64::NAN),
+        closed_after.last().copied().unwrap_or(f64::NAN),
+        patience.as_secs(),
+    );
+    println!(
+        "health during: {} answers, p50 {:.1} ms, max {:.1} ms, {} failed; RSS {rss:.0} MiB, peak {peak:.0} MiB",
+        latencies.len(),
+        percentile(&latencies, 0.5),
+        latencies.last().copied().unwrap_or(f64::NAN),
+        health_failures,
+    );
+    web.shutdown().await;
+    system.shutdown().await;
+    Ok(())
+}
