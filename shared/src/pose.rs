@@ -15,6 +15,13 @@
 //! - **obstacles**: a blocked move covered only the part of the tile timed until the collision
 //!   (the caller measures it), with the uncertainty of that timing.
 //!
+//! It also learns the robot's speed. Calibration leaves `tile_ms` a few percent off, and that
+//! error is the same on every move: it adds up along a lane, where walls correct it, and across
+//! the lanes, where nothing does until the far wall, so three rows down the robot passes half a
+//! unit closer to an obstacle than it believes. Two wall stops on one axis with only timed moves
+//! between them measure the real distance against the timed one; [`PoseEstimator::speed_factor`]
+//! is their weighted ratio, and the caller scales its speed by it.
+//!
 //! Headings are exact: the original turns by a tween of exactly ±90°, and a real robot's heading
 //! error does not show in any signal the protocol has, so the estimate keeps the tile heading.
 //!
@@ -151,6 +158,27 @@ impl Coord {
     }
 }
 
+/// The moves along one axis since the robot last stopped at a wall on it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Span {
+    /// Where that wall stop left the centre.
+    start: f64,
+    /// The signed distance moved since, as the uncorrected speed would time it.
+    nominal: f64,
+}
+
+/// Spans shorter than this many tiles say more about the timing of their last move than
+/// about the speed.
+const MIN_SPAN_TILES: f64 = 2.0;
+
+/// The weight of the assumption that calibration was right, as the square of a span in units:
+/// one span across the room outweighs it.
+const SPEED_PRIOR: f64 = 36.0;
+
+/// The learned speed never strays further than this from the calibrated one: beyond it the
+/// calibration is wrong, not the timing.
+const SPEED_LIMITS: (f64, f64) = (0.8, 1.25);
+
 /// The pose estimate.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PoseEstimator {
@@ -158,6 +186,11 @@ pub struct PoseEstimator {
     x: Coord,
     y: Coord,
     heading: Heading,
+    /// Per axis (x, y), the span under way, if the last absolute signal on it was a wall stop.
+    spans: [Option<Span>; 2],
+    /// Σ real × nominal and Σ nominal² over the spans measured: a least-squares ratio.
+    real_by_nominal: f64,
+    nominal_squared: f64,
 }
 
 /// The variance of a coordinate known only to lie somewhere on a tile of side `side`.
@@ -181,6 +214,9 @@ impl PoseEstimator {
                 var: on_tile(h),
             },
             heading,
+            spans: [None, None],
+            real_by_nominal: 0.0,
+            nominal_squared: 0.0,
         }
     }
 
@@ -204,6 +240,22 @@ impl PoseEstimator {
         self.x.var = self.x.var.max(1e-4);
         self.y.var = self.y.var.max(1e-4);
         self.heading = heading;
+        // Placed by hand, not stopped by a wall: no span starts here.
+        self.spans = [None, None];
+    }
+
+    /// How much faster than calibrated the robot has shown itself to be between wall stops:
+    /// the caller's speed times this is the speed to time moves with.
+    pub fn speed_factor(&self) -> f64 {
+        let factor = (SPEED_PRIOR + self.real_by_nominal) / (SPEED_PRIOR + self.nominal_squared);
+        factor.clamp(SPEED_LIMITS.0, SPEED_LIMITS.1)
+    }
+
+    fn span(&mut self, axis: Axis) -> &mut Option<Span> {
+        match axis {
+            Axis::X => &mut self.spans[0],
+            Axis::Y => &mut self.spans[1],
+        }
     }
 
     /// The estimate as published.
@@ -254,8 +306,26 @@ impl PoseEstimator {
     }
 
     /// The robot moved `distance` units along its heading (negative: backward), give or take
-    /// `sigma` units.
+    /// `sigma` units, timed at [`PoseEstimator::speed_factor`] times the calibrated speed.
     pub fn moved(&mut self, distance: f64, sigma: f64) {
+        let sign = sign_of(self.heading);
+        let axis = axis_of(self.heading);
+        let factor = self.speed_factor();
+        if let Some(span) = self.span(axis) {
+            span.nominal += sign * distance / factor;
+        }
+        self.shift(distance, sigma);
+    }
+
+    /// A move cut short by an obstacle, or by anything but a wall: how far it got is known
+    /// only from when the collision came, with a clamp where that is implausible, so the span
+    /// under way says nothing of the speed any more.
+    pub fn moved_until_stopped(&mut self, distance: f64, sigma: f64) {
+        *self.span(axis_of(self.heading)) = None;
+        self.shift(distance, sigma);
+    }
+
+    fn shift(&mut self, distance: f64, sigma: f64) {
         let sign = sign_of(self.heading);
         let axis = axis_of(self.heading);
         let (lo, hi) = self.reachable(axis);
@@ -311,8 +381,20 @@ impl PoseEstimator {
         let before = c.mean;
         c.mean = (near + far) / 2.0;
         c.var = (step * step / 12.0).max(1e-4);
+        let at = c.mean;
+        let min_span = MIN_SPAN_TILES * self.geometry.tile_along(heading);
+        if let Some(span) = *self.span(axis) {
+            if span.nominal.abs() >= min_span {
+                self.real_by_nominal += (at - span.start) * span.nominal;
+                self.nominal_squared += span.nominal * span.nominal;
+            }
+        }
+        *self.span(axis) = Some(Span {
+            start: at,
+            nominal: 0.0,
+        });
         Correction {
-            by: c.mean - before,
+            by: at - before,
             axis,
         }
     }
@@ -338,6 +420,8 @@ impl PoseEstimator {
         let c = self.coord(along);
         let moved = c.measure((lo + hi) / 2.0, (hi - lo) * (hi - lo) / 12.0) + c.bound(lo, hi);
         let band = self.geometry.sonar_band;
+        // A span goes on: it measures wall to wall against the moves sent, whatever the mean
+        // was corrected to on the way.
         self.coord(across).bound(line - band, line + band);
         Correction {
             by: moved,
@@ -481,6 +565,90 @@ mod tests {
         assert!(e.estimate().sigma_x < 0.1);
         assert_eq!(e.heading(), Heading::East, "it still faces the obstacle");
         assert!(close(e.offset_along(Pos::new(3, 2)), -10.4, 1e-9));
+    }
+
+    /// Drives a robot `real` times as fast as calibrated from the west wall to the east one
+    /// along row 0 as the driver would (recentre, seven tiles, touch the wall), and back.
+    fn lane_there_and_back(e: &mut PoseEstimator, real: f64) -> f64 {
+        let mut truth = 0.1;
+        e.turned(Heading::West);
+        e.at_wall(0.2);
+        for (heading, wall) in [(Heading::East, 23.9), (Heading::West, 0.1)] {
+            e.turned(heading);
+            let sign = sign_of(heading);
+            let recentre = (1.5 - e.offset_along(Pos::new(if sign > 0.0 { 0 } else { 7 }, 0)))
+                .abs()
+                .min(1.5);
+            for distance in std::iter::once(recentre).chain([3.0; 7]) {
+                let timed = distance * e.speed_factor();
+                e.moved(timed, 0.05);
+                truth += sign * timed / e.speed_factor() * real;
+            }
+            // The touch: the collision's timing says a little under the half tile left.
+            let got = (wall - truth).abs().min(1.5) * 0.8;
+            e.moved(got, 0.3);
+            e.at_wall(0.2);
+            truth = wall;
+        }
+        truth
+    }
+
+    #[test]
+    fn r_floor_clean_a_speed_calibrated_5_percent_low_is_learned_between_wall_stops() {
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::North);
+        assert_eq!(e.speed_factor(), 1.0);
+        lane_there_and_back(&mut e, 1.05);
+        let learned = e.speed_factor();
+        assert!((1.03..=1.06).contains(&learned), "{learned}");
+        // Three rows down at the learned speed, the robot is where it is believed to be
+        // within a few hundredths, not 0.45 units off.
+        let start = e.estimate().y;
+        e.turned(Heading::South);
+        for _ in 0..3 {
+            e.moved(3.0, 0.05);
+        }
+        let real = 9.0 / learned * 1.05;
+        assert!(((e.estimate().y - start) - real).abs() < 0.1);
+    }
+
+    #[test]
+    fn r_avoid_fix_a_span_cut_short_by_an_obstacle_or_too_short_teaches_nothing() {
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::West);
+        e.at_wall(0.2);
+        e.turned(Heading::East);
+        for _ in 0..5 {
+            e.moved(3.0, 0.05);
+        }
+        // A box stopped the robot: how far it got is a guess, clamped.
+        e.moved_until_stopped(0.4, 0.5);
+        e.moved(6.0, 0.1);
+        e.at_wall(0.2);
+        assert_eq!(e.speed_factor(), 1.0);
+        // Back from the east wall and at once against it again: a span under two tiles.
+        e.turned(Heading::West);
+        e.moved(1.4, 0.05);
+        e.turned(Heading::East);
+        e.moved(1.0, 0.3);
+        e.at_wall(0.2);
+        assert_eq!(e.speed_factor(), 1.0);
+        // A run begins on a tile placed by hand: no span either.
+        e.reset(Pos::new(3, 0), Heading::East);
+        e.moved(12.0, 0.05);
+        e.at_wall(0.2);
+        assert_eq!(e.speed_factor(), 1.0);
+    }
+
+    #[test]
+    fn the_learned_speed_stays_within_a_quarter_of_the_calibrated_one() {
+        // Moves timed for 12 units cross the whole floor, time after time.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::West);
+        e.at_wall(0.2);
+        for heading in [Heading::East, Heading::West].repeat(5) {
+            e.turned(heading);
+            e.moved(12.0 * e.speed_factor(), 0.1);
+            e.at_wall(0.2);
+        }
+        assert_eq!(e.speed_factor(), 1.25);
     }
 
     #[test]

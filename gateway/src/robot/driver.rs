@@ -283,13 +283,26 @@ impl Driver {
             .map(|t| t.estimate.estimate())
     }
 
-    /// Floor units per millisecond of a move, as `tile_ms` says.
+    /// Floor units per millisecond of a move: as `tile_ms` says, times what the wall stops
+    /// have shown of the real speed.
     fn speed(&self, tracker: &Tracker) -> f64 {
         let tile = tracker
             .locale
             .geometry
             .tile_along(tracker.estimate.heading());
-        tile / (self.timing.tile.as_secs_f64() * 1000.0).max(1.0)
+        tile / (self.timing.tile.as_secs_f64() * 1000.0).max(1.0) * tracker.estimate.speed_factor()
+    }
+
+    /// How long a forward move of one tile is sent for: `tile_ms`, at the learned speed.
+    fn tile_time(&self) -> Duration {
+        match &self.tracker {
+            Some(tracker) => self
+                .timing
+                .tile
+                .div_f64(tracker.estimate.speed_factor())
+                .max(FRAME),
+            None => self.timing.tile,
+        }
     }
 
     /// The application asks for something at `now`.
@@ -318,8 +331,9 @@ impl Driver {
         let timing = self.timing;
         let (took, step) = match action {
             Action::Forward => {
-                out.push(Output::Send(Command::MoveForward(millis(timing.tile))));
-                (timing.tile, Step::Action)
+                let tile = self.tile_time();
+                out.push(Output::Send(Command::MoveForward(millis(tile))));
+                (tile, Step::Action)
             }
             Action::TurnLeft => {
                 out.push(Output::Send(Command::TurnLeft(millis(timing.turn))));
@@ -451,7 +465,7 @@ impl Driver {
             let tile = self.distance(self.timing.tile);
             if let Some(tracker) = &mut self.tracker {
                 // Stopped somewhere along the move: the estimate no longer knows where.
-                tracker.estimate.moved(0.0, tile);
+                tracker.estimate.moved_until_stopped(0.0, tile);
                 tracker.pose = None;
             }
         }
@@ -548,11 +562,16 @@ impl Driver {
             tracker
                 .estimate
                 .moved(if behind { -got } else { got }, jitter);
+            let factor = tracker.estimate.speed_factor();
             let c = if behind {
                 tracker.estimate.at_wall_behind(step)
             } else {
                 tracker.estimate.at_wall(step)
             };
+            let learned = tracker.estimate.speed_factor();
+            if (learned - factor).abs() > 0.002 {
+                debug!(factor = learned, "speed learned from a wall stop");
+            }
             PoseCorrection {
                 by: c.by,
                 axis: c.axis,
@@ -582,7 +601,7 @@ impl Driver {
                         1.5 * geometry.tile_along(pose.heading) - tracker.locale.obstacle_clearance;
                     tracker
                         .estimate
-                        .moved(got.clamp(0.0, limit.max(0.0)), jitter);
+                        .moved_until_stopped(got.clamp(0.0, limit.max(0.0)), jitter);
                 }
                 info!(object, ?moved, "forward move blocked");
                 self.note(correction, out);
@@ -599,7 +618,7 @@ impl Driver {
                     let got = got.max(0.0);
                     tracker
                         .estimate
-                        .moved(if behind { -got } else { got }, jitter);
+                        .moved_until_stopped(if behind { -got } else { got }, jitter);
                 }
                 self.note(correction, out);
                 // Back from the wall (or whatever stopped it) to the tile's centre.
@@ -666,13 +685,13 @@ impl Driver {
         self.running = None;
         if let Step::GiveWay { .. } = running.step {
             debug!("no touch for a while: the forward move again");
-            let timing = self.timing;
-            out.push(Output::Send(Command::MoveForward(millis(timing.tile))));
+            let tile = self.tile_time();
+            out.push(Output::Send(Command::MoveForward(millis(tile))));
             self.running = Some(Running {
                 action: running.action,
                 step: Step::Action,
                 started: now,
-                done_at: now + timing.tile + timing.settle,
+                done_at: now + tile + self.timing.settle,
             });
             return;
         }
@@ -1298,6 +1317,127 @@ mod tests {
         d.tick(at, &mut out);
         assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
         assert!((d.estimate().unwrap().x - 22.5).abs() < 0.1);
+    }
+
+    /// A point robot in the shipped room (24×24 units, tiles of 3) that moves `real` times as
+    /// far as [`TIMING`]'s tile says, for exactly as long as each command says, turns exactly,
+    /// and is stopped by the walls.
+    struct FastRobot {
+        driver: Driver,
+        now: Duration,
+        at: (f64, f64),
+        heading: Heading,
+        real: f64,
+        /// What each forward action sent first, its move of a tile, in ms.
+        tiles_sent: Vec<i64>,
+    }
+
+    impl FastRobot {
+        /// Acts, answering every command as the robot would, until the action is done.
+        fn act(&mut self, action: Action) {
+            let mut out = Vec::new();
+            self.driver
+                .request(self.now, RobotRequest::Act(action), &mut out);
+            let mut first = true;
+            loop {
+                let mut stopped = None;
+                for command in sent(&out) {
+                    let (ms, sign) = match command {
+                        Command::MoveForward(ms) => (ms, 1.0),
+                        Command::MoveBackward(ms) => (ms, -1.0),
+                        Command::TurnLeft(_) => {
+                            self.heading = self.heading.left();
+                            continue;
+                        }
+                        Command::TurnRight(_) => {
+                            self.heading = self.heading.right();
+                            continue;
+                        }
+                        Command::Alarm => continue,
+                    };
+                    if action == Action::Forward && std::mem::take(&mut first) {
+                        self.tiles_sent.push(ms);
+                    }
+                    let speed = 3.0 / 250.0 * self.real;
+                    let (dx, dy) = self.heading.delta();
+                    let travel = sign * speed * ms as f64;
+                    let to = (
+                        self.at.0 + f64::from(dx) * travel,
+                        self.at.1 + f64::from(dy) * travel,
+                    );
+                    let inside = (to.0.clamp(0.0, 24.0), to.1.clamp(0.0, 24.0));
+                    if inside != to {
+                        let short = (inside.0 - self.at.0).abs() + (inside.1 - self.at.1).abs();
+                        let took = short / speed;
+                        stopped = Some(self.now + Duration::from_secs_f64(took / 1000.0));
+                    }
+                    self.at = inside;
+                }
+                if events(&out).contains(&RobotEvent::Done(action)) {
+                    return;
+                }
+                out.clear();
+                match stopped {
+                    Some(at) => {
+                        self.now = at;
+                        self.driver
+                            .collision(at, crate::protocol::FLOOR_BORDER, &mut out);
+                    }
+                    None => {
+                        self.now = self.driver.deadline().expect("an action under way");
+                        self.driver.tick(self.now, &mut out);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn r_floor_clean_a_robot_faster_than_calibrated_is_timed_right_after_one_lane() {
+        let (driver, _) = tracking(pose(1, 0, Heading::West));
+        let mut robot = FastRobot {
+            driver,
+            now: ms(0),
+            at: (4.5, 1.5),
+            heading: Heading::West,
+            real: 1.05,
+            tiles_sent: Vec::new(),
+        };
+        // Onto the west wall's tile (a touch starts the span), then along the lane east.
+        robot.act(Action::Forward);
+        robot.act(Action::TurnRight);
+        robot.act(Action::TurnRight);
+        for _ in 0..7 {
+            robot.act(Action::Forward);
+        }
+        assert!(
+            robot.tiles_sent.iter().all(|&t| t == 250),
+            "{:?}",
+            robot.tiles_sent
+        );
+        // The east wall ends the span. Down the column and back west along row 1, each tile
+        // is sent for 250 / 1.05 ms, and the robot stays where it is believed to be.
+        robot.act(Action::TurnRight);
+        robot.tiles_sent.clear();
+        robot.act(Action::Forward);
+        robot.act(Action::TurnRight);
+        for _ in 0..6 {
+            robot.act(Action::Forward);
+            let believed = robot.driver.estimate().unwrap();
+            assert!(
+                (believed.x - robot.at.0).abs() < 0.3,
+                "{believed:?} vs {:?}",
+                robot.at
+            );
+        }
+        assert!(
+            robot.tiles_sent.iter().all(|&t| (234..=242).contains(&t)),
+            "{:?}",
+            robot.tiles_sent
+        );
+        // Tile 1 of row 1, within a few hundredths across the lane as well as along it.
+        assert!((robot.at.0 - 4.5).abs() < 0.25, "{:?}", robot.at);
+        assert!((robot.at.1 - 4.5).abs() < 0.1, "{:?}", robot.at);
     }
 
     #[test]
