@@ -5,6 +5,7 @@
 //! `DDR_CLEANING__MAX_TEMPERATURE=28` or `DDR_ROBOT__ADDRESS=10.0.0.5:8999`. `ddr.example.toml`
 //! at the repository's root documents every key.
 
+use crate::homeassistant::HomeAssistantConfig;
 use crate::lamp::LampConfig;
 use crate::mqtt::MqttConfig;
 use crate::robot::RobotConfig;
@@ -33,6 +34,7 @@ pub struct Config {
     pub sensors: SensorsConfig,
     pub lamp: LampConfig,
     pub web: WebConfig,
+    pub homeassistant: HomeAssistantConfig,
 }
 
 impl Default for Config {
@@ -47,6 +49,7 @@ impl Default for Config {
             sensors: SensorsConfig::default(),
             lamp: LampConfig::default(),
             web: WebConfig::default(),
+            homeassistant: HomeAssistantConfig::default(),
         }
     }
 }
@@ -211,6 +214,9 @@ impl Config {
         }
         if let Err(e) = self.robot.validate() {
             return invalid("robot", e.to_string());
+        }
+        if let Err(problem) = self.homeassistant.validate() {
+            return invalid("homeassistant", problem);
         }
         if let Some(listen) = self.room.listen {
             if !listen.ip().is_loopback() {

@@ -18,6 +18,7 @@
 //!   conditions, the run's end and the published state.
 //! - [`app`]: the task around the supervisor, and the handle the web layer uses.
 //! - [`serve`]: `ddr serve`, every part wired together.
+//! - [`homeassistant`]: the robot in Home Assistant, over MQTT discovery.
 //! - [`web`]: login, the REST API, the live WebSocket and the console's files; `ddr user`.
 
 pub mod app;
@@ -25,6 +26,7 @@ pub mod calibrate;
 pub mod clock;
 pub mod config;
 pub mod files;
+pub mod homeassistant;
 pub mod lamp;
 pub mod maps;
 pub mod mqtt;

@@ -13,7 +13,8 @@
 
 use bytes::Bytes;
 use rumqttc::{
-    AsyncClient, Event, EventLoop, MqttOptions, Packet, QoS, TlsConfiguration, Transport,
+    AsyncClient, ConnectReturnCode, ConnectionError, Event, EventLoop, LastWill, MqttOptions,
+    Packet, QoS, TlsConfiguration, Transport,
 };
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -174,6 +175,8 @@ pub enum MqttError {
     NoCertificate(PathBuf),
     #[error("TLS setup failed: {0}")]
     Tls(#[from] rustls::Error),
+    #[error("the broker did not answer a connection: {0}")]
+    NoAnswer(String),
 }
 
 /// Where clients reach a broker.
@@ -558,6 +561,15 @@ impl Mqtt {
     /// The client options for one connection, named `{prefix}-{suffix}-{pid}-{serial}`: unique, so
     /// two gateways (or two tasks) never kick each other off a shared broker.
     pub fn options(&self, client_id_suffix: &str) -> MqttOptions {
+        let mut options = self.anonymous_options(client_id_suffix);
+        if let Some((user, password)) = &self.credentials {
+            options.set_credentials(user.clone(), password.clone());
+        }
+        options
+    }
+
+    /// [`Mqtt::options`] without the login.
+    fn anonymous_options(&self, client_id_suffix: &str) -> MqttOptions {
         let serial = CLIENT_SERIAL.fetch_add(1, Ordering::Relaxed);
         let id = format!(
             "{}-{}-{}-{}",
@@ -572,9 +584,6 @@ impl Mqtt {
             .set_clean_session(true)
             .set_max_packet_size(MAX_PACKET_SIZE, MAX_PACKET_SIZE)
             .set_request_channel_capacity(REQUEST_CAPACITY);
-        if let Some((user, password)) = &self.credentials {
-            options.set_credentials(user.clone(), password.clone());
-        }
         if let Some(tls) = &self.tls {
             options.set_transport(Transport::tls_with_config(TlsConfiguration::Rustls(
                 tls.clone(),
@@ -597,7 +606,23 @@ impl Mqtt {
         topics: Vec<String>,
         shutdown: CancellationToken,
     ) -> MqttSession {
-        let (client, eventloop) = self.client(client_id_suffix);
+        self.session_with_will(client_id_suffix, topics, None, shutdown)
+    }
+
+    /// [`Mqtt::session`] with a last will, which the broker publishes when the connection
+    /// ends without a goodbye.
+    pub fn session_with_will(
+        &self,
+        client_id_suffix: &str,
+        topics: Vec<String>,
+        will: Option<LastWill>,
+        shutdown: CancellationToken,
+    ) -> MqttSession {
+        let mut options = self.options(client_id_suffix);
+        if let Some(will) = will {
+            options.set_last_will(will);
+        }
+        let (client, eventloop) = AsyncClient::new(options, REQUEST_CAPACITY);
         let (messages_tx, messages_rx) = mpsc::channel(INCOMING_CAPACITY);
         let (connected_tx, connected_rx) = watch::channel(false);
         let (subscribed_tx, subscribed_rx) = watch::channel(false);
@@ -626,6 +651,40 @@ impl Mqtt {
             subscribed: subscribed_rx,
             acknowledged: acknowledged_rx,
         }
+    }
+}
+
+impl Mqtt {
+    /// Whether the broker turns away a client that does not log in: connects once without
+    /// credentials and reads the answer. Whoever can publish without a login on a broker that
+    /// takes anonymous clients could otherwise give the gateway commands.
+    pub async fn refuses_anonymous(&self) -> Result<bool, MqttError> {
+        let (client, mut eventloop) =
+            AsyncClient::new(self.anonymous_options("probe"), REQUEST_CAPACITY);
+        let answer = tokio::time::timeout(Duration::from_secs(5), eventloop.poll()).await;
+        let refused = match answer {
+            Err(_) => return Err(MqttError::NoAnswer("no CONNACK within 5 s".into())),
+            Ok(Ok(Event::Incoming(Packet::ConnAck(ack)))) => ack.code != ConnectReturnCode::Success,
+            Ok(Ok(other)) => return Err(MqttError::NoAnswer(format!("{other:?}"))),
+            Ok(Err(ConnectionError::ConnectionRefused(_))) => true,
+            // Some brokers (the embedded one among them) hang up on a client they will not
+            // take instead of answering: the connection was made, the login was not.
+            Ok(Err(ConnectionError::MqttState(rumqttc::StateError::ConnectionAborted))) => true,
+            Ok(Err(ConnectionError::MqttState(rumqttc::StateError::Io(e))))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::ConnectionReset | std::io::ErrorKind::UnexpectedEof
+                ) =>
+            {
+                true
+            }
+            Ok(Err(e)) => return Err(MqttError::NoAnswer(e.to_string())),
+        };
+        if !refused {
+            let _ = client.try_disconnect();
+            let _ = tokio::time::timeout(Duration::from_millis(200), eventloop.poll()).await;
+        }
+        Ok(refused)
     }
 }
 

@@ -8,6 +8,7 @@
 use crate::app::{self, AppHandle};
 use crate::clock::Clock;
 use crate::config::{Config, MqttOverride, Overrides, RobotOverride, WebOverride};
+use crate::homeassistant;
 use crate::lamp;
 use crate::maps::MapStore;
 use crate::mqtt::{self, EmbeddedBroker};
@@ -248,9 +249,21 @@ impl System {
             app.clone(),
             shutdown.child_token(),
         );
+        let home_assistant = homeassistant::spawn(
+            config.homeassistant.clone(),
+            mqtt.clone(),
+            app.clone(),
+            shutdown.child_token(),
+        );
         // Joined in this order at shutdown: the app's last words go to the link and the
         // blinker, which pass them on before they end.
-        let last_words = vec![app_task, link.task, lamps.blinker.task, state_task];
+        let last_words = vec![
+            app_task,
+            link.task,
+            lamps.blinker.task,
+            state_task,
+            home_assistant,
+        ];
         Ok(System {
             app,
             clock,
