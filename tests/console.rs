@@ -5,7 +5,9 @@
 //! R-Auth (login, wrong password, throttling, a refused token, logout), R-Start, R-Stop,
 //! R-BlinkHue (the lamp indicator follows the lamp) and R-NoManual (a viewer has no START,
 //! nobody has more than START and STOP), on a desktop and at a phone's 360×640; the gateway
-//! going away and coming back; the live state through a proxy that, like `trunk serve`'s,
+//! going away and coming back (and the console opened again meanwhile, from what its service
+//! worker kept); the manifest; the run card first on a phone; the live state through a proxy
+//! that, like `trunk serve`'s,
 //! upgrades the WebSocket without echoing its subprotocol. Screenshots go to
 //! `target/screenshots/`. Waits are MutationObservers in the page, not sleeps.
 
@@ -491,6 +493,20 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     )
     .await;
     assert_eq!(width, json!([360, 360]), "nothing wider than the phone");
+    // The run card comes first: on a phone's first screen, above the map.
+    let places = js(
+        &phone,
+        "const run = document.getElementById('run-state').closest('section') \
+           .getBoundingClientRect(); \
+         const map = document.getElementById('map').getBoundingClientRect(); \
+         return [run.bottom <= window.innerHeight, run.top < map.top]",
+    )
+    .await;
+    assert_eq!(
+        places,
+        json!([true, true]),
+        "the run card above the fold and the map"
+    );
     let canvas = js(
         &phone,
         "return document.getElementById('map').getBoundingClientRect().width",
@@ -511,6 +527,33 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     );
     screenshot(&phone, "phone-viewer").await;
 
+    // Installable: the manifest says how, and the service worker has kept the console's files.
+    let pwa = phone
+        .execute_async(
+            r#"const done = arguments[arguments.length - 1];
+            Promise.all([
+              navigator.serviceWorker.ready.then((r) => !!r.active),
+              fetch('/manifest.webmanifest').then((r) => r.json()),
+              caches.keys(),
+            ]).then(([active, m, keys]) => done([active, m.name, m.display,
+                m.icons.map((i) => i.sizes), keys.filter((k) => k.startsWith('ddr-shell-')).length]))
+              .catch((e) => done(String(e)));"#,
+            vec![],
+        )
+        .await
+        .expect("the script runs");
+    assert_eq!(
+        pwa,
+        json!([
+            true,
+            "ddr console",
+            "standalone",
+            ["192x192", "512x512", "512x512"],
+            1
+        ]),
+        "manifest and service worker"
+    );
+
     // The gateway goes away: a banner says so. It comes back on the same address: the console
     // reconnects by itself and resynchronises from a fresh snapshot.
     drop(gateway);
@@ -521,6 +564,15 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     )
     .await;
     screenshot(&phone, "phone-gateway-unreachable").await;
+    // Opened again with the gateway gone, the console comes from what the service worker kept
+    // and says the gateway cannot be reached.
+    phone.refresh().await.expect("reload offline");
+    until(
+        &phone,
+        "the kept console, unreachable",
+        "document.querySelector('#offline.down')",
+    )
+    .await;
     let listen = base.trim_start_matches("http://").to_string();
     let (gateway, _) = start_gateway(&dir, &bundle, &listen, &[], &[]);
     until(

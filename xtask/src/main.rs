@@ -3,7 +3,8 @@
 //! - `console` builds the browser console: the `frontend` crate for wasm32 with the size-tuned
 //!   `wasm` profile, bound by wasm-bindgen (as a library, so no CLI has to be installed), then
 //!   written with content-hashed names and gzip copies into `static/`, where `ddr serve` serves
-//!   it. `wasm-opt` shrinks the wasm further when one that understands it is on PATH.
+//!   it, with the web app manifest, its icons and the service worker (given the build's file
+//!   list). `wasm-opt` shrinks the wasm further when one that understands it is on PATH.
 //! - `run` builds the console, then runs `ddr` in release with the arguments given.
 //!
 //! Both first make sure the active toolchain has the `wasm32-unknown-unknown` target: rustup
@@ -185,12 +186,32 @@ fn console(args: &ConsoleArgs) -> Result<()> {
     let js_name = format!("console-{app}.js");
     let css_name = format!("style-{}.css", hash(&[&css]));
     let boot = format!(
-        "// Loads the console: the bindings, then the wasm they bind.\n\
+        "// Loads the console: the bindings, then the wasm they bind; then keeps its files for\n\
+         // when the gateway cannot be reached.\n\
          import init from './{js_name}';\n\
-         init({{ module_or_path: new URL('./{wasm_name}', import.meta.url) }});\n"
+         init({{ module_or_path: new URL('./{wasm_name}', import.meta.url) }});\n\
+         if ('serviceWorker' in navigator) {{\n\
+         \x20 navigator.serviceWorker.register('/sw.js').catch((e) => console.warn('the console will not open offline:', e));\n\
+         }}\n"
     );
     let boot_name = format!("boot-{}.js", hash(&[boot.as_bytes()]));
     let index = index_html(&template, &css_name, &boot_name, &js_name, &wasm_name)?;
+    let pwa = root.join("frontend/pwa");
+    let manifest = std::fs::read(pwa.join("manifest.webmanifest"))?;
+    let icons = ["icon-192.png", "icon-512.png"]
+        .map(|name| std::fs::read(pwa.join(name)).map(|bytes| (name, bytes)))
+        .into_iter()
+        .collect::<std::io::Result<Vec<_>>>()?;
+    let shell: Vec<String> = ["", &css_name, &boot_name, &js_name, &wasm_name, MANIFEST]
+        .into_iter()
+        .chain(icons.iter().map(|(name, _)| *name))
+        .map(|name| format!("/{name}"))
+        .collect();
+    let worker = service_worker(
+        &std::fs::read_to_string(pwa.join("sw.js"))?,
+        &shell,
+        &hash(&[&wasm_bytes, &js, &css, index.as_bytes(), &manifest]),
+    )?;
 
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     clear_old_bundle(&out)?;
@@ -201,9 +222,15 @@ fn console(args: &ConsoleArgs) -> Result<()> {
         (boot_name.as_str(), boot.as_bytes()),
         (css_name.as_str(), css.as_slice()),
         ("index.html", index.as_bytes()),
+        (MANIFEST, manifest.as_slice()),
+        ("sw.js", worker.as_bytes()),
     ] {
         let gz = write_with_gzip(&out, name, bytes)?;
         report.push((name.to_string(), bytes.len(), gz));
+    }
+    // Already compressed: no gzip copy.
+    for (name, bytes) in &icons {
+        std::fs::write(out.join(name), bytes)?;
     }
     let kb = |b: usize| b as f64 / 1024.0;
     for (name, raw, gz) in &report {
@@ -326,6 +353,8 @@ fn index_html(template: &str, css: &str, boot: &str, js: &str, wasm: &str) -> Re
                 "{indent}<link rel=\"stylesheet\" href=\"/{css}\">\n"
             ));
             saw_css = true;
+        } else if line.contains("data-trunk") && line.contains("rel=\"copy-file\"") {
+            // trunk's copies; this build writes those files itself.
         } else if line.contains("data-trunk") && line.contains("rel=\"rust\"") {
             page.push_str(&format!(
                 "{indent}<link rel=\"modulepreload\" href=\"/{js}\">\n"
@@ -348,6 +377,21 @@ fn index_html(template: &str, css: &str, boot: &str, js: &str, wasm: &str) -> Re
     Ok(page)
 }
 
+/// The web app manifest's name, the same in trunk's build and ours.
+const MANIFEST: &str = "manifest.webmanifest";
+
+/// The service worker from its template: the shell's paths and the build's version in place
+/// of the markers.
+fn service_worker(template: &str, shell: &[String], version: &str) -> Result<String> {
+    if !(template.contains("__SHELL__") && template.contains("__VERSION__")) {
+        bail!("frontend/pwa/sw.js lacks its __SHELL__ or __VERSION__ marker");
+    }
+    let list = serde_json::to_string(shell)?;
+    Ok(template
+        .replace("__SHELL__", &list)
+        .replace("__VERSION__", version))
+}
+
 /// Removes what an earlier build wrote, leaving anything else in the folder alone.
 fn clear_old_bundle(out: &Path) -> Result<()> {
     for entry in std::fs::read_dir(out)? {
@@ -356,8 +400,10 @@ fn clear_old_bundle(out: &Path) -> Result<()> {
         let ours = ["console-", "boot-", "style-"]
             .iter()
             .any(|p| name.starts_with(p))
-            || name == "index.html"
-            || name == "index.html.gz";
+            || ["index.html", MANIFEST, "sw.js"]
+                .iter()
+                .any(|ours| name == *ours || name == format!("{ours}.gz"))
+            || (name.starts_with("icon-") && name.ends_with(".png"));
         if ours && entry.file_type()?.is_file() {
             std::fs::remove_file(entry.path())?;
         }

@@ -57,7 +57,7 @@ pub fn run_card(props: &Props<'_>) -> Html {
         format!("{} elapsed", model::clock(ms))
     });
     html! {
-        <section class="card">
+        <section class="card run-card">
             <h2>{ "Run" }</h2>
             <p id="run-state" class={status_class} data-phase={format!("{:?}", run.phase).to_lowercase()}>
                 { model::run_summary(run) }
