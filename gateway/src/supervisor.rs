@@ -392,6 +392,7 @@ impl Supervisor {
                 ended_at_ms: None,
                 reason: None,
                 actions: 0,
+                bumps: 0,
             },
         });
         self.log(now, Level::Info, format!("cleaning started by {by}"));
@@ -436,6 +437,11 @@ impl Supervisor {
                     );
                     self.cleaner_input(now, CleanerInput::Done);
                 } else {
+                    if self.cleaner.is_running() {
+                        let mut run = self.state.run.clone();
+                        run.bumps += 1;
+                        self.emit(Update::Run { run });
+                    }
                     self.cleaner_input(now, CleanerInput::Blocked);
                 }
             }

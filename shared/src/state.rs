@@ -63,6 +63,9 @@ pub struct Run {
     pub reason: Option<EndReason>,
     /// Actions sent to the robot in this run.
     pub actions: u64,
+    /// Forward moves that were blocked in this run.
+    #[serde(default)]
+    pub bumps: u64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -351,6 +354,7 @@ impl State {
                 ended_at_ms: None,
                 reason: None,
                 actions: 0,
+                bumps: 0,
             },
             conditions: Conditions {
                 temperature: None,
