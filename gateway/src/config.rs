@@ -5,6 +5,7 @@
 //! `DDR_CLEANING__MAX_TEMPERATURE=28` or `DDR_ROBOT__ADDRESS=10.0.0.5:8999`. `ddr.example.toml`
 //! at the repository's root documents every key.
 
+use crate::history::HistoryConfig;
 use crate::homeassistant::HomeAssistantConfig;
 use crate::lamp::LampConfig;
 use crate::mqtt::MqttConfig;
@@ -35,6 +36,7 @@ pub struct Config {
     pub lamp: LampConfig,
     pub web: WebConfig,
     pub homeassistant: HomeAssistantConfig,
+    pub history: HistoryConfig,
 }
 
 impl Default for Config {
@@ -50,6 +52,7 @@ impl Default for Config {
             lamp: LampConfig::default(),
             web: WebConfig::default(),
             homeassistant: HomeAssistantConfig::default(),
+            history: HistoryConfig::default(),
         }
     }
 }
@@ -240,6 +243,9 @@ impl Config {
         }
         if let Err(problem) = self.web.validate() {
             return invalid("web", problem);
+        }
+        if let Err(problem) = self.history.validate() {
+            return invalid("history", problem);
         }
         Ok(())
     }

@@ -14,6 +14,7 @@
 //! - [`config`]: the configuration, from a TOML file, the environment and flags.
 //! - [`files`]: files replaced whole (temporary file, sync, rename, sync the folder).
 //! - [`maps`]: the saved map on disk, written atomically.
+//! - [`history`]: every run and event in an SQLite file, written by a task of its own.
 //! - [`supervisor`]: the application logic as a pure state machine: START/STOP, the
 //!   conditions, the run's end and the published state.
 //! - [`app`]: the task around the supervisor, and the handle the web layer uses.
@@ -26,6 +27,7 @@ pub mod calibrate;
 pub mod clock;
 pub mod config;
 pub mod files;
+pub mod history;
 pub mod homeassistant;
 pub mod lamp;
 pub mod maps;

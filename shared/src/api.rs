@@ -3,8 +3,8 @@
 //! The console decodes exactly what the gateway encodes, so both ends agree by construction.
 //! Serde types only: nothing here does I/O.
 
-use crate::state::{Refusal, Settings, State, Update};
-use crate::TileMap;
+use crate::state::{LogEntry, Refusal, Settings, State, Update};
+use crate::{Pose, TileMap};
 use serde::{Deserialize, Serialize};
 
 /// Every path the gateway serves, for the gateway's router and the console's calls alike.
@@ -18,6 +18,12 @@ pub mod route {
     pub const MAP: &str = "/api/map";
     pub const SAVED_MAP: &str = "/api/maps/saved";
     pub const EVENTS: &str = "/api/events";
+    /// The run history, newest first, paged with `before` and `limit`.
+    pub const RUNS: &str = "/api/runs";
+    /// One run with its map and path.
+    pub const RUN: &str = "/api/runs/{id}";
+    /// One run as a file: `format=json` (with its events) or `format=csv` (its path).
+    pub const RUN_EXPORT: &str = "/api/runs/{id}/export";
     pub const CONFIG: &str = "/api/config";
     pub const OPENAPI: &str = "/api/openapi.json";
     /// The live WebSocket.
@@ -140,6 +146,77 @@ pub struct ConfigView {
     pub time_scale: f64,
     /// How many events the log keeps.
     pub events_kept: usize,
+}
+
+/// The most runs or events one page of history holds; `limit` is 1 to this.
+pub const MAX_PAGE: u32 = 200;
+
+/// One run in the history, as `GET /api/runs` lists it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub id: i64,
+    pub started_by: String,
+    /// Wall-clock start, RFC 3339 with the time zone offset the gateway had then.
+    pub started_at: String,
+    /// Wall-clock end; `None` while the run is going.
+    pub ended_at: Option<String>,
+    /// How it ended: the `kind` of its end reason (`completed`, `stopped`, `too_hot`, …), or
+    /// `interrupted` when the gateway stopped without ending it; `None` while it is going.
+    pub outcome: Option<String>,
+    /// Why it ended, in words (the console's and the log's sentence).
+    pub reason: Option<String>,
+    pub actions: u64,
+    pub bumps: u64,
+    pub tiles_cleaned: u32,
+    /// The tiles known to be reachable when it ended.
+    pub tiles_reachable: u32,
+    /// How long it ran, in gateway time (wall time unless `time_scale` is not 1).
+    pub duration_ms: Option<u64>,
+}
+
+/// `GET /api/runs/{id}`: a run with the map it learned and the path the robot took.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunDetail {
+    #[serde(flatten)]
+    pub summary: RunSummary,
+    /// The learned map at the end; `None` for a run that has not ended.
+    pub map: Option<TileMap>,
+    /// Every tile pose the robot stood in, from the start pose on.
+    pub path: Vec<Pose>,
+}
+
+/// `GET /api/runs`: a page of runs, newest first. `next_before` is the `before` of the next
+/// (older) page; `None` on the last one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunsPage {
+    pub runs: Vec<RunSummary>,
+    pub next_before: Option<i64>,
+}
+
+/// One event of the history.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HistoryEvent {
+    pub id: i64,
+    /// Wall-clock time, RFC 3339 with the time zone offset the gateway had then.
+    pub at: String,
+    /// The run it happened in, if any.
+    pub run: Option<i64>,
+    #[serde(flatten)]
+    pub entry: LogEntry,
+}
+
+/// `GET /api/events`: a page of events, newest first, as [`RunsPage`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EventsPage {
+    pub events: Vec<HistoryEvent>,
+    pub next_before: Option<i64>,
+}
+
+/// `GET /api/runs/{id}/export?format=json`: the run and its events, oldest first.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunExport {
+    pub run: RunDetail,
+    pub events: Vec<HistoryEvent>,
 }
 
 /// From the gateway to a console over the WebSocket.
