@@ -9,6 +9,7 @@
 
 use crate::clock::Clock;
 use crate::config::CleaningConfig;
+use crate::history::{HistoryReader, Recorder, Writer};
 use crate::lamp::BlinkerCommand;
 use crate::maps::MapStore;
 use crate::robot::{RobotEvent, RobotRequest};
@@ -51,12 +52,13 @@ enum Command {
     },
 }
 
-/// The web layer's way in: START, STOP and the state. Cheap to clone.
+/// The web layer's way in: START, STOP, the state and the history. Cheap to clone.
 #[derive(Clone, Debug)]
 pub struct AppHandle {
     commands: mpsc::Sender<Command>,
     state: watch::Receiver<Arc<Published>>,
     updates: broadcast::Sender<Arc<Stamped>>,
+    history: Option<Arc<dyn HistoryReader>>,
 }
 
 impl std::fmt::Debug for Command {
@@ -107,6 +109,11 @@ impl AppHandle {
         let updates = self.updates.subscribe();
         (updates, self.state())
     }
+
+    /// The recorded runs and events; `None` when the history is off.
+    pub fn history(&self) -> Option<&Arc<dyn HistoryReader>> {
+        self.history.as_ref()
+    }
 }
 
 /// The channels the application talks to the other tasks on.
@@ -118,6 +125,8 @@ pub struct Parts {
     pub lamp: watch::Receiver<bool>,
     /// The Hue adapter's news of the bridge, when one is configured.
     pub bridge: Option<watch::Receiver<crate::lamp::hue::BridgeHealth>>,
+    /// Where runs and events are recorded and read back from; `None`: the history is off.
+    pub history: Option<(Writer, Arc<dyn HistoryReader>)>,
 }
 
 /// Starts the application task; its handle ends once a run going at shutdown has ended and
@@ -137,6 +146,13 @@ pub fn spawn(
     }));
     let (updates, _) = broadcast::channel(UPDATE_BACKLOG);
     let (commands, command_rx) = mpsc::channel(16);
+    let (history, reader) = match parts.history {
+        Some((writer, reader)) => {
+            let recorder = Recorder::new(clock.origin_wall_ms(), clock.scale(), supervisor.state());
+            (Some((recorder, writer)), Some(reader))
+        }
+        None => (None, None),
+    };
     let app = App {
         supervisor,
         clock,
@@ -148,6 +164,7 @@ pub fn spawn(
         watch: watch_tx,
         start_reply: None,
         stop_reply: None,
+        history,
     };
     let task = tokio::spawn(app.run(
         command_rx,
@@ -161,6 +178,7 @@ pub fn spawn(
         commands,
         state: watch_rx,
         updates,
+        history: reader,
     };
     Ok((handle, task))
 }
@@ -177,6 +195,8 @@ struct App {
     /// Where the answer to the command being handled goes.
     start_reply: Option<oneshot::Sender<Result<(), StartError>>>,
     stop_reply: Option<oneshot::Sender<Result<(), StopError>>>,
+    /// What turns the updates into runs and events, and the queue to the database.
+    history: Option<(Recorder, Writer)>,
 }
 
 impl App {
@@ -310,6 +330,12 @@ impl App {
                         update,
                     }));
                 }
+            }
+        }
+        if let Some((recorder, writer)) = &mut self.history {
+            let state = self.supervisor.state();
+            for record in recorder.record(updates.iter().map(|s| &s.update), state) {
+                writer.send(record);
             }
         }
         if !updates.is_empty() {

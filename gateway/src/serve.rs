@@ -170,6 +170,15 @@ impl System {
     /// Starts every part the configuration asks for. Must run inside a tokio runtime.
     pub async fn start(config: Config) -> anyhow::Result<System> {
         config.validate()?;
+        // First: a history that cannot be opened stops the start before anything runs.
+        let history = if config.history.enabled {
+            Some(
+                crate::history::open(&config.history, &config.maps_dir)
+                    .context("cannot open the history")?,
+            )
+        } else {
+            None
+        };
         let clock = Clock::scaled(config.time_scale)?;
         let shutdown = CancellationToken::new();
         let (mqtt, broker) = mqtt::start(&config.mqtt).context("cannot start MQTT")?;
@@ -228,6 +237,10 @@ impl System {
             config.cleaning.height,
         );
         let app_shutdown = shutdown.child_token();
+        let (history_parts, history_task) = match history {
+            Some(h) => (Some((h.writer, h.reader)), Some(h.task)),
+            None => (None, None),
+        };
         let (app, app_task) = app::spawn(
             config.cleaning.clone(),
             crate::supervisor::Setup::new(&config, &clock),
@@ -239,6 +252,7 @@ impl System {
                 blinker: lamps.blinker.commands,
                 lamp: lamps.blinker.lamp,
                 bridge: lamps.blinker.bridge,
+                history: history_parts,
             },
             clock,
             app_shutdown.clone(),
@@ -256,14 +270,16 @@ impl System {
             shutdown.child_token(),
         );
         // Joined in this order at shutdown: the app's last words go to the link and the
-        // blinker, which pass them on before they end.
-        let last_words = vec![
+        // blinker, which pass them on before they end; the history writes what the app
+        // queued once the app has dropped its end of the queue.
+        let mut last_words = vec![
             app_task,
             link.task,
             lamps.blinker.task,
             state_task,
             home_assistant,
         ];
+        last_words.extend(history_task);
         Ok(System {
             app,
             clock,
