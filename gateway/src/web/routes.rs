@@ -2,17 +2,22 @@
 //! the method and path from the handler's `#[utoipa::path]`: the same list makes the router and
 //! the OpenAPI document, and the R-NoManual test holds it against the allowed routes.
 
-use super::errors::{ApiError, ApiJson};
+use super::errors::{ApiError, ApiJson, ApiPath, ApiQuery};
 use super::tokens::{Claims, TokenError};
 use super::users::for_log;
 use super::Web;
 use crate::app::{StartError, StopError};
+use crate::history::{HistoryError, HistoryReader};
 use axum::extract::{ConnectInfo, FromRequestParts, State};
 use axum::http::request::Parts;
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
 use axum::{Json, Router};
-use shared::api::{route, ConfigView, Health, LoginRequest, LoginResponse, Role, SavedMap, Status};
-use shared::state::LogEntry;
+use serde::Deserialize;
+use shared::api::{
+    route, ConfigView, EventsPage, Health, HistoryEvent, LoginRequest, LoginResponse, Role,
+    RunDetail, RunExport, RunsPage, SavedMap, Status, MAX_PAGE,
+};
 use shared::TileMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -34,6 +39,9 @@ pub fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
         .routes(routes!(map))
         .routes(routes!(saved_map))
         .routes(routes!(events))
+        .routes(routes!(runs))
+        .routes(routes!(run))
+        .routes(routes!(run_export))
         .routes(routes!(config))
         .routes(routes!(openapi))
         .routes(routes!(super::ws::upgrade))
@@ -268,13 +276,222 @@ pub async fn saved_map(
     Ok(Json(SavedMap { map, text }))
 }
 
-/// The recent event log, oldest first.
-#[utoipa::path(get, path = route::EVENTS, responses(
-    (status = 200, description = "a list of `{at_ms, level, text}`"),
+/// A page of history: `?before=ID&limit=N`.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct PageQuery {
+    /// Only what is older than this id: the `next_before` of the page before.
+    before: Option<i64>,
+    /// How many, 1 to 200; 50 when not given.
+    limit: Option<u32>,
+}
+
+/// The page size when `limit` is not given.
+const DEFAULT_PAGE: u32 = 50;
+
+impl PageQuery {
+    fn checked(&self) -> Result<(Option<i64>, u32), ApiError> {
+        let limit = self.limit.unwrap_or(DEFAULT_PAGE);
+        if !(1..=MAX_PAGE).contains(&limit) {
+            return Err(ApiError::BadRequest(format!(
+                "limit must be 1 to {MAX_PAGE}, not {limit}"
+            )));
+        }
+        if let Some(before) = self.before.filter(|&b| b < 1) {
+            return Err(ApiError::BadRequest(format!(
+                "before must be an id (1 or more), not {before}"
+            )));
+        }
+        Ok((self.before, limit))
+    }
+}
+
+/// The history, or 404 when it is switched off.
+fn history(web: &Web) -> Result<Arc<dyn HistoryReader>, ApiError> {
+    web.app
+        .history()
+        .cloned()
+        .ok_or_else(|| ApiError::NotFound("the history is off ([history] enabled = false)".into()))
+}
+
+/// Runs `read` against the history off the async workers.
+async fn read<T: Send + 'static>(
+    history: Arc<dyn HistoryReader>,
+    read: impl FnOnce(&dyn HistoryReader) -> Result<T, HistoryError> + Send + 'static,
+) -> Result<T, ApiError> {
+    match tokio::task::spawn_blocking(move || read(history.as_ref())).await {
+        Ok(Ok(value)) => Ok(value),
+        Ok(Err(e)) => {
+            tracing::warn!("history: cannot read: {e}");
+            Err(ApiError::Internal)
+        }
+        Err(_) => Err(ApiError::Internal),
+    }
+}
+
+/// The event log, newest first, paged from the history (from memory when it is off).
+#[utoipa::path(get, path = route::EVENTS, params(PageQuery), responses(
+    (status = 200, description = "`{events, next_before}`: each `{id, at, run, at_ms, wall_ms, level, text}`, newest first"),
+    (status = 400, description = "a bad `before` or `limit`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn events(State(web): State<Shared>, _caller: Caller) -> Json<Vec<LogEntry>> {
-    Json(web.app.state().state.events.clone())
+pub async fn events(
+    State(web): State<Shared>,
+    _caller: Caller,
+    ApiQuery(page): ApiQuery<PageQuery>,
+) -> Result<Json<EventsPage>, ApiError> {
+    let (before, limit) = page.checked()?;
+    if let Some(history) = web.app.history().cloned() {
+        return read(history, move |h| h.events(before, limit))
+            .await
+            .map(Json);
+    }
+    // In memory: the ids count from the oldest event kept, and last until a restart.
+    let kept = web.app.state().state.events.clone();
+    let below = before.map_or(kept.len(), |b| (b.max(1) as usize - 1).min(kept.len()));
+    let mut events: Vec<HistoryEvent> = kept[..below]
+        .iter()
+        .enumerate()
+        .rev()
+        .take(limit as usize + 1)
+        .map(|(i, entry)| HistoryEvent {
+            id: i as i64 + 1,
+            at: crate::history::wall_time(entry.wall_ms),
+            run: None,
+            entry: entry.clone(),
+        })
+        .collect();
+    let more = events.len() > limit as usize;
+    events.truncate(limit as usize);
+    let next_before = more.then(|| events.last().map(|e| e.id)).flatten();
+    Ok(Json(EventsPage {
+        events,
+        next_before,
+    }))
+}
+
+/// The recorded runs, newest first.
+#[utoipa::path(get, path = route::RUNS, params(PageQuery), responses(
+    (status = 200, description = "`{runs, next_before}`: each `{id, started_by, started_at, ended_at, outcome, reason, actions, bumps, tiles_cleaned, tiles_reachable, duration_ms}`"),
+    (status = 400, description = "a bad `before` or `limit`"),
+    (status = 401, description = "missing, expired or bad token"),
+    (status = 404, description = "the history is off"),
+))]
+pub async fn runs(
+    State(web): State<Shared>,
+    _caller: Caller,
+    ApiQuery(page): ApiQuery<PageQuery>,
+) -> Result<Json<RunsPage>, ApiError> {
+    let (before, limit) = page.checked()?;
+    read(history(&web)?, move |h| h.runs(before, limit))
+        .await
+        .map(Json)
+}
+
+/// One run with its learned map and the robot's path.
+#[utoipa::path(get, path = route::RUN,
+    params(("id" = i64, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "the run's summary with `map` and `path` (tile poses)"),
+        (status = 400, description = "the id is not a number"),
+        (status = 401, description = "missing, expired or bad token"),
+        (status = 404, description = "no such run, or the history is off"),
+    ))]
+pub async fn run(
+    State(web): State<Shared>,
+    _caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<RunDetail>, ApiError> {
+    read(history(&web)?, move |h| h.run(id))
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::NotFound(format!("no run {id}")))
+}
+
+/// `?format=json|csv` of an export.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ExportQuery {
+    /// `json` (the run, its map, path and events) or `csv` (its path, one pose a line);
+    /// `json` when not given.
+    #[param(value_type = Option<String>)]
+    format: Option<ExportFormat>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+enum ExportFormat {
+    Json,
+    Csv,
+}
+
+/// One run as a file to download.
+#[utoipa::path(get, path = route::RUN_EXPORT,
+    params(("id" = i64, Path, description = "the run's id"), ExportQuery),
+    responses(
+        (status = 200, description = "JSON `{run, events}`, or CSV `step,x,y,heading`"),
+        (status = 400, description = "a bad id or format"),
+        (status = 401, description = "missing, expired or bad token"),
+        (status = 404, description = "no such run, or the history is off"),
+    ))]
+pub async fn run_export(
+    State(web): State<Shared>,
+    _caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(query): ApiQuery<ExportQuery>,
+) -> Result<Response, ApiError> {
+    let format = query.format.unwrap_or(ExportFormat::Json);
+    let found = read(history(&web)?, move |h| {
+        let Some(run) = h.run(id)? else {
+            return Ok(None);
+        };
+        let events = match format {
+            ExportFormat::Json => h.run_events(id)?,
+            ExportFormat::Csv => Vec::new(),
+        };
+        Ok(Some(RunExport { run, events }))
+    })
+    .await?;
+    let export = found.ok_or_else(|| ApiError::NotFound(format!("no run {id}")))?;
+    let (body, kind, extension) = match format {
+        ExportFormat::Json => (
+            serde_json::to_vec_pretty(&export).map_err(|_| ApiError::Internal)?,
+            "application/json",
+            "json",
+        ),
+        ExportFormat::Csv => (
+            path_csv(&export.run).into_bytes(),
+            "text/csv; charset=utf-8",
+            "csv",
+        ),
+    };
+    let disposition =
+        HeaderValue::from_str(&format!("attachment; filename=\"run-{id}.{extension}\""))
+            .map_err(|_| ApiError::Internal)?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, HeaderValue::from_static(kind)),
+            (header::CONTENT_DISPOSITION, disposition),
+        ],
+        body,
+    )
+        .into_response())
+}
+
+/// A run's path as CSV, one pose a line from the start pose on.
+fn path_csv(run: &RunDetail) -> String {
+    let mut csv = String::from("step,x,y,heading\r\n");
+    for (step, pose) in run.path.iter().enumerate() {
+        csv.push_str(&format!(
+            "{step},{},{},{}\r\n",
+            pose.pos.x,
+            pose.pos.y,
+            pose.heading.letter()
+        ));
+    }
+    csv
 }
 
 /// The settings that are not secret: grid, thresholds, window.
@@ -312,6 +529,9 @@ mod tests {
         ("GET", route::MAP),
         ("GET", route::SAVED_MAP),
         ("GET", route::EVENTS),
+        ("GET", route::RUNS),
+        ("GET", route::RUN),
+        ("GET", route::RUN_EXPORT),
         ("GET", route::CONFIG),
         ("GET", route::OPENAPI),
         ("GET", route::WS),
