@@ -6,8 +6,8 @@ use crate::support::*;
 use gateway::maps::MapStore;
 use gateway::serve::System;
 use gateway::web::tokens::Tokens;
-use shared::api::{ConfigView, ErrorCode, Health, SavedMap, Status};
-use shared::state::{LogEntry, Phase, Refusal};
+use shared::api::{ConfigView, ErrorCode, EventsPage, Health, SavedMap, Status};
+use shared::state::{Phase, Refusal};
 use shared::{Tile, TileMap};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -183,7 +183,7 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
     assert_eq!(config.time_scale, SCALE);
     let map: TileMap = web.get("/api/map", auth).await.json().await.unwrap();
     assert_eq!((map.width(), map.height()), (8, 8));
-    let _: Vec<LogEntry> = web.get("/api/events", auth).await.json().await.unwrap();
+    let _: EventsPage = web.get("/api/events", auth).await.json().await.unwrap();
     assert_eq!(
         error_code(web.get("/api/maps/saved", auth).await, 404)
             .await

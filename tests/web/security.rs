@@ -18,9 +18,9 @@ const DDR: &str = env!("CARGO_BIN_EXE_ddr");
 const SECRET: &str = "k3Jq9ZpX2mW7vR4tY8nB1cL6hD5sF0gAeUoIi";
 
 /// A `ddr serve` child process; killed on drop.
-struct Gateway {
-    child: Child,
-    addr: SocketAddr,
+pub(super) struct Gateway {
+    pub(super) child: Child,
+    pub(super) addr: SocketAddr,
     dir: PathBuf,
     log: Arc<Mutex<Vec<String>>>,
 }
@@ -33,7 +33,7 @@ impl Drop for Gateway {
 }
 
 /// A fresh folder.
-fn folder(name: &str) -> PathBuf {
+pub(super) fn folder(name: &str) -> PathBuf {
     crate::support::temp_dir(&format!("sec-{name}"))
 }
 
@@ -58,7 +58,7 @@ fn ddr_user(dir: &Path, args: &[&str], stdin: &str) {
     assert!(output.status.success(), "ddr user {args:?}: {output:?}");
 }
 
-fn add_user(dir: &Path, name: &str, role: &str) -> String {
+pub(super) fn add_user(dir: &Path, name: &str, role: &str) -> String {
     let password = format!("{name}-password-1");
     ddr_user(
         dir,
@@ -70,7 +70,7 @@ fn add_user(dir: &Path, name: &str, role: &str) -> String {
 
 /// Starts `ddr serve` in `dir` with `env` on top of a test setup: loopback, a free port, a
 /// known secret.
-fn serve(dir: &Path, env: &[(&str, &str)]) -> Gateway {
+pub(super) fn serve(dir: &Path, env: &[(&str, &str)]) -> Gateway {
     let mut child = Command::new(DDR)
         .current_dir(dir)
         .args(["serve", "--listen", "127.0.0.1:0"])
@@ -102,16 +102,16 @@ fn serve(dir: &Path, env: &[(&str, &str)]) -> Gateway {
 }
 
 impl Gateway {
-    fn url(&self, path: &str) -> String {
+    pub(super) fn url(&self, path: &str) -> String {
         format!("http://{}{path}", self.addr)
     }
 
-    fn log(&self) -> Vec<String> {
+    pub(super) fn log(&self) -> Vec<String> {
         self.log.lock().unwrap().clone()
     }
 
     /// Stops it (SIGKILL: nothing may depend on a clean shutdown) and starts it again.
-    fn restart(mut self, env: &[(&str, &str)]) -> Gateway {
+    pub(super) fn restart(mut self, env: &[(&str, &str)]) -> Gateway {
         self.child.kill().ok();
         self.child.wait().ok();
         serve(&self.dir, env)
@@ -140,7 +140,7 @@ async fn login(
         .unwrap()
 }
 
-async fn token(gateway: &Gateway, name: &str, password: &str) -> String {
+pub(super) async fn token(gateway: &Gateway, name: &str, password: &str) -> String {
     let response = login(&reqwest::Client::new(), gateway, name, password).await;
     assert_eq!(response.status(), 200, "{name} logs in");
     let body: serde_json::Value = response.json().await.unwrap();
@@ -169,7 +169,7 @@ async fn status(gateway: &Gateway, token: &str) -> u16 {
         .as_u16()
 }
 
-type Socket =
+pub(super) type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 /// A WebSocket with `token` in the header; its snapshot read.
