@@ -328,3 +328,40 @@ fn now_ms() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_millis() as u64)
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_the_history_off_the_event_log_pages_from_memory_and_runs_are_404() {
+    let _turn = my_turn().await;
+    let dir = crate::support::temp_dir("history-off");
+    let mut config = crate::support::web_config(crate::support::calm_config(&dir), &dir);
+    config.history.enabled = false;
+    let system = gateway::serve::System::start(config).await.unwrap();
+    let web = crate::support::start_web(&system).await;
+    let token = web.token(&web.viewer).await;
+    let auth = Some(token.as_str());
+    let response = web.get("/api/runs", auth).await;
+    let body = error_code(response, 404).await;
+    assert!(body.message.contains("history is off"), "{}", body.message);
+    let page: EventsPage = web
+        .get("/api/events?limit=1", auth)
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(page.events.len(), 1);
+    let older = page.next_before.expect("more than one event");
+    let next: EventsPage = web
+        .get(&format!("/api/events?limit=200&before={older}"), auth)
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert!(next.events.iter().all(|e| e.id < older));
+    assert!(next
+        .events
+        .iter()
+        .any(|e| e.entry.text == "gateway started"));
+    assert!(!dir.join(gateway::history::FILE_NAME).exists());
+    web.server.shutdown().await;
+    system.shutdown().await;
+}

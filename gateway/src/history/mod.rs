@@ -531,4 +531,66 @@ mod tests {
         );
         assert_eq!(finished.map, state.map);
     }
+
+    /// A database that refuses every write.
+    #[derive(Debug)]
+    struct Gone;
+
+    impl HistoryStore for Gone {
+        fn append(&mut self, _: &[Record]) -> Result<(), HistoryError> {
+            Err(HistoryError::BadRecord("the disk is gone".into()))
+        }
+        fn prune(&mut self, _: u64) -> Result<Pruned, HistoryError> {
+            Ok(Pruned::default())
+        }
+    }
+
+    impl HistoryReader for Gone {
+        fn runs(&self, _: Option<i64>, _: u32) -> Result<RunsPage, HistoryError> {
+            Err(HistoryError::BadRecord("the disk is gone".into()))
+        }
+        fn run(&self, _: i64) -> Result<Option<RunDetail>, HistoryError> {
+            Ok(None)
+        }
+        fn run_events(&self, _: i64) -> Result<Vec<HistoryEvent>, HistoryError> {
+            Ok(Vec::new())
+        }
+        fn events(&self, _: Option<i64>, _: u32) -> Result<EventsPage, HistoryError> {
+            Err(HistoryError::BadRecord("the disk is gone".into()))
+        }
+    }
+
+    fn a_record(i: u64) -> Record {
+        Record::Event(LogEntry {
+            at_ms: i,
+            wall_ms: i,
+            level: Level::Info,
+            text: format!("event {i}"),
+        })
+    }
+
+    #[tokio::test]
+    async fn a_full_queue_drops_records_at_once_and_counts_them() {
+        // On this single-threaded runtime the writer cannot take anything off the queue
+        // until the test yields: exactly the queue's capacity gets in.
+        let history = spawn(Box::new(Gone), Arc::new(Gone), 2, 365);
+        for i in 0..10 {
+            history.writer.send(a_record(i));
+        }
+        assert_eq!(history.writer.lost(), 8);
+        assert!(history.writer.health.failing.load(Ordering::Relaxed));
+    }
+
+    #[tokio::test]
+    async fn a_database_that_fails_loses_the_batch_and_the_writer_goes_on() {
+        let history = spawn(Box::new(Gone), Arc::new(Gone), 16, 365);
+        let health = history.writer.health.clone();
+        for i in 0..3 {
+            history.writer.send(a_record(i));
+        }
+        drop(history.writer);
+        // The writer takes the batch, fails, counts it, and ends when the queue closes.
+        history.task.await.unwrap();
+        assert_eq!(health.lost.load(Ordering::Relaxed), 3);
+    }
 }

@@ -139,19 +139,21 @@ impl Harness {
     }
 
     /// The robot does every action asked of it, forward moves into `blocked` tiles excepted,
-    /// until it is asked for nothing more.
-    fn drive(&mut self, mut out: Vec<Output>, blocked: &[shared::Pos]) {
+    /// until it is asked for nothing more. Returns how many moves were blocked.
+    fn drive(&mut self, mut out: Vec<Output>, blocked: &[shared::Pos]) -> u64 {
+        let mut bumps = 0;
         for _ in 0..200 {
             let Some(action) = out.iter().find_map(|o| match o {
                 Output::Robot(RobotRequest::Act(a)) => Some(*a),
                 _ => None,
             }) else {
-                return;
+                return bumps;
             };
             self.now += ms(300);
             let pose = self.sup.state().pose;
             let ahead = pose.pos.step(pose.heading, 3, 2);
             out = if action == Action::Forward && ahead.is_some_and(|p| blocked.contains(&p)) {
+                bumps += 1;
                 self.send(Input::Robot(RobotEvent::Blocked { wall: false }))
             } else {
                 self.send(Input::Robot(RobotEvent::Done(action)))
@@ -392,9 +394,12 @@ fn r_map_a_stopped_run_saves_nothing_and_r_obstacle_an_unreachable_end_is_report
     // A bar across the middle column: the end-point cannot be reached.
     let mut h = Harness::ready();
     let (_, out) = h.start();
-    h.drive(out, &[shared::Pos::new(1, 0), shared::Pos::new(1, 1)]);
+    let bumps = h.drive(out, &[shared::Pos::new(1, 0), shared::Pos::new(1, 1)]);
     assert_eq!(h.end_reason(), Some(EndReason::EndUnreachable));
     assert_eq!(h.saved_maps(), 0);
+    // Each blocked move counts once in the run, for the history.
+    assert!(bumps >= 2, "{bumps}");
+    assert_eq!(h.sup.state().run.bumps, bumps);
 }
 
 #[test]
