@@ -365,3 +365,51 @@ async fn with_the_history_off_the_event_log_pages_from_memory_and_runs_are_404()
     web.server.shutdown().await;
     system.shutdown().await;
 }
+
+/// `ddr serve` with `file` as its history: its exit status and what it said.
+fn serve_refused(dir: &Path) -> (std::process::ExitStatus, String) {
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_ddr"))
+        .current_dir(dir)
+        .args(["serve", "--listen", "127.0.0.1:0"])
+        .env("DDR_MQTT__EMBEDDED_LISTEN", "127.0.0.1:0")
+        .env("NO_COLOR", "1")
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .expect("ddr serve runs");
+    (
+        output.status,
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn the_real_binary_refuses_a_corrupt_or_newer_history_and_leaves_it_untouched() {
+    let dir = folder("history-refused");
+    let file = dir.join("maps").join(gateway::history::FILE_NAME);
+    std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+    let garbage: Vec<u8> = (0..10_000u32).map(|i| (i * 13 % 255) as u8).collect();
+    std::fs::write(&file, &garbage).unwrap();
+    let (status, said) = serve_refused(&dir);
+    assert!(!status.success(), "{said}");
+    assert!(said.contains("cannot open the history"), "{said}");
+    assert!(said.contains("left untouched"), "{said}");
+    assert_eq!(std::fs::read(&file).unwrap(), garbage);
+
+    std::fs::remove_file(&file).unwrap();
+    {
+        let conn = rusqlite::Connection::open(&file).unwrap();
+        conn.execute_batch("CREATE TABLE later (x); PRAGMA user_version = 99;")
+            .unwrap();
+    }
+    let newer = std::fs::read(&file).unwrap();
+    let (status, said) = serve_refused(&dir);
+    assert!(!status.success(), "{said}");
+    assert!(said.contains("schema version 99, newer"), "{said}");
+    assert_eq!(std::fs::read(&file).unwrap(), newer);
+    assert!(
+        !dir.join("users.toml").exists(),
+        "refused before anything else started"
+    );
+}
