@@ -297,6 +297,7 @@ mod tests {
                 "time_scale = 2.0\n[cleaning]\nmax_temperature = 30.0\nwidth = 10\n",
             )?;
             jail.set_env("DDR_CLEANING__WIDTH", "12");
+            jail.set_env("DDR_HISTORY__KEEP_DAYS", "30");
             let overrides = Overrides {
                 time_scale: Some(5.0),
                 ..Overrides::default()
@@ -306,6 +307,7 @@ mod tests {
             assert_eq!(c.cleaning.max_temperature, 30.0);
             assert_eq!(c.cleaning.width, 12);
             assert_eq!(c.time_scale, 5.0);
+            assert_eq!(c.history.keep_days, 30);
             jail.create_file("bad.toml", "[cleaning]\nwindow_start = \"25:00\"\n")?;
             let err = Config::load(Some(Path::new("bad.toml")), &Overrides::default())
                 .unwrap_err()

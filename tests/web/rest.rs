@@ -51,6 +51,9 @@ async fn r_auth_tokens_roles_logout_and_throttling() {
         "/api/status",
         "/api/map",
         "/api/events",
+        "/api/runs",
+        "/api/runs/1",
+        "/api/runs/1/export?format=csv",
         "/api/config",
         "/api/maps/saved",
     ] {

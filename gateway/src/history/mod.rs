@@ -532,6 +532,36 @@ mod tests {
         assert_eq!(finished.map, state.map);
     }
 
+    #[test]
+    fn the_file_defaults_to_the_maps_folder_and_nonsense_is_refused() {
+        let config = HistoryConfig::default();
+        assert_eq!(
+            config.path(Path::new("data")),
+            Path::new("data").join(FILE_NAME)
+        );
+        let mine = HistoryConfig {
+            file: Some("/srv/ddr/runs.sqlite3".into()),
+            ..HistoryConfig::default()
+        };
+        assert_eq!(
+            mine.path(Path::new("data")),
+            Path::new("/srv/ddr/runs.sqlite3")
+        );
+        assert!(config.validate().is_ok());
+        for bad in [
+            HistoryConfig {
+                keep_days: 0,
+                ..HistoryConfig::default()
+            },
+            HistoryConfig {
+                queue: 0,
+                ..HistoryConfig::default()
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+
     /// A database that refuses every write.
     #[derive(Debug)]
     struct Gone;
