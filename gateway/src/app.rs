@@ -9,7 +9,7 @@
 
 use crate::clock::Clock;
 use crate::config::CleaningConfig;
-use crate::history::{HistoryReader, Recorder, Writer};
+use crate::history::{HistoryNews, HistoryReader, Recorder, Writer};
 use crate::lamp::BlinkerCommand;
 use crate::maps::MapStore;
 use crate::robot::{RobotEvent, RobotRequest};
@@ -165,6 +165,7 @@ pub fn spawn(
         start_reply: None,
         stop_reply: None,
         history,
+        told_outage: None,
     };
     let task = tokio::spawn(app.run(
         command_rx,
@@ -197,6 +198,8 @@ struct App {
     stop_reply: Option<oneshot::Sender<Result<(), StopError>>>,
     /// What turns the updates into runs and events, and the queue to the database.
     history: Option<(Recorder, Writer)>,
+    /// The history's outage the supervisor was last told of.
+    told_outage: Option<String>,
 }
 
 impl App {
@@ -271,7 +274,26 @@ impl App {
                 _ = tick.tick() => Input::Tick,
             };
             self.step(input).await;
+            if let Some(news) = self.history_news() {
+                self.step(Input::History(news)).await;
+            }
         }
+    }
+
+    /// What the event log should say of the history, once per outage and once at its end.
+    fn history_news(&mut self) -> Option<HistoryNews> {
+        let (_, writer) = self.history.as_ref()?;
+        let outage = writer.outage();
+        if outage.is_some() == self.told_outage.is_some() {
+            return None;
+        }
+        self.told_outage = outage.clone();
+        Some(match outage {
+            Some(why) => HistoryNews::Dropping { why },
+            None => HistoryNews::Writing {
+                lost: writer.lost(),
+            },
+        })
     }
 
     /// Hands one input to the supervisor and carries out what it decides, including what

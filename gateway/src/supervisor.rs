@@ -74,6 +74,8 @@ pub enum Input {
     MapSaved(Result<PathBuf, String>),
     /// The gateway is stopping: end a run that is going.
     Shutdown,
+    /// The history started or stopped dropping records.
+    History(crate::history::HistoryNews),
 }
 
 /// What the supervisor wants done, in order.
@@ -260,6 +262,13 @@ impl Supervisor {
                 if self.is_running() {
                     self.end_run(now, EndReason::Shutdown);
                 }
+            }
+            Input::History(news) => {
+                let level = match news {
+                    crate::history::HistoryNews::Dropping { .. } => Level::Warning,
+                    crate::history::HistoryNews::Writing { .. } => Level::Info,
+                };
+                self.log(now, level, news.to_string());
             }
         }
         self.settle(now);

@@ -8,8 +8,9 @@
 //! of implementations, with nothing else changed.
 //!
 //! Writes never wait: the queue is bounded and filled with `try_send`, so a slow or broken
-//! disk costs the supervisor and the robot link nothing; what does not fit is counted and said
-//! once in the log. The writer commits each batch as it comes, so a gateway killed mid-run
+//! disk costs the supervisor and the robot link nothing; what does not fit is counted, and the
+//! app says so once in the event log (and the gateway's log) per outage, and again when it
+//! ends ([`HistoryNews`]). The writer commits each batch as it comes, so a gateway killed mid-run
 //! loses only what was still queued (milliseconds' worth).
 
 pub mod sqlite;
@@ -19,8 +20,8 @@ use shared::api::{EventsPage, HistoryEvent, RunDetail, RunsPage};
 use shared::state::{EndReason, LogEntry, Phase, State, Update};
 use shared::{Pose, TileMap};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::mpsc;
 
@@ -234,7 +235,7 @@ impl Recorder {
 }
 
 /// The app's end of the queue. Never waits: a full queue or a database that is gone drops the
-/// record, counts it, and says so in the log once per outage.
+/// record and counts it; [`Writer::outage`] says why, for the app to tell its users once.
 #[derive(Clone, Debug)]
 pub struct Writer {
     queue: mpsc::Sender<Record>,
@@ -246,24 +247,45 @@ pub struct Writer {
 struct Health {
     /// Records never written: dropped at a full queue, or lost with a failed write.
     lost: AtomicU64,
-    /// An outage has been said in the log and has not ended yet.
-    failing: AtomicBool,
+    /// Why records are being lost now; `None` while writing works.
+    outage: Mutex<Option<String>>,
 }
 
 impl Health {
-    /// Counts `n` lost records; the first of an outage is said in the log.
+    /// Counts `n` lost records; the first loss of an outage says why.
     fn lose(&self, n: usize, why: &str) {
         self.lost.fetch_add(n as u64, Ordering::Relaxed);
-        if !self.failing.swap(true, Ordering::Relaxed) {
-            tracing::warn!("history: {why}; records are being dropped, the gateway goes on");
+        let mut outage = self.outage.lock().unwrap_or_else(|e| e.into_inner());
+        if outage.is_none() {
+            *outage = Some(why.to_owned());
         }
     }
 
-    /// A write went through; the end of an outage is said once.
+    /// A write went through: the outage, if any, is over.
     fn recovered(&self) {
-        if self.failing.swap(false, Ordering::Relaxed) {
-            let lost = self.lost.load(Ordering::Relaxed);
-            tracing::warn!("history: writing again; {lost} records lost so far");
+        *self.outage.lock().unwrap_or_else(|e| e.into_inner()) = None;
+    }
+}
+
+/// A change in how writing goes, for the event log.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum HistoryNews {
+    /// Records are being dropped, and why.
+    Dropping { why: String },
+    /// Writing works again; `lost` records were lost since the start.
+    Writing { lost: u64 },
+}
+
+impl std::fmt::Display for HistoryNews {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            HistoryNews::Dropping { why } => write!(
+                f,
+                "history: {why}; runs and events are not being recorded, the cleaning goes on"
+            ),
+            HistoryNews::Writing { lost } => {
+                write!(f, "history: recording again ({lost} records were lost)")
+            }
         }
     }
 }
@@ -285,6 +307,15 @@ impl Writer {
     /// Records never written since the start.
     pub fn lost(&self) -> u64 {
         self.health.lost.load(Ordering::Relaxed)
+    }
+
+    /// Why records are being dropped now; `None` while writing works.
+    pub fn outage(&self) -> Option<String> {
+        self.health
+            .outage
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 }
 
@@ -608,7 +639,8 @@ mod tests {
             history.writer.send(a_record(i));
         }
         assert_eq!(history.writer.lost(), 8);
-        assert!(history.writer.health.failing.load(Ordering::Relaxed));
+        let why = history.writer.outage().expect("an outage");
+        assert!(why.contains("queue full"), "{why}");
     }
 
     #[tokio::test]
@@ -622,5 +654,7 @@ mod tests {
         // The writer takes the batch, fails, counts it, and ends when the queue closes.
         history.task.await.unwrap();
         assert_eq!(health.lost.load(Ordering::Relaxed), 3);
+        let why = health.outage.lock().unwrap().clone().expect("an outage");
+        assert!(why.contains("the disk is gone"), "{why}");
     }
 }

@@ -537,3 +537,22 @@ fn events_carry_the_wall_clock_time_they_happened_at() {
         assert_eq!(entry.wall_ms, WALL_ORIGIN_MS + 2_000);
     }
 }
+
+#[test]
+fn a_history_that_drops_records_is_said_in_the_event_log_and_the_cleaning_goes_on() {
+    use crate::history::HistoryNews;
+    let mut h = Harness::ready();
+    h.start().0.unwrap();
+    h.send(Input::History(HistoryNews::Dropping {
+        why: "cannot write: disk I/O error".into(),
+    }));
+    let last = h.sup.state().events.last().unwrap().clone();
+    assert_eq!(last.level, Level::Warning);
+    assert!(last.text.contains("disk I/O error"), "{}", last.text);
+    assert!(last.text.contains("the cleaning goes on"), "{}", last.text);
+    assert_eq!(h.sup.state().run.phase, Phase::Cleaning);
+    h.send(Input::History(HistoryNews::Writing { lost: 12 }));
+    let last = h.sup.state().events.last().unwrap().clone();
+    assert_eq!(last.level, Level::Info);
+    assert!(last.text.contains("12 records were lost"), "{}", last.text);
+}
