@@ -181,7 +181,8 @@ pub struct RunDetail {
     pub summary: RunSummary,
     /// The learned map at the end; `None` for a run that has not ended.
     pub map: Option<TileMap>,
-    /// Every tile pose the robot stood in, from the start pose on.
+    /// Every tile pose the robot stood in, from the start pose on; written when the run ends,
+    /// so empty while it is going and for a run the gateway never ended.
     pub path: Vec<Pose>,
 }
 
