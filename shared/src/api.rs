@@ -181,8 +181,9 @@ pub struct RunDetail {
     pub summary: RunSummary,
     /// The learned map at the end; `None` for a run that has not ended.
     pub map: Option<TileMap>,
-    /// Every tile pose the robot stood in, from the start pose on; written when the run ends,
-    /// so empty while it is going and for a run the gateway never ended.
+    /// Every tile pose the robot stood in, from the start pose on. While the run is going, and
+    /// for a run the gateway never ended, as far as it has been written (in chunks of at least
+    /// 32 poses).
     pub path: Vec<Pose>,
 }
 

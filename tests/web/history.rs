@@ -283,12 +283,14 @@ async fn a_run_and_its_events_survive_restarts_of_the_real_binary_even_a_sigkill
     // the kill is kept, and the run is kept as interrupted.
     let mut follower = Follower::connect(&gateway, &viewer).await;
     clean_some(&mut follower, &gateway, &operator, 3).await;
-    // Long enough into the run that some of its events are over a second old.
+    // Long enough into the run that some of its events are over a second old and its path
+    // has gone out in a chunk or two.
     let seen = follower
-        .until("the run to be 1.5 s old", |s| {
-            s.events
-                .iter()
-                .any(|e| e.text.starts_with("cleaning started") && e.wall_ms + 1500 <= now_ms())
+        .until("the run to be 1.5 s old and 50 actions long", |s| {
+            s.run.actions >= 50
+                && s.events
+                    .iter()
+                    .any(|e| e.text.starts_with("cleaning started") && e.wall_ms + 1500 <= now_ms())
         })
         .await;
     let killed_at = now_ms();
@@ -309,6 +311,10 @@ async fn a_run_and_its_events_survive_restarts_of_the_real_binary_even_a_sigkill
             "{event:?} was lost"
         );
     }
+    let cut: RunDetail = get(&gateway, &format!("/api/runs/{}", page.runs[0].id), &viewer).await;
+    assert!(cut.path.len() >= 32, "{:?}", cut.path);
+    assert_eq!(cut.path[0], Pose::new(0, 0, Heading::North));
+    assert_eq!(cut.map, None);
     let interrupted: Vec<_> = kept
         .events
         .iter()

@@ -100,6 +100,9 @@ pub enum Record {
     RunStarted { by: String, wall_ms: u64 },
     /// A line of the event log.
     Event(LogEntry),
+    /// The poses the robot took in the run going since the last of these, so a run the
+    /// gateway never gets to end keeps its path so far.
+    RunMoved { poses: Vec<Pose> },
     /// A run ended: all of it, so it is kept whole even when its start was not.
     RunEnded(Box<FinishedRun>),
 }
@@ -161,7 +164,13 @@ pub struct Recorder {
     pose: Pose,
     /// The path of the run going.
     path: Option<Vec<Pose>>,
+    /// How much of it has gone out in [`Record::RunMoved`].
+    sent: usize,
 }
+
+/// The fewest new poses a [`Record::RunMoved`] carries; at least an eighth of the path so far,
+/// so a long path is rewritten a few dozen times, not once per chunk.
+const MOVED_AT_LEAST: usize = 32;
 
 impl Recorder {
     pub fn new(wall_origin_ms: u64, time_scale: f64, initial: &State) -> Recorder {
@@ -170,6 +179,7 @@ impl Recorder {
             time_scale,
             pose: initial.pose,
             path: None,
+            sent: 0,
         }
     }
 
@@ -200,6 +210,7 @@ impl Recorder {
                 }
                 Update::Run { run } if run.phase == Phase::Cleaning && self.path.is_none() => {
                     self.path = Some(vec![self.pose]);
+                    self.sent = 0;
                     records.push(Record::RunStarted {
                         by: run.started_by.clone().unwrap_or_default(),
                         wall_ms: self.wall_ms(run.started_at_ms.unwrap_or_default()),
@@ -227,6 +238,15 @@ impl Recorder {
                 }
                 Update::Event { entry } => records.push(Record::Event(entry.clone())),
                 _ => {}
+            }
+        }
+        if let Some(path) = &self.path {
+            let new = path.len() - self.sent.min(path.len());
+            if new >= MOVED_AT_LEAST.max(path.len() / 8) {
+                records.push(Record::RunMoved {
+                    poses: path[self.sent..].to_vec(),
+                });
+                self.sent = path.len();
             }
         }
         records.extend(ended);
@@ -561,6 +581,45 @@ mod tests {
             [Pose::new(0, 0, Heading::North), east, moved]
         );
         assert_eq!(finished.map, state.map);
+    }
+
+    #[test]
+    fn a_run_going_sends_its_path_in_chunks() {
+        let mut state = idle();
+        let mut recorder = Recorder::new(0, 1.0, &state);
+        let start = [run(Phase::Cleaning, 1000, None)];
+        state.apply(&start[0], 10);
+        recorder.record(&start, &state);
+        let mut moved = Vec::new();
+        for i in 0..100u16 {
+            let pose = Update::Pose {
+                pose: Pose::new(i % 3, 0, Heading::ALL[usize::from(i) % 4]),
+            };
+            state.apply(&pose, 10);
+            for record in recorder.record([&pose], &state) {
+                if let Record::RunMoved { poses } = record {
+                    moved.push(poses);
+                }
+            }
+        }
+        assert_eq!(moved.len(), 3, "{moved:?}");
+        assert_eq!(moved[0].len(), MOVED_AT_LEAST);
+        assert_eq!(
+            moved[0][0],
+            Pose::new(0, 0, Heading::North),
+            "from the start pose"
+        );
+        let sent: usize = moved.iter().map(Vec::len).sum();
+        assert_eq!(sent, 96);
+        // The end carries the whole path, whatever went out before.
+        let end = [run(Phase::Ended, 5000, Some(EndReason::Completed))];
+        state.apply(&end[0], 10);
+        let records = recorder.record(&end, &state);
+        let Some(Record::RunEnded(finished)) = records.last() else {
+            panic!("{records:?}");
+        };
+        // The start pose, then 99: the first update repeats the start pose and is not a step.
+        assert_eq!(finished.path.len(), 100);
     }
 
     #[test]

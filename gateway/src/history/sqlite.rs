@@ -208,6 +208,16 @@ impl HistoryStore for SqliteStore {
                         open_run
                     ])?;
                 }
+                Record::RunMoved { poses } => {
+                    if let Some(id) = open_run {
+                        tx.prepare_cached(
+                            "UPDATE runs SET path = CASE path WHEN '' THEN ?2
+                                ELSE path || ' ' || ?2 END
+                             WHERE id = ?1 AND ended_ms IS NULL",
+                        )?
+                        .execute(params![id, encode_path(poses)])?;
+                    }
+                }
                 Record::RunEnded(run) => {
                     let id = open_run.take();
                     write_end(&tx, id, run)?;

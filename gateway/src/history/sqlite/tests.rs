@@ -210,7 +210,16 @@ fn a_run_the_gateway_never_ended_is_kept_as_interrupted_at_the_next_start() {
                 wall_ms: 10_000,
             },
             entry(10_000, "cleaning started by ada"),
+            Record::RunMoved {
+                poses: vec![
+                    Pose::new(0, 0, Heading::North),
+                    Pose::new(0, 0, Heading::East),
+                ],
+            },
             entry(12_000, "position corrected"),
+            Record::RunMoved {
+                poses: vec![Pose::new(1, 0, Heading::East)],
+            },
         ])
         .unwrap();
     // Killed: the store is never told the run ended.
@@ -223,6 +232,17 @@ fn a_run_the_gateway_never_ended_is_kept_as_interrupted_at_the_next_start() {
     let ended = chrono::DateTime::parse_from_rfc3339(run.ended_at.as_deref().unwrap()).unwrap();
     assert_eq!(ended.timestamp_millis(), 12_000, "ends at its last event");
     assert_eq!(run.duration_ms, Some(200));
+    // Its path as far as it was sent.
+    let detail = reader.run(run.id).unwrap().unwrap();
+    assert_eq!(
+        detail.path,
+        [
+            Pose::new(0, 0, Heading::North),
+            Pose::new(0, 0, Heading::East),
+            Pose::new(1, 0, Heading::East)
+        ]
+    );
+    assert_eq!(detail.map, None);
 }
 
 #[test]
