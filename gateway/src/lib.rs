@@ -19,6 +19,7 @@
 //!   conditions, the run's end and the published state.
 //! - [`app`]: the task around the supervisor, and the handle the web layer uses.
 //! - [`serve`]: `ddr serve`, every part wired together.
+//! - [`metrics`]: the counters behind `GET /metrics`.
 //! - [`homeassistant`]: the robot in Home Assistant, over MQTT discovery.
 //! - [`web`]: login, the REST API, the live WebSocket and the console's files; `ddr user`.
 
@@ -31,6 +32,7 @@ pub mod history;
 pub mod homeassistant;
 pub mod lamp;
 pub mod maps;
+pub mod metrics;
 pub mod mqtt;
 pub mod protocol;
 pub mod robot;

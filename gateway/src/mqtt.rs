@@ -824,6 +824,8 @@ async fn run_session(mut s: Session) {
                 backoff.reset();
                 if outage_reported {
                     tracing::info!(session = %s.name, broker = %s.broker, "reconnected to the MQTT broker");
+                    metrics::counter!(crate::metrics::MQTT_RECONNECTS, "session" => s.name.clone())
+                        .increment(1);
                 } else {
                     tracing::debug!(session = %s.name, broker = %s.broker, "connected to the MQTT broker");
                 }

@@ -263,6 +263,7 @@ impl System {
             app.clone(),
             shutdown.child_token(),
         );
+        crate::metrics::spawn_run_counter(app.clone(), shutdown.child_token());
         let home_assistant = homeassistant::spawn(
             config.homeassistant.clone(),
             mqtt.clone(),

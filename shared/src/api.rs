@@ -10,6 +10,8 @@ use serde::{Deserialize, Serialize};
 /// Every path the gateway serves, for the gateway's router and the console's calls alike.
 pub mod route {
     pub const HEALTH: &str = "/api/health";
+    /// Prometheus metrics; outside `/api`, where scrapers look.
+    pub const METRICS: &str = "/metrics";
     pub const LOGIN: &str = "/api/login";
     pub const LOGOUT: &str = "/api/logout";
     pub const STATUS: &str = "/api/status";

@@ -544,3 +544,115 @@ async fn r_auth_over_https_with_a_certificate_from_the_configuration() {
     web.server.shutdown().await;
     system.shutdown().await;
 }
+
+/// The value of the sample `name` (with its labels, as rendered) in a Prometheus text page.
+fn sample(page: &str, name: &str) -> Option<f64> {
+    page.lines()
+        .filter(|line| !line.starts_with('#'))
+        .find_map(|line| {
+            line.strip_prefix(name)?
+                .strip_prefix(' ')?
+                .trim()
+                .parse()
+                .ok()
+        })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_count_runs_and_failed_logins_for_loopback_or_a_bearer_of_the_metrics_token() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("web-metrics");
+    let system = start(web_config(calm_config(&dir), &dir)).await;
+    let web = start_web(&system).await;
+    // On loopback by default: no login needed, as a scraper beside the gateway has none.
+    let response = web.get("/metrics", None).await;
+    assert_eq!(response.status(), 200);
+    let kind = response.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .to_owned();
+    assert!(kind.starts_with("text/plain; version=0.0.4"), "{kind}");
+    let page = response.text().await.unwrap();
+    for name in [
+        "ddr_actions_total",
+        "ddr_bumps_total",
+        "ddr_ws_clients",
+        "ddr_login_failures_total",
+        "ddr_robot_link_reconnects_total",
+        "ddr_hue_errors_total",
+    ] {
+        assert!(sample(&page, name).is_some(), "{name} in\n{page}");
+    }
+    let failures = sample(&page, "ddr_login_failures_total").unwrap();
+
+    // A wrong password and a stopped run are counted.
+    let wrong = web
+        .http
+        .post(web.url("/api/login"))
+        .json(&serde_json::json!({"username": web.operator.name, "password": "not-it"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(wrong.status(), 401);
+    let token = web.token(&web.operator).await;
+    wait_ready(&system).await;
+    assert_eq!(
+        web.post("/api/clean/start", Some(&token)).await.status(),
+        202
+    );
+    wait_for(&system, "the robot moving", |s| s.run.actions > 0).await;
+    assert_eq!(
+        web.post("/api/clean/stop", Some(&token)).await.status(),
+        202
+    );
+    wait_ended(&system).await;
+    let counted = within("the stopped run in the metrics", async {
+        loop {
+            let page = web.get("/metrics", None).await.text().await.unwrap();
+            if sample(&page, "ddr_runs_total{outcome=\"stopped\"}").is_some_and(|n| n >= 1.0) {
+                return page;
+            }
+            tokio::task::yield_now().await;
+        }
+    })
+    .await;
+    assert!(sample(&counted, "ddr_login_failures_total").unwrap() > failures);
+    assert!(sample(&counted, "ddr_actions_total").unwrap() >= 1.0);
+    drop(web);
+    system.shutdown().await;
+
+    // With metrics = "token": only a bearer of the token; "off": not there at all.
+    let dir = temp_dir("web-metrics-token");
+    let mut config = web_config(calm_config(&dir), &dir);
+    config.web.metrics = gateway::web::config::MetricsAccess::Token;
+    config.web.metrics_token = Some("scraper-token-0123456789".into());
+    let system = start(config).await;
+    let web = start_web(&system).await;
+    assert_eq!(web.get("/metrics", None).await.status(), 401);
+    assert_eq!(
+        web.get("/metrics", Some("scraper-token-012345678"))
+            .await
+            .status(),
+        401
+    );
+    let user_token = web.token(&web.operator).await;
+    assert_eq!(
+        web.get("/metrics", Some(&user_token)).await.status(),
+        401,
+        "a login is no metrics token"
+    );
+    assert_eq!(
+        web.get("/metrics", Some("scraper-token-0123456789"))
+            .await
+            .status(),
+        200
+    );
+    drop(web);
+    system.shutdown().await;
+    let dir = temp_dir("web-metrics-off");
+    let mut config = web_config(calm_config(&dir), &dir);
+    config.web.metrics = gateway::web::config::MetricsAccess::Off;
+    let system = start(config).await;
+    let web = start_web(&system).await;
+    assert_eq!(web.get("/metrics", None).await.status(), 404);
+}

@@ -500,6 +500,7 @@ async fn converge(
                     });
                 }
                 Some((light, err)) => {
+                    metrics::counter!(crate::metrics::HUE_ERRORS).increment(failures.len() as u64);
                     let words = if failures.len() > 1 {
                         format!("light {light}: {err} (and {} more)", failures.len() - 1)
                     } else {

@@ -62,6 +62,7 @@ pub async fn run(
     );
     // `None` until the first attempt, so the first failure is reported too.
     let mut connected: Option<bool> = None;
+    let mut ever_connected = false;
     loop {
         let attempt = tokio::time::timeout(CONNECT_TIMEOUT, connect(&address, announce.as_ref()));
         let Some(attempt) = disconnected(attempt, &mut requests, &shutdown).await else {
@@ -74,6 +75,9 @@ pub async fn run(
                     debug!(%error, "cannot disable Nagle's algorithm");
                 }
                 info!(%address, "robot connected");
+                if std::mem::replace(&mut ever_connected, true) {
+                    metrics::counter!(crate::metrics::ROBOT_RECONNECTS).increment(1);
+                }
                 connected = Some(true);
                 if events.send(RobotEvent::Connected).await.is_err() {
                     return;

@@ -60,6 +60,23 @@ pub struct WebConfig {
     pub ws_queue: usize,
     /// How often the server pings a WebSocket client, in seconds; two missed pongs close it.
     pub ws_ping_secs: u64,
+    /// Who may read `GET /metrics`.
+    pub metrics: MetricsAccess,
+    /// The bearer token `/metrics` asks for when `metrics = "token"` (at least 16 characters;
+    /// give it through `DDR_WEB__METRICS_TOKEN` rather than the file).
+    pub metrics_token: Option<String>,
+}
+
+/// Who may read the metrics.
+#[derive(Deserialize, Serialize, Clone, Copy, Debug, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum MetricsAccess {
+    /// Nobody: `/metrics` is 404.
+    Off,
+    /// Clients on the gateway's own machine (a scraper beside it, or through an SSH tunnel).
+    Loopback,
+    /// Anyone with `metrics_token` as a bearer token.
+    Token,
 }
 
 impl Default for WebConfig {
@@ -88,6 +105,8 @@ impl Default for WebConfig {
             max_ws_clients: 256,
             ws_queue: 256,
             ws_ping_secs: 20,
+            metrics: MetricsAccess::Loopback,
+            metrics_token: None,
         }
     }
 }
@@ -95,6 +114,16 @@ impl Default for WebConfig {
 impl WebConfig {
     /// Checks what serde cannot.
     pub fn validate(&self) -> Result<(), String> {
+        if self.metrics == MetricsAccess::Token
+            && self
+                .metrics_token
+                .as_ref()
+                .is_none_or(|t| t.chars().count() < 16)
+        {
+            return Err(
+                "metrics = \"token\" needs a metrics_token of at least 16 characters".into(),
+            );
+        }
         if self.token_ttl_secs == 0 {
             return Err("token_ttl_secs is zero".into());
         }

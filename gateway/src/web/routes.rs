@@ -2,6 +2,7 @@
 //! the method and path from the handler's `#[utoipa::path]`: the same list makes the router and
 //! the OpenAPI document, and the R-NoManual test holds it against the allowed routes.
 
+use super::config::MetricsAccess;
 use super::errors::{ApiError, ApiJson, ApiPath, ApiQuery};
 use super::tokens::{Claims, TokenError};
 use super::users::for_log;
@@ -31,6 +32,7 @@ type Shared = Arc<Web>;
 pub fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
     let (router, doc) = OpenApiRouter::with_openapi(super::openapi::base())
         .routes(routes!(health))
+        .routes(routes!(metrics))
         .routes(routes!(login))
         .routes(routes!(logout))
         .routes(routes!(status))
@@ -109,6 +111,51 @@ pub async fn health() -> Json<Health> {
 }
 
 /// Exchanges a user name and password for a token.
+/// The gateway's counters in the Prometheus text format, to loopback clients or to a bearer of
+/// `[web] metrics_token`, as `[web] metrics` says.
+#[utoipa::path(get, path = route::METRICS, responses(
+    (status = 200, description = "the Prometheus text format"),
+    (status = 401, description = "`metrics = \"token\"` and no or a wrong token"),
+    (status = 403, description = "`metrics = \"loopback\"` and the client is elsewhere"),
+    (status = 404, description = "`metrics = \"off\"`"),
+))]
+pub async fn metrics(
+    State(web): State<Shared>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    parts: Parts,
+) -> Result<Response, ApiError> {
+    let config = &web.config.web;
+    match config.metrics {
+        MetricsAccess::Off => return Err(ApiError::NotFound("metrics are off".into())),
+        MetricsAccess::Loopback if !peer.ip().is_loopback() => return Err(ApiError::Forbidden),
+        MetricsAccess::Loopback => {}
+        MetricsAccess::Token => {
+            let wanted = config.metrics_token.as_deref().unwrap_or_default();
+            let given = bearer(&parts).unwrap_or_default();
+            // In constant time: how much of a guess matched must not show in the answer's time.
+            let same = !wanted.is_empty()
+                && bool::from(subtle::ConstantTimeEq::ct_eq(
+                    wanted.as_bytes(),
+                    given.as_bytes(),
+                ));
+            if !same {
+                return Err(ApiError::Unauthorized(
+                    "the metrics token is wrong or missing".into(),
+                ));
+            }
+        }
+    }
+    let text = crate::metrics::render();
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+        )],
+        text,
+    )
+        .into_response())
+}
+
 #[utoipa::path(post, path = route::LOGIN, responses(
     (status = 200, description = "`{token, token_type, expires_at, username, role}`"),
     (status = 400, description = "malformed body"),
@@ -143,6 +190,7 @@ pub async fn login(
     };
     let Some(user) = user else {
         attempt.failed();
+        metrics::counter!(crate::metrics::LOGIN_FAILURES).increment(1);
         tracing::info!(user = %for_log(&request.username), %peer, "failed login");
         return Err(ApiError::Unauthorized("wrong user name or password".into()));
     };
@@ -521,6 +569,7 @@ mod tests {
     /// a route means changing this list, in review, against the requirements.
     const ALLOWED: &[(&str, &str)] = &[
         ("GET", route::HEALTH),
+        ("GET", route::METRICS),
         ("POST", route::LOGIN),
         ("POST", route::LOGOUT),
         ("GET", route::STATUS),

@@ -219,8 +219,25 @@ pub async fn upgrade(
         .write_buffer_size(16 * 1024)
         .on_upgrade(move |socket| async move {
             let _place = place;
+            let _counted = ClientCount::new();
             client(web, socket, claims).await
         })
+}
+
+/// One client in the `ddr_ws_clients` gauge while it lives.
+struct ClientCount;
+
+impl ClientCount {
+    fn new() -> Self {
+        metrics::gauge!(crate::metrics::WS_CLIENTS).increment(1.0);
+        ClientCount
+    }
+}
+
+impl Drop for ClientCount {
+    fn drop(&mut self) {
+        metrics::gauge!(crate::metrics::WS_CLIENTS).decrement(1.0);
+    }
 }
 
 fn encode(message: &ServerMessage) -> Option<Message> {
