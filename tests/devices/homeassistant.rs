@@ -4,7 +4,7 @@
 //! command topic only where they are allowed, and the entities removed when the feature is
 //! switched off.
 
-use crate::support::mosquitto::{mosquitto_binary, Mosquitto};
+use crate::support::mosquitto::{mosquitto_or_skip, Mosquitto};
 use crate::support::*;
 use gateway::homeassistant::HomeAssistantConfig;
 use gateway::serve::System;
@@ -220,12 +220,7 @@ async fn discovery_matches_home_assistant_s_schemas_and_start_stop_work_on_an_au
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_stay_off_on_a_broker_that_takes_anyone_and_switching_off_removes_the_entities() {
-    let Some(binary) = mosquitto_binary() else {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "mosquitto is not installed, and CI must run this test"
-        );
-        eprintln!("skipped: mosquitto is not installed");
+    let Some(binary) = mosquitto_or_skip("this test") else {
         return;
     };
     let _turn = my_turn().await;

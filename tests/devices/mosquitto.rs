@@ -10,12 +10,7 @@ const THERMOMETER: &str = "ddr/sensors/thermometer";
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_sensors_work_against_mosquitto_and_survive_its_restart() {
     show_logs();
-    let Some(binary) = mosquitto_binary() else {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "mosquitto is not installed, and CI must run this test"
-        );
-        eprintln!("skipped: mosquitto is not installed");
+    let Some(binary) = mosquitto_or_skip("this test") else {
         return;
     };
     let port = free_port();

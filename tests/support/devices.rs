@@ -138,6 +138,6 @@ pub fn is_time(reading: &Reading) -> bool {
 }
 
 #[allow(unused_imports)] // not every test binary starts a mosquitto
-pub use super::mosquitto::{mosquitto_binary, Mosquitto};
+pub use super::mosquitto::{mosquitto_or_skip, Mosquitto};
 #[allow(unused_imports)] // each test binary uses some
 pub use super::{free_port, show_logs, within, BridgeAnswer, FakeBridge, HueRequest};

@@ -564,7 +564,7 @@ pub mod devices;
 pub mod mosquitto;
 pub mod room;
 #[allow(unused_imports)] // not every test binary starts a mosquitto
-pub use mosquitto::{mosquitto_binary, Mosquitto};
+pub use mosquitto::{mosquitto_or_skip, Mosquitto};
 
 /// A user name and password of the web tests.
 pub struct Login {

@@ -20,6 +20,20 @@ pub fn mosquitto_binary() -> Option<PathBuf> {
         .find(|candidate| candidate.is_file())
 }
 
+/// The mosquitto binary for a test that needs one; `None` (with a note) when it is not
+/// installed, which fails the test under CI, where it must run.
+pub fn mosquitto_or_skip(what: &str) -> Option<PathBuf> {
+    let binary = mosquitto_binary();
+    if binary.is_none() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "mosquitto is not installed, and CI must run {what}"
+        );
+        eprintln!("skipped {what}: mosquitto is not installed");
+    }
+    binary
+}
+
 /// A mosquitto of the test's own, on a loopback port, with a config file in a temporary folder.
 pub struct Mosquitto {
     child: Child,

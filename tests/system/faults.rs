@@ -251,12 +251,7 @@ async fn fault_a_corrupt_saved_map_is_moved_aside_and_the_run_starts_empty() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn r_temp_ko_and_r_end_against_a_real_mosquitto() {
     let _turn = my_turn().await;
-    let Some(binary) = mosquitto_binary() else {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "mosquitto is not installed, and CI must run this test"
-        );
-        eprintln!("skipped: mosquitto is not installed");
+    let Some(binary) = mosquitto_or_skip("this test") else {
         return;
     };
     let dir = temp_dir("mosquitto");
@@ -518,18 +513,9 @@ async fn state_topic_has_no_backlog_after_outage() {
     tokio::task::spawn_blocking(move || broker.stop())
         .await
         .unwrap();
-    match mosquitto_binary() {
-        Some(binary) => {
-            let mosquitto = Mosquitto::start(&binary, free_port());
-            let addr = SocketAddr::from(([127, 0, 0, 1], mosquitto.port));
-            assert_no_backlog(addr, "backlog-mosquitto").await;
-        }
-        None => {
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "mosquitto is not installed, and CI must run this test"
-            );
-            eprintln!("skipped the mosquitto half: mosquitto is not installed");
-        }
+    if let Some(binary) = mosquitto_or_skip("the mosquitto half") {
+        let mosquitto = Mosquitto::start(&binary, free_port());
+        let addr = SocketAddr::from(([127, 0, 0, 1], mosquitto.port));
+        assert_no_backlog(addr, "backlog-mosquitto").await;
     }
 }
