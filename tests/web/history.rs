@@ -1,7 +1,7 @@
 //! The history against the real `ddr serve` and its SQLite file: a run's record and its events
 //! survive a restart, even a SIGKILL mid-run, and the history routes answer as documented.
 
-use super::security::{add_user, folder, serve, token, Gateway, Socket};
+use super::security::{add_user, folder, open_socket, serve, token, Gateway, Socket};
 use crate::support::{calm_room, error_code, my_turn, within};
 use futures_util::StreamExt;
 use shared::api::{ErrorCode, EventsPage, RunDetail, RunExport, RunsPage, ServerMessage};
@@ -9,7 +9,6 @@ use shared::state::{Phase, State};
 use shared::{Heading, Pose, Tile};
 use std::path::Path;
 use std::time::Duration;
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 
 /// The gateway's own copy of the state, kept current from the WebSocket.
@@ -21,21 +20,8 @@ struct Follower {
 
 impl Follower {
     async fn connect(gateway: &Gateway, token: &str) -> Follower {
-        let mut request = format!("ws://{}/ws", gateway.addr)
-            .into_client_request()
-            .unwrap();
-        request.headers_mut().insert(
-            "sec-websocket-protocol",
-            format!("ddr.v1, bearer.{token}").parse().unwrap(),
-        );
-        let (socket, _) = within(
-            "the WebSocket opens",
-            tokio_tungstenite::connect_async(request),
-        )
-        .await
-        .unwrap();
         Follower {
-            socket,
+            socket: open_socket(gateway, token).await,
             seq: 0,
             state: None,
         }

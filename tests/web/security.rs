@@ -172,8 +172,8 @@ async fn status(gateway: &Gateway, token: &str) -> u16 {
 pub(super) type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-/// A WebSocket with `token` in the header; its snapshot read.
-async fn socket(gateway: &Gateway, token: &str) -> Socket {
+/// A WebSocket with `token` in the header, nothing read yet.
+pub(super) async fn open_socket(gateway: &Gateway, token: &str) -> Socket {
     let mut request = format!("ws://{}/ws", gateway.addr)
         .into_client_request()
         .unwrap();
@@ -181,12 +181,18 @@ async fn socket(gateway: &Gateway, token: &str) -> Socket {
         "sec-websocket-protocol",
         format!("ddr.v1, bearer.{token}").parse().unwrap(),
     );
-    let (mut socket, _) = within(
+    let (socket, _) = within(
         "the WebSocket opens",
         tokio_tungstenite::connect_async(request),
     )
     .await
     .unwrap();
+    socket
+}
+
+/// A WebSocket with `token` in the header; its snapshot read.
+async fn socket(gateway: &Gateway, token: &str) -> Socket {
+    let mut socket = open_socket(gateway, token).await;
     within("the snapshot", socket.next()).await;
     socket
 }
