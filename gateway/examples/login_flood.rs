@@ -200,27 +200,44 @@ async fn run(o: Options) -> anyhow::Result<()> {
     println!("after the floods: RSS {rss:.0} MiB, peak {peak:.0} MiB");
 
     // Idle connections, with health asked all along over a connection opened before.
-    let health = client_from("127.0.0.2")?;
     let health_url = format!("http://{addr}/api/health");
-    health.get(&health_url).send().await?;
     let done = tokio_util::sync::CancellationToken::new();
+    let (warm, warmed) = std::sync::mpsc::channel();
+    // On a thread and a runtime of its own: the idle clients are spawned on the gateway's
+    // runtime, and a probe queued behind them would time the load generator, not the gateway.
     let prober = {
         let done = done.clone();
-        tokio::spawn(async move {
-            let mut latencies = Vec::new();
-            let mut failures = 0usize;
-            let mut tick = tokio::time::interval(Duration::from_millis(20));
-            while !done.is_cancelled() {
-                tick.tick().await;
-                let t = Instant::now();
-                match health.get(&health_url).send().await {
-                    Ok(r) if r.status() == 200 => latencies.push(t.elapsed().as_secs_f64() * 1e3),
-                    _ => failures += 1,
+        std::thread::spawn(move || -> anyhow::Result<(Vec<(f64, f64)>, usize)> {
+            let runtime = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?;
+            Ok(runtime.block_on(async move {
+                let health = client_from("127.0.0.2")?;
+                let warmed_up = health.get(&health_url).send().await.map(|_| ());
+                let _ = warm.send(warmed_up.is_ok());
+                warmed_up?;
+                let begun = Instant::now();
+                let mut latencies = Vec::new();
+                let mut failures = 0usize;
+                let mut tick = tokio::time::interval(Duration::from_millis(20));
+                while !done.is_cancelled() {
+                    tick.tick().await;
+                    let t = Instant::now();
+                    match health.get(&health_url).send().await {
+                        Ok(r) if r.status() == 200 => latencies.push((
+                            t.elapsed().as_secs_f64() * 1e3,
+                            t.duration_since(begun).as_secs_f64(),
+                        )),
+                        _ => failures += 1,
+                    }
                 }
-            }
-            (latencies, failures)
+                anyhow::Ok((latencies, failures))
+            })?)
         })
     };
+    if !warmed.recv().unwrap_or(false) {
+        anyhow::bail!("the health prober could not reach the gateway");
+    }
     let patience = Duration::from_secs(web_config.idle_timeout_secs * 2);
     let started = Instant::now();
     let connecting = Arc::new(Semaphore::new(128));
@@ -248,7 +265,17 @@ async fn run(o: Options) -> anyhow::Result<()> {
         }
     }
     done.cancel();
-    let (mut latencies, health_failures) = prober.await?;
+    let (answers, health_failures) = prober
+        .join()
+        .map_err(|_| anyhow::anyhow!("the health prober panicked"))??;
+    // When the slowest came, from the start of the idle connections: the clients share the
+    // gateway's two cores, so a peak while they connect or are closed is partly their own.
+    let slowest = answers
+        .iter()
+        .copied()
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map_or(f64::NAN, |(_, at)| at);
+    let mut latencies: Vec<f64> = answers.iter().map(|(ms, _)| *ms).collect();
     latencies.sort_by(f64::total_cmp);
     closed_after.sort_by(f64::total_cmp);
     let (rss, peak) = memory_mib();
@@ -262,9 +289,10 @@ async fn run(o: Options) -> anyhow::Result<()> {
         patience.as_secs(),
     );
     println!(
-        "health during: {} answers, p50 {:.1} ms, max {:.1} ms, {} failed; RSS {rss:.0} MiB, peak {peak:.0} MiB",
+        "health during: {} answers, p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms (at {slowest:.1} s), {} failed; RSS {rss:.0} MiB, peak {peak:.0} MiB",
         latencies.len(),
         percentile(&latencies, 0.5),
+        percentile(&latencies, 0.99),
         latencies.last().copied().unwrap_or(f64::NAN),
         health_failures,
     );

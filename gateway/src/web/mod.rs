@@ -239,13 +239,29 @@ pub fn content_security_policy(config: &WebConfig) -> HeaderValue {
     })
 }
 
+/// Connections the kernel may hold completed for the accept loop. A flood of connections
+/// overflows a short queue, and a connection dropped from a full queue looks open to its
+/// client while the gateway never sees it; past the caps the accept loop closes them at once,
+/// so a long queue costs only memory. (The kernel caps it at `net.core.somaxconn`.)
+const ACCEPT_QUEUE: u32 = 4096;
+
+/// A listening socket on `addr` with the [`ACCEPT_QUEUE`].
+fn listen(addr: SocketAddr) -> std::io::Result<tokio::net::TcpListener> {
+    let socket = if addr.is_ipv4() {
+        tokio::net::TcpSocket::new_v4()?
+    } else {
+        tokio::net::TcpSocket::new_v6()?
+    };
+    socket.set_reuseaddr(true)?;
+    socket.bind(addr)?;
+    socket.listen(ACCEPT_QUEUE)
+}
+
 /// Starts the web server on `config.web.listen`, with TLS when a certificate is configured.
 pub async fn start(app: AppHandle, config: &Config) -> Result<WebServer, WebError> {
     let (web, first_password) = prepare(app, config)?;
     let addr = config.web.listen;
-    let listener = tokio::net::TcpListener::bind(addr)
-        .await
-        .map_err(|source| WebError::Listen { addr, source })?;
+    let listener = listen(addr).map_err(|source| WebError::Listen { addr, source })?;
     let local_addr = listener
         .local_addr()
         .map_err(|source| WebError::Listen { addr, source })?;
