@@ -211,7 +211,7 @@ async fn run(o: Options) -> anyhow::Result<()> {
             let runtime = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .build()?;
-            Ok(runtime.block_on(async move {
+            runtime.block_on(async move {
                 let health = client_from("127.0.0.2")?;
                 let warmed_up = health.get(&health_url).send().await.map(|_| ());
                 let _ = warm.send(warmed_up.is_ok());
@@ -232,7 +232,7 @@ async fn run(o: Options) -> anyhow::Result<()> {
                     }
                 }
                 anyhow::Ok((latencies, failures))
-            })?)
+            })
         })
     };
     if !warmed.recv().unwrap_or(false) {
