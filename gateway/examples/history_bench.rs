@@ -1,15 +1,22 @@
 //! The history at size: fills an SQLite history with `--runs` runs (an 8×8 map and a path of
 //! 250 poses each) and `--events` events, through the store the gateway writes with, then
 //! reports the file's size, how long the pages the REST API serves take, and what recording
-//! costs the app (one `Writer::send`, the only history call on the supervisor's side).
+//! costs the app (one `Writer::send`, the only history call on the supervisor's side), and a
+//! run's decision times with the history on and off, side by side.
 //!
 //! ```sh
 //! cargo run --release -p gateway --example history_bench -- --runs 10000 --events 1000000
 //! ```
 
+use gateway::config::CleaningConfig;
 use gateway::history::sqlite::{SqliteReader, SqliteStore};
-use gateway::history::{FinishedRun, HistoryReader, HistoryStore, Record};
+use gateway::history::{FinishedRun, HistoryReader, HistoryStore, Record, Recorder, Writer};
+use gateway::maps::Loaded;
+use gateway::robot::{RobotEvent, RobotRequest, Sonar, SonarReading};
+use gateway::sensors::{Reading, SensorReading};
+use gateway::supervisor::{Input, Output, Setup, Supervisor};
 use shared::state::{EndReason, Level, LogEntry};
+use shared::Action;
 use shared::{Heading, Pos, Pose, Tile, TileMap};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -131,7 +138,133 @@ fn main() -> anyhow::Result<()> {
         );
         anyhow::Ok(())
     })?;
+
+    // A run's decisions with the history on and off, side by side: the supervisor stepped
+    // through whole runs of a furnished room, and with the history on each step's records
+    // made and sent as the app does.
+    runtime.block_on(async {
+        let store = SqliteStore::open(&path)?;
+        let reader = Arc::new(SqliteReader::open(&path)?);
+        let history = gateway::history::spawn(Box::new(store), reader, 4096, 365);
+        let (mut off, mut on) = (Vec::new(), Vec::new());
+        for round in 0..10 {
+            off.extend(decisions(round, None)?);
+            on.extend(decisions(round, Some(&history.writer))?);
+            // Let the writer catch up between runs, as it does between a run's moves.
+            tokio::task::yield_now().await;
+        }
+        off.sort();
+        on.sort();
+        let at = |t: &[Duration], q: f64| t[((t.len() - 1) as f64 * q) as usize].as_nanos();
+        println!(
+            "a run's decisions, 10 runs of a furnished 20×20 room each way: history off p50 {} ns, p99 {} ns; on p50 {} ns, p99 {} ns ({:.2}× at p50); {} dropped",
+            at(&off, 0.5),
+            at(&off, 0.99),
+            at(&on, 0.5),
+            at(&on, 0.99),
+            at(&on, 0.5) as f64 / at(&off, 0.5).max(1) as f64,
+            history.writer.lost(),
+        );
+        anyhow::Ok(())
+    })?;
     Ok(())
+}
+
+/// A 20×20 room with about 15% of its tiles furniture (seeded by `round`), start and end free.
+fn furnished(round: u64) -> Vec<bool> {
+    let mut state = round.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    (0..400)
+        .map(|i| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            i != 0 && i != 399 && state % 100 < 15
+        })
+        .collect()
+}
+
+/// Steps a supervisor through one whole run of [`furnished`]`(round)`, the robot doing every
+/// action but forward moves into furniture; how long each robot event took to decide, with
+/// the history's records for it made and sent to `writer` when there is one.
+fn decisions(round: u64, writer: Option<&Writer>) -> anyhow::Result<Vec<Duration>> {
+    let blocked = furnished(round);
+    let cfg = CleaningConfig {
+        width: 20,
+        height: 20,
+        ..CleaningConfig::default()
+    };
+    let setup = Setup {
+        lamp_period_ms: 1000,
+        start_sonar: "sonar1".into(),
+        virtual_clock: false,
+        virtual_thermometer: false,
+        wall_origin_ms: 1_797_325_200_000,
+        time_scale: 1.0,
+    };
+    let mut sup = Supervisor::new(cfg, setup)?;
+    let mut recorder = Recorder::new(1_797_325_200_000, 1.0, sup.state());
+    let mut now = Duration::ZERO;
+    sup.started(now);
+    let ready = [
+        Input::Robot(RobotEvent::Connected),
+        Input::Sensor(SensorReading {
+            reading: Reading::Temperature(21.0),
+            at: now,
+        }),
+        Input::Sensor(SensorReading {
+            reading: Reading::TimeOfDay(9 * 3600 + 30 * 60),
+            at: now,
+        }),
+        Input::Robot(RobotEvent::Sonar(SonarReading {
+            sonar: Sonar::Start,
+            distance: -1,
+            axis: "y".into(),
+        })),
+    ];
+    for input in ready {
+        sup.handle(now, input);
+    }
+    let mut out = sup.handle(
+        now,
+        Input::Start {
+            by: "bench".into(),
+            saved: Loaded::None,
+        },
+    );
+    let mut times = Vec::new();
+    while let Some(action) = out.iter().find_map(|o| match o {
+        Output::Robot(RobotRequest::Act(a)) => Some(*a),
+        _ => None,
+    }) {
+        now += Duration::from_millis(300);
+        let pose = sup.state().pose;
+        let ahead = pose.pos.step(pose.heading, 20, 20);
+        let event = match ahead {
+            Some(p)
+                if action == Action::Forward
+                    && blocked[usize::from(p.y) * 20 + usize::from(p.x)] =>
+            {
+                RobotEvent::Blocked { wall: false }
+            }
+            _ => RobotEvent::Done(action),
+        };
+        let t = Instant::now();
+        out = sup.handle(now, Input::Robot(event));
+        if let Some(writer) = writer {
+            let updates = out.iter().filter_map(|o| match o {
+                Output::Update(update) => Some(update),
+                _ => None,
+            });
+            for record in recorder.record(updates, sup.state()) {
+                writer.send(record);
+            }
+        }
+        times.push(t.elapsed());
+        if times.len() > 20_000 {
+            anyhow::bail!("the run never ended");
+        }
+    }
+    Ok(times)
 }
 
 /// Times 200 calls of `query`: p50 and max.
