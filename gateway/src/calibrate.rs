@@ -8,7 +8,8 @@
 //! far gives the speed, and `tile_ms` = tile size / speed. Then the robot turns north and
 //! drives back at the measured speed with the link keeping its pose estimate (sonar1 sees it
 //! all along the column; at the start tile the link touches the top wall and recentres), so it
-//! ends on the start tile's centre, ready for START.
+//! ends on the start tile's centre, ready for START. Last it measures `wall_clearance` with
+//! sonar1 from the wall back (see [`Driving::wall_clearance`]).
 //!
 //! Why this works in the virtual room: sonar1 sees the robot while its centre is within 1.5
 //! units of sonar1's column, and driving straight south keeps the centre exactly on column 0's
@@ -80,6 +81,16 @@ pub struct Calibration {
     pub tile_ms: u64,
     /// What sonar1 reported once the robot was back, if it saw it.
     pub back_at: Option<i64>,
+    /// How far from the top wall the robot's centre stops when the wall stops it, if sonar1's
+    /// readings could tell.
+    pub wall_clearance: Option<Clearance>,
+}
+
+/// A distance known to lie within `within` of `units`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clearance {
+    pub units: f64,
+    pub within: f64,
 }
 
 /// How to drive the robot while measuring.
@@ -235,6 +246,10 @@ pub async fn measure(
         }
     }
     let back_at = robot.stable_reading().await.ok();
+    let wall_clearance = match back_at {
+        Some(_) => robot.wall_clearance(speed, plan.tile_size, sonar_y).await?,
+        None => None,
+    };
     Ok(Calibration {
         samples,
         speed,
@@ -242,6 +257,53 @@ pub async fn measure(
         tile_size: plan.tile_size,
         tile_ms,
         back_at,
+        wall_clearance,
+    })
+}
+
+/// How far back from the wall each reading of [`Driving::wall_clearance`] is taken, in units:
+/// from the wall to past the start tile's centre.
+const CLEARANCE_STEPS: [f64; 9] = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0];
+
+/// Where the robot's centre can be along sonar1's axis for a reading `d` of a sonar at `s`:
+/// it reports `trunc(s − y)`.
+fn interval(s: f64, d: i64) -> (f64, f64) {
+    let d = d as f64;
+    match d {
+        _ if d > 0.0 => (s - d - 1.0, s - d),
+        _ if d < 0.0 => (s - d, s - d + 1.0),
+        _ => (s - 1.0, s + 1.0),
+    }
+}
+
+/// Where the wall stop must be for readings `(back, d)` taken `back` units from it: the
+/// stretch of the candidates (every 0.05 unit over `0..=limit`) that the most readings agree
+/// with, as its middle and half its width; `None` when no candidate suits half of them.
+pub fn wall_stop(readings: &[(f64, i64)], sonar: f64, limit: f64) -> Option<Clearance> {
+    let candidates: Vec<f64> = (0..=(limit / 0.05).round() as usize)
+        .map(|i| i as f64 * 0.05)
+        .collect();
+    let agree = |y: f64| {
+        readings
+            .iter()
+            .filter(|&&(back, d)| {
+                let (lo, hi) = interval(sonar, d);
+                (lo - 1e-9..=hi + 1e-9).contains(&(y + back))
+            })
+            .count()
+    };
+    let best = candidates.iter().map(|&y| agree(y)).max()?;
+    if best * 2 < readings.len() {
+        return None;
+    }
+    let fits: Vec<f64> = candidates
+        .into_iter()
+        .filter(|&y| agree(y) == best)
+        .collect();
+    let (lo, hi) = (*fits.first()?, *fits.last()?);
+    Some(Clearance {
+        units: (lo + hi) / 2.0,
+        within: (hi - lo) / 2.0 + 0.05,
     })
 }
 
@@ -357,6 +419,68 @@ impl Driving<'_> {
         Ok(())
     }
 
+    /// A timed move outside any action; whether something stopped it.
+    async fn nudge(&mut self, forward: bool, ms: u64) -> Result<bool, CalibrateError> {
+        self.request(RobotRequest::Nudge { forward, ms }).await?;
+        let patience = ACTION_PATIENCE + self.clock.to_real(Duration::from_millis(ms));
+        let outcome = tokio::time::timeout(patience, async {
+            loop {
+                if let RobotEvent::Nudged { blocked } = self.event().await? {
+                    return Ok(blocked);
+                }
+            }
+        })
+        .await;
+        let action = if forward {
+            Action::Forward
+        } else {
+            Action::BackUp
+        };
+        outcome.unwrap_or(Err(CalibrateError::Stuck(action)))
+    }
+
+    /// From the start tile, facing north: where the top wall stops the robot's centre. The
+    /// robot drives into the wall, then back from it by each of [`CLEARANCE_STEPS`] and into
+    /// it again, with sonar1's reading at each place: every reading bounds the wall stop to a
+    /// unit, shifted by how far back it was taken, and together they narrow it to about one
+    /// frame's step. Then it returns to the tile's centre. `None` if no wall stopped it.
+    async fn wall_clearance(
+        &mut self,
+        speed: f64,
+        tile: f64,
+        sonar_y: f64,
+    ) -> Result<Option<Clearance>, CalibrateError> {
+        let ms = |units: f64| (units / speed).round().max(1.0) as u64;
+        let mut readings = Vec::new();
+        for back in CLEARANCE_STEPS {
+            if !self.nudge(true, ms(tile)).await? {
+                warn!("no wall stopped the robot north of the start tile: wall_clearance not measured");
+                return Ok(None);
+            }
+            if back > 0.0 {
+                self.nudge(false, ms(back)).await?;
+            }
+            readings.push((back, self.stable_reading().await?));
+        }
+        info!(?readings, "sonar1 from the wall back");
+        let found = wall_stop(&readings, sonar_y, tile);
+        // Back to the centre, from where the last reading was taken.
+        let last = CLEARANCE_STEPS[CLEARANCE_STEPS.len() - 1];
+        let at = found.map_or(tile / 2.0, |c| c.units + last);
+        let to_centre = tile / 2.0 - at;
+        if to_centre.abs() > 0.05 {
+            // Facing north: backward is south, away from the wall.
+            self.nudge(to_centre < 0.0, ms(to_centre.abs())).await?;
+        }
+        if found.is_none() {
+            warn!(
+                ?readings,
+                "sonar1's readings from the wall back disagree: wall_clearance not measured"
+            );
+        }
+        Ok(found)
+    }
+
     /// The start sonar's distance once it reports the same twice in a row.
     async fn stable_reading(&mut self) -> Result<i64, CalibrateError> {
         let patience = self.clock.to_real(READING_PATIENCE);
@@ -407,6 +531,15 @@ pub fn read_robot_config(
 /// Written atomically: a temporary file in the same folder, synced, then renamed over the old
 /// one, so a crash leaves the old file or the new one, never half of one.
 pub fn write_tile_ms(path: &Path, tile_ms: u64) -> Result<(), CalibrateError> {
+    let value = i64::try_from(tile_ms).unwrap_or(i64::MAX);
+    write_robot_keys(path, &[("tile_ms", toml_edit::Value::from(value))])
+}
+
+/// [`write_tile_ms`] for every `(key, value)` of the `[robot]` table, in one write.
+pub fn write_robot_keys(
+    path: &Path,
+    keys: &[(&str, toml_edit::Value)],
+) -> Result<(), CalibrateError> {
     let io = |source| CalibrateError::Io {
         path: path.into(),
         source,
@@ -430,19 +563,17 @@ pub fn write_tile_ms(path: &Path, tile_ms: u64) -> Result<(), CalibrateError> {
             path: path.into(),
             problem: "`robot` must be a table".into(),
         })?;
-    let value = i64::try_from(tile_ms).unwrap_or(i64::MAX);
-    match robot
-        .get_mut("tile_ms")
-        .and_then(|item| item.as_value_mut())
-    {
-        // Replace only the number, so a comment after it on its line stays.
-        Some(old) => {
-            let decor = old.decor().clone();
-            *old = toml_edit::Value::from(value);
-            *old.decor_mut() = decor;
-        }
-        None => {
-            robot.insert("tile_ms", toml_edit::value(value));
+    for (key, value) in keys {
+        match robot.get_mut(key).and_then(|item| item.as_value_mut()) {
+            // Replace only the value, so a comment after it on its line stays.
+            Some(old) => {
+                let decor = old.decor().clone();
+                *old = value.clone();
+                *old.decor_mut() = decor;
+            }
+            None => {
+                robot.insert(key, toml_edit::Item::Value(value.clone()));
+            }
         }
     }
     write_atomic(path, document.to_string().as_bytes(), Access::AsBefore).map_err(io)
@@ -504,10 +635,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     print_report(&calibration, &config, &args);
     if args.write {
         if let Some(path) = &args.config {
-            write_tile_ms(path, calibration.tile_ms)?;
+            let tile_ms = i64::try_from(calibration.tile_ms).unwrap_or(i64::MAX);
+            let mut keys = vec![("tile_ms", toml_edit::Value::from(tile_ms))];
+            // To the nearest twentieth of a unit: finer than the readings can tell.
+            let clearance = calibration
+                .wall_clearance
+                .map(|c| (c.units * 20.0).round() / 20.0);
+            if let Some(units) = clearance {
+                keys.push(("wall_clearance", toml_edit::Value::from(units)));
+            }
+            write_robot_keys(path, &keys)?;
             println!(
-                "wrote tile_ms = {} to {}",
+                "wrote tile_ms = {}{} to {}",
                 calibration.tile_ms,
+                clearance.map_or(String::new(), |c| format!(" and wall_clearance = {c}")),
                 path.display()
             );
         }
@@ -533,6 +674,13 @@ fn print_report(calibration: &Calibration, config: &RobotConfig, args: &Args) {
         calibration.tile_size, args.floor_size, args.tiles
     );
     println!("tile_ms = {} (was {})", calibration.tile_ms, config.tile_ms);
+    match calibration.wall_clearance {
+        Some(c) => println!(
+            "wall_clearance = {:.2} ± {:.2} floor units from the wall to the stopped centre (was {})",
+            c.units, c.within, config.wall_clearance
+        ),
+        None => println!("wall_clearance: not measured (sonar1's readings by the wall did not tell)"),
+    }
     let start = calibration.samples.first().map(|s| s.distance);
     match calibration.back_at {
         Some(back) if Some(back) == start => {
@@ -572,6 +720,40 @@ mod tests {
         let line = fit(&samples(&[(0.0, 0), (100.0, 3), (200.0, 4), (300.0, 7)])).unwrap();
         assert!((line.slope - 0.022).abs() < 1e-9, "{line:?}");
         assert!(line.residual > 0.1);
+    }
+
+    /// sonar1's readings of a robot whose centre stops `stop` units from the wall, taken at
+    /// each of the clearance steps back from it (sonar1 on the wall: `trunc(0 − y)`).
+    fn from_the_wall(stop: f64) -> Vec<(f64, i64)> {
+        CLEARANCE_STEPS
+            .iter()
+            .map(|&back| (back, (-(stop + back)).trunc() as i64))
+            .collect()
+    }
+
+    #[test]
+    fn r_floor_clean_the_wall_stop_is_read_from_sonar1_as_the_robot_backs_off() {
+        // The original's point robot stops within a step of the wall; a square one flush, its
+        // centre half a tile out.
+        for stop in [0.1, 0.4, 1.5, 0.9] {
+            let found = wall_stop(&from_the_wall(stop), 0.0, 3.0).unwrap();
+            assert!(
+                (found.units - stop).abs() <= found.within && found.within <= 0.2,
+                "{stop}: {found:?}"
+            );
+        }
+        // One reading taken while the robot still rolled is outvoted.
+        let mut readings = from_the_wall(0.1);
+        readings[4].1 = -3;
+        let found = wall_stop(&readings, 0.0, 3.0).unwrap();
+        assert!((found.units - 0.1).abs() <= found.within, "{found:?}");
+        // Readings that fit nowhere say nothing.
+        let nonsense: Vec<(f64, i64)> = CLEARANCE_STEPS
+            .iter()
+            .enumerate()
+            .map(|(i, &back)| (back, if i % 2 == 0 { -5 } else { 3 }))
+            .collect();
+        assert_eq!(wall_stop(&nonsense, 0.0, 3.0), None);
     }
 
     #[test]

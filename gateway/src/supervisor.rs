@@ -485,6 +485,8 @@ impl Supervisor {
                 }
                 Sonar::Other(_) => {}
             },
+            // Only `ddr calibrate` nudges, and it runs no supervisor.
+            RobotEvent::Nudged { .. } => {}
         }
     }
 

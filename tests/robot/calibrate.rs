@@ -74,6 +74,9 @@ async fn the_default_room_measures_250_ms_a_tile_and_the_robot_comes_back() {
     assert!((calibration.speed - 0.012).abs() < 0.0012);
     assert_eq!(calibration.back_at, Some(-1));
     assert_back_at_the_start(&snapshot);
+    // The built-in robot stops flush against the wall: its centre half a tile out.
+    let clearance = calibration.wall_clearance.expect("wall_clearance measured");
+    assert!((clearance.units - 1.5).abs() <= 0.3, "{clearance:?}");
 }
 
 #[tokio::test]
@@ -108,7 +111,7 @@ async fn a_robot_away_from_the_start_point_is_refused() {
 }
 
 #[test]
-fn write_stores_tile_ms_and_keeps_the_users_comments() {
+fn write_stores_tile_ms_and_wall_clearance_and_keeps_the_users_comments() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ddr.toml");
     let original = "# Lab gateway; the robot is the three.js room on the lab PC.\n\
@@ -137,7 +140,10 @@ fn write_stores_tile_ms_and_keeps_the_users_comments() {
     let written = std::fs::read_to_string(&path).unwrap();
     for kept in [
         "# Lab gateway; the robot is the three.js room on the lab PC.\n[robot]\n# measured last spring\ntile_ms = ",
-        "\nturn_ms = 300\n\n[lamp]\nperiod_ms = 1000 # the 2018 default\n",
+        "\nturn_ms = 300\n",
+        "\n[lamp]\nperiod_ms = 1000 # the 2018 default\n",
+        // The built-in room's robot stops flush: its centre half a tile from the wall.
+        "\nwall_clearance = 1.5\n",
     ] {
         assert!(written.contains(kept), "{written}");
     }
@@ -188,6 +194,12 @@ async fn r_start_calibration_under_the_originals_physics_ends_centred_on_the_sta
         assert!(
             off <= 0.3,
             "{fps:?} fps: {off:.2} units from the start tile's centre, at {at:?}; {calibration:?}"
+        );
+        // The point robot stops within one step (0.2 units) of the wall.
+        let clearance = calibration.wall_clearance.expect("wall_clearance measured");
+        assert!(
+            (clearance.units - 0.1).abs() <= 0.3,
+            "{fps:?} fps: wall_clearance {clearance:?}"
         );
     }
 }

@@ -147,6 +147,8 @@ enum Step {
     /// A backward move of up to `distance` units towards the wall behind, to be stopped by it:
     /// how a bump's back-up learns where the robot is (see [`Driver::back_up`]).
     Behind { distance: f64 },
+    /// A [`RobotRequest::Nudge`]: its own command, nothing after it.
+    Nudge,
     /// Nothing sent: a moving obstacle is touching the robot, which waits for it to go and
     /// then sends its forward move again. A robot in a mover's reach cannot step in any
     /// direction, so taking those collisions for the tiles around would wall it in.
@@ -318,6 +320,7 @@ impl Driver {
                 self.timing.tile = Duration::from_millis(tile_ms.max(1));
                 return;
             }
+            RobotRequest::Nudge { forward, ms } => return self.nudge(now, forward, ms, out),
             RobotRequest::Act(action) => action,
         };
         if let Some(running) = self.running {
@@ -357,6 +360,30 @@ impl Driver {
             step,
             started: now,
             done_at: now + took + timing.settle + report,
+        });
+    }
+
+    /// A short timed move for measuring; whole frames, so never under one.
+    fn nudge(&mut self, now: Duration, forward: bool, ms: u64, out: &mut Vec<Output>) {
+        if let Some(running) = self.running {
+            warn!(running = ?running.action, "nudge requested while an action runs: rejected");
+            return;
+        }
+        let took = Duration::from_millis(ms).max(FRAME);
+        let (command, action) = if forward {
+            (Command::MoveForward(millis(took)), Action::Forward)
+        } else {
+            (Command::MoveBackward(millis(took)), Action::BackUp)
+        };
+        out.push(Output::Send(command));
+        if let Some(tracker) = &mut self.tracker {
+            tracker.pose = None;
+        }
+        self.running = Some(Running {
+            action,
+            step: Step::Nudge,
+            started: now,
+            done_at: now + took + self.timing.settle,
         });
     }
 
@@ -482,10 +509,19 @@ impl Driver {
             }
             return debug!(object, "collision ignored: standing still");
         };
+        if running.step == Step::Nudge {
+            if running.action == Action::Forward {
+                self.running = None;
+                out.push(Output::Emit(RobotEvent::Nudged { blocked: true }));
+            }
+            return;
+        }
         let forward = match running.step {
             Step::Action => running.action == Action::Forward,
             Step::Recentre { distance } => distance > 0.0,
             Step::Touch { .. } | Step::Behind { .. } => true,
+            // Answered above.
+            Step::Nudge => return,
             Step::GiveWay { since } => {
                 if now.saturating_sub(since) < MAX_GIVE_WAY {
                     self.touched_at = Some(now);
@@ -608,7 +644,8 @@ impl Driver {
                 self.emit_estimate(None, out);
                 out.push(Output::Emit(RobotEvent::Blocked { wall }));
             }
-            // A robot giving way has returned above.
+            // A robot giving way, or nudged, has returned above.
+            Step::Nudge => {}
             Step::Recentre { .. }
             | Step::Touch { .. }
             | Step::Behind { .. }
@@ -683,6 +720,10 @@ impl Driver {
             return;
         }
         self.running = None;
+        if running.step == Step::Nudge {
+            out.push(Output::Emit(RobotEvent::Nudged { blocked: false }));
+            return;
+        }
         if let Step::GiveWay { .. } = running.step {
             debug!("no touch for a while: the forward move again");
             let tile = self.tile_time();
@@ -741,8 +782,8 @@ impl Driver {
                 }
                 self.follow_up(now, running.action, out);
             }
-            // Sent again above.
-            Step::GiveWay { .. } => {}
+            // Sent again, or answered, above.
+            Step::GiveWay { .. } | Step::Nudge => {}
             Step::Recentre { distance } => {
                 tracker.estimate.moved(distance, tile_sigma / 2.0);
                 self.done(running.action, out);

@@ -55,6 +55,9 @@ pub enum RobotRequest {
     Retime { tile_ms: u64 },
     /// Stop now.
     Alarm,
+    /// A move of `ms` outside any action, for measuring (`ddr calibrate`): answered with
+    /// [`RobotEvent::Nudged`]. The tile pose is no longer followed until the next `Begin`.
+    Nudge { forward: bool, ms: u64 },
 }
 
 /// What the link reports.
@@ -67,6 +70,8 @@ pub enum RobotEvent {
         /// Why, for the user.
         reason: String,
     },
+    /// A [`RobotRequest::Nudge`] has ended, stopped by something (`blocked`) or not.
+    Nudged { blocked: bool },
     /// The action's time has passed: it is complete.
     Done(Action),
     /// The forward move hit something; the robot stands where it stopped. Send
