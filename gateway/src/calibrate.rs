@@ -9,7 +9,7 @@
 //! drives back at the measured speed with the link keeping its pose estimate (sonar1 sees it
 //! all along the column; at the start tile the link touches the top wall and recentres), so it
 //! ends on the start tile's centre, ready for START. Last it measures `wall_clearance` with
-//! sonar1 from the wall back (see [`Driving::wall_clearance`]).
+//! sonar1 from the wall back (see [`wall_stop`]).
 //!
 //! Why this works in the virtual room: sonar1 sees the robot while its centre is within 1.5
 //! units of sonar1's column, and driving straight south keeps the centre exactly on column 0's

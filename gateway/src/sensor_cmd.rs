@@ -32,7 +32,7 @@ pub struct Args {
     /// broker, or the embedded broker's address.
     #[arg(long)]
     pub broker: Option<String>,
-    /// The configuration file, for its [mqtt] and [sensors] tables (topics, fields, credentials).
+    /// The configuration file, for its `[mqtt]` and `[sensors]` tables (topics, fields, credentials).
     #[arg(long)]
     pub config: Option<PathBuf>,
 }
