@@ -4,6 +4,7 @@
 //! - [`model`]: the console's copy of the state and the rules that keep it current.
 //! - [`draw`]: where everything goes on the map canvas.
 //! - [`preview`]: the coverage path over the saved map.
+//! - [`history`]: the History tab's list, a run's replay, and a run's facts in words.
 //!
 //! The browser-only parts (wasm32):
 //! - `app`: the root component: the session, the live socket, the REST calls.
@@ -13,6 +14,7 @@
 //! - `session`, `browser`: the session in the tab's storage; the browser's clocks.
 
 pub mod draw;
+pub mod history;
 pub mod model;
 pub mod preview;
 
