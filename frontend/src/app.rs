@@ -3,19 +3,22 @@
 //! [`crate::view`].
 
 use crate::browser::{now_ms, precise_ms};
+use crate::history::{self, Replay, Runs, Shown};
 use crate::model::{self, Effect, Link, Live};
 use crate::net::{self, CallError, SocketEvent};
 use crate::preview::{self, Preview};
 use crate::session::Session;
 use crate::view::banner::banner;
 use crate::view::dashboard::{self, dashboard};
+use crate::view::history::{self as history_list, history_tab};
 use crate::view::login::LoginForm;
 use crate::view::preview::{self as preview_tab, preview_tab};
+use crate::view::replay::{self as replay_page, run_page};
 use crate::view::top_bar::{self, top_bar};
 use crate::view::Tab;
 use gloo::events::EventListener;
 use gloo::timers::callback::{Interval, Timeout};
-use shared::api::LoginResponse;
+use shared::api::{LoginResponse, RunDetail, RunsPage};
 use shared::TileMap;
 use std::cell::Cell;
 use std::rc::Rc;
@@ -42,7 +45,29 @@ pub enum Msg {
     CommandDone(Result<(), CallError>),
     Show(Tab),
     Saved(Result<Option<TileMap>, CallError>),
+    /// A page of the history arrived.
+    Runs(Result<RunsPage, CallError>),
+    /// The next, older page of the history.
+    More,
+    /// A listed run's details arrived, for its map picture.
+    Thumbnail(i64, Result<RunDetail, CallError>),
+    /// Open a run's page.
+    Open(i64),
+    Opened(i64, Result<RunDetail, CallError>),
+    /// Back from a run's page to the list.
+    Back,
+    Seek(usize),
+    PlayPause,
+    Speed(u32),
+    /// Time to move a playing replay on.
+    Frame,
 }
+
+/// A run as read for its page: `None` while it is read, then the run or why it could not be.
+type RunRead = Option<Result<Rc<Shown>, String>>;
+
+/// How often a playing replay is moved on: often enough for 16× to look smooth.
+const FRAME_MS: u32 = 50;
 
 pub struct App {
     session: Option<Session>,
@@ -63,6 +88,13 @@ pub struct App {
     /// How long working out the preview took in this browser.
     preview_ms: f64,
     resized: u32,
+    /// The History tab's list.
+    runs: Runs,
+    /// The run whose page is open, with what was read of it (`None` while it is read).
+    open: Option<(i64, RunRead)>,
+    replay: Replay,
+    /// Ticks while the replay plays, with the browser's time of the last tick.
+    player: Option<(Interval, f64)>,
     /// Removes itself from the window when the console goes.
     _on_resize: Option<EventListener>,
 }
@@ -96,6 +128,10 @@ impl Component for App {
             preview: None,
             preview_ms: 0.0,
             resized: 0,
+            runs: Runs::default(),
+            open: None,
+            replay: Replay::new(0),
+            player: None,
             _on_resize: on_resize,
         };
         if app.session.is_some() {
@@ -200,6 +236,13 @@ impl Component for App {
             }
             Msg::Show(tab) => {
                 self.tab = tab;
+                self.pause();
+                if tab == Tab::History {
+                    // Opening the tab lists the newest runs afresh.
+                    self.open = None;
+                    self.runs.reload();
+                    self.fetch_runs(ctx, None);
+                }
                 if tab == Tab::Preview {
                     self.preview = None;
                     if let Some(session) = &self.session {
@@ -227,6 +270,107 @@ impl Component for App {
                 });
                 self.preview_ms = precise_ms() - started;
                 true
+            }
+            Msg::Runs(result) => {
+                match result {
+                    Ok(page) => {
+                        self.runs.arrived(page);
+                        self.next_thumbnail(ctx);
+                    }
+                    Err(CallError::Unauthorized(why)) => self.end_session(Some(why)),
+                    Err(e) => self.runs.failed(e.sentence()),
+                }
+                true
+            }
+            Msg::More => {
+                if let Some(before) = self.runs.more() {
+                    self.fetch_runs(ctx, Some(before));
+                }
+                true
+            }
+            Msg::Thumbnail(id, result) => {
+                match result {
+                    Ok(detail) => self.runs.map_arrived(id, detail.map),
+                    Err(CallError::Unauthorized(why)) => {
+                        self.end_session(Some(why));
+                        return true;
+                    }
+                    // A picture is not worth an error: the run keeps its blank square.
+                    Err(_) => self.runs.map_arrived(id, None),
+                }
+                self.next_thumbnail(ctx);
+                self.tab == Tab::History
+            }
+            Msg::Open(id) => {
+                let Some(session) = &self.session else {
+                    return false;
+                };
+                let token = session.token.clone();
+                self.pause();
+                self.open = Some((id, None));
+                self.replay = Replay::new(0);
+                ctx.link()
+                    .send_future(async move { Msg::Opened(id, net::run(&token, id).await) });
+                true
+            }
+            Msg::Opened(id, result) => {
+                if self.open.as_ref().map(|(open, _)| *open) != Some(id) {
+                    return false;
+                }
+                let shown = match result {
+                    Ok(detail) => {
+                        self.replay = Replay::new(detail.path.len());
+                        Shown::of(detail)
+                            .map(Rc::new)
+                            .ok_or_else(|| "This run's path fits on no map.".to_string())
+                    }
+                    Err(CallError::Unauthorized(why)) => {
+                        self.end_session(Some(why));
+                        return true;
+                    }
+                    Err(e) => Err(e.sentence()),
+                };
+                self.open = Some((id, Some(shown)));
+                true
+            }
+            Msg::Back => {
+                self.pause();
+                self.open = None;
+                self.next_thumbnail(ctx);
+                true
+            }
+            Msg::Seek(step) => {
+                self.replay.seek(step);
+                true
+            }
+            Msg::PlayPause => {
+                self.replay.play_pause();
+                if self.replay.playing {
+                    let link = ctx.link().clone();
+                    let frames = Interval::new(FRAME_MS, move || link.send_message(Msg::Frame));
+                    self.player = Some((frames, precise_ms()));
+                } else {
+                    self.player = None;
+                }
+                true
+            }
+            Msg::Speed(speed) => {
+                self.replay.set_speed(speed);
+                true
+            }
+            Msg::Frame => {
+                let Some((_, last)) = self.player.as_mut() else {
+                    return false;
+                };
+                let now = precise_ms();
+                let ms = now - *last;
+                *last = now;
+                let moved = self.replay.advance(ms);
+                if !self.replay.playing {
+                    self.player = None;
+                    return true;
+                }
+                moved
             }
         }
     }
@@ -263,6 +407,23 @@ impl Component for App {
                 compute_ms: self.preview_ms,
                 resized: self.resized,
             }),
+            Tab::History => match &self.open {
+                Some((id, shown)) => run_page(&replay_page::Props {
+                    id: *id,
+                    shown: shown.as_ref(),
+                    replay: &self.replay,
+                    resized: self.resized,
+                    on_back: link.callback(|()| Msg::Back),
+                    on_seek: link.callback(Msg::Seek),
+                    on_play_pause: link.callback(|()| Msg::PlayPause),
+                    on_speed: link.callback(Msg::Speed),
+                }),
+                None => history_tab(&history_list::Props {
+                    runs: &self.runs,
+                    on_open: link.callback(Msg::Open),
+                    on_more: link.callback(|()| Msg::More),
+                }),
+            },
         };
         html! {
             <>
@@ -342,6 +503,39 @@ impl App {
         }
     }
 
+    /// Asks for a page of the history: the newest, or those older than `before`.
+    fn fetch_runs(&self, ctx: &Context<Self>, before: Option<i64>) {
+        let Some(session) = &self.session else {
+            return;
+        };
+        let token = session.token.clone();
+        ctx.link()
+            .send_future(async move { Msg::Runs(net::runs(&token, before, history::PAGE).await) });
+    }
+
+    /// Fetches the next listed run's map for its picture, one at a time and only while the
+    /// list is shown, so the requests stay as few as the runs listed.
+    fn next_thumbnail(&mut self, ctx: &Context<Self>) {
+        if self.tab != Tab::History || self.open.is_some() {
+            return;
+        }
+        let Some(session) = &self.session else {
+            return;
+        };
+        let Some(id) = self.runs.next_map() else {
+            return;
+        };
+        let token = session.token.clone();
+        ctx.link()
+            .send_future(async move { Msg::Thumbnail(id, net::run(&token, id).await) });
+    }
+
+    /// Stops a playing replay where it is.
+    fn pause(&mut self) {
+        self.player = None;
+        self.replay.playing = false;
+    }
+
     fn end_session(&mut self, why: Option<String>) {
         Session::forget();
         self.session = None;
@@ -349,6 +543,9 @@ impl App {
         self.retry = None;
         self.live = Live::default();
         self.preview = None;
+        self.runs = Runs::default();
+        self.open = None;
+        self.pause();
         self.tab = Tab::Live;
         self.command_error = None;
         self.login_error = why;

@@ -3,6 +3,7 @@
 
 use crate::browser::precise_ms;
 use crate::draw::{self, Layout, Scene};
+use crate::history;
 use crate::preview::Preview;
 use shared::pose::Estimate;
 use shared::state::State;
@@ -25,6 +26,14 @@ pub enum Drawing {
     },
     /// The saved map and the path the cleaner would take over it, worked out once.
     Preview(Rc<Preview>),
+    /// A run's learned map, small, for its line in the History list.
+    Thumbnail(Rc<TileMap>),
+    /// A run's map with its path replayed up to `step`: the trail so far, the robot there.
+    Replay {
+        map: Rc<TileMap>,
+        path: Rc<Vec<Pose>>,
+        step: usize,
+    },
 }
 
 impl Drawing {
@@ -44,29 +53,46 @@ impl Drawing {
         match self {
             Drawing::Live { map, .. } => map,
             Drawing::Preview(preview) => &preview.map,
+            Drawing::Thumbnail(map) | Drawing::Replay { map, .. } => map,
         }
     }
 
     fn pose(&self) -> Option<Pose> {
         match self {
             Drawing::Live { pose, .. } => Some(*pose),
-            Drawing::Preview(_) => None,
+            Drawing::Replay { path, step, .. } => history::pose_at(path, *step),
+            Drawing::Preview(_) | Drawing::Thumbnail(_) => None,
         }
     }
 
-    /// Tiles to join with a line from the robot (or the start).
-    fn path(&self) -> &[Pos] {
+    /// Where the line goes, in canvas pixels: the plan from the robot, the preview's path
+    /// from the start, or a replay's trail so far.
+    fn line(&self, l: &Layout) -> Vec<(f64, f64)> {
         match self {
-            Drawing::Live { planned, .. } => planned,
-            Drawing::Preview(preview) => &preview.path,
+            Drawing::Live { planned, pose, .. } => l.path(Some(pose.pos), planned),
+            Drawing::Preview(preview) => l.path(Some(Pos::new(0, 0)), &preview.path),
+            Drawing::Thumbnail(_) => Vec::new(),
+            Drawing::Replay { path, step, .. } => l.path(None, &history::trail(path, *step)),
         }
     }
 
     fn path_colour(&self) -> &'static str {
         match self {
-            Drawing::Live { .. } => draw::PATH_COLOUR,
             Drawing::Preview(_) => draw::PREVIEW_COLOUR,
+            _ => draw::PATH_COLOUR,
         }
+    }
+
+    /// The step a replay shows and the robot's pose there (`x,y,heading`), for the page's
+    /// readers and its tests.
+    fn replayed(&self) -> (Option<String>, Option<String>) {
+        let Drawing::Replay { step, .. } = self else {
+            return (None, None);
+        };
+        let pose = self
+            .pose()
+            .map(|p| format!("{},{},{}", p.pos.x, p.pos.y, p.heading.letter()));
+        (Some(step.to_string()), pose)
     }
 }
 
@@ -75,7 +101,7 @@ pub struct Props {
     pub drawing: Drawing,
     /// Changes when the window is resized, so the canvas is fitted again.
     pub generation: u32,
-    pub id: &'static str,
+    pub id: AttrValue,
     pub label: AttrValue,
 }
 
@@ -96,10 +122,12 @@ impl Component for MapCanvas {
     fn view(&self, ctx: &Context<Self>) -> Html {
         let p = ctx.props();
         let cleaned = p.drawing.map().count(shared::Tile::Cleaned);
+        let (step, robot) = p.drawing.replayed();
         html! {
             <div class="canvas-box">
-                <canvas id={p.id} ref={self.canvas.clone()} role="img"
-                    aria-label={p.label.clone()} data-cleaned={cleaned.to_string()} />
+                <canvas id={p.id.clone()} ref={self.canvas.clone()} role="img"
+                    aria-label={p.label.clone()} data-cleaned={cleaned.to_string()}
+                    data-step={step} data-robot={robot} />
             </div>
         }
     }
@@ -194,8 +222,7 @@ fn paint(canvas: &HtmlCanvasElement, drawing: &Drawing) {
         ctx.fill_rect(s.x, s.y, s.w, s.h);
     }
     let pose = drawing.pose();
-    let from = pose.map(|pose| pose.pos).or(Some(shared::Pos::new(0, 0)));
-    let path = l.path(from, drawing.path());
+    let path = drawing.line(&l);
     if path.len() > 1 {
         ctx.begin_path();
         ctx.set_stroke_style_str(drawing.path_colour());
@@ -211,7 +238,7 @@ fn paint(canvas: &HtmlCanvasElement, drawing: &Drawing) {
     }
     let estimate = match drawing {
         Drawing::Live { estimate, .. } => *estimate,
-        Drawing::Preview(_) => None,
+        _ => None,
     };
     if let Some(pose) = pose {
         // Where the gateway believes the robot is, with a ring of its doubt; else on its tile.

@@ -3,9 +3,10 @@
 use futures_util::{SinkExt, StreamExt};
 use gloo::net::http::{Request, Response};
 use gloo::net::websocket::{futures::WebSocket, Message};
+use serde::de::DeserializeOwned;
 use shared::api::{
-    route, ClientMessage, ConfigView, ErrorBody, ErrorCode, LoginRequest, LoginResponse, SavedMap,
-    ServerMessage,
+    route, ClientMessage, ConfigView, ErrorBody, ErrorCode, LoginRequest, LoginResponse, RunDetail,
+    RunsPage, SavedMap, ServerMessage,
 };
 use shared::state::{Refusal, Refusals};
 use shared::TileMap;
@@ -132,6 +133,33 @@ pub async fn saved_map(token: &str) -> Result<Option<TileMap>, CallError> {
             .map_err(|e| CallError::Failed(e.to_string())),
         _ => Err(error_of(response).await),
     }
+}
+
+/// The body of a good answer, or the error of any other.
+async fn answer<T: DeserializeOwned>(response: Response) -> Result<T, CallError> {
+    if !response.ok() {
+        return Err(error_of(response).await);
+    }
+    response.json().await.map_err(|e| {
+        CallError::Failed(format!(
+            "The gateway sent an answer this console does not understand: {e}"
+        ))
+    })
+}
+
+/// `GET /api/runs`: a page of `limit` runs older than `before` (the newest without it).
+pub async fn runs(token: &str, before: Option<i64>, limit: u32) -> Result<RunsPage, CallError> {
+    let path = match before {
+        Some(before) => format!("{}?limit={limit}&before={before}", route::RUNS),
+        None => format!("{}?limit={limit}", route::RUNS),
+    };
+    answer(get(token, &path).await?).await
+}
+
+/// `GET /api/runs/{id}`: a run with its learned map and the robot's path.
+pub async fn run(token: &str, id: i64) -> Result<RunDetail, CallError> {
+    let path = route::RUN.replace("{id}", &id.to_string());
+    answer(get(token, &path).await?).await
 }
 
 /// What the socket task reports.

@@ -38,7 +38,7 @@ pub fn dashboard(props: &Props<'_>) -> Html {
                 <h2>{ "Map" }</h2>
                 <MapCanvas id="map" drawing={Drawing::live(state)}
                     generation={props.resized} label={label} />
-                { legend(true) }
+                { legend(crate::draw::PATH_COLOUR, "robot and its plan") }
             </section>
             <div class="side">
                 { run_card(&run_card::Props {

@@ -3,9 +3,9 @@
 use crate::draw::{self, LEGEND};
 use yew::prelude::*;
 
-/// The legend under the live map (`live`: the robot and its plan) or the preview (the
-/// coverage path).
-pub fn legend(live: bool) -> Html {
+/// The legend under a map, with what its line is (the robot's plan, the coverage path, a
+/// replay's trail) and the line's colour.
+pub fn legend(line_colour: &str, line_name: &str) -> Html {
     html! {
         <ul class="legend">
             { for LEGEND.iter().map(|(_, colour, name)| html! {
@@ -14,11 +14,7 @@ pub fn legend(live: bool) -> Html {
             <li><span class="swatch ring" style={format!("border-color:{}", draw::START_COLOUR)}></span>{ "start" }</li>
             <li><span class="swatch ring" style={format!("border-color:{}", draw::END_COLOUR)}></span>{ "end" }</li>
             <li><span class="swatch" style={format!("background:{}", draw::SONAR_COLOUR)}></span>{ "sonar" }</li>
-            if live {
-                <li><span class="swatch line" style={format!("background:{}", draw::PATH_COLOUR)}></span>{ "robot and its plan" }</li>
-            } else {
-                <li><span class="swatch line" style={format!("background:{}", draw::PREVIEW_COLOUR)}></span>{ "coverage path" }</li>
-            }
+            <li><span class="swatch line" style={format!("background:{line_colour}")}></span>{ line_name }</li>
         </ul>
     }
 }

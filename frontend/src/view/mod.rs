@@ -9,15 +9,19 @@ pub mod banner;
 pub mod conditions;
 pub mod dashboard;
 pub mod events;
+pub mod history;
 pub mod legend;
 pub mod login;
 pub mod preview;
+pub mod replay;
 pub mod run_card;
 pub mod top_bar;
 
-/// The two views of a logged-in console.
+/// The views of a logged-in console.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Tab {
     Live,
     Preview,
+    /// The runs recorded, and a run's replay.
+    History,
 }

@@ -44,7 +44,7 @@ pub fn preview_tab(props: &Props) -> Html {
                         Worked out in {:.0} ms in this browser.",
                         p.actions, p.forward, p.turns, p.bumps, props.compute_ms) }
                 </p>
-                { legend(false) }
+                { legend(crate::draw::PREVIEW_COLOUR, "coverage path") }
                 </>
             }
         }

@@ -30,6 +30,7 @@ pub fn top_bar(props: &Props) -> Html {
             <nav>
                 { tab(Tab::Live, "Live", "tab-live") }
                 { tab(Tab::Preview, "Map preview", "tab-preview") }
+                { tab(Tab::History, "History", "tab-history") }
             </nav>
             <span class="who" id="who">{ format!("{} · {}", props.username, props.role.as_str()) }</span>
             <button id="logout" class="quiet" onclick={move |_| on_logout.emit(())}>{ "Log out" }</button>

@@ -1,0 +1,93 @@
+//! The History tab's list: the runs, newest first, each with when it started, how long it
+//! took, how it ended, its tiles, who started it and a small picture of the map it learned.
+
+use crate::canvas::{Drawing, MapCanvas};
+use crate::history::{self, Runs};
+use shared::api::RunSummary;
+use yew::prelude::*;
+
+/// What it shows and where what the user does goes.
+pub struct Props<'a> {
+    pub runs: &'a Runs,
+    /// A run was picked: its id.
+    pub on_open: Callback<i64>,
+    /// The next, older page.
+    pub on_more: Callback<()>,
+}
+
+pub fn history_tab(props: &Props<'_>) -> Html {
+    let runs = props.runs;
+    let list = if runs.runs.is_empty() && !runs.loading && runs.error.is_none() {
+        html! { <p class="muted" id="no-runs">{ "No run has been recorded yet." }</p> }
+    } else {
+        html! {
+            <ol id="runs" class="runs" data-loading={runs.loading.to_string()}>
+                { for runs.runs.iter().map(|r| line(r, runs, &props.on_open)) }
+            </ol>
+        }
+    };
+    let on_more = props.on_more.clone();
+    html! {
+        <main class="grid single">
+            <section class="card">
+                <h2>{ "History" }</h2>
+                { list }
+                if runs.loading {
+                    <p class="muted">{ "Reading the history…" }</p>
+                }
+                if let Some(error) = &runs.error {
+                    <p id="history-error" class="error" role="alert">{ error }</p>
+                }
+                if runs.next_before.is_some() && !runs.loading {
+                    <button id="more" onclick={move |_| on_more.emit(())}>{ "More" }</button>
+                }
+            </section>
+        </main>
+    }
+}
+
+/// One run's line: a button that opens its page.
+fn line(run: &RunSummary, runs: &Runs, on_open: &Callback<i64>) -> Html {
+    let id = run.id;
+    let on_open = on_open.clone();
+    // Until its map has come (and for a run without one), a blank square holds its place.
+    let picture = match runs.map(id) {
+        Some(map) => html! {
+            <MapCanvas id={format!("thumb-{id}")} drawing={Drawing::Thumbnail(map.clone())}
+                generation={0} label={format!("The map run {id} learned")} />
+        },
+        None => html! { <span class="thumb-blank"></span> },
+    };
+    let outcome_class = classes!("outcome", history::outcome_class(run));
+    html! {
+        <li key={id} data-run={id.to_string()} data-outcome={run.outcome.clone().unwrap_or_default()}>
+            <button class="run-line" onclick={move |_| on_open.emit(id)}>
+                <span class="thumb" aria-hidden="true">{ picture }</span>
+                <span class="run-facts">
+                    <span class="when">{ local_time(&run.started_at) }</span>
+                    <span class={outcome_class}>{ history::outcome(run) }</span>
+                    <span class="muted">
+                        { format!("{} · {} · started by {}", history::duration(run.duration_ms),
+                            history::tiles(run), run.started_by) }
+                    </span>
+                </span>
+            </button>
+        </li>
+    }
+}
+
+/// A moment of the history, as the date and time of day in this browser's time zone (as the event
+/// times are); the gateway's own text when the browser cannot read it.
+pub fn local_time(rfc3339: &str) -> String {
+    let at = js_sys::Date::new(&wasm_bindgen::JsValue::from_str(rfc3339));
+    if at.get_time().is_nan() {
+        return rfc3339.to_string();
+    }
+    history::date_time(
+        at.get_full_year(),
+        at.get_month() + 1,
+        at.get_date(),
+        at.get_hours(),
+        at.get_minutes(),
+    )
+}
