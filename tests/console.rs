@@ -6,7 +6,8 @@
 //! R-BlinkHue (the lamp indicator follows the lamp) and R-NoManual (a viewer has no START,
 //! nobody has more than START and STOP), on a desktop and at a phone's 360×640; the gateway
 //! going away and coming back (and the console opened again meanwhile, from what its service
-//! worker kept); the manifest; the run card first on a phone; the live state through a proxy
+//! worker kept); the manifest; the run card first on a phone; the History tab (the run just
+//! stopped listed with its outcome, its path replayed over its map); the live state through a proxy
 //! that, like `trunk serve`'s,
 //! upgrades the WebSocket without echoing its subprotocol. Screenshots go to
 //! `target/screenshots/`. Waits are MutationObservers in the page, not sleeps.
@@ -433,6 +434,120 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     let summary = text(&desk, "preview-summary").await;
     assert!(summary.starts_with("87 actions"), "{summary}");
     screenshot(&desk, "desktop-preview").await;
+
+    // History: the run just stopped comes first, with its outcome. The history is written
+    // behind the live state, so the tab is opened again (it lists afresh) until it is there.
+    let mut listed = String::new();
+    for _ in 0..20 {
+        click(&desk, "#tab-history").await;
+        until(
+            &desk,
+            "the history's first page",
+            "document.querySelector('#runs[data-loading=\"false\"]') \
+             || document.getElementById('history-error')",
+        )
+        .await;
+        listed = js(
+            &desk,
+            "const r = document.querySelector('#runs li'); \
+             return r ? r.dataset.outcome + '|' + r.textContent : ''",
+        )
+        .await
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+        if listed.starts_with("stopped|") {
+            break;
+        }
+    }
+    assert!(listed.starts_with("stopped|"), "{listed}");
+    assert!(
+        listed.contains("stopped by olga") && listed.contains("started by olga"),
+        "{listed}"
+    );
+    // Its small map follows the list.
+    until(
+        &desk,
+        "the run's map picture",
+        "document.querySelector('#runs li canvas')",
+    )
+    .await;
+    screenshot(&desk, "desktop-history").await;
+
+    // Its page: the scrubber moves the robot drawn over the map along the path.
+    click(&desk, "#runs li button").await;
+    until(
+        &desk,
+        "the run's replay",
+        "document.getElementById('replay') && document.getElementById('scrubber')",
+    )
+    .await;
+    let outcome = text(&desk, "run-outcome").await;
+    assert_eq!(outcome, "stopped by olga");
+    let robot = "return document.getElementById('replay').dataset.robot";
+    let first = js(&desk, robot).await;
+    assert_eq!(
+        js(
+            &desk,
+            "return document.getElementById('replay').dataset.step"
+        )
+        .await,
+        json!("0")
+    );
+    let last = js(
+        &desk,
+        "return Number(document.getElementById('scrubber').max)",
+    )
+    .await
+    .as_u64()
+    .expect("the scrubber's last step");
+    assert!(last >= 3, "the path has the run's steps: {last}");
+    js(
+        &desk,
+        "const s = document.getElementById('scrubber'); s.value = s.max;
+         s.dispatchEvent(new Event('input', {bubbles: true}));",
+    )
+    .await;
+    until(
+        &desk,
+        "the robot at the last step",
+        &format!("document.getElementById('replay').dataset.step === '{last}'"),
+    )
+    .await;
+    let moved = js(&desk, robot).await;
+    assert_ne!(first, moved, "the robot drawn moved along the path");
+    let caption = text(&desk, "replay-step").await;
+    assert!(
+        caption.starts_with(&format!("Step {last} of {last}: at (")),
+        "{caption}"
+    );
+    screenshot(&desk, "desktop-replay").await;
+    // Played at 16× from the end, it starts over and runs through every step by itself.
+    js(
+        &desk,
+        "window.steps = new Set(); const c = document.getElementById('replay');
+         new MutationObserver(() => window.steps.add(c.dataset.step))
+             .observe(c, {attributes: true, attributeFilter: ['data-step']});",
+    )
+    .await;
+    click(&desk, "#speed-16").await;
+    click(&desk, "#play").await;
+    until(
+        &desk,
+        "the replay to play to the end",
+        &format!(
+            "window.steps.has('0') && document.getElementById('replay').dataset.step === '{last}' \
+             && document.getElementById('play').textContent === 'Play'"
+        ),
+    )
+    .await;
+    let seen = js(&desk, "return window.steps.size").await;
+    assert!(
+        seen.as_u64().is_some_and(|n| n >= 3),
+        "steps drawn on the way: {seen}"
+    );
+    click(&desk, "#back").await;
+    until(&desk, "the list again", "document.getElementById('runs')").await;
 
     // A token the gateway does not accept brings the login back.
     js(
