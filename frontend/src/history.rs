@@ -4,7 +4,6 @@
 
 use shared::api::{RunDetail, RunSummary, RunsPage};
 use shared::{Heading, Pos, Pose, TileMap};
-use std::collections::HashMap;
 use std::rc::Rc;
 
 /// How many runs one page of the list asks for. Each listed run costs one request for its
@@ -21,8 +20,9 @@ pub struct Runs {
     pub loading: bool,
     /// Why the last page could not be read.
     pub error: Option<String>,
-    /// Each run's learned map once fetched; `None` when it has none.
-    maps: HashMap<i64, Option<Rc<TileMap>>>,
+    /// Each run's learned map once fetched (`None` when it has none), by run id. A list, as
+    /// it holds only the runs listed.
+    maps: Vec<(i64, Option<Rc<TileMap>>)>,
     /// The run whose map is on its way: one at a time, so a page's maps come one by one.
     fetching: Option<i64>,
 }
@@ -35,7 +35,7 @@ impl Runs {
         self.next_before = None;
         self.loading = true;
         self.error = None;
-        self.maps.retain(|_, map| map.is_some());
+        self.maps.retain(|(_, map)| map.is_some());
     }
 
     /// Asks for the next page; `None` when there is none or one is on its way.
@@ -71,7 +71,7 @@ impl Runs {
             .runs
             .iter()
             .map(|r| r.id)
-            .find(|id| !self.maps.contains_key(id))?;
+            .find(|id| !self.maps.iter().any(|(known, _)| known == id))?;
         self.fetching = Some(id);
         Some(id)
     }
@@ -82,12 +82,16 @@ impl Runs {
         if self.fetching == Some(id) {
             self.fetching = None;
         }
-        self.maps.insert(id, map.map(Rc::new));
+        self.maps.retain(|(known, _)| *known != id);
+        self.maps.push((id, map.map(Rc::new)));
     }
 
     /// The map fetched for a run's picture, if any.
     pub fn map(&self, id: i64) -> Option<&Rc<TileMap>> {
-        self.maps.get(&id).and_then(Option::as_ref)
+        self.maps
+            .iter()
+            .find(|(known, _)| *known == id)
+            .and_then(|(_, map)| map.as_ref())
     }
 }
 
