@@ -642,6 +642,23 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     );
     screenshot(&phone, "phone-viewer").await;
 
+    // A viewer has the History too, and on a phone it fits the screen.
+    click(&phone, "#tab-history").await;
+    until(
+        &phone,
+        "the history on the phone",
+        "document.querySelector('#runs li[data-outcome=\"stopped\"] canvas')",
+    )
+    .await;
+    let width = js(
+        &phone,
+        "return [window.innerWidth, document.documentElement.scrollWidth]",
+    )
+    .await;
+    assert_eq!(width, json!([360, 360]), "the history fits the phone");
+    screenshot(&phone, "phone-history").await;
+    click(&phone, "#tab-live").await;
+
     // Installable: the manifest says how, and the service worker has kept the console's files.
     let pwa = phone
         .execute_async(
