@@ -298,14 +298,7 @@ async fn remove(config: HomeAssistantConfig, mqtt: Mqtt, shutdown: CancellationT
         .iter()
         .filter(|topic| session.publisher.publish_reliably(topic, Vec::new(), true))
         .count() as u64;
-    let _ = tokio::time::timeout(LAST_WAIT, async {
-        while *session.acknowledged.borrow_and_update() < before + sent {
-            if session.acknowledged.changed().await.is_err() {
-                break;
-            }
-        }
-    })
-    .await;
+    session.acknowledged_by(before + sent, LAST_WAIT).await;
 }
 
 /// Whether the broker refuses anonymous clients, asked until it answers (with the one
@@ -443,14 +436,7 @@ async fn run(config: HomeAssistantConfig, mqtt: Mqtt, app: AppHandle, shutdown: 
             "offline",
             true,
         ));
-        let _ = tokio::time::timeout(LAST_WAIT, async {
-            while *session.acknowledged.borrow_and_update() < before + sent {
-                if session.acknowledged.changed().await.is_err() {
-                    break;
-                }
-            }
-        })
-        .await;
+        session.acknowledged_by(before + sent, LAST_WAIT).await;
     }
 }
 

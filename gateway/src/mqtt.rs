@@ -743,6 +743,13 @@ pub struct MqttSession {
 }
 
 impl MqttSession {
+    /// Waits, for at most `patience`, until the broker has acknowledged `count` QoS 1
+    /// publications on this session; whether it has.
+    pub async fn acknowledged_by(&mut self, count: u64, patience: Duration) -> bool {
+        let reached = self.acknowledged.wait_for(|n| *n >= count);
+        matches!(tokio::time::timeout(patience, reached).await, Ok(Ok(_)))
+    }
+
     /// The next message, or `None` once `shutdown` is cancelled or the session has ended: the
     /// loop every subscriber task runs.
     pub async fn next_message(&mut self, shutdown: &CancellationToken) -> Option<Message> {

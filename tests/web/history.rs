@@ -1,7 +1,7 @@
 //! The history against the real `ddr serve` and its SQLite file: a run's record and its events
 //! survive a restart, even a SIGKILL mid-run, and the history routes answer as documented.
 
-use super::security::{add_user, folder, open_socket, serve, token, Gateway, Socket};
+use super::security::{add_user, folder, open_socket, post, serve, token, Gateway, Socket};
 use crate::support::{calm_room, error_code, my_turn, within};
 use futures_util::StreamExt;
 use shared::api::{ErrorCode, EventsPage, RunDetail, RunExport, RunsPage, ServerMessage};
@@ -66,17 +66,6 @@ async fn get<T: serde::de::DeserializeOwned>(gateway: &Gateway, path: &str, toke
         .unwrap();
     assert_eq!(response.status(), 200, "{path}");
     response.json().await.unwrap()
-}
-
-async fn post(gateway: &Gateway, path: &str, token: &str) -> u16 {
-    reqwest::Client::new()
-        .post(gateway.url(path))
-        .bearer_auth(token)
-        .send()
-        .await
-        .unwrap()
-        .status()
-        .as_u16()
 }
 
 /// Asks until the history holds what `done` wants: the writer commits a moment after the

@@ -147,15 +147,20 @@ pub(super) async fn token(gateway: &Gateway, name: &str, password: &str) -> Stri
     body["token"].as_str().unwrap().to_owned()
 }
 
-async fn start_clean(gateway: &Gateway, token: &str) -> u16 {
+/// The status of a POST to `path` with `token`.
+pub(super) async fn post(gateway: &Gateway, path: &str, token: &str) -> u16 {
     reqwest::Client::new()
-        .post(gateway.url("/api/clean/start"))
+        .post(gateway.url(path))
         .bearer_auth(token)
         .send()
         .await
         .unwrap()
         .status()
         .as_u16()
+}
+
+async fn start_clean(gateway: &Gateway, token: &str) -> u16 {
+    post(gateway, "/api/clean/start", token).await
 }
 
 async fn status(gateway: &Gateway, token: &str) -> u16 {
