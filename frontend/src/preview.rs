@@ -7,7 +7,7 @@
 //! is a first run over an empty room.
 
 use shared::sim::{self, Cell, Room};
-use shared::{Action, Heading, Outcome, Pos, Pose, Tile, TileMap};
+use shared::{Action, Heading, Outcome, Pos, Pose, TileMap};
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Preview {
@@ -32,20 +32,8 @@ pub fn coverage(saved: Option<&TileMap>, width: u16, height: u16) -> Result<Prev
         Some(map) => map.clone(),
         None => TileMap::new(usize::from(width), usize::from(height)).map_err(|e| e.to_string())?,
     };
-    let cells = map
-        .tiles()
-        .iter()
-        .map(|t| {
-            if *t == Tile::Obstacle {
-                Cell::Fixed
-            } else {
-                Cell::Free
-            }
-        })
-        .collect();
     let (w, h) = (map.width(), map.height());
-    let room =
-        Room::from_cells(usize::from(w), usize::from(h), cells).map_err(|e| e.to_string())?;
+    let room = Room::from_saved(&map);
     let report = sim::run(
         &room,
         saved.cloned(),

@@ -261,8 +261,8 @@ struct Class {
     rooms: Vec<Room>,
 }
 
-fn classes(quick: bool) -> Vec<Class> {
-    let mut rng = Rng(0x2018_5eed);
+fn classes(quick: bool, seed: u64) -> Vec<Class> {
+    let mut rng = Rng(seed);
     let empty_sizes: &[(usize, usize)] = if quick {
         &[(8, 8), (5, 3)]
     } else {
@@ -597,11 +597,33 @@ struct Tally {
     worst_second_vs_floor: f64,
     /// Second runs that cost more than the first run of the same room.
     second_costlier: usize,
+    /// Where the actions went, first and second runs: revisits, turns, bumps (with back-ups).
+    split1: [usize; 3],
+    split2: [usize; 3],
+}
+
+/// A run's actions beyond its cleaning moves: forward moves onto tiles already cleaned, turns,
+/// and bumps with their back-ups.
+fn split(report: &sim::Report) -> [usize; 3] {
+    let moved = report.forward - report.bumps;
+    [
+        moved - (report.cleaned_tiles - 1),
+        report.turns,
+        report.bumps + report.backups,
+    ]
 }
 
 fn main() {
     // `cargo test --benches` runs benches once with --bench absent; keep that quick.
     let quick = !std::env::args().any(|a| a == "--bench");
+    // `-- --seed N` generates other rooms of the same classes, to check a change on rooms it
+    // was not tuned on.
+    let args: Vec<String> = std::env::args().collect();
+    let seed = args
+        .iter()
+        .position(|a| a == "--seed")
+        .and_then(|i| args.get(i + 1)?.parse::<u64>().ok())
+        .map_or(0x2018_5eed, |n| n.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
     println!("Actions per reachable tile; ratios of the class means; worst = worst single room");
     println!(
         "{:>9} {:>5} | {:>6} {:>7} {:>6} {:>7} {:>7} {:>7} | {:>6} {:>6} {:>7} {:>7} {:>6}",
@@ -619,7 +641,8 @@ fn main() {
         "worst",
         "2nd>1st"
     );
-    for class in classes(quick) {
+    println!("rooms from seed {seed:#x}");
+    for class in classes(quick, seed) {
         let mut t = Tally::default();
         let mut empty_exact = true;
         for room in &class.rooms {
@@ -649,7 +672,20 @@ fn main() {
             t.nearest_sweep += base.sweep;
             t.nearest += an;
             t.floor1 += floor1;
+            for (s, n) in t.split1.iter_mut().zip(split(&first)) {
+                *s += n;
+            }
             t.worst_vs_nearest = t.worst_vs_nearest.max(ratio(a1, an));
+            if std::env::var("SHOW").is_ok_and(|c| c == class.name) && ratio(a1, an) > 1.0 {
+                println!(
+                    "{} vs {} (sweeps {} vs {})\n{}",
+                    a1,
+                    an,
+                    sweep,
+                    base.sweep,
+                    room.render()
+                );
+            }
             t.worst_first_vs_floor = t.worst_first_vs_floor.max(ratio(a1, floor1));
             if let Some(second) = second {
                 let a2 = second.actions.len();
@@ -660,6 +696,9 @@ fn main() {
                 t.floor2 += floor2;
                 t.worst_second_vs_floor = t.worst_second_vs_floor.max(ratio(a2, floor2));
                 t.second_costlier += usize::from(a2 > a1);
+                for (s, n) in t.split2.iter_mut().zip(split(&second)) {
+                    *s += n;
+                }
             }
         }
         let per = |n: usize| n as f64 / t.reachable as f64;
@@ -692,6 +731,16 @@ fn main() {
             "",
             per(t.first_sweep),
             per(t.nearest_sweep)
+        );
+        println!(
+            "{:>9}   revisits, turns, bumps: first {:.3} {:.3} {:.3}, second {:.3} {:.3} {:.3}",
+            "",
+            per(t.split1[0]),
+            per(t.split1[1]),
+            per(t.split1[2]),
+            per2(t.split2[0]),
+            per2(t.split2[1]),
+            per2(t.split2[2]),
         );
         if class.name == "empty" {
             println!(

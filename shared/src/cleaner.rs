@@ -10,7 +10,10 @@
 //!
 //! 1. **Sweep.** While a `0` tile is next to the robot it takes it, preferring east or west
 //!    (along the current lane), then south, then north: the robot sweeps the room in horizontal
-//!    lanes from the top. With no `0` neighbour it drives to the nearest `0` tile it can reach.
+//!    lanes from the top. A `0` neighbour with no other `0` beside it goes first, as a step
+//!    there and back now is cheaper than a drive back later. With no `0` neighbour it drives
+//!    to the nearest `0` tile it can reach, counting one in the middle of a lane a little
+//!    further than one at a lane's end, which it can sweep in one pass.
 //! 2. **Bumps.** A blocked forward move marks the tile ahead `t` (a `p` tile becomes `x`), the
 //!    robot backs up to realign with the grid, drops its plan and plans again.
 //! 3. **Recheck.** When no `0` tile can be reached, every `t` becomes `p` and the robot tries
@@ -33,7 +36,9 @@
 //! known obstacles that need not be found again (R-Map), so the route plans around them over
 //! the floor it knows. Each is also a goal like a `0` tile, tried once where the route passes
 //! it rather than in a round at the end: one still there costs one bump and stays `x`; one that
-//! has gone is cleaned. Tiles the saved map calls free but that block now are new findings, and
+//! has gone is cleaned. One beside the robot is tried at once, before the next step, unless a
+//! lane still to sweep will run into it head-on, where trying it costs no turn. The lanes run
+//! north–south when the known floor falls into fewer lanes that way. Tiles the saved map calls free but that block now are new findings, and
 //! R-AvoidMobile's `t` → `p` → `x` applies to them. So a stale saved map can never make a tile
 //! uncleanable or the end-point unreachable, except a tile where a mobile obstacle happens to
 //! stand on a saved obstacle's place when it is tried: that stays the obstacle the map knew
@@ -42,6 +47,7 @@
 use crate::geom::{Action, Heading, Pos, Pose};
 use crate::map::{SizeError, Tile, TileMap};
 use crate::planner::{Goal, Planner};
+use crate::sim::{self, Room};
 use serde::{Deserialize, Serialize};
 
 /// What happened, as the cleaner is told.
@@ -134,6 +140,11 @@ pub struct Cleaner {
     /// Per tile, its index in `tour`: how far down the tour a `p` tile comes.
     tour_index: Vec<u32>,
     flood: Flood,
+    /// Whether lanes run north–south: on a run from a saved map where that route, driven over
+    /// the known floor beforehand, is the cheaper.
+    vertical: bool,
+    /// Lanes this cleaner must use, as in the trial runs that choose them.
+    forced: Option<bool>,
 }
 
 /// A breadth-first flood over tiles, its buffers reused: whether any goal can be reached at
@@ -205,7 +216,11 @@ const NO_TILE: u32 = u32::MAX;
 /// Actions a `p` tile later in the tour must save to be tried before the next one, per place
 /// it comes later. A tour counts tiles, not turns; this lets a nearby tile that is cheap to
 /// face now go first.
-const TOUR_WEIGHT: u32 = 2;
+const TOUR_WEIGHT: u32 = 1;
+
+/// Actions a `0` tile in the middle of a lane must save over one at a lane's end to be driven
+/// to first: a lane started in its middle leaves half of it to drive back to.
+const MID_LANE: u32 = 2;
 
 /// The distance between tiles that cannot reach each other.
 const FAR: u32 = u32::MAX / 4;
@@ -229,6 +244,8 @@ impl Cleaner {
             bumped_from: vec![NO_TILE; blocks.len()],
             unconfirmed: vec![false; blocks.len()],
             flood: Flood::default(),
+            vertical: false,
+            forced: None,
             blocks,
             detected: 0,
             tour: Vec::new(),
@@ -324,6 +341,7 @@ impl Cleaner {
         self.blocks.fill(0);
         self.bumped_from.fill(NO_TILE);
         self.unconfirmed.fill(false);
+        self.vertical = false;
         self.detected = 0;
         self.tour.clear();
         self.plan.clear();
@@ -334,7 +352,7 @@ impl Cleaner {
             heading: Heading::North,
         };
         let (start, end) = (self.map.start(), self.map.end());
-        if let Some(saved) = saved {
+        if let Some(saved) = &saved {
             // No obstacle stands on the start- or end-point; a map that says so is ignored there.
             for (pos, tile) in saved.iter() {
                 if tile.is_blocked() && pos != start && pos != end {
@@ -343,6 +361,10 @@ impl Cleaner {
                     self.unconfirmed[i] = true;
                 }
             }
+            self.vertical = match self.forced {
+                Some(vertical) => vertical,
+                None => vertical_is_cheaper(saved),
+            };
         }
         self.set(start, Tile::Cleaned, out);
         self.next(out);
@@ -435,26 +457,73 @@ impl Cleaner {
         }
     }
 
-    /// Plans one step to a `0` neighbour, in lane order: east or west, then south, then north.
+    /// Plans one step to a neighbour still to visit. A saved obstacle beside the robot goes
+    /// first, fewest turns first: trying it now costs a turn there and back, leaving it costs
+    /// a drive back later. Then a `0` tile in lane order (east or west, then south, then north;
+    /// with lanes north–south, south or north, then east, then west), except that a `0` tile
+    /// with no other `0` beside it goes before the rest: taken now, it is a step there and
+    /// back; left behind, it is a drive back later.
     fn plan_lane_step(&mut self) -> bool {
-        for heading in [Heading::East, Heading::West, Heading::South, Heading::North] {
-            let Some(next) = self.map.neighbor(self.pose.pos, heading) else {
-                continue;
-            };
-            if !self.is_to_clean(next) {
-                continue;
-            }
-            // The plan is kept last action first.
-            self.plan.push(Action::Forward);
-            match self.pose.heading.turns_to(heading) {
-                0 => {}
-                2 => self.plan.extend([Action::TurnRight, Action::TurnRight]),
-                _ if self.pose.heading.left() == heading => self.plan.push(Action::TurnLeft),
-                _ => self.plan.push(Action::TurnRight),
-            }
-            return true;
+        let order = if self.vertical {
+            [Heading::South, Heading::North, Heading::East, Heading::West]
+        } else {
+            [Heading::East, Heading::West, Heading::South, Heading::North]
+        };
+        let here = self.pose.pos;
+        let best = order
+            .into_iter()
+            .enumerate()
+            .filter_map(|(rank, heading)| {
+                let next = self.map.neighbor(here, heading)?;
+                if !self.is_to_clean(next) {
+                    return None;
+                }
+                let key = if self.unconfirmed[self.map.index(next)] {
+                    if rank >= 2 && self.lane_will_meet(next) {
+                        return None;
+                    }
+                    (0, self.pose.heading.turns_to(heading), rank)
+                } else {
+                    (1, u32::from(self.has_uncleaned_beside(next, here)), rank)
+                };
+                Some((key, heading))
+            })
+            .min_by_key(|&(key, _)| key);
+        let Some((_, heading)) = best else {
+            return false;
+        };
+        // The plan is kept last action first.
+        self.plan.push(Action::Forward);
+        match self.pose.heading.turns_to(heading) {
+            0 => {}
+            2 => self.plan.extend([Action::TurnRight, Action::TurnRight]),
+            _ if self.pose.heading.left() == heading => self.plan.push(Action::TurnLeft),
+            _ => self.plan.push(Action::TurnRight),
         }
-        false
+        true
+    }
+
+    /// Whether a lane still to sweep runs into the saved obstacle at `pos` head-on: a `0` tile
+    /// beside it along the lanes, where trying it costs no turn of its own.
+    fn lane_will_meet(&self, pos: Pos) -> bool {
+        let along = if self.vertical {
+            [Heading::North, Heading::South]
+        } else {
+            [Heading::West, Heading::East]
+        };
+        along.into_iter().any(|h| {
+            self.map
+                .neighbor(pos, h)
+                .is_some_and(|n| self.map.get(n) == Some(Tile::Uncleaned))
+        })
+    }
+
+    /// Whether a tile beside `pos`, other than `from`, is `0`.
+    fn has_uncleaned_beside(&self, pos: Pos, from: Pos) -> bool {
+        Heading::ALL
+            .into_iter()
+            .filter_map(|h| self.map.neighbor(pos, h))
+            .any(|n| n != from && self.map.get(n) == Some(Tile::Uncleaned))
     }
 
     /// Whether the route still has to visit `pos`: a `0` tile, or a saved obstacle to try.
@@ -462,7 +531,8 @@ impl Cleaner {
         self.map.get(pos) == Some(Tile::Uncleaned) || self.unconfirmed[self.map.index(pos)]
     }
 
-    /// Plans to the nearest `0` tile or saved obstacle to try, if one can be reached.
+    /// Plans to the nearest `0` tile or saved obstacle to try, if one can be reached, where a
+    /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further.
     fn plan_uncleaned(&mut self) -> bool {
         let unconfirmed = &self.unconfirmed;
         let to_clean = |i: usize, t: Tile| t == Tile::Uncleaned || unconfirmed[i];
@@ -471,9 +541,21 @@ impl Cleaner {
         }
         let map = &self.map;
         let is_goal = |pos: Pos, t: Tile| to_clean(map.index(pos), t);
+        let (back, ahead) = if self.vertical {
+            (Heading::North, Heading::South)
+        } else {
+            (Heading::West, Heading::East)
+        };
+        let mid_lane = |pos: Pos| {
+            let open = |h| {
+                map.neighbor(pos, h)
+                    .is_some_and(|n| map.get(n) == Some(Tile::Uncleaned))
+            };
+            MID_LANE * u32::from(open(back) && open(ahead))
+        };
         match self
             .planner
-            .plan_best(map, self.pose, is_goal, |_| 0, passable)
+            .plan_best(map, self.pose, is_goal, mid_lane, passable)
         {
             Some((_, path)) if !path.is_empty() => {
                 self.plan.extend(path.iter().rev());
@@ -584,6 +666,34 @@ impl Cleaner {
         self.plan.clear();
         let saved = (outcome == Outcome::Completed).then(|| self.map.to_saved());
         out.push(Output::Finished { outcome, saved });
+    }
+}
+
+/// Rooms of up to this many tiles choose their lanes by driving both routes over the saved
+/// map first: two runs of 1,600 tiles take about a millisecond and a half.
+const TRIAL_TILES: usize = 1600;
+
+/// Whether a run from `saved` costs fewer actions in north–south lanes than in east–west ones,
+/// driven over the saved map as if it were the room (what the console's preview shows). Ties,
+/// and rooms too large to try in time, keep east–west.
+fn vertical_is_cheaper(saved: &TileMap) -> bool {
+    if saved.len() > TRIAL_TILES || saved.width() == 1 || saved.height() == 1 {
+        return false;
+    }
+    let room = Room::from_saved(saved);
+    let limit = sim::action_limit(saved.width(), saved.height());
+    let cost = |vertical| {
+        let mut cleaner =
+            Cleaner::new(usize::from(saved.width()), usize::from(saved.height())).ok()?;
+        cleaner.forced = Some(vertical);
+        let report = sim::drive(&room, cleaner, Some(saved.clone()), limit, |c, i| {
+            c.handle(i)
+        });
+        report.ok().map(|r| r.actions.len())
+    };
+    match (cost(false), cost(true)) {
+        (Some(rows), Some(columns)) => columns < rows,
+        _ => false,
     }
 }
 

@@ -121,6 +121,31 @@ impl Room {
         Ok(room)
     }
 
+    /// The room a saved map describes: its obstacles fixed, every other tile free, the start
+    /// and end tiles free.
+    pub fn from_saved(map: &TileMap) -> Room {
+        let mut cells: Vec<Cell> = map
+            .tiles()
+            .iter()
+            .map(|&t| {
+                if t == Tile::Obstacle {
+                    Cell::Fixed
+                } else {
+                    Cell::Free
+                }
+            })
+            .collect();
+        cells[0] = Cell::Free;
+        if let Some(last) = cells.last_mut() {
+            *last = Cell::Free;
+        }
+        Room {
+            width: map.width(),
+            height: map.height(),
+            cells,
+        }
+    }
+
     /// A room from its cells in row-major order. The start and end cells are made free.
     pub fn from_cells(
         width: usize,
@@ -266,11 +291,22 @@ pub fn run(
     room: &Room,
     saved: Option<TileMap>,
     max_actions: usize,
+    handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
+) -> Result<Report, SimError> {
+    let cleaner = Cleaner::new(usize::from(room.width), usize::from(room.height))?;
+    drive(room, cleaner, saved, max_actions, handle)
+}
+
+/// [`run`] with a cleaner of the caller's, idle and sized for `room`.
+pub(crate) fn drive(
+    room: &Room,
+    mut cleaner: Cleaner,
+    saved: Option<TileMap>,
+    max_actions: usize,
     mut handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
 ) -> Result<Report, SimError> {
     let mut room = room.clone();
     let (w, h) = (room.width, room.height);
-    let mut cleaner = Cleaner::new(usize::from(w), usize::from(h))?;
     let mut robot = Pose::new(0, 0, Heading::North);
     let mut actions = Vec::new();
     let mut bumps = 0;

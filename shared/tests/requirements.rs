@@ -423,6 +423,114 @@ fn r_map_saved_obstacles_are_tried_once_on_the_way_not_in_a_round_at_the_end() {
     assert_eq!(report.saved, Some(saved));
 }
 
+/// The tiles the robot stands on after each action of a run (a bump leaves it where it was),
+/// and the tries of obstacles: where from, and into which tile.
+fn trace(room: &Room, report: &sim::Report) -> (Vec<Pos>, Vec<(Pos, Pos)>) {
+    let (w, h) = (room.width(), room.height());
+    let mut pose = Pose::new(0, 0, Heading::North);
+    let (mut tiles, mut tries) = (vec![pose.pos], Vec::new());
+    for &action in &report.actions {
+        let next = pose.after(action, w, h).unwrap_or(pose);
+        if action == Action::Forward && room.cell(next.pos) == sim::Cell::Fixed {
+            tries.push((pose.pos, next.pos));
+            continue; // the back-up that follows leaves it here
+        }
+        pose = next;
+        tiles.push(pose.pos);
+    }
+    tiles.dedup();
+    (tiles, tries)
+}
+
+#[test]
+fn r_map_an_alcove_off_the_lane_is_cleaned_as_the_lane_passes_it() {
+    // (2,1) is a dead end below the first lane: taken at once, it is a step there and back;
+    // left for later, a drive back.
+    let r = room(
+        "......\n\
+         .#.#..\n\
+         .###..\n\
+         ......\n",
+    );
+    let saved = simulate(&r, None).saved.unwrap();
+    let second = simulate(&r, Some(saved));
+    assert_eq!(second.cleaned_tiles, second.reachable_tiles);
+    let (tiles, tries) = trace(&r, &second);
+    let at = tiles.iter().position(|&p| p == Pos::new(2, 0)).unwrap();
+    assert_eq!(
+        &tiles[at..at + 3],
+        &[Pos::new(2, 0), Pos::new(2, 1), Pos::new(2, 0)],
+        "{tiles:?}"
+    );
+    // The three obstacles around the alcove are tried from it, while the robot is there.
+    let from_alcove: Vec<Pos> = tries
+        .iter()
+        .filter(|&&(from, _)| from == Pos::new(2, 1))
+        .map(|&(_, into)| into)
+        .collect();
+    assert_eq!(from_alcove.len(), 3, "{tries:?}");
+}
+
+#[test]
+fn r_map_a_saved_obstacle_beside_the_route_is_tried_as_the_robot_passes() {
+    // A box under the first lane. The middle of its top side can only be tried from the
+    // first lane: it is tried as the robot passes above it, before the lane goes on, not on a
+    // drive back later.
+    let r = room(
+        "........\n\
+         ...###..\n\
+         ........\n\
+         ........\n",
+    );
+    let saved = simulate(&r, None).saved.unwrap();
+    let second = simulate(&r, Some(saved.clone()));
+    assert_eq!(second.outcome, Outcome::Completed);
+    assert_eq!(second.bumps, saved.count(Tile::Obstacle));
+    let (tiles, tries) = trace(&r, &second);
+    assert_eq!(tries.first(), Some(&(Pos::new(4, 0), Pos::new(4, 1))));
+    assert_eq!(&tiles[..6], &[0, 1, 2, 3, 4, 5].map(|x| Pos::new(x, 0)));
+    let actions: Vec<Action> = second
+        .actions
+        .iter()
+        .copied()
+        .skip_while(|&a| a != Action::BackUp)
+        .collect();
+    // Backed up from it, facing south, the robot turns back east and goes on along the lane.
+    assert_eq!(
+        &actions[..3],
+        &[Action::BackUp, Action::TurnLeft, Action::Forward]
+    );
+}
+
+#[test]
+fn r_map_a_second_run_sweeps_in_columns_where_that_route_is_cheaper() {
+    // Bars from the top wall down to the bottom row: in rows, every lane is cut short; in
+    // columns, each column is one lane.
+    let r = room(
+        ".#.#.#..\n\
+         .#.#.#..\n\
+         .#.#.#..\n\
+         .#.#.#..\n\
+         .#.#.#..\n\
+         ........\n",
+    );
+    let first = simulate(&r, None);
+    let second = simulate(&r, first.saved.clone());
+    assert_eq!(second.cleaned_tiles, second.reachable_tiles);
+    // The first lane runs down the first column, not along the top row.
+    let (tiles, _) = trace(&r, &second);
+    assert_eq!(
+        &tiles[..3],
+        &[Pos::new(0, 0), Pos::new(0, 1), Pos::new(0, 2)]
+    );
+    assert!(
+        second.actions.len() < first.actions.len(),
+        "{} vs {}",
+        second.actions.len(),
+        first.actions.len()
+    );
+}
+
 #[test]
 fn r_map_an_obstacle_that_has_gone_is_cleaned_and_forgotten() {
     let r = room(
