@@ -21,8 +21,10 @@
 //!    to the end-point, each `p` reached from the tile it was bumped from (a tour that may
 //!    arrive on one side of a thin wall and leave from the other would pass through it): a free
 //!    one is cleaned (`1`), a blocked one becomes `x`. Any `0` tiles a freed `p` opens up are
-//!    swept as in step 1. A round too large to plan a tour for within a few milliseconds tries
-//!    its `p` tiles nearest first.
+//!    swept as in step 1. A tour counts tiles, not turns, so in a room of up to 1,600 tiles
+//!    the round is first driven both ways on a copy of the cleaner, over the map as it is, each
+//!    `p` an obstacle, and the tour is kept only if it is the cheaper; otherwise, and in a round
+//!    too large to plan a tour for within a few milliseconds, the `p` tiles go nearest first.
 //! 4. **Finish.** Then it drives to the end-point and finishes [`Outcome::Completed`], with the
 //!    map to save; if the end-point cannot be reached, it finishes
 //!    [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
@@ -37,8 +39,11 @@
 //! the floor it knows. Each is also a goal like a `0` tile, tried once where the route passes
 //! it rather than in a round at the end: one still there costs one bump and stays `x`; one that
 //! has gone is cleaned. One beside the robot is tried at once, before the next step, unless a
-//! lane still to sweep will run into it head-on, where trying it costs no turn. The lanes run
-//! north–south when the known floor falls into fewer lanes that way. Tiles the saved map calls free but that block now are new findings, and
+//! lane still to sweep will run into it head-on, where trying it costs no turn. In a room of
+//! up to 1,600 tiles the run is first driven on two copies of the cleaner over the saved map,
+//! one sweeping east–west lanes and one north–south, and it takes the cheaper (what the
+//! console's preview draws is that route). Tiles the saved map calls free but that block now
+//! are new findings, and
 //! R-AvoidMobile's `t` → `p` → `x` applies to them. So a stale saved map can never make a tile
 //! uncleanable or the end-point unreachable, except a tile where a mobile obstacle happens to
 //! stand on a saved obstacle's place when it is tried: that stays the obstacle the map knew
@@ -145,6 +150,8 @@ pub struct Cleaner {
     vertical: bool,
     /// Lanes this cleaner must use, as in the trial runs that choose them.
     forced: Option<bool>,
+    /// Whether this is a copy driven ahead to price a choice, which makes no trials itself.
+    trial: bool,
 }
 
 /// A breadth-first flood over tiles, its buffers reused: whether any goal can be reached at
@@ -246,6 +253,7 @@ impl Cleaner {
             flood: Flood::default(),
             vertical: false,
             forced: None,
+            trial: false,
             blocks,
             detected: 0,
             tour: Vec::new(),
@@ -588,6 +596,48 @@ impl Cleaner {
         for (i, &pos) in self.tour.iter().enumerate() {
             self.tour_index[self.map.index(pos)] = i as u32;
         }
+        if self.trial || self.map.len() > TRIAL_TILES {
+            return;
+        }
+        // A tour counts tiles, not turns, and where walls are thin the robot may try a `p`
+        // from its other side: drive the round both ways over the map as it is now, every `p`
+        // an obstacle, and keep the tour only if it is the cheaper.
+        let with_tour = self.trial_actions();
+        let tour = std::mem::take(&mut self.tour);
+        if with_tour <= self.trial_actions() {
+            self.tour = tour;
+        }
+    }
+
+    /// The actions the rest of this run takes, the pending one included, if every `p`, `t`
+    /// and `x` tile blocks and every other tile is free, driven on a copy of this cleaner;
+    /// `usize::MAX` if it does not end within the room's action limit.
+    fn trial_actions(&self) -> usize {
+        let mut trial = self.clone();
+        trial.trial = true;
+        let blocked: Vec<bool> = self.map.tiles().iter().map(|t| t.is_blocked()).collect();
+        let (w, h) = (self.map.width(), self.map.height());
+        let limit = sim::action_limit(w, h);
+        let mut out = Vec::new();
+        if trial.pending.is_none() {
+            trial.next(&mut out);
+        }
+        for actions in 0..limit {
+            let Some(action) = trial.pending else {
+                return actions;
+            };
+            let ahead = (action == Action::Forward)
+                .then(|| trial.map.neighbor(trial.pose.pos, trial.pose.heading))
+                .flatten();
+            let input = match ahead {
+                Some(pos) if blocked[self.map.index(pos)] => Input::Blocked,
+                _ => Input::Done,
+            };
+            if trial.handle(input).is_err() {
+                return usize::MAX;
+            }
+        }
+        usize::MAX
     }
 
     /// Plans to the next `p` tile: the next in the tour, unless one later in it is cheaper by
@@ -669,8 +719,9 @@ impl Cleaner {
     }
 }
 
-/// Rooms of up to this many tiles choose their lanes by driving both routes over the saved
-/// map first: two runs of 1,600 tiles take about a millisecond and a half.
+/// Rooms of up to this many tiles choose between routes by driving both over the map first:
+/// their lanes on a run from a saved map, their recheck round's order. Two runs of 1,600
+/// tiles take about a millisecond and a half.
 const TRIAL_TILES: usize = 1600;
 
 /// Whether a run from `saved` costs fewer actions in north–south lanes than in east–west ones,
@@ -858,6 +909,55 @@ fn short_path(d: &[u32], n: usize) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Drives `room` from `saved`, and at the first input after which `at` holds, checks that
+    /// the cleaner's trial of the rest of the run takes exactly the actions the run then
+    /// takes: where the room is as the map says, a trial is the route itself.
+    fn trial_is_exact(room: &str, saved: Option<TileMap>, at: impl Fn(&[Output]) -> bool) {
+        let room = Room::parse(room).unwrap();
+        let mut sent = 0;
+        let mut predicted = None;
+        let limit = sim::action_limit(room.width(), room.height());
+        let report = sim::run(&room, saved, limit, |c, i| {
+            let out = c.handle(i)?;
+            sent += out.iter().filter(|o| matches!(o, Output::Act(_))).count();
+            if predicted.is_none() && at(&out) {
+                // The action just sent is the first of the rest.
+                predicted = Some((sent - 1, c.trial_actions()));
+            }
+            Ok(out)
+        })
+        .unwrap();
+        let (before, rest) = predicted.expect("the moment came");
+        assert_eq!(report.actions.len() - before, rest);
+    }
+
+    const ROOM: &str =
+        "..........\n.##...#...\n.##...#.#.\n......#.#.\n..#.......\n..#..##...\n..........\n";
+
+    #[test]
+    fn a_recheck_round_is_priced_by_driving_it_on_the_map() {
+        let rechecking = |out: &[Output]| {
+            out.iter().any(|o| {
+                matches!(
+                    o,
+                    Output::Tile {
+                        tile: Tile::Rechecking,
+                        ..
+                    }
+                )
+            })
+        };
+        trial_is_exact(ROOM, None, rechecking);
+    }
+
+    #[test]
+    fn a_run_from_a_saved_map_is_priced_by_driving_it_on_the_map() {
+        let room = Room::parse(ROOM).unwrap();
+        let limit = sim::action_limit(room.width(), room.height());
+        let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
+        trial_is_exact(ROOM, first.saved, |_| true);
+    }
 
     #[test]
     fn short_path_visits_each_node_once_in_a_short_order() {
