@@ -152,6 +152,8 @@ pub struct Cleaner {
     forced: Option<bool>,
     /// Whether this is a copy driven ahead to price a choice, which makes no trials itself.
     trial: bool,
+    /// Whether this run started from a saved map, so the map is worth driving ahead on.
+    known: bool,
 }
 
 /// A breadth-first flood over tiles, its buffers reused: whether any goal can be reached at
@@ -254,6 +256,7 @@ impl Cleaner {
             vertical: false,
             forced: None,
             trial: false,
+            known: false,
             blocks,
             detected: 0,
             tour: Vec::new(),
@@ -350,6 +353,7 @@ impl Cleaner {
         self.bumped_from.fill(NO_TILE);
         self.unconfirmed.fill(false);
         self.vertical = false;
+        self.known = saved.is_some();
         self.detected = 0;
         self.tour.clear();
         self.plan.clear();
@@ -542,12 +546,52 @@ impl Cleaner {
     /// Plans to the nearest `0` tile or saved obstacle to try, if one can be reached, where a
     /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further.
     fn plan_uncleaned(&mut self) -> bool {
-        let unconfirmed = &self.unconfirmed;
-        let to_clean = |i: usize, t: Tile| t == Tile::Uncleaned || unconfirmed[i];
-        if !self.flood.reaches(&self.map, self.pose.pos, to_clean) {
-            return false;
+        let mut candidates: Vec<(Pos, Vec<Action>)> = Vec::new();
+        let alternatives = if self.known && !self.trial {
+            (TRIAL_WORK / self.map.len()).clamp(1, CANDIDATES)
+        } else {
+            1
+        };
+        while candidates.len() < alternatives {
+            match self.nearest_to_clean(&candidates) {
+                Some(found) => candidates.push(found),
+                None => break,
+            }
         }
+        let best = if candidates.len() > 1 {
+            // Look one choice ahead: drive the rest of the run on a copy from each.
+            candidates
+                .into_iter()
+                .map(|(_, path)| {
+                    let mut trial = self.clone();
+                    trial.plan.extend(path.iter().rev());
+                    (trial.trial_actions(), path)
+                })
+                .min_by_key(|(cost, _)| *cost)
+                .map(|(_, path)| path)
+        } else {
+            candidates.pop().map(|(_, path)| path)
+        };
+        match best {
+            Some(path) => {
+                self.plan.extend(path.iter().rev());
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The path to the nearest `0` tile or saved obstacle to try, other than the `taken` ones.
+    fn nearest_to_clean(&mut self, taken: &[(Pos, Vec<Action>)]) -> Option<(Pos, Vec<Action>)> {
+        let unconfirmed = &self.unconfirmed;
         let map = &self.map;
+        let to_clean = |i: usize, t: Tile| {
+            (t == Tile::Uncleaned || unconfirmed[i])
+                && !taken.iter().any(|(p, _)| map.index(*p) == i)
+        };
+        if !self.flood.reaches(map, self.pose.pos, to_clean) {
+            return None;
+        }
         let is_goal = |pos: Pos, t: Tile| to_clean(map.index(pos), t);
         let (back, ahead) = if self.vertical {
             (Heading::North, Heading::South)
@@ -565,11 +609,8 @@ impl Cleaner {
             .planner
             .plan_best(map, self.pose, is_goal, mid_lane, passable)
         {
-            Some((_, path)) if !path.is_empty() => {
-                self.plan.extend(path.iter().rev());
-                true
-            }
-            _ => false,
+            Some((goal, path)) if !path.is_empty() => Some((goal, path.to_vec())),
+            _ => None,
         }
     }
 
@@ -719,6 +760,15 @@ impl Cleaner {
     }
 }
 
+/// On a run from a saved map, how many of the nearest places still to visit are weighed
+/// against each other at most, each by driving the rest of the run from it on a copy.
+const CANDIDATES: usize = 6;
+
+/// Tiles of room those copies may drive over per decision: each drives the rest of the run,
+/// up to a room's worth, so a 40×40 room weighs three places, a 20×20 one six, within about
+/// three milliseconds.
+const TRIAL_WORK: usize = 4_800;
+
 /// Rooms of up to this many tiles choose between routes by driving both over the map first:
 /// their lanes on a run from a saved map, their recheck round's order. Two runs of 1,600
 /// tiles take about a millisecond and a half.
@@ -737,6 +787,7 @@ fn vertical_is_cheaper(saved: &TileMap) -> bool {
         let mut cleaner =
             Cleaner::new(usize::from(saved.width()), usize::from(saved.height())).ok()?;
         cleaner.forced = Some(vertical);
+        cleaner.trial = true;
         let report = sim::drive(&room, cleaner, Some(saved.clone()), limit, |c, i| {
             c.handle(i)
         });
