@@ -482,7 +482,7 @@ impl Cleaner {
             [Heading::East, Heading::West, Heading::South, Heading::North]
         };
         let here = self.pose.pos;
-        let best = order
+        let mut options: Vec<((u32, u32, usize), Heading)> = order
             .into_iter()
             .enumerate()
             .filter_map(|(rank, heading)| {
@@ -500,19 +500,47 @@ impl Cleaner {
                 };
                 Some((key, heading))
             })
-            .min_by_key(|&(key, _)| key);
-        let Some((_, heading)) = best else {
-            return false;
+            .collect();
+        options.sort_by_key(|&(key, _)| key);
+        options.truncate(self.alternatives());
+        let step = |heading: Heading| {
+            // The plan is kept last action first.
+            let mut plan = vec![Action::Forward];
+            match self.pose.heading.turns_to(heading) {
+                0 => {}
+                2 => plan.extend([Action::TurnRight, Action::TurnRight]),
+                _ if self.pose.heading.left() == heading => plan.push(Action::TurnLeft),
+                _ => plan.push(Action::TurnRight),
+            }
+            plan
         };
-        // The plan is kept last action first.
-        self.plan.push(Action::Forward);
-        match self.pose.heading.turns_to(heading) {
-            0 => {}
-            2 => self.plan.extend([Action::TurnRight, Action::TurnRight]),
-            _ if self.pose.heading.left() == heading => self.plan.push(Action::TurnLeft),
-            _ => self.plan.push(Action::TurnRight),
-        }
+        let best = match options.len() {
+            0 => return false,
+            1 => step(options[0].1),
+            _ => options
+                .iter()
+                .map(|&(_, heading)| {
+                    let plan = step(heading);
+                    let mut trial = self.clone();
+                    trial.plan.extend(&plan);
+                    (trial.trial_actions(), plan)
+                })
+                .min_by_key(|(cost, _)| *cost)
+                .map(|(_, plan)| plan)
+                .unwrap_or_default(),
+        };
+        self.plan.extend(best);
         true
+    }
+
+    /// How many choices to weigh by driving the rest of the run from each on a copy: on a run
+    /// from a saved map, as many as [`TRIAL_WORK`] allows; otherwise the first.
+    fn alternatives(&self) -> usize {
+        if self.known && !self.trial {
+            (TRIAL_WORK / self.map.len()).clamp(1, CANDIDATES)
+        } else {
+            1
+        }
     }
 
     /// Whether a lane still to sweep runs into the saved obstacle at `pos` head-on: a `0` tile
@@ -547,11 +575,7 @@ impl Cleaner {
     /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further.
     fn plan_uncleaned(&mut self) -> bool {
         let mut candidates: Vec<(Pos, Vec<Action>)> = Vec::new();
-        let alternatives = if self.known && !self.trial {
-            (TRIAL_WORK / self.map.len()).clamp(1, CANDIDATES)
-        } else {
-            1
-        };
+        let alternatives = self.alternatives();
         while candidates.len() < alternatives {
             match self.nearest_to_clean(&candidates) {
                 Some(found) => candidates.push(found),
