@@ -39,11 +39,17 @@
 //! the floor it knows. Each is also a goal like a `0` tile, tried once where the route passes
 //! it rather than in a round at the end: one still there costs one bump and stays `x`; one that
 //! has gone is cleaned. One beside the robot is tried at once, before the next step, unless a
-//! lane still to sweep will run into it head-on, where trying it costs no turn. In a room of
-//! up to 1,600 tiles the run is first driven on two copies of the cleaner over the saved map,
-//! one sweeping east–west lanes and one north–south, and it takes the cheaper (what the
-//! console's preview draws is that route). Tiles the saved map calls free but that block now
-//! are new findings, and
+//! lane still to sweep will run into it head-on, where trying it costs no turn.
+//!
+//! Knowing the room, the cleaner looks ahead. In a room of up to 1,600 tiles the run is first
+//! driven on two copies of the cleaner over the saved map, one sweeping east–west lanes and one
+//! north–south, and it takes the cheaper. Then wherever it has a choice (the next step among
+//! several tiles beside it, or the next place to drive to among the nearest few) it drives the
+//! rest of the run from each on a copy, over the map as it now knows it, and takes the one that
+//! ends soonest: a rollout of its own rules, so it never does worse than they would on the map
+//! it has. How many it weighs shrinks with the room, so a decision stays within a few
+//! milliseconds; rooms past 4,800 tiles follow the rules alone. The console's preview is this
+//! route. Tiles the saved map calls free but that block now are new findings, and
 //! R-AvoidMobile's `t` → `p` → `x` applies to them. So a stale saved map can never make a tile
 //! uncleanable or the end-point unreachable, except a tile where a mobile obstacle happens to
 //! stand on a saved obstacle's place when it is tried: that stays the obstacle the map knew
@@ -474,7 +480,9 @@ impl Cleaner {
     /// a drive back later. Then a `0` tile in lane order (east or west, then south, then north;
     /// with lanes north–south, south or north, then east, then west), except that a `0` tile
     /// with no other `0` beside it goes before the rest: taken now, it is a step there and
-    /// back; left behind, it is a drive back later.
+    /// back; left behind, it is a drive back later. On a run from a saved map, the first few
+    /// of these are weighed by driving the rest of the run from each (see [`Self::alternatives`]),
+    /// a saved obstacle a lane will meet among them.
     fn plan_lane_step(&mut self) -> bool {
         let order = if self.vertical {
             [Heading::South, Heading::North, Heading::East, Heading::West]
@@ -482,6 +490,7 @@ impl Cleaner {
             [Heading::East, Heading::West, Heading::South, Heading::North]
         };
         let here = self.pose.pos;
+        let weigh = self.alternatives() > 1;
         let mut options: Vec<((u32, u32, usize), Heading)> = order
             .into_iter()
             .enumerate()
@@ -492,7 +501,10 @@ impl Cleaner {
                 }
                 let key = if self.unconfirmed[self.map.index(next)] {
                     if rank >= 2 && self.lane_will_meet(next) {
-                        return None;
+                        if !weigh {
+                            return None;
+                        }
+                        return Some(((2, 0, rank), heading));
                     }
                     (0, self.pose.heading.turns_to(heading), rank)
                 } else {
@@ -502,7 +514,18 @@ impl Cleaner {
             })
             .collect();
         options.sort_by_key(|&(key, _)| key);
-        options.truncate(self.alternatives());
+        // Going on along the lane into open floor needs no weighing: that is what lanes are for.
+        let onwards = options
+            .first()
+            .is_some_and(|&((kind, beside, _), heading)| {
+                kind == 1 && beside == 1 && heading == self.pose.heading
+            });
+        options.truncate(if onwards { 1 } else { self.alternatives() });
+        // An obstacle a lane will meet is only ever weighed, never taken unweighed: the rules
+        // leave it for the lane.
+        if let [((2, _, _), _)] = options[..] {
+            options.clear();
+        }
         let step = |heading: Heading| {
             // The plan is kept last action first.
             let mut plan = vec![Action::Forward];
@@ -572,7 +595,8 @@ impl Cleaner {
     }
 
     /// Plans to the nearest `0` tile or saved obstacle to try, if one can be reached, where a
-    /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further.
+    /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further. On a run from a
+    /// saved map, the nearest few are weighed by driving the rest of the run from each.
     fn plan_uncleaned(&mut self) -> bool {
         let mut candidates: Vec<(Pos, Vec<Action>)> = Vec::new();
         let alternatives = self.alternatives();
@@ -789,8 +813,8 @@ impl Cleaner {
 const CANDIDATES: usize = 6;
 
 /// Tiles of room those copies may drive over per decision: each drives the rest of the run,
-/// up to a room's worth, so a 40×40 room weighs three places, a 20×20 one six, within about
-/// three milliseconds.
+/// up to a room's worth, so a 40×40 room weighs three choices, a 20×20 one six (when it has
+/// them), within about three milliseconds, and a room past this size one: its rules alone.
 const TRIAL_WORK: usize = 4_800;
 
 /// Rooms of up to this many tiles choose between routes by driving both over the map first:
@@ -988,12 +1012,17 @@ mod tests {
     /// Drives `room` from `saved`, and at the first input after which `at` holds, checks that
     /// the cleaner's trial of the rest of the run takes exactly the actions the run then
     /// takes: where the room is as the map says, a trial is the route itself.
-    fn trial_is_exact(room: &str, saved: Option<TileMap>, at: impl Fn(&[Output]) -> bool) {
+    fn trial_is_exact(
+        room: &str,
+        cleaner: Cleaner,
+        saved: Option<TileMap>,
+        at: impl Fn(&[Output]) -> bool,
+    ) {
         let room = Room::parse(room).unwrap();
         let mut sent = 0;
         let mut predicted = None;
         let limit = sim::action_limit(room.width(), room.height());
-        let report = sim::run(&room, saved, limit, |c, i| {
+        let report = sim::drive(&room, cleaner, saved, limit, |c, i| {
             let out = c.handle(i)?;
             sent += out.iter().filter(|o| matches!(o, Output::Act(_))).count();
             if predicted.is_none() && at(&out) {
@@ -1005,6 +1034,94 @@ mod tests {
         .unwrap();
         let (before, rest) = predicted.expect("the moment came");
         assert_eq!(report.actions.len() - before, rest);
+    }
+
+    /// Furnished rooms of 4 to 17 tiles a side, nothing moving, from a fixed seed.
+    fn furnished_rooms(n: usize) -> Vec<Room> {
+        let mut seed = 0x5eed_2018_u64;
+        let mut below = |n: usize| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed % n as u64) as usize
+        };
+        (0..n)
+            .map(|_| {
+                let (w, h) = (4 + below(14), 4 + below(14));
+                let share = 5 + below(20);
+                let cells = (0..w * h)
+                    .map(|_| {
+                        if below(100) < share {
+                            sim::Cell::Fixed
+                        } else {
+                            sim::Cell::Free
+                        }
+                    })
+                    .collect();
+                Room::from_cells(w, h, cells).unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn r_map_looking_ahead_never_costs_more_than_the_rules_alone_where_the_map_is_right() {
+        let mut better = 0;
+        for room in furnished_rooms(100) {
+            let limit = sim::action_limit(room.width(), room.height());
+            let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
+            let Some(saved) = first.saved else { continue };
+            let ahead = sim::run(&room, Some(saved.clone()), limit, |c, i| c.handle(i)).unwrap();
+            let mut rules = Cleaner::new(room.width().into(), room.height().into()).unwrap();
+            rules.trial = true;
+            let rules = sim::drive(&room, rules, Some(saved), limit, |c, i| c.handle(i)).unwrap();
+            assert_eq!(ahead.cleaned_tiles, rules.cleaned_tiles);
+            assert_eq!(ahead.outcome, rules.outcome);
+            assert!(
+                ahead.actions.len() <= rules.actions.len(),
+                "{} > {}\n{}",
+                ahead.actions.len(),
+                rules.actions.len(),
+                room.render()
+            );
+            better += usize::from(ahead.actions.len() < rules.actions.len());
+        }
+        assert!(better > 10, "looking ahead helped in {better} rooms only");
+    }
+
+    #[test]
+    fn r_map_by_the_rules_a_saved_obstacle_beside_the_route_is_tried_as_the_robot_passes() {
+        // A box under the first lane. The middle of its top side can only be tried from the
+        // first lane: the rules try it as the robot passes above it, before the lane goes on,
+        // not on a drive back later. (Looking ahead may find a cheaper order still.)
+        let room = Room::parse("........\n...###..\n........\n........\n").unwrap();
+        let limit = sim::action_limit(8, 4);
+        let saved = sim::run(&room, None, limit, |c, i| c.handle(i))
+            .unwrap()
+            .saved;
+        let mut rules = Cleaner::new(8, 4).unwrap();
+        rules.trial = true;
+        let second = sim::drive(&room, rules, saved, limit, |c, i| c.handle(i)).unwrap();
+        assert_eq!(second.outcome, Outcome::Completed);
+        // Along the top lane: east, east, east, east, then the turn to face (4,1) and the bump.
+        let start = [
+            Action::TurnRight,
+            Action::Forward,
+            Action::Forward,
+            Action::Forward,
+        ];
+        assert_eq!(&second.actions[..4], &start);
+        assert_eq!(
+            &second.actions[4..9],
+            &[
+                Action::Forward,
+                Action::TurnRight,
+                Action::Forward,
+                Action::BackUp,
+                Action::TurnLeft
+            ],
+            "{:?}",
+            second.actions
+        );
     }
 
     const ROOM: &str =
@@ -1023,7 +1140,7 @@ mod tests {
                 )
             })
         };
-        trial_is_exact(ROOM, None, rechecking);
+        trial_is_exact(ROOM, Cleaner::new(10, 7).unwrap(), None, rechecking);
     }
 
     #[test]
@@ -1031,7 +1148,11 @@ mod tests {
         let room = Room::parse(ROOM).unwrap();
         let limit = sim::action_limit(room.width(), room.height());
         let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
-        trial_is_exact(ROOM, first.saved, |_| true);
+        // A cleaner that follows its rules alone, as its trials do: one that looks ahead
+        // itself does better than the trial of its rules (see below).
+        let mut rules = Cleaner::new(10, 7).unwrap();
+        rules.trial = true;
+        trial_is_exact(ROOM, rules, first.saved, |_| true);
     }
 
     #[test]

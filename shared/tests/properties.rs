@@ -83,6 +83,12 @@ proptest! {
             }
         }
     }
+}
+
+// Second runs look ahead by driving the rest of the run on copies of the cleaner, which makes
+// each case some hundred times dearer than a first run: fewer cases.
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(40))]
 
     #[test]
     fn r_map_a_second_run_from_the_saved_map_learns_the_same_map(room in rooms()) {
@@ -163,6 +169,11 @@ proptest! {
         };
         prop_assert_eq!(report.outcome, expected, "{}", show());
     }
+
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
 
     #[test]
     fn map_files_never_panic_on_any_text(text in "\\PC{0,200}") {

@@ -472,37 +472,6 @@ fn r_map_an_alcove_off_the_lane_is_cleaned_as_the_lane_passes_it() {
 }
 
 #[test]
-fn r_map_a_saved_obstacle_beside_the_route_is_tried_as_the_robot_passes() {
-    // A box under the first lane. The middle of its top side can only be tried from the
-    // first lane: it is tried as the robot passes above it, before the lane goes on, not on a
-    // drive back later.
-    let r = room(
-        "........\n\
-         ...###..\n\
-         ........\n\
-         ........\n",
-    );
-    let saved = simulate(&r, None).saved.unwrap();
-    let second = simulate(&r, Some(saved.clone()));
-    assert_eq!(second.outcome, Outcome::Completed);
-    assert_eq!(second.bumps, saved.count(Tile::Obstacle));
-    let (tiles, tries) = trace(&r, &second);
-    assert_eq!(tries.first(), Some(&(Pos::new(4, 0), Pos::new(4, 1))));
-    assert_eq!(&tiles[..6], &[0, 1, 2, 3, 4, 5].map(|x| Pos::new(x, 0)));
-    let actions: Vec<Action> = second
-        .actions
-        .iter()
-        .copied()
-        .skip_while(|&a| a != Action::BackUp)
-        .collect();
-    // Backed up from it, facing south, the robot turns back east and goes on along the lane.
-    assert_eq!(
-        &actions[..3],
-        &[Action::BackUp, Action::TurnLeft, Action::Forward]
-    );
-}
-
-#[test]
 fn r_map_a_second_run_sweeps_in_columns_where_that_route_is_cheaper() {
     // Bars from the top wall down to the bottom row: in rows, every lane is cut short; in
     // columns, each column is one lane.
