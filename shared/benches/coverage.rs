@@ -21,6 +21,10 @@
 //! ratios of the means, and the worst single room. Every run must clean every reachable tile
 //! and end as the ground truth says; a second run must never cost more than its first.
 //!
+//! `-- --seed N` generates other rooms of the same classes; `SHOW=<class>` in the environment
+//! prints each room of that class where this cleaner's first run costs more than
+//! nearest-first's, with both counts.
+//!
 //! Last, the decision times of this cleaner on 100×100 rooms: the worst single decision and the
 //! median, first and second runs.
 
