@@ -58,7 +58,7 @@
 use crate::geom::{Action, Heading, Pos, Pose};
 use crate::map::{SizeError, Tile, TileMap};
 use crate::planner::{Goal, Planner};
-use crate::sim::{self, Room};
+use crate::sim;
 use serde::{Deserialize, Serialize};
 
 /// What happened, as the cleaner is told.
@@ -490,7 +490,8 @@ impl Cleaner {
             [Heading::East, Heading::West, Heading::South, Heading::North]
         };
         let here = self.pose.pos;
-        let weigh = self.alternatives() > 1;
+        let alternatives = self.alternatives();
+        let weigh = alternatives > 1;
         let mut options: Vec<((u32, u32, usize), Heading)> = order
             .into_iter()
             .enumerate()
@@ -520,7 +521,7 @@ impl Cleaner {
             .is_some_and(|&((kind, beside, _), heading)| {
                 kind == 1 && beside == 1 && heading == self.pose.heading
             });
-        options.truncate(if onwards { 1 } else { self.alternatives() });
+        options.truncate(if onwards { 1 } else { alternatives });
         // An obstacle a lane will meet is only ever weighed, never taken unweighed: the rules
         // leave it for the lane.
         if let [((2, _, _), _)] = options[..] {
@@ -537,23 +538,31 @@ impl Cleaner {
             }
             plan
         };
-        let best = match options.len() {
-            0 => return false,
-            1 => step(options[0].1),
-            _ => options
-                .iter()
-                .map(|&(_, heading)| {
-                    let plan = step(heading);
-                    let mut trial = self.clone();
-                    trial.plan.extend(&plan);
-                    (trial.trial_actions(), plan)
-                })
-                .min_by_key(|(cost, _)| *cost)
-                .map(|(_, plan)| plan)
-                .unwrap_or_default(),
-        };
-        self.plan.extend(best);
-        true
+        let plans: Vec<Vec<Action>> = options.iter().map(|&(_, h)| step(h)).collect();
+        match self.cheapest(plans) {
+            Some(plan) => {
+                self.plan.extend(plan);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The cheapest of `plans` (each kept last action first, as `plan` is): with one, that
+    /// one; with more, the one after which a copy of this cleaner ends the run soonest.
+    fn cheapest(&self, mut plans: Vec<Vec<Action>>) -> Option<Vec<Action>> {
+        if plans.len() <= 1 {
+            return plans.pop();
+        }
+        plans
+            .into_iter()
+            .map(|plan| {
+                let mut trial = self.clone();
+                trial.plan.extend(&plan);
+                (trial.trial_actions(), plan)
+            })
+            .min_by_key(|(cost, _)| *cost)
+            .map(|(_, plan)| plan)
     }
 
     /// How many choices to weigh by driving the rest of the run from each on a copy: on a run
@@ -606,23 +615,13 @@ impl Cleaner {
                 None => break,
             }
         }
-        let best = if candidates.len() > 1 {
-            // Look one choice ahead: drive the rest of the run on a copy from each.
-            candidates
-                .into_iter()
-                .map(|(_, path)| {
-                    let mut trial = self.clone();
-                    trial.plan.extend(path.iter().rev());
-                    (trial.trial_actions(), path)
-                })
-                .min_by_key(|(cost, _)| *cost)
-                .map(|(_, path)| path)
-        } else {
-            candidates.pop().map(|(_, path)| path)
-        };
-        match best {
-            Some(path) => {
-                self.plan.extend(path.iter().rev());
+        let plans = candidates
+            .into_iter()
+            .map(|(_, path)| path.into_iter().rev().collect())
+            .collect();
+        match self.cheapest(plans) {
+            Some(plan) => {
+                self.plan.extend(plan);
                 true
             }
             None => false,
@@ -704,7 +703,6 @@ impl Cleaner {
     fn trial_actions(&self) -> usize {
         let mut trial = self.clone();
         trial.trial = true;
-        let blocked: Vec<bool> = self.map.tiles().iter().map(|t| t.is_blocked()).collect();
         let (w, h) = (self.map.width(), self.map.height());
         let limit = sim::action_limit(w, h);
         let mut out = Vec::new();
@@ -718,8 +716,10 @@ impl Cleaner {
             let ahead = (action == Action::Forward)
                 .then(|| trial.map.neighbor(trial.pose.pos, trial.pose.heading))
                 .flatten();
-            let input = match ahead {
-                Some(pos) if blocked[self.map.index(pos)] => Input::Blocked,
+            // As the map was when the trial began: a copy only ever cleans free tiles and turns
+            // blocked ones into `x`.
+            let input = match ahead.and_then(|pos| self.map.get(pos)) {
+                Some(tile) if tile.is_blocked() => Input::Blocked,
                 _ => Input::Done,
             };
             if trial.handle(input).is_err() {
@@ -829,17 +829,17 @@ fn vertical_is_cheaper(saved: &TileMap) -> bool {
     if saved.len() > TRIAL_TILES || saved.width() == 1 || saved.height() == 1 {
         return false;
     }
-    let room = Room::from_saved(saved);
-    let limit = sim::action_limit(saved.width(), saved.height());
     let cost = |vertical| {
         let mut cleaner =
             Cleaner::new(usize::from(saved.width()), usize::from(saved.height())).ok()?;
         cleaner.forced = Some(vertical);
         cleaner.trial = true;
-        let report = sim::drive(&room, cleaner, Some(saved.clone()), limit, |c, i| {
-            c.handle(i)
-        });
-        report.ok().map(|r| r.actions.len())
+        cleaner
+            .handle(Input::Start {
+                saved: Some(saved.clone()),
+            })
+            .ok()?;
+        Some(cleaner.trial_actions())
     };
     match (cost(false), cost(true)) {
         (Some(rows), Some(columns)) => columns < rows,
@@ -1008,6 +1008,7 @@ fn short_path(d: &[u32], n: usize) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::Room;
 
     /// Drives `room` from `saved`, and at the first input after which `at` holds, checks that
     /// the cleaner's trial of the rest of the run takes exactly the actions the run then
