@@ -25,6 +25,9 @@
 //!    the round is first driven both ways on a copy of the cleaner, over the map as it is, each
 //!    `p` an obstacle, and the tour is kept only if it is the cheaper; otherwise, and in a round
 //!    too large to plan a tour for within a few milliseconds, the `p` tiles go nearest first.
+//!    By now the map is known but for the `p` tiles, so in such a room each next `p` is
+//!    weighed too: the rest of the round is driven from each of the nearest few by that order,
+//!    and the one that ends soonest goes next (a rollout, as on a saved map below).
 //! 4. **Finish.** Then it drives to the end-point and finishes [`Outcome::Completed`], with the
 //!    map to save; if the end-point cannot be reached, it finishes
 //!    [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
@@ -160,6 +163,10 @@ pub struct Cleaner {
     trial: bool,
     /// Whether this run started from a saved map, so the map is worth driving ahead on.
     known: bool,
+    /// Whether no `0` tile or saved obstacle to try can be reached: found by a search that
+    /// found none, and kept until the robot gets onto a tile that was blocked, the only way to
+    /// open a way to more. Spares every step of a recheck round a search of the whole room.
+    exhausted: bool,
 }
 
 /// A breadth-first flood over tiles, its buffers reused: whether any goal can be reached at
@@ -263,6 +270,7 @@ impl Cleaner {
             forced: None,
             trial: false,
             known: false,
+            exhausted: false,
             blocks,
             detected: 0,
             tour: Vec::new(),
@@ -360,6 +368,7 @@ impl Cleaner {
         self.unconfirmed.fill(false);
         self.vertical = false;
         self.known = saved.is_some();
+        self.exhausted = false;
         self.detected = 0;
         self.tour.clear();
         self.plan.clear();
@@ -406,6 +415,9 @@ impl Cleaner {
         };
         self.pose = pose;
         if action == Action::Forward && self.map.get(pose.pos) != Some(Tile::Cleaned) {
+            if self.map.get(pose.pos) != Some(Tile::Uncleaned) {
+                self.exhausted = false;
+            }
             let i = self.map.index(pose.pos);
             self.unconfirmed[i] = false; // a saved obstacle that has gone
             self.set(pose.pos, Tile::Cleaned, out);
@@ -490,7 +502,7 @@ impl Cleaner {
             [Heading::East, Heading::West, Heading::South, Heading::North]
         };
         let here = self.pose.pos;
-        let alternatives = self.alternatives();
+        let alternatives = self.alternatives(self.known);
         let weigh = alternatives > 1;
         let mut options: Vec<((u32, u32, usize), Heading)> = order
             .into_iter()
@@ -565,10 +577,11 @@ impl Cleaner {
             .map(|(_, plan)| plan)
     }
 
-    /// How many choices to weigh by driving the rest of the run from each on a copy: on a run
-    /// from a saved map, as many as [`TRIAL_WORK`] allows; otherwise the first.
-    fn alternatives(&self) -> usize {
-        if self.known && !self.trial {
+    /// How many choices to weigh by driving the rest of the run from each on a copy: where the
+    /// map is `known` well enough for that, as many as [`TRIAL_WORK`] allows; otherwise the
+    /// first.
+    fn alternatives(&self, known: bool) -> usize {
+        if known && !self.trial {
             (TRIAL_WORK / self.map.len()).clamp(1, CANDIDATES)
         } else {
             1
@@ -607,10 +620,25 @@ impl Cleaner {
     /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further. On a run from a
     /// saved map, the nearest few are weighed by driving the rest of the run from each.
     fn plan_uncleaned(&mut self) -> bool {
+        if self.exhausted {
+            return false;
+        }
+        let alternatives = self.alternatives(self.known);
+        let planned = self.plan_cheapest_of_nearest(alternatives, Self::nearest_to_clean);
+        self.exhausted = !planned;
+        planned
+    }
+
+    /// Plans to the cheapest of the first `alternatives` places `nearest` finds, each found
+    /// other than those before it; whether there was one.
+    fn plan_cheapest_of_nearest(
+        &mut self,
+        alternatives: usize,
+        mut nearest: impl FnMut(&mut Self, &[(Pos, Vec<Action>)]) -> Option<(Pos, Vec<Action>)>,
+    ) -> bool {
         let mut candidates: Vec<(Pos, Vec<Action>)> = Vec::new();
-        let alternatives = self.alternatives();
         while candidates.len() < alternatives {
-            match self.nearest_to_clean(&candidates) {
+            match nearest(self, &candidates) {
                 Some(found) => candidates.push(found),
                 None => break,
             }
@@ -730,7 +758,9 @@ impl Cleaner {
     }
 
     /// Plans to the next `p` tile: the next in the tour, unless one later in it is cheaper by
-    /// [`TOUR_WEIGHT`] actions per place. Without a tour, the nearest.
+    /// [`TOUR_WEIGHT`] actions per place. Without a tour, the nearest. In rooms of up to
+    /// [`TRIAL_TILES`] tiles, the map is known by now but for the `p` tiles themselves: the
+    /// nearest few are weighed by driving the rest of the round from each.
     fn plan_recheck(&mut self) -> bool {
         while let Some(&pos) = self.tour.last() {
             if self.map.get(pos) == Some(Tile::Rechecking) {
@@ -744,6 +774,13 @@ impl Cleaner {
         if !reachable {
             return false;
         }
+        let alternatives = self.alternatives(self.map.len() <= TRIAL_TILES);
+        self.plan_cheapest_of_nearest(alternatives, Self::nearest_recheck)
+    }
+
+    /// The path to the next `p` tile by the tour's order (see [`Self::plan_recheck`]), other
+    /// than the `taken` ones.
+    fn nearest_recheck(&mut self, taken: &[(Pos, Vec<Action>)]) -> Option<(Pos, Vec<Action>)> {
         let next = self
             .tour
             .last()
@@ -753,16 +790,14 @@ impl Cleaner {
             Some(next) => TOUR_WEIGHT * next.saturating_sub(index[map.index(pos)]),
             None => 0,
         };
-        let is_goal = |_, t: Tile| t == Tile::Rechecking;
+        let is_goal =
+            |pos: Pos, t: Tile| t == Tile::Rechecking && !taken.iter().any(|(p, _)| *p == pos);
         match self
             .planner
             .plan_best(map, self.pose, is_goal, penalty, passable)
         {
-            Some((_, path)) if !path.is_empty() => {
-                self.plan.extend(path.iter().rev());
-                true
-            }
-            _ => false,
+            Some((goal, path)) if !path.is_empty() => Some((goal, path.to_vec())),
+            _ => None,
         }
     }
 
@@ -1064,6 +1099,26 @@ mod tests {
             .collect()
     }
 
+    /// Drives `room` from `saved` twice, looking ahead and by the rules alone, and checks that
+    /// looking ahead cleans the same, ends the same and costs no more. Whether it cost less.
+    fn looks_ahead_no_worse(room: &Room, saved: Option<TileMap>) -> bool {
+        let limit = sim::action_limit(room.width(), room.height());
+        let ahead = sim::run(room, saved.clone(), limit, |c, i| c.handle(i)).unwrap();
+        let mut rules = Cleaner::new(room.width().into(), room.height().into()).unwrap();
+        rules.trial = true;
+        let rules = sim::drive(room, rules, saved, limit, |c, i| c.handle(i)).unwrap();
+        assert_eq!(ahead.cleaned_tiles, rules.cleaned_tiles);
+        assert_eq!(ahead.outcome, rules.outcome);
+        assert!(
+            ahead.actions.len() <= rules.actions.len(),
+            "{} > {}\n{}",
+            ahead.actions.len(),
+            rules.actions.len(),
+            room.render()
+        );
+        ahead.actions.len() < rules.actions.len()
+    }
+
     #[test]
     fn r_map_looking_ahead_never_costs_more_than_the_rules_alone_where_the_map_is_right() {
         let mut better = 0;
@@ -1071,22 +1126,22 @@ mod tests {
             let limit = sim::action_limit(room.width(), room.height());
             let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
             let Some(saved) = first.saved else { continue };
-            let ahead = sim::run(&room, Some(saved.clone()), limit, |c, i| c.handle(i)).unwrap();
-            let mut rules = Cleaner::new(room.width().into(), room.height().into()).unwrap();
-            rules.trial = true;
-            let rules = sim::drive(&room, rules, Some(saved), limit, |c, i| c.handle(i)).unwrap();
-            assert_eq!(ahead.cleaned_tiles, rules.cleaned_tiles);
-            assert_eq!(ahead.outcome, rules.outcome);
-            assert!(
-                ahead.actions.len() <= rules.actions.len(),
-                "{} > {}\n{}",
-                ahead.actions.len(),
-                rules.actions.len(),
-                room.render()
-            );
-            better += usize::from(ahead.actions.len() < rules.actions.len());
+            better += usize::from(looks_ahead_no_worse(&room, Some(saved)));
         }
         assert!(better > 10, "looking ahead helped in {better} rooms only");
+    }
+
+    #[test]
+    fn r_avoid_mobile_a_recheck_round_weighed_by_trials_never_costs_more_than_the_rules_alone() {
+        // Nothing moves in these rooms, so every `p` blocks, as the trials take it to.
+        let better = furnished_rooms(100)
+            .iter()
+            .filter(|room| looks_ahead_no_worse(room, None))
+            .count();
+        assert!(
+            better > 10,
+            "weighing the round helped in {better} rooms only"
+        );
     }
 
     #[test]
@@ -1141,7 +1196,10 @@ mod tests {
                 )
             })
         };
-        trial_is_exact(ROOM, Cleaner::new(10, 7).unwrap(), None, rechecking);
+        // The rules alone, as in a trial: a cleaner that weighs its round by trials does better.
+        let mut rules = Cleaner::new(10, 7).unwrap();
+        rules.trial = true;
+        trial_is_exact(ROOM, rules, None, rechecking);
     }
 
     #[test]
