@@ -10,8 +10,10 @@
 //!
 //! 1. **Sweep.** While a `0` tile is next to the robot it takes it, preferring east or west
 //!    (along the current lane), then south, then north: the robot sweeps the room in horizontal
-//!    lanes from the top. A `0` neighbour with no other `0` beside it goes first, as a step
-//!    there and back now is cheaper than a drive back later. With no `0` neighbour it drives
+//!    lanes from the top. A room whose empty sweep takes fewer actions in north–south lanes (a
+//!    tall one) is swept in those from the left, south or north first. A `0` neighbour with no
+//!    other `0` beside it goes first, as a step there and back now is cheaper than a drive
+//!    back later. With no `0` neighbour it drives
 //!    to the nearest `0` tile it can reach, counting one in the middle of a lane a little
 //!    further than one at a lane's end, which it can sweep in one pass.
 //! 2. **Bumps.** A blocked forward move marks the tile ahead `t` (a `p` tile becomes `x`), the
@@ -392,6 +394,9 @@ impl Cleaner {
                 Some(vertical) => vertical,
                 None => vertical_is_cheaper(saved),
             };
+        } else {
+            // Knowing nothing but the room's shape, lanes along its longer side turn less.
+            self.vertical = sim::columns_are_cheaper(width, height);
         }
         self.set(start, Tile::Cleaned, out);
         self.next(out);

@@ -394,9 +394,20 @@ pub fn action_limit(width: u16, height: u16) -> usize {
     64 * tiles + 1024
 }
 
-/// The actions of a back-and-forth sweep of an empty room in horizontal lanes, from the start
-/// facing north to the end-point: the yardstick for coverage.
+/// The actions of a back-and-forth sweep of an empty room, from the start facing north to the
+/// end-point, in whichever lanes are the cheaper there: the yardstick for coverage.
 pub fn sweep_actions(width: u16, height: u16) -> usize {
+    row_sweep(width, height).min(column_sweep(width, height))
+}
+
+/// Whether sweeping an empty `width`×`height` room in north–south lanes takes fewer actions
+/// than in east–west ones: tall rooms, where fewer, longer lanes turn less.
+pub fn columns_are_cheaper(width: u16, height: u16) -> bool {
+    column_sweep(width, height) < row_sweep(width, height)
+}
+
+/// A sweep in east–west lanes from the top.
+fn row_sweep(width: u16, height: u16) -> usize {
     let (w, h) = (usize::from(width), usize::from(height));
     if w == 1 {
         // One column: turn round, drive down.
@@ -410,6 +421,15 @@ pub fn sweep_actions(width: u16, height: u16) -> usize {
     } else {
         lanes
     }
+}
+
+/// A sweep in north–south lanes from the left: the room turned a quarter, but starting with
+/// two turns to face south instead of one to face east.
+fn column_sweep(width: u16, height: u16) -> usize {
+    if height == 1 {
+        return row_sweep(width, height);
+    }
+    row_sweep(height, width) + 1
 }
 
 #[cfg(test)]
@@ -457,5 +477,9 @@ mod tests {
         assert_eq!(sweep_actions(8, 8), 87);
         assert_eq!(sweep_actions(1, 1), 0);
         assert_eq!(sweep_actions(3, 1), 3);
+        // Tall rooms sweep in columns: two turns to face south, then 6 + 3 + 6 + 3 + 6.
+        assert_eq!(sweep_actions(3, 7), 26);
+        assert!(columns_are_cheaper(3, 7) && !columns_are_cheaper(7, 3));
+        assert!(!columns_are_cheaper(8, 8) && !columns_are_cheaper(1, 9));
     }
 }

@@ -66,36 +66,52 @@ fn r_floor_clean_empty_8x8_room_in_87_actions() {
 
 #[test]
 fn r_floor_clean_sweeps_in_lanes_and_checks_the_map_after_every_step() {
-    let mut cleaner = Cleaner::new(3, 2).unwrap();
+    let mut cleaner = Cleaner::new(3, 3).unwrap();
     let out = cleaner.handle(Input::Start { saved: None }).unwrap();
     assert_eq!(tiles(&out), vec![(Pos::new(0, 0), Tile::Cleaned)]);
     assert_eq!(acts(&out), vec![Action::TurnRight]);
-    // The expected map after each completed action of a 3×2 sweep.
-    let steps: [(&[&str], Option<Action>); 9] = [
-        (&["100", "000"], Some(Action::Forward)),
-        (&["110", "000"], Some(Action::Forward)),
-        (&["111", "000"], Some(Action::TurnRight)),
-        (&["111", "000"], Some(Action::Forward)),
-        (&["111", "001"], Some(Action::TurnRight)),
-        (&["111", "001"], Some(Action::Forward)),
-        (&["111", "011"], Some(Action::Forward)),
-        (&["111", "111"], Some(Action::TurnRight)),
-        (&["111", "111"], Some(Action::TurnRight)),
+    // The expected map after each completed action of a 3×3 sweep.
+    let steps: [(&[&str], Option<Action>); 12] = [
+        (&["100", "000", "000"], Some(Action::Forward)),
+        (&["110", "000", "000"], Some(Action::Forward)),
+        (&["111", "000", "000"], Some(Action::TurnRight)),
+        (&["111", "000", "000"], Some(Action::Forward)),
+        (&["111", "001", "000"], Some(Action::TurnRight)),
+        (&["111", "001", "000"], Some(Action::Forward)),
+        (&["111", "011", "000"], Some(Action::Forward)),
+        (&["111", "111", "000"], Some(Action::TurnLeft)),
+        (&["111", "111", "000"], Some(Action::Forward)),
+        (&["111", "111", "100"], Some(Action::TurnLeft)),
+        (&["111", "111", "100"], Some(Action::Forward)),
+        (&["111", "111", "110"], Some(Action::Forward)),
     ];
     for (i, (map, next)) in steps.iter().enumerate() {
         let out = cleaner.handle(Input::Done).unwrap();
         assert_eq!(rows(cleaner.map()), *map, "after step {i}");
         assert_eq!(acts(&out).first().copied(), *next, "after step {i}");
     }
-    // Facing east on the left of the bottom lane, then two forward moves to the end-point.
-    cleaner.handle(Input::Done).unwrap();
-    cleaner.handle(Input::Done).unwrap();
+    // The last lane ends on the end-point.
     let out = cleaner.handle(Input::Done).unwrap();
-    assert_eq!(cleaner.pose().pos, Pos::new(2, 1));
+    assert_eq!(cleaner.pose().pos, Pos::new(2, 2));
     assert!(out.contains(&Output::Finished {
         outcome: Outcome::Completed,
-        saved: Some(TileMap::new(3, 2).unwrap()),
+        saved: Some(TileMap::new(3, 3).unwrap()),
     }));
+}
+
+#[test]
+fn r_floor_clean_a_room_taller_than_wide_sweeps_in_columns() {
+    // 3×7: in rows 1 + 2 + 6 × (3 + 2) = 33; in columns two turns to face south, then
+    // 6 + 3 + 6 + 3 + 6 = 26.
+    let report = simulate(&room(&"...\n".repeat(7)), None);
+    assert_eq!(report.outcome, Outcome::Completed);
+    assert_eq!(report.cleaned_tiles, 21);
+    assert_eq!(report.actions.len(), 26);
+    assert_eq!(report.actions.len(), sim::sweep_actions(3, 7));
+    assert_eq!(
+        &report.actions[..3],
+        [Action::TurnRight, Action::TurnRight, Action::Forward]
+    );
 }
 
 #[test]
