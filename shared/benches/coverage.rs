@@ -776,17 +776,27 @@ fn main() {
 }
 
 /// The slowest single decision and the median one, over first and second runs of furnished
-/// rooms: 100×100, and 40×40 where the recheck rounds plan a tour. Each decision is timed as
-/// the best of three on copies of the cleaner, to strip out the machine's own pauses.
+/// rooms (100×100, and 40×40 where choices are weighed by trials), a maze and offices (whose
+/// recheck rounds weigh the most `p` tiles). Each decision is timed as the best of three on
+/// copies of the cleaner, to strip out the machine's own pauses.
 fn decision_times() {
     println!("\nDecision time (every input of one run, each the best of 3)");
     println!(
-        "{:>8} {:>7} {:>6} {:>10} {:>10} {:>10}",
-        "room", "run", "share", "decisions", "median", "max"
+        "{:>8} {:>7} {:>7} {:>10} {:>10} {:>10}",
+        "room", "run", "kind", "decisions", "median", "max"
     );
     let mut rng = Rng(0x100_100);
-    for (side, share) in [(40, 0.10), (40, 0.20), (100, 0.10), (100, 0.20)] {
-        let room = furnished(side, share, rng.below(2) == 0, &mut rng);
+    let mut rooms: Vec<(String, &str, Room)> = [(40, 0.10), (40, 0.20), (100, 0.10), (100, 0.20)]
+        .into_iter()
+        .map(|(side, share)| {
+            let room = furnished(side, share, rng.below(2) == 0, &mut rng);
+            (format!("{side}x{side}"), share_label(share), room)
+        })
+        .collect();
+    // Walls beside every corridor: the most `p` tiles a recheck round weighs by trials.
+    rooms.push(("39x39".into(), "maze", maze(39, &mut rng)));
+    rooms.push(("40x40".into(), "offices", offices(40, 40, &mut rng)));
+    for (size, kind, room) in rooms {
         let mut saved = None;
         for run in ["first", "second"] {
             let mut times = Vec::new();
@@ -805,15 +815,24 @@ fn decision_times() {
             .expect("the run finishes");
             times.sort_by(f64::total_cmp);
             println!(
-                "{:>8} {:>7} {:>5.0}% {:>10} {:>8.1}µs {:>8.0}µs",
-                format!("{side}x{side}"),
+                "{:>8} {:>7} {:>7} {:>10} {:>8.1}µs {:>8.0}µs",
+                size,
                 run,
-                share * 100.0,
+                kind,
                 times.len(),
                 times[times.len() / 2],
                 times[times.len() - 1],
             );
             saved = report.saved;
         }
+    }
+}
+
+/// A furnished room's share of furniture, as the decision-time table prints it.
+fn share_label(share: f64) -> &'static str {
+    if share < 0.15 {
+        "10%"
+    } else {
+        "20%"
     }
 }
