@@ -13,9 +13,9 @@
 //!    lanes from the top. A room whose empty sweep takes fewer actions in north–south lanes (a
 //!    tall one) is swept in those from the left, south or north first. A `0` neighbour with no
 //!    other `0` beside it goes first, as a step there and back now is cheaper than a drive
-//!    back later. With no `0` neighbour it drives
-//!    to the nearest `0` tile it can reach, counting one in the middle of a lane a little
-//!    further than one at a lane's end, which it can sweep in one pass.
+//!    back later. With no `0` neighbour it drives to the nearest `0` tile it can reach,
+//!    counting one in the middle of a lane a little further than one at a lane's end, which it
+//!    can sweep in one pass.
 //! 2. **Bumps.** A blocked forward move marks the tile ahead `t` (a `p` tile becomes `x`), the
 //!    robot backs up to realign with the grid, drops its plan and plans again.
 //! 3. **Recheck.** When no `0` tile can be reached, every `t` becomes `p` and the robot tries
