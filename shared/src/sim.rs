@@ -300,91 +300,152 @@ pub fn run(
 /// [`run`] with a cleaner of the caller's, idle and sized for `room`.
 pub(crate) fn drive(
     room: &Room,
-    mut cleaner: Cleaner,
+    cleaner: Cleaner,
     saved: Option<TileMap>,
     max_actions: usize,
     mut handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
 ) -> Result<Report, SimError> {
-    let mut room = room.clone();
-    let (w, h) = (room.width, room.height);
-    let mut robot = Pose::new(0, 0, Heading::North);
-    let mut actions = Vec::new();
-    let mut bumps = 0;
-    let mut outputs = handle(&mut cleaner, Input::Start { saved })?;
-    let (outcome, saved) = loop {
+    let mut drive = Drive::new(room, cleaner, saved, max_actions);
+    loop {
+        if let Some(report) = drive.step(&mut handle)? {
+            return Ok(report);
+        }
+    }
+}
+
+/// A run of [`run`] taken one action at a time, so a caller that must not block for long (the
+/// console's preview, on the browser's only thread) can stop between actions and go on later.
+#[derive(Debug)]
+pub struct Drive {
+    room: Room,
+    cleaner: Cleaner,
+    robot: Pose,
+    actions: Vec<Action>,
+    bumps: usize,
+    max_actions: usize,
+    /// The saved map to start from, until the run has started.
+    start: Option<Option<TileMap>>,
+    /// What the cleaner said to the last input.
+    outputs: Vec<Output>,
+}
+
+impl Drive {
+    /// A run over `room` by `cleaner` (idle, sized for the room), from `saved` if given, failing
+    /// past `max_actions` actions. Nothing happens until the first [`Drive::step`].
+    pub fn new(room: &Room, cleaner: Cleaner, saved: Option<TileMap>, max_actions: usize) -> Self {
+        Drive {
+            room: room.clone(),
+            cleaner,
+            robot: Pose::new(0, 0, Heading::North),
+            actions: Vec::new(),
+            bumps: 0,
+            max_actions,
+            start: Some(saved),
+            outputs: Vec::new(),
+        }
+    }
+
+    /// [`Drive::new`] with a new cleaner sized for `room`.
+    pub fn of(room: &Room, saved: Option<TileMap>, max_actions: usize) -> Result<Self, SimError> {
+        let cleaner = Cleaner::new(usize::from(room.width), usize::from(room.height))?;
+        Ok(Drive::new(room, cleaner, saved, max_actions))
+    }
+
+    /// How many tiles the cleaner has cleaned so far.
+    pub fn cleaned(&self) -> usize {
+        self.cleaner.map().count(Tile::Cleaned)
+    }
+
+    /// Passes the cleaner one input (the start, or what its last action did) through `handle`;
+    /// the report once the run has finished.
+    pub fn step(
+        &mut self,
+        mut handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
+    ) -> Result<Option<Report>, SimError> {
+        if let Some(saved) = self.start.take() {
+            self.outputs = handle(&mut self.cleaner, Input::Start { saved })?;
+        }
+        let (w, h) = (self.room.width, self.room.height);
         let mut next = None;
         let mut finished = None;
-        for output in outputs.drain(..) {
+        for output in self.outputs.drain(..) {
             match output {
                 Output::Act(action) => next = Some(action),
                 Output::Finished { outcome, saved } => finished = Some((outcome, saved)),
                 Output::Tile { .. } | Output::Pose(_) => {}
             }
         }
-        if let Some(done) = finished {
-            break done;
+        if let Some((outcome, saved)) = finished {
+            return Ok(Some(self.report(outcome, saved)));
         }
         let Some(action) = next else {
             // A running cleaner always asks for an action or finishes.
-            return Err(SimError::TooLong(actions.len()));
+            return Err(SimError::TooLong(self.actions.len()));
         };
-        if actions.len() >= max_actions {
-            return Err(SimError::TooLong(max_actions));
+        if self.actions.len() >= self.max_actions {
+            return Err(SimError::TooLong(self.max_actions));
         }
-        actions.push(action);
+        self.actions.push(action);
+        let robot = self.robot;
         let input = match action {
-            Action::Forward => match room.forward(robot) {
+            Action::Forward => match self.room.forward(robot) {
                 Some(pos) => {
-                    robot.pos = pos;
+                    self.robot.pos = pos;
                     Input::Done
                 }
                 None if robot.pos.step(robot.heading, w, h).is_none() => {
                     return Err(SimError::OffGrid(robot))
                 }
                 None => {
-                    bumps += 1;
+                    self.bumps += 1;
                     Input::Blocked
                 }
             },
             other => {
-                robot = robot.after(other, w, h).unwrap_or(robot);
+                self.robot = robot.after(other, w, h).unwrap_or(robot);
                 Input::Done
             }
         };
-        outputs = handle(&mut cleaner, input)?;
-        if cleaner.pose() != robot {
+        self.outputs = handle(&mut self.cleaner, input)?;
+        if self.cleaner.pose() != self.robot {
             return Err(SimError::PoseMismatch {
-                cleaner: cleaner.pose(),
-                robot,
+                cleaner: self.cleaner.pose(),
+                robot: self.robot,
             });
         }
-    };
-    let reachable = room.reachable();
-    let map = cleaner.map().clone();
-    let count = |a: Action| actions.iter().filter(|&&x| x == a).count();
-    let cleaned_unreachable = map
-        .tiles()
-        .iter()
-        .zip(&reachable)
-        .filter(|&(&t, &r)| t == Tile::Cleaned && !r)
-        .count();
-    Ok(Report {
-        width: w,
-        height: h,
-        reachable_tiles: reachable.iter().filter(|&&r| r).count(),
-        cleaned_tiles: map.count(Tile::Cleaned),
-        forward: count(Action::Forward),
-        turns: count(Action::TurnLeft) + count(Action::TurnRight),
-        backups: count(Action::BackUp),
-        bumps,
-        outcome,
-        end_tile: [robot.pos.x, robot.pos.y],
-        end_reachable: reachable[room.index(room.end())],
-        cleaned_unreachable,
-        actions,
-        map,
-        saved,
-    })
+        Ok(None)
+    }
+
+    fn report(&mut self, outcome: Outcome, saved: Option<TileMap>) -> Report {
+        let room = &self.room;
+        let reachable = room.reachable();
+        let map = self.cleaner.map().clone();
+        let actions = std::mem::take(&mut self.actions);
+        let count = |a: Action| actions.iter().filter(|&&x| x == a).count();
+        let cleaned_unreachable = map
+            .tiles()
+            .iter()
+            .zip(&reachable)
+            .filter(|&(&t, &r)| t == Tile::Cleaned && !r)
+            .count();
+        Report {
+            width: room.width,
+            height: room.height,
+            reachable_tiles: reachable.iter().filter(|&&r| r).count(),
+            cleaned_tiles: map.count(Tile::Cleaned),
+            forward: count(Action::Forward),
+            turns: count(Action::TurnLeft) + count(Action::TurnRight),
+            backups: count(Action::BackUp),
+            bumps: self.bumps,
+            outcome,
+            end_tile: [self.robot.pos.x, self.robot.pos.y],
+            end_reachable: reachable[room.index(room.end())],
+            cleaned_unreachable,
+            actions,
+            map,
+            saved,
+        }
+    }
 }
 
 /// A generous bound on the actions of any run in a `width`×`height` room, for tests and the
