@@ -753,6 +753,98 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     phone.close().await.expect("close the phone browser");
 }
 
+/// A saved 40×40 map: the preview's second run looks ahead at every choice, which takes
+/// seconds in wasm on a phone, so it is worked out in slices and the page goes on drawing,
+/// showing how far it has got. The longest the page went without answering is printed, not
+/// judged.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_console_works_out_a_large_saved_maps_preview_in_slices() {
+    if !chromium_here() {
+        return;
+    }
+    let _turn = support::my_turn().await;
+    let dir = support::temp_dir("console-40");
+    // 2×2 boxes every 6 tiles, none in the last rows and columns (the end-point is there).
+    let mut map = String::from("ddr-map v1 40x40\n");
+    for y in 0..40 {
+        for x in 0..40 {
+            let boxed = |k: usize| k < 36 && (2..4).contains(&(k % 6));
+            map.push(if boxed(x) && boxed(y) { 'x' } else { '0' });
+        }
+        map.push('\n');
+    }
+    std::fs::create_dir_all(dir.join("maps")).expect("maps folder");
+    std::fs::write(dir.join("maps/map-40x40.map"), map).expect("saved map");
+    let bundle = bundle();
+    let (_gateway, base) = start_gateway(
+        &dir,
+        &bundle,
+        "127.0.0.1:0",
+        &[("olga", "operator", "olga-secret-1")],
+        &[
+            ("DDR_CLEANING__WIDTH", "40"),
+            ("DDR_CLEANING__HEIGHT", "40"),
+        ],
+    );
+    let (_driver, driver) = start_chromedriver();
+    let desk = browser(&driver, false).await;
+    desk.goto(&base).await.expect("the console loads");
+    log_in(&desk, "olga", "olga-secret-1").await;
+    until(
+        &desk,
+        "the 40×40 map",
+        "document.getElementById('map') && document.getElementById('map').dataset.paintMs",
+    )
+    .await;
+    // Every 10 ms until the preview is drawn: the longest the page went without answering,
+    // and whether the progress line was on screen at one of those moments.
+    js(
+        &desk,
+        "window.ticks40 = {gap: 0, progress: false};
+         let last = performance.now();
+         const tick = setInterval(() => {
+             const now = performance.now();
+             window.ticks40.gap = Math.max(window.ticks40.gap, now - last);
+             last = now;
+             const working = document.getElementById('preview-working');
+             if (working && working.textContent.includes(' of ')) window.ticks40.progress = true;
+             if (document.getElementById('preview-summary')) clearInterval(tick);
+         }, 10);",
+    )
+    .await;
+    click(&desk, "#tab-preview").await;
+    until(
+        &desk,
+        "the 40×40 preview",
+        "document.getElementById('preview-summary')",
+    )
+    .await;
+    let seen = js(
+        &desk,
+        "const s = document.getElementById('preview-summary');
+         return [s.textContent, s.dataset.computeMs, window.ticks40.gap, window.ticks40.progress];",
+    )
+    .await;
+    let text = seen[0].as_str().unwrap_or_default();
+    assert!(
+        text.contains("saved obstacles tried"),
+        "a second run: {text}"
+    );
+    assert!(text.contains("the run ends at the end-point"), "{text}");
+    assert_eq!(
+        seen[3],
+        json!(true),
+        "the progress was never drawn: {seen:?}"
+    );
+    eprintln!(
+        "40×40 saved map in Chromium: preview worked out in {} ms of slices; meanwhile the page \
+         went at most {:.0} ms without answering",
+        seen[1],
+        seen[2].as_f64().unwrap_or_default()
+    );
+    desk.close().await.expect("close the browser");
+}
+
 /// At 100×100 tiles: how long the live map takes to paint, and the map preview to work out
 /// the cleaner's whole path in wasm and paint it. Figures are printed, not judged: this
 /// machine is shared, so timing belongs in benchmarks.

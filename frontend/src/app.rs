@@ -45,6 +45,8 @@ pub enum Msg {
     CommandDone(Result<(), CallError>),
     Show(Tab),
     Saved(Result<Option<TileMap>, CallError>),
+    /// Time to work out the next slice of the preview.
+    PreviewSlice,
     /// A page of the history arrived.
     Runs(Result<RunsPage, CallError>),
     /// The next, older page of the history.
@@ -69,6 +71,13 @@ type RunRead = Option<Result<Rc<Shown>, String>>;
 /// How often a playing replay is moved on: often enough for 16× to look smooth.
 const FRAME_MS: u32 = 50;
 
+/// How long one slice of working out the preview may hold the browser's thread: within a
+/// frame, so the page keeps drawing and answering while a large map's route is worked out.
+const PREVIEW_SLICE_MS: f64 = 12.0;
+
+/// Actions driven between looks at the clock while working out the preview.
+const PREVIEW_STEPS: usize = 20;
+
 pub struct App {
     session: Option<Session>,
     login_error: Option<String>,
@@ -85,7 +94,10 @@ pub struct App {
     command_error: Option<String>,
     tab: Tab,
     preview: Option<Result<Rc<Preview>, String>>,
-    /// How long working out the preview took in this browser.
+    /// The preview being worked out, a slice at a time, and the timer for its next slice.
+    working: Option<preview::Working>,
+    next_slice: Option<Timeout>,
+    /// How long working out the preview took in this browser, its slices added up.
     preview_ms: f64,
     resized: u32,
     /// The History tab's list.
@@ -126,6 +138,8 @@ impl Component for App {
             command_error: None,
             tab: Tab::Live,
             preview: None,
+            working: None,
+            next_slice: None,
             preview_ms: 0.0,
             resized: 0,
             runs: Runs::default(),
@@ -237,6 +251,7 @@ impl Component for App {
             Msg::Show(tab) => {
                 self.tab = tab;
                 self.pause();
+                self.stop_preview();
                 if tab == Tab::History {
                     // Opening the tab lists the newest runs afresh.
                     self.open = None;
@@ -259,16 +274,23 @@ impl Component for App {
                     .state
                     .as_ref()
                     .map_or((8, 8), |s| (s.settings.width, s.settings.height));
-                let started = precise_ms();
-                self.preview = Some(match result {
-                    Ok(saved) => preview::coverage(saved.as_ref(), w, h).map(Rc::new),
-                    Err(CallError::Unauthorized(why)) => {
-                        self.end_session(Some(why));
-                        return true;
-                    }
-                    Err(e) => Err(e.sentence()),
-                });
-                self.preview_ms = precise_ms() - started;
+                match result {
+                    Ok(saved) => match preview::Working::new(saved.as_ref(), w, h) {
+                        Ok(working) => {
+                            self.working = Some(working);
+                            self.preview_ms = 0.0;
+                            self.preview_slice(ctx);
+                        }
+                        Err(e) => self.preview = Some(Err(e)),
+                    },
+                    Err(CallError::Unauthorized(why)) => self.end_session(Some(why)),
+                    Err(e) => self.preview = Some(Err(e.sentence())),
+                }
+                true
+            }
+            Msg::PreviewSlice => {
+                self.next_slice = None;
+                self.preview_slice(ctx);
                 true
             }
             Msg::Runs(result) => {
@@ -404,6 +426,7 @@ impl Component for App {
             }
             Tab::Preview => preview_tab(&preview_tab::Props {
                 preview: self.preview.clone(),
+                progress: self.working.as_ref().map(preview::Working::progress),
                 compute_ms: self.preview_ms,
                 resized: self.resized,
             }),
@@ -536,6 +559,42 @@ impl App {
         self.replay.playing = false;
     }
 
+    /// Works out the preview for about a frame's time, then lets the browser draw and answer
+    /// the user before the next slice.
+    fn preview_slice(&mut self, ctx: &Context<Self>) {
+        let Some(working) = &mut self.working else {
+            return;
+        };
+        let started = precise_ms();
+        let done = loop {
+            if let Some(done) = working.advance(PREVIEW_STEPS) {
+                break Some(done);
+            }
+            if precise_ms() - started >= PREVIEW_SLICE_MS {
+                break None;
+            }
+        };
+        self.preview_ms += precise_ms() - started;
+        match done {
+            Some(done) => {
+                self.preview = Some(done.map(Rc::new));
+                self.working = None;
+            }
+            None => {
+                let link = ctx.link().clone();
+                self.next_slice = Some(Timeout::new(0, move || {
+                    link.send_message(Msg::PreviewSlice)
+                }));
+            }
+        }
+    }
+
+    /// Drops a preview still being worked out, with its next slice.
+    fn stop_preview(&mut self) {
+        self.working = None;
+        self.next_slice = None;
+    }
+
     fn end_session(&mut self, why: Option<String>) {
         Session::forget();
         self.session = None;
@@ -543,6 +602,7 @@ impl App {
         self.retry = None;
         self.live = Live::default();
         self.preview = None;
+        self.stop_preview();
         self.runs = Runs::default();
         self.open = None;
         self.pause();

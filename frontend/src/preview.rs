@@ -5,6 +5,10 @@
 //! the floor it knows and tries each saved obstacle once where the route passes it. The saved
 //! map is taken as the truth: its obstacles are fixed, everything else is free. Without one it
 //! is a first run over an empty room.
+//!
+//! On a large saved map the cleaner's look-ahead makes that run slow to work out in wasm (about
+//! 1.6 s for 40×40 on a desktop), so the console works it out in slices of about a frame
+//! ([`Working::advance`]), showing how far it has got, and the page stays responsive.
 
 use shared::sim::{self, Cell, Room};
 use shared::{Action, Heading, Outcome, Pos, Pose, TileMap};
@@ -25,55 +29,106 @@ pub struct Preview {
     pub second_run: bool,
 }
 
-/// The cleaner's run over `saved`, or over an empty room of `width`×`height` when there is no
-/// saved map yet.
-pub fn coverage(saved: Option<&TileMap>, width: u16, height: u16) -> Result<Preview, String> {
-    let map = match saved {
-        Some(map) => map.clone(),
-        None => TileMap::new(usize::from(width), usize::from(height)).map_err(|e| e.to_string())?,
-    };
-    let (w, h) = (map.width(), map.height());
-    let room = Room::from_saved(&map);
-    let report = sim::run(
-        &room,
-        saved.cloned(),
-        sim::action_limit(w, h),
-        |cleaner, input| cleaner.handle(input),
-    )
-    .map_err(|e| e.to_string())?;
-    let mut pose = Pose::new(0, 0, Heading::North);
-    let mut path = vec![pose.pos];
-    for action in &report.actions {
-        if *action == Action::Forward {
-            // A bump leaves the robot where it was; the room says which forwards were blocked
-            // only through the cleaner, so follow the cleaner's own idea of the pose instead.
-            if let Some(next) = pose.after(*action, w, h) {
-                if room.cell(next.pos) == Cell::Fixed {
-                    continue;
-                }
-                pose = next;
-                path.push(pose.pos);
+/// A preview being worked out a few actions at a time: on a large saved map the cleaner's
+/// look-ahead takes seconds in a phone's browser, and its only thread must keep drawing.
+#[derive(Debug)]
+pub struct Working {
+    drive: sim::Drive,
+    room: Room,
+    map: TileMap,
+    second_run: bool,
+    reachable: usize,
+}
+
+impl Working {
+    /// The cleaner's run over `saved` (or an empty `width`×`height` room), not started yet.
+    pub fn new(saved: Option<&TileMap>, width: u16, height: u16) -> Result<Working, String> {
+        let map = match saved {
+            Some(map) => map.clone(),
+            None => {
+                TileMap::new(usize::from(width), usize::from(height)).map_err(|e| e.to_string())?
             }
-        } else if let Some(next) = pose.after(*action, w, h) {
-            pose = next;
+        };
+        let room = Room::from_saved(&map);
+        let limit = sim::action_limit(map.width(), map.height());
+        let drive = sim::Drive::of(&room, saved.cloned(), limit).map_err(|e| e.to_string())?;
+        let reachable = room.reachable().iter().filter(|&&r| r).count();
+        Ok(Working {
+            drive,
+            room,
+            map,
+            second_run: saved.is_some(),
+            reachable,
+        })
+    }
+
+    /// Tiles cleaned so far, and how many there are to clean.
+    pub fn progress(&self) -> (usize, usize) {
+        (self.drive.cleaned(), self.reachable)
+    }
+
+    /// Drives up to `actions` more actions; the preview once the run has finished.
+    pub fn advance(&mut self, actions: usize) -> Option<Result<Preview, String>> {
+        for _ in 0..actions {
+            match self.drive.step(|cleaner, input| cleaner.handle(input)) {
+                Ok(None) => {}
+                Ok(Some(report)) => return Some(Ok(self.preview(&report))),
+                Err(e) => return Some(Err(e.to_string())),
+            }
+        }
+        None
+    }
+
+    fn preview(&self, report: &sim::Report) -> Preview {
+        let (w, h) = (self.map.width(), self.map.height());
+        let mut pose = Pose::new(0, 0, Heading::North);
+        let mut path = vec![pose.pos];
+        for action in &report.actions {
+            if *action == Action::Forward {
+                // A bump leaves the robot where it was; the room says which forwards were
+                // blocked only through the cleaner, so follow the cleaner's own idea of the pose.
+                if let Some(next) = pose.after(*action, w, h) {
+                    if self.room.cell(next.pos) == Cell::Fixed {
+                        continue;
+                    }
+                    pose = next;
+                    path.push(pose.pos);
+                }
+            } else if let Some(next) = pose.after(*action, w, h) {
+                pose = next;
+            }
+        }
+        Preview {
+            map: self.map.clone(),
+            path,
+            actions: report.actions.len(),
+            forward: report.forward,
+            turns: report.turns,
+            bumps: report.bumps,
+            outcome: report.outcome,
+            second_run: self.second_run,
         }
     }
-    Ok(Preview {
-        map,
-        path,
-        actions: report.actions.len(),
-        forward: report.forward,
-        turns: report.turns,
-        bumps: report.bumps,
-        outcome: report.outcome,
-        second_run: saved.is_some(),
-    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use shared::mapfile;
+
+    /// The preview worked out in slices of a few actions, as the console does.
+    fn coverage(saved: Option<&TileMap>, width: u16, height: u16) -> Result<Preview, String> {
+        let mut working = Working::new(saved, width, height)?;
+        let mut last = (0, 0);
+        loop {
+            if let Some(done) = working.advance(7) {
+                return done;
+            }
+            let now = working.progress();
+            assert!(now.0 >= last.0 && now.0 <= now.1, "{last:?} then {now:?}");
+            last = now;
+        }
+    }
 
     #[test]
     fn an_empty_room_is_swept_in_lanes_to_the_end_point() {

@@ -12,6 +12,8 @@ use yew::prelude::*;
 pub struct Props {
     /// `None` while it is worked out.
     pub preview: Option<Result<Rc<Preview>, String>>,
+    /// While it is worked out: tiles cleaned so far, and how many there are.
+    pub progress: Option<(usize, usize)>,
     /// How long working it out took in this browser.
     pub compute_ms: f64,
     pub resized: u32,
@@ -19,7 +21,19 @@ pub struct Props {
 
 pub fn preview_tab(props: &Props) -> Html {
     let body = match &props.preview {
-        None => html! { <p class="muted">{ "Working out the cleaner's path…" }</p> },
+        None => {
+            let progress = match props.progress {
+                Some((cleaned, tiles)) if tiles > 0 => {
+                    format!(" {} of {tiles} tiles", cleaned.min(tiles))
+                }
+                _ => String::new(),
+            };
+            html! {
+                <p id="preview-working" class="muted">
+                    { format!("Working out the cleaner's path…{progress}") }
+                </p>
+            }
+        }
         Some(Err(e)) => html! { <p class="error">{ e }</p> },
         Some(Ok(p)) => {
             let outcome = match p.outcome {
