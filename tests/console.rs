@@ -753,6 +753,33 @@ async fn r_auth_r_start_r_stop_r_blink_hue_r_no_manual_the_console_in_a_real_bro
     phone.close().await.expect("close the phone browser");
 }
 
+/// A gateway for a `side`×`side` room run from `dir`, and a desktop browser logged in as the
+/// operator olga with the live map painted. Keep the first two: dropping them stops them.
+async fn square_room_as_olga(dir: &Path, side: u16) -> (Killed, Killed, Client) {
+    let side = side.to_string();
+    let (gateway, base) = start_gateway(
+        dir,
+        &bundle(),
+        "127.0.0.1:0",
+        &[("olga", "operator", "olga-secret-1")],
+        &[
+            ("DDR_CLEANING__WIDTH", side.as_str()),
+            ("DDR_CLEANING__HEIGHT", side.as_str()),
+        ],
+    );
+    let (driver, url) = start_chromedriver();
+    let desk = browser(&url, false).await;
+    desk.goto(&base).await.expect("the console loads");
+    log_in(&desk, "olga", "olga-secret-1").await;
+    until(
+        &desk,
+        &format!("the {side}×{side} map"),
+        "document.getElementById('map') && document.getElementById('map').dataset.paintMs",
+    )
+    .await;
+    (gateway, driver, desk)
+}
+
 /// A saved 40×40 map: the preview's second run looks ahead at every choice, which takes
 /// seconds in wasm on a phone, so it is worked out in slices and the page goes on drawing,
 /// showing how far it has got. The longest the page went without answering is printed, not
@@ -775,27 +802,7 @@ async fn the_console_works_out_a_large_saved_maps_preview_in_slices() {
     }
     std::fs::create_dir_all(dir.join("maps")).expect("maps folder");
     std::fs::write(dir.join("maps/map-40x40.map"), map).expect("saved map");
-    let bundle = bundle();
-    let (_gateway, base) = start_gateway(
-        &dir,
-        &bundle,
-        "127.0.0.1:0",
-        &[("olga", "operator", "olga-secret-1")],
-        &[
-            ("DDR_CLEANING__WIDTH", "40"),
-            ("DDR_CLEANING__HEIGHT", "40"),
-        ],
-    );
-    let (_driver, driver) = start_chromedriver();
-    let desk = browser(&driver, false).await;
-    desk.goto(&base).await.expect("the console loads");
-    log_in(&desk, "olga", "olga-secret-1").await;
-    until(
-        &desk,
-        "the 40×40 map",
-        "document.getElementById('map') && document.getElementById('map').dataset.paintMs",
-    )
-    .await;
+    let (_gateway, _driver, desk) = square_room_as_olga(&dir, 40).await;
     // Every 10 ms until the preview is drawn: the longest the page went without answering,
     // and whether the progress line was on screen at one of those moments.
     js(
@@ -855,27 +862,7 @@ async fn the_console_draws_and_previews_a_100_by_100_room() {
     }
     let _turn = support::my_turn().await;
     let dir = support::temp_dir("console-100");
-    let bundle = bundle();
-    let (_gateway, base) = start_gateway(
-        &dir,
-        &bundle,
-        "127.0.0.1:0",
-        &[("olga", "operator", "olga-secret-1")],
-        &[
-            ("DDR_CLEANING__WIDTH", "100"),
-            ("DDR_CLEANING__HEIGHT", "100"),
-        ],
-    );
-    let (_driver, driver) = start_chromedriver();
-    let desk = browser(&driver, false).await;
-    desk.goto(&base).await.expect("the console loads");
-    log_in(&desk, "olga", "olga-secret-1").await;
-    until(
-        &desk,
-        "the 100×100 map",
-        "document.getElementById('map') && document.getElementById('map').dataset.paintMs",
-    )
-    .await;
+    let (_gateway, _driver, desk) = square_room_as_olga(&dir, 100).await;
     // The map is painted again when the window changes size: five sizes, five frames.
     js(
         &desk,

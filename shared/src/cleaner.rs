@@ -1063,16 +1063,17 @@ mod tests {
         let mut sent = 0;
         let mut predicted = None;
         let limit = sim::action_limit(room.width(), room.height());
-        let report = sim::drive(&room, cleaner, saved, limit, |c, i| {
-            let out = c.handle(i)?;
-            sent += out.iter().filter(|o| matches!(o, Output::Act(_))).count();
-            if predicted.is_none() && at(&out) {
-                // The action just sent is the first of the rest.
-                predicted = Some((sent - 1, c.trial_actions()));
-            }
-            Ok(out)
-        })
-        .unwrap();
+        let report = sim::Drive::new(&room, cleaner, saved, limit)
+            .to_end(|c, i| {
+                let out = c.handle(i)?;
+                sent += out.iter().filter(|o| matches!(o, Output::Act(_))).count();
+                if predicted.is_none() && at(&out) {
+                    // The action just sent is the first of the rest.
+                    predicted = Some((sent - 1, c.trial_actions()));
+                }
+                Ok(out)
+            })
+            .unwrap();
         let (before, rest) = predicted.expect("the moment came");
         assert_eq!(report.actions.len() - before, rest);
     }
@@ -1111,7 +1112,9 @@ mod tests {
         let ahead = sim::run(room, saved.clone(), limit, |c, i| c.handle(i)).unwrap();
         let mut rules = Cleaner::new(room.width().into(), room.height().into()).unwrap();
         rules.trial = true;
-        let rules = sim::drive(room, rules, saved, limit, |c, i| c.handle(i)).unwrap();
+        let rules = sim::Drive::new(room, rules, saved, limit)
+            .to_end(|c, i| c.handle(i))
+            .unwrap();
         assert_eq!(ahead.cleaned_tiles, rules.cleaned_tiles);
         assert_eq!(ahead.outcome, rules.outcome);
         assert!(
@@ -1161,7 +1164,9 @@ mod tests {
             .saved;
         let mut rules = Cleaner::new(8, 4).unwrap();
         rules.trial = true;
-        let second = sim::drive(&room, rules, saved, limit, |c, i| c.handle(i)).unwrap();
+        let second = sim::Drive::new(&room, rules, saved, limit)
+            .to_end(|c, i| c.handle(i))
+            .unwrap();
         assert_eq!(second.outcome, Outcome::Completed);
         // Along the top lane: east, east, east, east, then the turn to face (4,1) and the bump.
         let start = [

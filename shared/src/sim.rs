@@ -293,24 +293,7 @@ pub fn run(
     max_actions: usize,
     handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
 ) -> Result<Report, SimError> {
-    let cleaner = Cleaner::new(usize::from(room.width), usize::from(room.height))?;
-    drive(room, cleaner, saved, max_actions, handle)
-}
-
-/// [`run`] with a cleaner of the caller's, idle and sized for `room`.
-pub(crate) fn drive(
-    room: &Room,
-    cleaner: Cleaner,
-    saved: Option<TileMap>,
-    max_actions: usize,
-    mut handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
-) -> Result<Report, SimError> {
-    let mut drive = Drive::new(room, cleaner, saved, max_actions);
-    loop {
-        if let Some(report) = drive.step(&mut handle)? {
-            return Ok(report);
-        }
-    }
+    Drive::of(room, saved, max_actions)?.to_end(handle)
 }
 
 /// A run of [`run`] taken one action at a time, so a caller that must not block for long (the
@@ -354,6 +337,18 @@ impl Drive {
     /// How many tiles the cleaner has cleaned so far.
     pub fn cleaned(&self) -> usize {
         self.cleaner.map().count(Tile::Cleaned)
+    }
+
+    /// Steps the run to its end.
+    pub fn to_end(
+        mut self,
+        mut handle: impl FnMut(&mut Cleaner, Input) -> Result<Vec<Output>, CleanerError>,
+    ) -> Result<Report, SimError> {
+        loop {
+            if let Some(report) = self.step(&mut handle)? {
+                return Ok(report);
+            }
+        }
     }
 
     /// Passes the cleaner one input (the start, or what its last action did) through `handle`;
