@@ -246,6 +246,11 @@ const TOUR_WEIGHT: u32 = 1;
 /// to first: a lane started in its middle leaves half of it to drive back to.
 const MID_LANE: u32 = 2;
 
+/// [`MID_LANE`] on a run from a saved map. There the lanes' ends are known, so a lane started
+/// in its middle surely leaves half of it to drive back to; on a first run, furniture not yet
+/// found may cut the lane short anyway.
+const KNOWN_MID_LANE: u32 = 5;
+
 /// The distance between tiles that cannot reach each other.
 const FAR: u32 = u32::MAX / 4;
 
@@ -673,6 +678,7 @@ impl Cleaner {
             return None;
         }
         let is_goal = |pos: Pos, t: Tile| to_clean(map.index(pos), t);
+        let mid_lane_cost = if self.known { KNOWN_MID_LANE } else { MID_LANE };
         let (back, ahead) = if self.vertical {
             (Heading::North, Heading::South)
         } else {
@@ -683,7 +689,7 @@ impl Cleaner {
                 map.neighbor(pos, h)
                     .is_some_and(|n| map.get(n) == Some(Tile::Uncleaned))
             };
-            MID_LANE * u32::from(open(back) && open(ahead))
+            mid_lane_cost * u32::from(open(back) && open(ahead))
         };
         match self
             .planner
