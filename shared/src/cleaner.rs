@@ -15,7 +15,7 @@
 //!    other `0` beside it goes first, as a step there and back now is cheaper than a drive
 //!    back later. With no `0` neighbour it drives to the nearest `0` tile it can reach,
 //!    counting one in the middle of a lane a little further than one at a lane's end, which it
-//!    can sweep in one pass.
+//!    can sweep in one pass (further still on a saved map, where the lanes' ends are known).
 //! 2. **Bumps.** A blocked forward move marks the tile ahead `t` (a `p` tile becomes `x`), the
 //!    robot backs up to realign with the grid, drops its plan and plans again.
 //! 3. **Recheck.** When no `0` tile can be reached, every `t` becomes `p` and the robot tries
@@ -1194,6 +1194,29 @@ mod tests {
             "{:?}",
             second.actions
         );
+    }
+
+    #[test]
+    fn r_map_a_run_from_a_saved_map_drives_to_a_lanes_end_before_a_nearer_middle() {
+        // Two lanes cleaned, the third still to clean, the robot above its second tile facing
+        // south: stepping down starts the lane in its middle (1 action), its west end is 4
+        // actions away.
+        let goal = |known: bool| {
+            let mut cleaner = Cleaner::new(5, 3).unwrap();
+            for y in 0..2 {
+                for x in 0..5 {
+                    cleaner.map.set(Pos::new(x, y), Tile::Cleaned);
+                }
+            }
+            cleaner.pose = Pose::new(1, 1, Heading::South);
+            cleaner.known = known;
+            cleaner.nearest_to_clean(&[]).map(|(pos, _)| pos)
+        };
+        // A first run counts the middle 2 actions further, so 3 against 4: lanes may still turn
+        // out shorter than they look.
+        assert_eq!(goal(false), Some(Pos::new(1, 2)));
+        // From a saved map it counts the middle 5 further: the lane's ends are known.
+        assert_eq!(goal(true), Some(Pos::new(0, 2)));
     }
 
     const ROOM: &str =
