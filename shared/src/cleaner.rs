@@ -627,8 +627,9 @@ impl Cleaner {
     }
 
     /// Plans to the nearest `0` tile or saved obstacle to try, if one can be reached, where a
-    /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further. On a run from a
-    /// saved map, the nearest few are weighed by driving the rest of the run from each.
+    /// `0` tile in the middle of a lane counts [`MID_LANE`] actions further ([`KNOWN_MID_LANE`]
+    /// on a run from a saved map). On a run from a saved map, the nearest few are weighed by
+    /// driving the rest of the run from each.
     fn plan_uncleaned(&mut self) -> bool {
         if self.exhausted {
             return false;
