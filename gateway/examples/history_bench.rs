@@ -219,6 +219,7 @@ fn decisions(round: u64, writer: Option<&Writer>) -> anyhow::Result<Vec<Duration
             sonar: Sonar::Start,
             distance: -1,
             axis: "y".into(),
+            tile: Some(0),
         })),
     ];
     for input in ready {

@@ -232,6 +232,7 @@ fn is_fault(reason: Option<&EndReason>) -> bool {
                 | EndReason::SensorLost { .. }
                 | EndReason::EndUnreachable
                 | EndReason::RobotLinkLost { .. }
+                | EndReason::RobotNotMoving
         )
     )
 }

@@ -82,6 +82,7 @@ pub fn outcome(reason: &EndReason) -> &'static str {
         EndReason::SensorLost { .. } => "sensor_lost",
         EndReason::EndUnreachable => "end_unreachable",
         EndReason::RobotLinkLost { .. } => "robot_link_lost",
+        EndReason::RobotNotMoving => "robot_not_moving",
         EndReason::Shutdown => "shutdown",
     }
 }

@@ -100,6 +100,11 @@ pub enum Answer {
     Stop(Result<(), StopError>),
 }
 
+/// The most actions of a run that may end unsure of the robot's place (see
+/// [`RobotEvent::Effort`]) for its map to be saved: past it the map may hold a tile the robot
+/// was never on, and a saved map is what the next run trusts.
+pub const MAX_UNSURE_TO_SAVE: u64 = 1;
+
 /// A completed run waiting for sonar2.
 #[derive(Debug)]
 struct Confirming {
@@ -402,6 +407,8 @@ impl Supervisor {
                 reason: None,
                 actions: 0,
                 bumps: 0,
+                commands: 0,
+                unsure: 0,
             },
         });
         self.log(now, Level::Info, format!("cleaning started by {by}"));
@@ -479,12 +486,37 @@ impl Supervisor {
             RobotEvent::Sonar(reading) => match reading.sonar {
                 Sonar::Start => self.sonar_start = Some((reading.distance, now)),
                 Sonar::End => {
-                    if reading.distance.abs() <= self.cfg.sonar_distance {
+                    // Within the sonar distance is near; on the end tile is there (R-End): a
+                    // reading that puts the robot a tile short confirms nothing.
+                    let end = match reading.axis.as_str() {
+                        "x" => self.cfg.width.saturating_sub(1),
+                        _ => self.cfg.height.saturating_sub(1),
+                    };
+                    let on_end = reading.tile.is_none_or(|tile| tile == end);
+                    if reading.distance.abs() <= self.cfg.sonar_distance && on_end {
                         self.sonar_end_at = Some(now);
                     }
                 }
                 Sonar::Other(_) => {}
             },
+            RobotEvent::Effort { commands, unsure } => {
+                if self.cleaner.is_running() {
+                    let mut run = self.state.run.clone();
+                    run.commands += u64::from(commands);
+                    if let Some(why) = unsure {
+                        run.unsure += 1;
+                        tracing::info!(%why, "an action ended unsure of the robot's place");
+                    }
+                    self.emit(Update::Run { run });
+                }
+            }
+            RobotEvent::Stalled => {
+                if self.is_running() {
+                    self.end_run(now, EndReason::RobotNotMoving);
+                } else {
+                    self.log(now, Level::Warning, "the robot does not move".into());
+                }
+            }
             // Only `ddr calibrate` nudges, and it runs no supervisor.
             RobotEvent::Nudged { .. } => {}
         }
@@ -611,8 +643,20 @@ impl Supervisor {
         let since = confirming.since;
         let seen = self.sonar_end_at.is_some_and(|at| at + window >= since);
         if seen {
+            let unsure = self.state.run.unsure;
             if let Some(map) = self.confirming.take().and_then(|c| c.saved) {
-                self.out.push(Output::SaveMap(map));
+                if unsure <= MAX_UNSURE_TO_SAVE {
+                    self.out.push(Output::SaveMap(map));
+                } else {
+                    self.log(
+                        now,
+                        Level::Warning,
+                        format!(
+                            "map not saved: {unsure} actions ended unsure of where the robot \
+                             was; the map saved before stays"
+                        ),
+                    );
+                }
             }
             self.end_run(now, EndReason::Completed);
         } else if now >= since + window {

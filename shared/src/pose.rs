@@ -20,7 +20,10 @@
 //! the lanes, where nothing does until the far wall, so three rows down the robot passes half a
 //! unit closer to an obstacle than it believes. Two wall stops on one axis with only timed moves
 //! between them measure the real distance against the timed one; [`PoseEstimator::speed_factor`]
-//! is their weighted ratio, and the caller scales its speed by it.
+//! is their weighted ratio, and the caller scales its speed by it. The original's speed is its
+//! frame rate's, and a browser changes that mid-run (another tab, a busy machine), so each new
+//! span outweighs all those before it together: a rate that halves is followed within a lane
+//! or two, not averaged away.
 //!
 //! Headings are exact: the original turns by a tween of exactly ±90°, and a real robot's heading
 //! error does not show in any signal the protocol has, so the estimate keeps the tile heading.
@@ -90,6 +93,36 @@ impl Geometry {
             Axis::X => w,
             Axis::Y => h,
         }
+    }
+}
+
+/// Where along its axis a sonar at `place` that reports `distance` puts the robot's centre:
+/// `trunc(sonar − robot) = distance`, so `sonar − robot` lies in `[d, d+1)` for `d > 0`,
+/// `(d−1, d]` for `d < 0` and `(−1, 1)` for 0.
+pub fn sonar_interval(place: &SonarPlace, distance: i64) -> (f64, f64) {
+    let at = match place.axis {
+        Axis::X => place.x,
+        Axis::Y => place.y,
+    };
+    let d = distance as f64;
+    match distance {
+        0 => (at - 1.0, at + 1.0),
+        d_ if d_ > 0 => (at - d - 1.0, at - d),
+        _ => (at - d, at - d + 1.0),
+    }
+}
+
+impl Geometry {
+    /// The tile along `axis` (a column for x, a row for y) a sonar reading puts the robot's
+    /// centre on: the one holding the middle of [`sonar_interval`], kept on the grid.
+    pub fn sonar_tile(&self, place: &SonarPlace, distance: i64) -> u16 {
+        let (lo, hi) = sonar_interval(place, distance);
+        let (side, tiles) = match place.axis {
+            Axis::X => (self.tile().0, self.tiles.0),
+            Axis::Y => (self.tile().1, self.tiles.1),
+        };
+        let index = ((lo + hi) / 2.0 / side).floor();
+        index.clamp(0.0, f64::from(tiles.max(1) - 1)) as u16
     }
 }
 
@@ -175,9 +208,14 @@ const MIN_SPAN_TILES: f64 = 2.0;
 /// one span across the room outweighs it.
 const SPEED_PRIOR: f64 = 36.0;
 
-/// The learned speed never strays further than this from the calibrated one: beyond it the
-/// calibration is wrong, not the timing.
-const SPEED_LIMITS: (f64, f64) = (0.8, 1.25);
+/// What is left of the weight of everything measured before when a new span is measured: the
+/// robot's speed follows the page's frame rate, which changes as the browser pleases, so the
+/// last span counts three times as much as all the others together.
+const SPEED_MEMORY: f64 = 0.25;
+
+/// The learned speed stays within these factors of the calibrated one: a page from 60 frames
+/// per second down to 15, or the other way round; beyond that the timing is not what is wrong.
+const SPEED_LIMITS: (f64, f64) = (0.25, 4.0);
 
 /// The pose estimate.
 #[derive(Clone, Debug, PartialEq)]
@@ -188,9 +226,12 @@ pub struct PoseEstimator {
     heading: Heading,
     /// Per axis (x, y), the span under way, if the last absolute signal on it was a wall stop.
     spans: [Option<Span>; 2],
-    /// Σ real × nominal and Σ nominal² over the spans measured: a least-squares ratio.
+    /// Σ real × nominal and Σ nominal² over the spans measured, each older span weighed down by
+    /// [`SPEED_MEMORY`]: a least-squares ratio that forgets.
     real_by_nominal: f64,
     nominal_squared: f64,
+    /// The weight left of the calibration's word, forgotten like an old span.
+    prior: f64,
 }
 
 /// The variance of a coordinate known only to lie somewhere on a tile of side `side`.
@@ -217,6 +258,7 @@ impl PoseEstimator {
             spans: [None, None],
             real_by_nominal: 0.0,
             nominal_squared: 0.0,
+            prior: SPEED_PRIOR,
         }
     }
 
@@ -247,7 +289,7 @@ impl PoseEstimator {
     /// How much faster than calibrated the robot has shown itself to be between wall stops:
     /// the caller's speed times this is the speed to time moves with.
     pub fn speed_factor(&self) -> f64 {
-        let factor = (SPEED_PRIOR + self.real_by_nominal) / (SPEED_PRIOR + self.nominal_squared);
+        let factor = (self.prior + self.real_by_nominal) / (self.prior + self.nominal_squared);
         factor.clamp(SPEED_LIMITS.0, SPEED_LIMITS.1)
     }
 
@@ -385,8 +427,11 @@ impl PoseEstimator {
         let min_span = MIN_SPAN_TILES * self.geometry.tile_along(heading);
         if let Some(span) = *self.span(axis) {
             if span.nominal.abs() >= min_span {
-                self.real_by_nominal += (at - span.start) * span.nominal;
-                self.nominal_squared += span.nominal * span.nominal;
+                self.prior *= SPEED_MEMORY;
+                self.real_by_nominal =
+                    SPEED_MEMORY * self.real_by_nominal + (at - span.start) * span.nominal;
+                self.nominal_squared =
+                    SPEED_MEMORY * self.nominal_squared + span.nominal * span.nominal;
             }
         }
         *self.span(axis) = Some(Span {
@@ -406,17 +451,7 @@ impl PoseEstimator {
             Axis::X => (Axis::X, Axis::Y, place.y),
             Axis::Y => (Axis::Y, Axis::X, place.x),
         };
-        let at = match place.axis {
-            Axis::X => place.x,
-            Axis::Y => place.y,
-        };
-        // trunc(at − r) = d: at − r in [d, d+1) for d > 0, (d−1, d] for d < 0, (−1, 1) for 0.
-        let d = distance as f64;
-        let (lo, hi) = match distance {
-            0 => (at - 1.0, at + 1.0),
-            d_ if d_ > 0 => (at - d - 1.0, at - d),
-            _ => (at - d, at - d + 1.0),
-        };
+        let (lo, hi) = sonar_interval(place, distance);
         let c = self.coord(along);
         let moved = c.measure((lo + hi) / 2.0, (hi - lo) * (hi - lo) / 12.0) + c.bound(lo, hi);
         let band = self.geometry.sonar_band;
@@ -462,6 +497,21 @@ mod tests {
 
     fn close(a: f64, b: f64, within: f64) -> bool {
         (a - b).abs() <= within
+    }
+
+    #[test]
+    fn r_end_a_sonar2_reading_of_3_is_the_tile_before_the_end_not_the_end() {
+        // sonar2 on the right wall (x = 24): trunc(24 − x) = d.
+        let g = geometry();
+        assert_eq!(g.sonar_tile(&sonar2(), 0), 7);
+        assert_eq!(g.sonar_tile(&sonar2(), 1), 7);
+        assert_eq!(g.sonar_tile(&sonar2(), 2), 7);
+        // x in (20, 21]: tile 6, one short, though within the start distance of 5.
+        assert_eq!(g.sonar_tile(&sonar2(), 3), 6);
+        assert_eq!(g.sonar_tile(&sonar2(), 23), 0);
+        // sonar1 on the top wall (y = 0) reads negative distances down column 0.
+        assert_eq!(g.sonar_tile(&sonar1(), -1), 0);
+        assert_eq!(g.sonar_tile(&sonar1(), -4), 1);
     }
 
     #[test]
@@ -584,8 +634,9 @@ mod tests {
                 e.moved(timed, 0.05);
                 truth += sign * timed / e.speed_factor() * real;
             }
-            // The touch: the collision's timing says a little under the half tile left.
-            let got = (wall - truth).abs().min(1.5) * 0.8;
+            // The touch, until the wall stops it: the collision's timing says how long the
+            // rest took, which at the speed believed is this far.
+            let got = (wall - truth).abs() / real * e.speed_factor();
             e.moved(got, 0.3);
             e.at_wall(0.2);
             truth = wall;
@@ -639,16 +690,43 @@ mod tests {
     }
 
     #[test]
-    fn the_learned_speed_stays_within_a_quarter_of_the_calibrated_one() {
-        // Moves timed for 12 units cross the whole floor, time after time.
+    fn the_learned_speed_stays_within_a_quarter_and_four_times_the_calibrated_one() {
+        // Moves timed for 6 units cross the whole floor, 23.8, time after time.
         let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::West);
         e.at_wall(0.2);
         for heading in [Heading::East, Heading::West].repeat(5) {
             e.turned(heading);
-            e.moved(12.0 * e.speed_factor(), 0.1);
+            e.moved(6.0 * e.speed_factor(), 0.1);
             e.at_wall(0.2);
         }
-        assert_eq!(e.speed_factor(), 1.25);
+        let learned = e.speed_factor();
+        assert!((3.9..=4.0).contains(&learned), "{learned}");
+        // And moves timed for the floor that get nowhere near across it.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::West);
+        e.at_wall(0.2);
+        for heading in [Heading::East, Heading::West].repeat(5) {
+            e.turned(heading);
+            e.moved(96.0 * e.speed_factor(), 0.1);
+            e.at_wall(0.2);
+        }
+        assert_eq!(e.speed_factor(), 0.25);
+    }
+
+    #[test]
+    fn r_floor_clean_a_frame_rate_halved_mid_run_is_followed_within_two_lanes() {
+        // Calibrated at 60 frames a second; two lanes there and back at that rate, then the
+        // page drops to 30.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 0), Heading::North);
+        lane_there_and_back(&mut e, 1.0);
+        assert!((0.97..=1.03).contains(&e.speed_factor()));
+        // The first lane at half the speed: the touch at its end runs long (the collision
+        // comes late, as `got` below) and the span measures the truth.
+        lane_there_and_back(&mut e, 0.5);
+        let learned = e.speed_factor();
+        assert!((0.5..=0.6).contains(&learned), "{learned}");
+        lane_there_and_back(&mut e, 0.5);
+        let learned = e.speed_factor();
+        assert!((0.49..=0.52).contains(&learned), "{learned}");
     }
 
     #[test]

@@ -66,6 +66,13 @@ pub struct Run {
     /// Forward moves that were blocked in this run.
     #[serde(default)]
     pub bumps: u64,
+    /// Commands sent to the robot in this run: the actions' own and every correction.
+    #[serde(default)]
+    pub commands: u64,
+    /// Actions that ended with the robot's place in doubt (a touch that met no wall, a
+    /// correction blocked or out of commands).
+    #[serde(default)]
+    pub unsure: u64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -99,6 +106,9 @@ pub enum EndReason {
     EndUnreachable,
     /// The TCP link to the robot dropped.
     RobotLinkLost { reason: String },
+    /// The robot did not move when told to (a page that stopped rendering, a stuck robot):
+    /// nothing it reported could be trusted, so the map is not saved.
+    RobotNotMoving,
     /// The gateway is shutting down.
     Shutdown,
 }
@@ -117,6 +127,7 @@ impl fmt::Display for EndReason {
             EndReason::SensorLost { sensor } => write!(f, "the {sensor} stopped reporting"),
             EndReason::EndUnreachable => f.write_str("the end-point cannot be reached"),
             EndReason::RobotLinkLost { reason } => write!(f, "robot link lost: {reason}"),
+            EndReason::RobotNotMoving => f.write_str("the robot does not move"),
             EndReason::Shutdown => f.write_str("gateway shutting down"),
         }
     }
@@ -355,6 +366,8 @@ impl State {
                 reason: None,
                 actions: 0,
                 bumps: 0,
+                commands: 0,
+                unsure: 0,
             },
             conditions: Conditions {
                 temperature: None,

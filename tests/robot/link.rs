@@ -237,7 +237,8 @@ async fn sonar1_reports_are_the_start_sonar() {
         SonarReading {
             sonar: Sonar::Start,
             distance: -1,
-            axis: "y".into()
+            axis: "y".into(),
+            tile: Some(0),
         }
     );
 }
@@ -268,7 +269,8 @@ async fn sonar_names_are_configurable() {
         SonarReading {
             sonar: Sonar::End,
             distance: 1,
-            axis: "x".into()
+            axis: "x".into(),
+            tile: Some(7),
         }
     );
 }
@@ -464,7 +466,8 @@ async fn malformed_and_unknown_frames_from_the_robot_are_dropped() {
         RobotEvent::Sonar(SonarReading {
             sonar: Sonar::End,
             distance: 3,
-            axis: "x".into()
+            axis: "x".into(),
+            tile: Some(6),
         }),
         "still connected, nothing else reported"
     );

@@ -506,6 +506,8 @@ mod tests {
                 reason,
                 actions: 4,
                 bumps: 1,
+                commands: 5,
+                unsure: 0,
             },
         }
     }

@@ -20,11 +20,22 @@
 //! - a wall met while moving onto a tile that lies against it means the robot arrived (it
 //!   overshot), not that the tile is blocked.
 //!
+//! The clock is believed less than the sensors, and no correction is tried without end:
+//! - a touch that meets no wall is not a touch: the robot is short of the wall (the page
+//!   renders slower than it did, or not at all), so it moves on until the wall stops it, and
+//!   the collision's timing teaches the estimate the new speed. A move that only a wall can end
+//!   and that meets none in three times the time to cross the room means the robot does not
+//!   move: the driver stops it and reports [`RobotEvent::Stalled`];
+//! - a correction stopped by an obstacle is not tried again;
+//! - one action sends at most [`MAX_COMMANDS_PER_ACTION`] commands, its own and every
+//!   correction together; what is left undone then is reported as [`Unsure`], with the count,
+//!   in a [`RobotEvent::Effort`] before the action's end.
+//!
 //! Headings are exact quarter turns (the original tweens exactly ±90°); nothing in the protocol
 //! could correct them anyway.
 
 use super::config::{RobotConfig, MIN_TURN_MS};
-use super::{PoseCorrection, RobotEvent, RobotRequest};
+use super::{PoseCorrection, RobotEvent, RobotRequest, Unsure};
 use crate::protocol::Command;
 use shared::pose::{Estimate, Geometry, PoseEstimator, SonarPlace};
 use shared::{Action, Heading, Pos, Pose};
@@ -46,6 +57,15 @@ const TOUCH_QUIET: Duration = Duration::from_millis(250);
 /// The longest the robot gives way to a moving obstacle that keeps touching it; then the move
 /// counts as blocked, as any other.
 const MAX_GIVE_WAY: Duration = Duration::from_secs(15);
+
+/// The most commands one action sends: its own, and every touch, recentring, back-up or move
+/// again after giving way. A correction that does not correct stops being tried, so a run sends
+/// a bounded number of commands per action whatever the robot does.
+pub const MAX_COMMANDS_PER_ACTION: u32 = 6;
+
+/// A move that only a wall can end is given this many times the time to cross the room at the
+/// speed believed before the robot counts as not moving.
+const REACH_PATIENCE: f64 = 3.0;
 
 /// The least real time waited after an action, whatever the clock's scale. Network and
 /// scheduling delays are real time: at a scale of 50 a 30 ms margin would be 0.6 real
@@ -142,11 +162,13 @@ enum Step {
     /// A short move of `distance` units along the heading (negative: backward) to the tile's
     /// centre.
     Recentre { distance: f64 },
-    /// A forward move of up to `distance` units towards the wall ahead, to be stopped by it.
-    Touch { distance: f64 },
+    /// A forward move of up to `distance` units towards the wall ahead, to be stopped by it;
+    /// `endless` once a timed one met no wall: then until the wall stops it.
+    Touch { distance: f64, endless: bool },
     /// A backward move of up to `distance` units towards the wall behind, to be stopped by it:
-    /// how a bump's back-up learns where the robot is (see [`Driver::back_up`]).
-    Behind { distance: f64 },
+    /// how a bump's back-up learns where the robot is (see [`Driver::back_up`]); `endless` as
+    /// for a touch.
+    Behind { distance: f64, endless: bool },
     /// A [`RobotRequest::Nudge`]: its own command, nothing after it.
     Nudge,
     /// Nothing sent: a moving obstacle is touching the robot, which waits for it to go and
@@ -237,6 +259,10 @@ pub struct Driver {
     /// The last collision heard with no forward move under way (a moving obstacle in reach).
     touched_at: Option<Duration>,
     tracker: Option<Tracker>,
+    /// The commands sent for the action under way, or the last one.
+    commands: u32,
+    /// Why the action under way will end unsure of the robot's place, if it will.
+    unsure: Option<Unsure>,
 }
 
 impl Driver {
@@ -249,6 +275,8 @@ impl Driver {
             alarm_after_turn: false,
             touched_at: None,
             tracker: None,
+            commands: 0,
+            unsure: None,
         }
     }
 
@@ -332,18 +360,20 @@ impl Driver {
             return;
         }
         let timing = self.timing;
+        self.commands = 0;
+        self.unsure = None;
         let (took, step) = match action {
             Action::Forward => {
                 let tile = self.tile_time();
-                out.push(Output::Send(Command::MoveForward(millis(tile))));
+                self.send(Command::MoveForward(millis(tile)), out);
                 (tile, Step::Action)
             }
             Action::TurnLeft => {
-                out.push(Output::Send(Command::TurnLeft(millis(timing.turn))));
+                self.send(Command::TurnLeft(millis(timing.turn)), out);
                 (timing.turn, Step::Action)
             }
             Action::TurnRight => {
-                out.push(Output::Send(Command::TurnRight(millis(timing.turn))));
+                self.send(Command::TurnRight(millis(timing.turn)), out);
                 (timing.turn, Step::Action)
             }
             Action::BackUp => self.back_up(out),
@@ -361,6 +391,52 @@ impl Driver {
             started: now,
             done_at: now + took + timing.settle + report,
         });
+    }
+
+    /// Sends `command` for the action under way, and counts it.
+    fn send(&mut self, command: Command, out: &mut Vec<Output>) {
+        self.commands = self.commands.saturating_add(1);
+        out.push(Output::Send(command));
+    }
+
+    /// Whether the action under way may send one more command; if not, it ends unsure.
+    fn may_send(&mut self) -> bool {
+        if self.commands < MAX_COMMANDS_PER_ACTION {
+            return true;
+        }
+        debug!(
+            commands = self.commands,
+            "the action's commands are spent: no more corrections"
+        );
+        self.unsure.get_or_insert(Unsure::BudgetSpent);
+        false
+    }
+
+    /// Reports the action's end, `event`, after what it cost.
+    fn finish(&mut self, event: RobotEvent, out: &mut Vec<Output>) {
+        if let Some(unsure) = self.unsure {
+            info!(%unsure, "the action ends unsure of where the robot is");
+        }
+        out.push(Output::Emit(RobotEvent::Effort {
+            commands: self.commands,
+            unsure: self.unsure.take(),
+        }));
+        out.push(Output::Emit(event));
+    }
+
+    /// How long a move that only a wall can end gets before the robot counts as not moving:
+    /// [`REACH_PATIENCE`] times the time to cross the room along the heading, and the delays.
+    fn reach_patience(&self) -> Duration {
+        let across = self.tracker.as_ref().map_or(0.0, |t| {
+            let g = &t.locale.geometry;
+            match shared::pose::axis_of(t.estimate.heading()) {
+                shared::pose::Axis::X => g.floor.0,
+                shared::pose::Axis::Y => g.floor.1,
+            }
+        });
+        self.move_time(across).mul_f64(REACH_PATIENCE)
+            + 2 * self.timing.latency
+            + self.timing.settle
     }
 
     /// A short timed move for measuring; whole frames, so never under one.
@@ -427,8 +503,14 @@ impl Driver {
                     let distance = (gap + 3.0 * doubt + 2.0 * step).max(2.0 * step);
                     let took = self.move_time(distance);
                     debug!(distance, tiles, "backing up to the wall behind");
-                    out.push(Output::Send(Command::MoveBackward(millis(took))));
-                    return (took, Step::Behind { distance });
+                    self.send(Command::MoveBackward(millis(took)), out);
+                    return (
+                        took,
+                        Step::Behind {
+                            distance,
+                            endless: false,
+                        },
+                    );
                 }
             }
             let distance = tracker.estimate.offset_along(pos).max(0.0);
@@ -436,7 +518,7 @@ impl Driver {
             let tracker = self.tracker.as_mut().expect("tracked");
             if took >= FRAME {
                 tracker.backing = distance;
-                out.push(Output::Send(Command::MoveBackward(millis(took))));
+                self.send(Command::MoveBackward(millis(took)), out);
                 return (took, Step::Action);
             }
             tracker.backing = 0.0;
@@ -448,7 +530,7 @@ impl Driver {
             Duration::ZERO
         });
         if moved >= FRAME {
-            out.push(Output::Send(Command::MoveBackward(millis(moved))));
+            self.send(Command::MoveBackward(millis(moved)), out);
             (moved, Step::Action)
         } else {
             debug!(?moved, "back-up shorter than a frame: not sent");
@@ -516,6 +598,7 @@ impl Driver {
             }
             return;
         }
+        // A page that answers is rendering.
         let forward = match running.step {
             Step::Action => running.action == Action::Forward,
             Step::Recentre { distance } => distance > 0.0,
@@ -540,7 +623,7 @@ impl Driver {
                 if self.tracked().is_some() {
                     self.emit_estimate(None, out);
                 }
-                return out.push(Output::Emit(RobotEvent::Blocked { wall }));
+                return self.finish(RobotEvent::Blocked { wall }, out);
             }
         };
         if !forward {
@@ -582,7 +665,7 @@ impl Driver {
         if self.tracked().is_none() {
             info!(object, ?moved, "forward move blocked");
             self.blocked_after = Some(moved.min(self.timing.tile));
-            out.push(Output::Emit(RobotEvent::Blocked { wall }));
+            self.finish(RobotEvent::Blocked { wall }, out);
             return;
         }
         let step = self.distance(FRAME);
@@ -642,7 +725,7 @@ impl Driver {
                 info!(object, ?moved, "forward move blocked");
                 self.note(correction, out);
                 self.emit_estimate(None, out);
-                out.push(Output::Emit(RobotEvent::Blocked { wall }));
+                self.finish(RobotEvent::Blocked { wall }, out);
             }
             // A robot giving way, or nudged, has returned above.
             Step::Nudge => {}
@@ -658,6 +741,14 @@ impl Driver {
                         .moved_until_stopped(if behind { -got } else { got }, jitter);
                 }
                 self.note(correction, out);
+                if !wall && matches!(running.step, Step::Recentre { .. }) {
+                    // A recentring that something stops would only meet it again: the estimate
+                    // and the room disagree, and trying again does not correct.
+                    info!(object, "a recentring was blocked: not tried again");
+                    self.unsure.get_or_insert(Unsure::CorrectionBlocked);
+                    self.done(running.action, out);
+                    return;
+                }
                 // Back from the wall (or whatever stopped it) to the tile's centre.
                 if !self.recentre(now, running.action, out) {
                     self.done(running.action, out);
@@ -725,9 +816,17 @@ impl Driver {
             return;
         }
         if let Step::GiveWay { .. } = running.step {
+            if !self.may_send() {
+                info!("a moving obstacle keeps coming back: blocked");
+                self.blocked_after = Some(Duration::ZERO);
+                if self.tracked().is_some() {
+                    self.emit_estimate(None, out);
+                }
+                return self.finish(RobotEvent::Blocked { wall: false }, out);
+            }
             debug!("no touch for a while: the forward move again");
             let tile = self.tile_time();
-            out.push(Output::Send(Command::MoveForward(millis(tile))));
+            self.send(Command::MoveForward(millis(tile)), out);
             self.running = Some(Running {
                 action: running.action,
                 step: Step::Action,
@@ -737,7 +836,7 @@ impl Driver {
             return;
         }
         if std::mem::take(&mut self.alarm_after_turn) {
-            out.push(Output::Send(Command::Alarm));
+            self.send(Command::Alarm, out);
             // The turn ran to its end: the robot faces where it was turning to.
             if let Some(tracker) = self.tracker.as_mut() {
                 let tiles = tracker.locale.geometry.tiles;
@@ -755,7 +854,7 @@ impl Driver {
         let tile_sigma = self.distance(FRAME);
         let speed = self.tracker.as_ref().map_or(0.0, |t| self.speed(t));
         let Some(tracker) = self.tracker.as_mut().filter(|t| t.pose.is_some()) else {
-            out.push(Output::Emit(RobotEvent::Done(running.action)));
+            self.finish(RobotEvent::Done(running.action), out);
             return;
         };
         let pose = tracker.pose.expect("tracked");
@@ -788,19 +887,68 @@ impl Driver {
                 tracker.estimate.moved(distance, tile_sigma / 2.0);
                 self.done(running.action, out);
             }
-            Step::Touch { distance } | Step::Behind { distance } => {
-                // No wall where the geometry puts one: the move ran its course.
+            Step::Touch {
+                endless: true,
+                distance,
+            }
+            | Step::Behind {
+                endless: true,
+                distance,
+            } => {
+                // Far longer than the room takes to cross, and still no wall: the robot is not
+                // moving, and nothing it is told will show where it is.
                 warn!(
                     distance,
-                    speed, "touching the wall: no collision came; check robot.geometry"
+                    speed, "the robot does not move: a move only a wall can end met none"
                 );
+                tracker.pose = None;
+                self.send(Command::Alarm, out);
+                self.finish(RobotEvent::Stalled, out);
+            }
+            Step::Touch { distance, .. } | Step::Behind { distance, .. } => {
+                // No wall where the estimate puts one within its doubt: the robot is short of
+                // it, slower than believed or not moving. Not a touch: the move it was timed
+                // for counts as sent, and the robot goes on until the wall stops it, whose
+                // timing tells how far it really was.
                 let back = matches!(running.step, Step::Behind { .. });
                 tracker
                     .estimate
                     .moved(if back { -distance } else { distance }, tile_sigma);
-                if !self.recentre(now, running.action, out) {
+                if !self.may_send() {
+                    warn!(distance, "touching the wall: no collision came");
+                    self.unsure = Some(Unsure::NoTouch);
                     self.done(running.action, out);
+                    return;
                 }
+                info!(
+                    distance,
+                    speed, "touching the wall: no collision came; on until the wall"
+                );
+                let patience = self.reach_patience();
+                let (command, step) = if back {
+                    (
+                        Command::MoveBackward(-1),
+                        Step::Behind {
+                            distance,
+                            endless: true,
+                        },
+                    )
+                } else {
+                    (
+                        Command::MoveForward(-1),
+                        Step::Touch {
+                            distance,
+                            endless: true,
+                        },
+                    )
+                };
+                self.send(command, out);
+                self.running = Some(Running {
+                    action: running.action,
+                    step,
+                    started: now,
+                    done_at: now + patience,
+                });
             }
         }
     }
@@ -820,15 +968,18 @@ impl Driver {
                 let gap = stop - tracker.estimate.offset_along(pos);
                 let distance = (gap + 3.0 * doubt + 2.0 * step).max(2.0 * step);
                 let took = self.move_time(distance);
-                if took >= FRAME {
+                if took >= FRAME && self.may_send() {
                     debug!(
                         distance,
                         "touching the wall ahead to know where the robot is"
                     );
-                    out.push(Output::Send(Command::MoveForward(millis(took))));
+                    self.send(Command::MoveForward(millis(took)), out);
                     self.running = Some(Running {
                         action,
-                        step: Step::Touch { distance },
+                        step: Step::Touch {
+                            distance,
+                            endless: false,
+                        },
                         started: now,
                         done_at: now + took + self.timing.settle + self.timing.latency,
                     });
@@ -852,7 +1003,7 @@ impl Driver {
             return false;
         }
         let took = self.move_time(offset);
-        if took < FRAME {
+        if took < FRAME || !self.may_send() {
             return false;
         }
         let command = if offset > 0.0 {
@@ -861,7 +1012,7 @@ impl Driver {
             Command::MoveForward(millis(took))
         };
         debug!(offset, "recentring on the tile");
-        out.push(Output::Send(command));
+        self.send(command, out);
         self.running = Some(Running {
             action,
             step: Step::Recentre { distance: -offset },
@@ -874,7 +1025,7 @@ impl Driver {
     /// Reports `action` done, with the estimate.
     fn done(&mut self, action: Action, out: &mut Vec<Output>) {
         self.emit_estimate(None, out);
-        out.push(Output::Emit(RobotEvent::Done(action)));
+        self.finish(RobotEvent::Done(action), out);
     }
 }
 
@@ -912,7 +1063,7 @@ mod tests {
         fn request(&mut self, at: u64, request: RobotRequest) -> Vec<Output> {
             let mut out = Vec::new();
             self.driver.request(ms(at), request, &mut out);
-            out
+            strip(out)
         }
         fn act(&mut self, at: u64, action: Action) -> Vec<Output> {
             self.request(at, RobotRequest::Act(action))
@@ -920,13 +1071,29 @@ mod tests {
         fn collision(&mut self, at: u64) -> Vec<Output> {
             let mut out = Vec::new();
             self.driver.collision(ms(at), "table", &mut out);
-            out
+            strip(out)
         }
         fn tick(&mut self, at: u64) -> Vec<Output> {
             let mut out = Vec::new();
             self.driver.tick(ms(at), &mut out);
-            out
+            strip(out)
         }
+    }
+
+    /// What the driver said, less the cost reports before each end.
+    fn strip(mut out: Vec<Output>) -> Vec<Output> {
+        out.retain(|o| !matches!(o, Output::Emit(RobotEvent::Effort { .. })));
+        out
+    }
+
+    /// The cost reports among what the driver said.
+    fn efforts(out: &[Output]) -> Vec<(u32, Option<Unsure>)> {
+        out.iter()
+            .filter_map(|o| match o {
+                Output::Emit(RobotEvent::Effort { commands, unsure }) => Some((*commands, *unsure)),
+                _ => None,
+            })
+            .collect()
     }
 
     fn done(action: Action) -> Vec<Output> {
@@ -948,7 +1115,7 @@ mod tests {
         driver.request(ms(60), RobotRequest::Act(Action::BackUp), &mut out);
         assert!(out.is_empty(), "no back-up sent: {out:?}");
         driver.tick(ms(60) + timing.settle, &mut out);
-        assert_eq!(out, done(Action::BackUp));
+        assert_eq!(strip(out.clone()), done(Action::BackUp));
         // Heard 198 ms after sending: it had moved for about 150 (less half a frame).
         out.clear();
         driver.request(ms(1000), RobotRequest::Act(Action::Forward), &mut out);
@@ -1207,9 +1374,9 @@ mod tests {
     fn events(out: &[Output]) -> Vec<RobotEvent> {
         out.iter()
             .filter_map(|o| match o {
-                Output::Emit(e @ (RobotEvent::Done(_) | RobotEvent::Blocked { .. })) => {
-                    Some(e.clone())
-                }
+                Output::Emit(
+                    e @ (RobotEvent::Done(_) | RobotEvent::Blocked { .. } | RobotEvent::Stalled),
+                ) => Some(e.clone()),
                 _ => None,
             })
             .collect()
@@ -1504,6 +1671,157 @@ mod tests {
         assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
         let e = d.estimate().unwrap();
         assert!((e.x - 22.5).abs() < 0.15 && e.sigma_x < 0.15, "{e:?}");
+    }
+
+    #[test]
+    fn r_end_a_touch_that_meets_no_wall_is_no_touch_the_robot_goes_on_until_the_wall() {
+        // On the end tile's west neighbour, facing east; the page has dropped to half its
+        // frame rate, so the robot covers half what it is timed for.
+        let (mut d, _) = tracking(pose(6, 7, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        out.clear();
+        d.tick(ms(280), &mut out);
+        assert!(matches!(sent(&out).as_slice(), [Command::MoveForward(t)] if *t > 0));
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        // No collision came: not a touch. On until the wall, never back off as if touched.
+        assert_eq!(sent(&out), vec![Command::MoveForward(-1)]);
+        assert!(events(&out).is_empty());
+        out.clear();
+        d.collision(at + ms(300), crate::protocol::FLOOR_BORDER, &mut out);
+        assert!(matches!(sent(&out).as_slice(), [Command::MoveBackward(_)]));
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
+        assert_eq!(
+            efforts(&out),
+            vec![(4, None)],
+            "the tile, the touch, on, back"
+        );
+        let e = d.estimate().unwrap();
+        assert!((e.x - 22.5).abs() < 0.15 && e.sigma_x < 0.15, "{e:?}");
+    }
+
+    #[test]
+    fn r_stop_a_page_that_stops_rendering_stalls_the_run_within_seconds() {
+        let (mut d, _) = tracking(pose(6, 7, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        d.tick(ms(280), &mut out);
+        let at = d.deadline().unwrap();
+        d.tick(at, &mut out);
+        assert_eq!(sent(&out).last(), Some(&Command::MoveForward(-1)));
+        // Nothing comes back, ever: the page renders no frame.
+        let give_up = d.deadline().unwrap();
+        assert!(
+            give_up - at <= Duration::from_secs(8),
+            "noticed within a few seconds, not {give_up:?}"
+        );
+        out.clear();
+        d.tick(give_up - ms(1), &mut out);
+        assert!(out.is_empty());
+        d.tick(give_up, &mut out);
+        assert_eq!(
+            sent(&out),
+            vec![Command::Alarm],
+            "the robot is told to stop"
+        );
+        assert_eq!(events(&out), vec![RobotEvent::Stalled]);
+        assert_eq!(d.estimate(), None, "nothing known of where it is");
+        assert_eq!(d.deadline(), None);
+    }
+
+    #[test]
+    fn r_avoid_fix_a_recentring_the_obstacle_blocks_is_not_tried_again() {
+        // As in the sonar test above: a unit short of row 4's centre after the move, so a
+        // recentring forward; the obstacle ahead answers it at once, again and again.
+        let (mut d, _) = tracking(pose(0, 3, Heading::South));
+        let mut out = Vec::new();
+        d.sonar("sonar1", -9, &mut out);
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        d.tick(ms(280), &mut out);
+        assert!(matches!(sent(&out).last(), Some(Command::MoveForward(t)) if *t > 0));
+        out.clear();
+        d.collision(ms(290), "table", &mut out);
+        assert!(sent(&out).is_empty(), "not sent again: {out:?}");
+        assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
+        assert_eq!(efforts(&out), vec![(2, Some(Unsure::CorrectionBlocked))]);
+        assert_eq!(d.deadline(), None);
+    }
+
+    #[test]
+    fn r_floor_clean_no_action_sends_more_than_its_budget_whatever_the_robot_answers() {
+        // A robot answering each command at random: collisions with walls and obstacles at
+        // any moment, sonar readings that disagree, silence until the deadline.
+        let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = move |n: u64| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed % n
+        };
+        let actions = [
+            Action::Forward,
+            Action::TurnRight,
+            Action::Forward,
+            Action::BackUp,
+            Action::TurnLeft,
+        ];
+        for start in 0..200u64 {
+            let at = pose((start % 8) as u16, ((start / 8) % 8) as u16, Heading::East);
+            let (mut d, _) = tracking(at);
+            let mut now = ms(0);
+            for action in actions.iter().cycle().take(40) {
+                let mut out = Vec::new();
+                d.request(now, RobotRequest::Act(*action), &mut out);
+                let mut sends = sent(&out).len();
+                let mut steps = 0;
+                let ended = loop {
+                    if let Some(e) = events(&out).into_iter().next() {
+                        break e;
+                    }
+                    steps += 1;
+                    assert!(steps < 1000, "an action that never ends");
+                    out.clear();
+                    let Some(deadline) = d.deadline() else {
+                        panic!("no end and nothing under way");
+                    };
+                    match next(8) {
+                        0..=2 => {
+                            now += ms(next(200));
+                            let at = now.min(deadline);
+                            d.collision(at, crate::protocol::FLOOR_BORDER, &mut out);
+                        }
+                        3..=5 => {
+                            now += ms(next(200));
+                            d.collision(now.min(deadline), "table", &mut out);
+                        }
+                        6 => d.sonar("sonar1", -(next(24) as i64), &mut out),
+                        _ => {
+                            now = now.max(deadline);
+                            d.tick(now, &mut out);
+                        }
+                    }
+                    sends += sent(&out).len();
+                };
+                assert!(
+                    sends <= MAX_COMMANDS_PER_ACTION as usize,
+                    "{action:?} sent {sends} commands"
+                );
+                if ended == RobotEvent::Stalled {
+                    break;
+                }
+                if let RobotEvent::Blocked { .. } = ended {
+                    if *action != Action::Forward {
+                        continue;
+                    }
+                }
+                now += ms(10);
+            }
+        }
     }
 
     #[test]

@@ -52,10 +52,7 @@ pub async fn run(
 ) {
     let timing = Timing::new(&config, clock.scale());
     let locale = Locale::new(&config, tiles, clock.scale());
-    let names = SonarNames {
-        start: config.sonar_start.clone(),
-        end: config.sonar_end.clone(),
-    };
+    let names = SonarNames::new(&config, tiles);
     let mut backoff = Backoff::new(
         Duration::from_millis(config.reconnect_min_ms),
         Duration::from_millis(config.reconnect_max_ms),
@@ -171,19 +168,40 @@ enum End {
 struct SonarNames {
     start: String,
     end: String,
+    /// The room by `[robot.geometry]`, to put a reading on a tile.
+    geometry: shared::pose::Geometry,
+    start_at: shared::pose::SonarPlace,
+    end_at: shared::pose::SonarPlace,
 }
 
 impl SonarNames {
+    fn new(config: &RobotConfig, tiles: (u16, u16)) -> Self {
+        let g = &config.geometry;
+        SonarNames {
+            start: config.sonar_start.clone(),
+            end: config.sonar_end.clone(),
+            geometry: shared::pose::Geometry {
+                floor: (g.floor_x, g.floor_y),
+                tiles,
+                wall_clearance: config.wall_clearance,
+                sonar_band: g.sonar_band,
+            },
+            start_at: g.sonar_start_at.clone(),
+            end_at: g.sonar_end_at.clone(),
+        }
+    }
+
     fn reading(&self, report: SonarReport) -> SonarReading {
-        let sonar = if report.sonar_name == self.start {
-            Sonar::Start
+        let (sonar, place) = if report.sonar_name == self.start {
+            (Sonar::Start, Some(&self.start_at))
         } else if report.sonar_name == self.end {
-            Sonar::End
+            (Sonar::End, Some(&self.end_at))
         } else {
-            Sonar::Other(report.sonar_name)
+            (Sonar::Other(report.sonar_name), None)
         };
         SonarReading {
             sonar,
+            tile: place.map(|p| self.geometry.sonar_tile(p, report.distance)),
             distance: report.distance,
             axis: match report.axis {
                 Axis::X => "x".into(),
@@ -320,10 +338,12 @@ mod tests {
 
     #[test]
     fn sonars_are_told_apart_by_their_configured_names() {
-        let names = SonarNames {
-            start: "sonar-1".into(),
-            end: "sonar-2".into(),
+        let config = RobotConfig {
+            sonar_start: "sonar-1".into(),
+            sonar_end: "sonar-2".into(),
+            ..RobotConfig::default()
         };
+        let names = SonarNames::new(&config, (8, 8));
         let report = |name: &str, axis| SonarReport {
             sonar_name: name.into(),
             distance: -4,
@@ -334,7 +354,8 @@ mod tests {
             SonarReading {
                 sonar: Sonar::Start,
                 distance: -4,
-                axis: "y".into()
+                axis: "y".into(),
+                tile: Some(1),
             }
         );
         assert_eq!(names.reading(report("sonar-2", Axis::X)).sonar, Sonar::End);

@@ -81,6 +81,18 @@ pub enum RobotEvent {
     Blocked { wall: bool },
     /// A sonar sees the robot.
     Sonar(SonarReading),
+    /// The robot did not move when told to: a move that only a wall could end met none in
+    /// far more than the time to cross the room (a page that stopped rendering, a stuck
+    /// wheel). The action under way is cancelled and the robot told to stop; the estimate is
+    /// lost until the next `Begin`.
+    Stalled,
+    /// What the action reported next (`Done`, `Blocked` or `Stalled`) cost: every command sent
+    /// for it, its own and the corrections after it, and why the driver ended it unsure of
+    /// where the robot is, if it did.
+    Effort {
+        commands: u32,
+        unsure: Option<Unsure>,
+    },
     /// Where the robot is believed to be, in floor units; with the correction that moved the
     /// estimate, when it is worth telling.
     Pose {
@@ -99,6 +111,28 @@ pub struct PoseCorrection {
     pub cause: &'static str,
 }
 
+/// Why an action ended without the driver knowing where the robot is as well as it should.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unsure {
+    /// A touch of the wall met no wall, and the move on until the wall was not tried.
+    NoTouch,
+    /// A correction was stopped by something other than a wall.
+    CorrectionBlocked,
+    /// The action's commands ran out ([`driver::MAX_COMMANDS_PER_ACTION`]) before the robot
+    /// was back on its tile's centre.
+    BudgetSpent,
+}
+
+impl std::fmt::Display for Unsure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Unsure::NoTouch => "a touch of the wall met no wall",
+            Unsure::CorrectionBlocked => "a correction was stopped by an obstacle",
+            Unsure::BudgetSpent => "its corrections ran out",
+        })
+    }
+}
+
 /// A sonar's report.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SonarReading {
@@ -108,6 +142,9 @@ pub struct SonarReading {
     pub distance: i64,
     /// The axis it measures along, `x` or `y`.
     pub axis: String,
+    /// The tile along `axis` (a column for `x`, a row for `y`) the reading puts the robot's
+    /// centre on, by `[robot.geometry]`; `None` for a sonar the geometry does not place.
+    pub tile: Option<u16>,
 }
 
 /// A sonar, told apart by the names configured in [`RobotConfig`].

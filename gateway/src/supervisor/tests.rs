@@ -118,11 +118,26 @@ impl Harness {
         }))
     }
 
+    /// A reading of sonar1 (along y, on the top wall) or sonar2 (along x, on the right wall)
+    /// of the default geometry's floor over the harness's grid, on the tile the link puts it.
     fn sonar(&mut self, sonar: Sonar, distance: i64) -> Vec<Output> {
+        let g = crate::robot::RobotConfig::default().geometry;
+        let settings = &self.sup.state().settings;
+        let room = shared::pose::Geometry {
+            floor: (g.floor_x, g.floor_y),
+            tiles: (settings.width, settings.height),
+            wall_clearance: 0.0,
+            sonar_band: g.sonar_band,
+        };
+        let (place, axis) = match sonar {
+            Sonar::End => (g.sonar_end_at, "x"),
+            _ => (g.sonar_start_at, "y"),
+        };
         self.send(Input::Robot(RobotEvent::Sonar(SonarReading {
             sonar,
             distance,
-            axis: "y".into(),
+            axis: axis.into(),
+            tile: Some(room.sonar_tile(&place, distance)),
         })))
     }
 
@@ -555,4 +570,56 @@ fn a_history_that_drops_records_is_said_in_the_event_log_and_the_cleaning_goes_o
     let last = h.sup.state().events.last().unwrap().clone();
     assert_eq!(last.level, Level::Info);
     assert!(last.text.contains("12 records were lost"), "{}", last.text);
+}
+
+#[test]
+fn r_end_a_sonar2_reading_that_puts_the_robot_a_tile_short_confirms_nothing() {
+    let mut h = Harness::ready_with(CleaningConfig {
+        width: 8,
+        height: 8,
+        stale_after_ms: 3_600_000,
+        ..config()
+    });
+    let (_, out) = h.start();
+    h.drive(out, &[]);
+    assert_eq!(h.end_reason(), None, "waiting for sonar2");
+    // trunc(24 − x) = 3: x in (20, 21], tile 6, one short, though within the sonar distance.
+    h.sonar(Sonar::End, 3);
+    h.advance(config().end_confirm_ms);
+    assert_eq!(h.end_reason(), Some(EndReason::NotConfirmed));
+    assert_eq!(h.saved_maps(), 0);
+}
+
+#[test]
+fn r_map_a_run_unsure_of_the_robots_place_keeps_the_map_saved_before() {
+    let mut h = Harness::ready();
+    let (_, out) = h.start();
+    for _ in 0..2 {
+        h.send(Input::Robot(RobotEvent::Effort {
+            commands: 6,
+            unsure: Some(crate::robot::Unsure::BudgetSpent),
+        }));
+    }
+    h.drive(out, &[]);
+    h.sonar(Sonar::End, 0);
+    assert_eq!(h.end_reason(), Some(EndReason::Completed));
+    assert_eq!(h.saved_maps(), 0, "an unsure map replaces nothing");
+    let run = &h.sup.state().run;
+    assert_eq!((run.unsure, run.commands), (2, 12));
+    assert!(h
+        .sup
+        .state()
+        .events
+        .iter()
+        .any(|e| e.text.contains("map not saved")));
+}
+
+#[test]
+fn r_stop_a_robot_that_does_not_move_ends_the_run_safely_and_saves_nothing() {
+    let mut h = Harness::ready();
+    h.start().0.unwrap();
+    let out = h.send(Input::Robot(RobotEvent::Stalled));
+    assert_eq!(h.end_reason(), Some(EndReason::RobotNotMoving));
+    assert!(asks_alarm(&out) && stops_blinking(&out));
+    assert_eq!(h.saved_maps(), 0);
 }
