@@ -5,9 +5,17 @@
 //! (`--only K` runs only the K-th of them, to look into it with `RUST_LOG`)
 //!
 //! Each run picks the next of a set of scenes (empty; single boxes at most 1 unit wide, each on
-//! a tile's centre; a table on a tile corner; a moving obstacle), a frame rate from 25–60 frames
-//! per second (the page's rate jitters over a 5 fps band around it, frame by frame) and a seed
-//! for the room's randomness, all from `--seed`. Then, as a user would:
+//! a tile's centre; a table on a tile corner; two boxes in different rows; a wall across the
+//! room with one gap; a moving obstacle) and, from `--seed`, what a browser on a busy machine
+//! does to the page:
+//! - a frame rate from 10–60 frames per second (jittering over a 5 fps band, frame by frame);
+//! - in a third of the runs, the rate halving or doubling at a moment mid-run;
+//! - the relay's delay between a command and the page: from 7 ms to 160–300 ms;
+//! - in one run in eight, a stall: the page renders nothing for 2–6 s, or never again (a
+//!   crashed page, a closed lid);
+//! - in a quarter of the runs, host load on the gateway's side: two threads that spin beside
+//!   it (on a 2-core machine, as busy as the machine gets);
+//! - a seed for the room's randomness. Then, as a user would:
 //!
 //! 1. **Calibration.** `gateway::calibrate::measure` drives a twin of the run's room (the same
 //!    scene and frame rate, its own seed) from the start-point and measures `tile_ms`. The run's
@@ -20,11 +28,14 @@
 //!    default, and a fresh maps folder. Once START is possible it starts through the app, and
 //!    waits, on the app's state watch, for the run to end.
 //!
-//! Per run it prints the scene, the frame rate, the outcome, whether sonar2 confirmed the end,
-//! whether the learned map is correct, its false obstacles, the end error, the worst distance
-//! between the published estimate and the robot standing still, and the wall time.
-//! Last, exactly one summary line:
-//! `runs N completed C confirmed K maps_correct M false_obstacles F end_error_p50 E units`.
+//! Per run it prints the scene, the conditions drawn, the outcome, whether sonar2 confirmed the
+//! end, whether the learned map is correct, its false obstacles, the end error, the worst
+//! distance between the published estimate and the robot standing still, the most commands any
+//! one action sent, and the wall time. Last, exactly one summary line:
+//! `runs N completed C confirmed K maps_correct M false_obstacles F end_error_p50 E units
+//! stalls S stopped_safely T commands_per_action_max Q`, where a stalled run stopped safely
+//! when it ended "the robot does not move" or completed, and Q is the most robot commands any
+//! run sent for one cleaning action.
 //!
 //! - A map is correct when the run completed and its obstacles (`x`) are exactly the tiles whose
 //!   centre the scene's static obstacles, padded, keep the robot's centre off
@@ -46,7 +57,9 @@ use gateway::calibrate::{self, Plan};
 use gateway::clock::Clock;
 use gateway::config::Config;
 use gateway::robot;
-use gateway::room::config::{MovingObstacleConfig, Range, StaticObstacleConfig, Vec2};
+use gateway::room::config::{
+    MovingObstacleConfig, Range, RateChange, Stall, StaticObstacleConfig, Vec2, MAX_STALL_MS,
+};
 use gateway::room::{self, truth, PhysicsModel, RoomConfig};
 use gateway::serve::System;
 use rand::rngs::StdRng;
@@ -64,6 +77,109 @@ const TILES: u16 = 8;
 const RUN_PATIENCE: Duration = Duration::from_secs(600);
 /// The width of the band the frame rate jitters in, frames per second.
 const FPS_BAND: f64 = 5.0;
+/// The page's frame rates drawn from, frames per second.
+const FPS: (f64, f64) = (10.0, 60.0);
+
+/// What the browser and the machine do to a run.
+#[derive(Clone, Copy, Debug)]
+struct Conditions {
+    fps: Range,
+    /// From when (simulated ms) the frame rate changes, by what factor.
+    rate_change: Option<(f64, f64)>,
+    /// The relay's longest delay, ms.
+    relay_max_ms: f64,
+    /// When the page stops rendering, for how long (ms; `None`: for ever).
+    stall: Option<(f64, Option<f64>)>,
+    /// Threads spinning beside the gateway.
+    load: bool,
+}
+
+impl Conditions {
+    fn draw(rng: &mut StdRng) -> Conditions {
+        let low = rng.gen_range(FPS.0..=FPS.1 - FPS_BAND);
+        let fps = Range {
+            min: low,
+            max: low + FPS_BAND,
+        };
+        let rate_change = rng.gen_bool(1.0 / 3.0).then(|| {
+            let at = rng.gen_range(10_000.0..60_000.0);
+            // Halve where the rate stays at 10 or more, else double.
+            let factor = if low / 2.0 >= FPS.0 { 0.5 } else { 2.0 };
+            (at, factor)
+        });
+        let relay_max_ms = rng.gen_range(160.0..=300.0);
+        let stall = rng.gen_bool(1.0 / 8.0).then(|| {
+            let at = rng.gen_range(5_000.0..40_000.0);
+            let lasts = rng.gen_bool(0.5).then(|| rng.gen_range(2_000.0..6_000.0));
+            (at, lasts)
+        });
+        let load = rng.gen_bool(0.25);
+        Conditions {
+            fps,
+            rate_change,
+            relay_max_ms,
+            stall,
+            load,
+        }
+    }
+
+    fn describe(&self) -> String {
+        let mut words = format!(
+            "fps {:.1}-{:.1} relay 7-{:.0} ms",
+            self.fps.min, self.fps.max, self.relay_max_ms
+        );
+        if let Some((at, factor)) = self.rate_change {
+            words += &format!(" rate x{factor} at {:.0} s", at / 1000.0);
+        }
+        if let Some((at, lasts)) = self.stall {
+            match lasts {
+                Some(ms) => {
+                    words += &format!(" stall {:.1} s at {:.0} s", ms / 1000.0, at / 1000.0)
+                }
+                None => words += &format!(" stall for ever at {:.0} s", at / 1000.0),
+            }
+        }
+        if self.load {
+            words += " host load";
+        }
+        words
+    }
+}
+
+/// Spins `threads` threads until dropped: host load beside the gateway.
+struct Load {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Load {
+    fn spin(threads: usize) -> Load {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let threads = (0..threads)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 1u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                })
+            })
+            .collect();
+        Load { stop, threads }
+    }
+}
+
+impl Drop for Load {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
+        }
+    }
+}
 
 /// Complete runs of the gateway against the built-in room in the original's physics.
 #[derive(clap::Parser)]
@@ -158,6 +274,18 @@ fn scenes() -> anyhow::Result<Vec<Scene>> {
         scene("box-0.8x0.8", &[((16.5, 13.5), (0.8, 0.8))], vec![])?,
         scene("box-1x0.5", &[((7.5, 16.5), (1.0, 0.5))], vec![])?,
         scene("table", &[((12.0, 12.0), (3.0, 2.0))], vec![])?,
+        scene(
+            "two-boxes",
+            &[((10.5, 7.5), (1.0, 1.0)), ((16.5, 16.5), (1.0, 0.5))],
+            vec![],
+        )?,
+        // Across row 4 (centre 13.5) but for column 5 (centre 16.5), which the padded ends of
+        // the two halves leave 0.5 units clear of on either side.
+        scene(
+            "wall-gap",
+            &[((7.0, 13.5), (14.0, 0.5)), ((21.5, 13.5), (5.0, 0.5))],
+            vec![],
+        )?,
         scene("cat", &[], vec![cat])?,
     ])
 }
@@ -165,7 +293,7 @@ fn scenes() -> anyhow::Result<Vec<Scene>> {
 /// What one run found.
 struct Finding {
     scene: &'static str,
-    fps: Range,
+    conditions: Conditions,
     tile_ms: u64,
     calibrated: bool,
     outcome: String,
@@ -174,19 +302,44 @@ struct Finding {
     map_correct: bool,
     has_movers: bool,
     false_obstacles: usize,
+    /// Ended "the robot does not move".
+    not_moving: bool,
+    /// The most commands one action sent.
+    commands_per_action: u64,
     end_error: f64,
     /// The largest distance between the estimate and the robot standing still, in units.
     worst_error: f64,
     wall: Duration,
 }
 
-/// The room of one run: the scene under the original physics at `fps`, seeded.
-fn physical(scene: &Scene, fps: Range, seed: u64) -> RoomConfig {
+/// The room of one run: the scene under the original physics in `conditions`, seeded.
+fn physical(scene: &Scene, conditions: &Conditions, seed: u64) -> RoomConfig {
     let mut room = scene.room.clone();
     room.physics.model = PhysicsModel::Original;
-    room.physics.fps = fps;
+    room.physics.fps = conditions.fps;
+    room.physics.first_frame_ms = Range {
+        min: 7.0,
+        max: conditions.relay_max_ms,
+    };
+    room.physics.rate_change = conditions
+        .rate_change
+        .map(|(at_ms, factor)| RateChange { at_ms, factor });
+    room.physics.stall = conditions.stall.map(|(at_ms, lasts)| Stall {
+        at_ms,
+        for_ms: lasts.unwrap_or(MAX_STALL_MS),
+    });
     room.physics.seed = seed;
     room
+}
+
+/// The room calibration measures in: the run's page as it is at the start, before any
+/// change of rate or stall.
+fn as_at_start(conditions: &Conditions) -> Conditions {
+    Conditions {
+        rate_change: None,
+        stall: None,
+        ..*conditions
+    }
 }
 
 /// `tile_ms` measured by `ddr calibrate`'s procedure against a twin of the run's room.
@@ -264,27 +417,32 @@ fn tile_center(pos: Pos) -> (f64, f64) {
 
 async fn one_run(
     scene: &Scene,
-    fps: Range,
+    conditions: Conditions,
     seed: u64,
     scale: f64,
     correction: bool,
 ) -> anyhow::Result<Finding> {
     let began = Instant::now();
     let dir = tempfile::tempdir()?;
-    let room = physical(scene, fps, seed);
+    let room = physical(scene, &conditions, seed);
     let mut config = base_config(dir.path(), scale, correction);
-    let (tile_ms, calibrated) =
-        match calibrate_against(physical(scene, fps, seed ^ 0x5eed), &config).await {
-            Ok(tile_ms) => (tile_ms, true),
-            Err(error) => {
-                eprintln!("calibration failed ({error}); tile_ms from the mean frame rate");
-                let speed_per_ms = room.player.speed * (fps.min + fps.max) / 2.0 / 1000.0;
-                (
-                    (24.0 / f64::from(TILES) / speed_per_ms).round() as u64,
-                    false,
-                )
-            }
-        };
+    // The relay's delay as this run's page has it: its middle and its spread, in real time.
+    config.robot.latency_ms = ((7.0 + conditions.relay_max_ms) / 2.0 / scale).round() as u64;
+    config.robot.latency_jitter_ms = ((conditions.relay_max_ms - 7.0) / 3.5 / scale).round() as u64;
+    config.robot.settle_ms = conditions.relay_max_ms.ceil() as u64;
+    let fps = conditions.fps;
+    let twin = physical(scene, &as_at_start(&conditions), seed ^ 0x5eed);
+    let (tile_ms, calibrated) = match calibrate_against(twin, &config).await {
+        Ok(tile_ms) => (tile_ms, true),
+        Err(error) => {
+            eprintln!("calibration failed ({error}); tile_ms from the mean frame rate");
+            let speed_per_ms = room.player.speed * (fps.min + fps.max) / 2.0 / 1000.0;
+            (
+                (24.0 / f64::from(TILES) / speed_per_ms).round() as u64,
+                false,
+            )
+        }
+    };
     config.robot.tile_ms = tile_ms;
     let room_file = dir.path().join("room.json");
     std::fs::write(&room_file, serde_json::to_string_pretty(&room)?)?;
@@ -292,6 +450,28 @@ async fn one_run(
 
     let system = System::start(config).await?;
     let mut worst = 0.0_f64;
+    // The most commands one action sent: each action's cost arrives as its own change of the
+    // run's command count.
+    let (mut updates, _) = system.app.subscribe();
+    let most_per_action = tokio::spawn(async move {
+        let (mut last, mut most) = (0u64, 0u64);
+        loop {
+            match updates.recv().await {
+                Ok(stamped) => {
+                    if let shared::state::Update::Run { run } = &stamped.update {
+                        if run.commands < last {
+                            last = 0;
+                        }
+                        most = most.max(run.commands - last);
+                        last = run.commands;
+                    }
+                }
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
+                Err(tokio::sync::broadcast::error::RecvError::Closed) => return most,
+            }
+        }
+    });
+    let _load = conditions.load.then(|| Load::spin(2));
     let ended = tokio::time::timeout(RUN_PATIENCE, async {
         wait_for(&system, |s| s.conditions.refusals(&s.settings).is_empty()).await?;
         system.app.start("soak").await?;
@@ -333,7 +513,9 @@ async fn one_run(
             wait_for(&system, |s| s.run.phase == Phase::Ended).await?
         }
     };
+    drop(_load);
     system.shutdown().await;
+    let commands_per_action = most_per_action.await.unwrap_or(u64::MAX);
 
     let (outcome, completed, confirmed) = match &state.run.reason {
         Some(EndReason::Completed) => ("completed".to_owned(), true, true),
@@ -377,7 +559,9 @@ async fn one_run(
     let (cx, cy) = tile_center(state.pose.pos);
     Ok(Finding {
         scene: scene.name,
-        fps,
+        conditions,
+        not_moving: state.run.reason == Some(EndReason::RobotNotMoving),
+        commands_per_action,
         tile_ms,
         calibrated,
         outcome,
@@ -406,23 +590,24 @@ fn main() -> anyhow::Result<()> {
     let mut findings = Vec::new();
     for run in 0..options.runs as usize {
         let scene = &scenes[run % scenes.len()];
-        let low = rng.gen_range(25.0..=60.0 - FPS_BAND);
-        let fps = Range {
-            min: low,
-            max: low + FPS_BAND,
-        };
+        let conditions = Conditions::draw(&mut rng);
         let seed = rng.gen();
         if options.only.is_some_and(|only| only != run) {
             continue;
         }
-        let finding =
-            runtime.block_on(one_run(scene, fps, seed, options.scale, options.correction))?;
+        let finding = runtime.block_on(one_run(
+            scene,
+            conditions,
+            seed,
+            options.scale,
+            options.correction,
+        ))?;
         println!(
-            "run {run} scene {} fps {:.1}-{:.1} tile_ms {} ({}) outcome {} confirmed {} map {} \
-             false_obstacles {} end_error {:.2} units worst_estimate_error {:.2} wall {:.1} s",
+            "run {run} scene {} {} tile_ms {} ({}) outcome {} confirmed {} map {} \
+             false_obstacles {} end_error {:.2} units worst_estimate_error {:.2} \
+             commands_per_action {} wall {:.1} s",
             finding.scene,
-            finding.fps.min,
-            finding.fps.max,
+            finding.conditions.describe(),
             finding.tile_ms,
             if finding.calibrated {
                 "calibrated"
@@ -443,11 +628,25 @@ fn main() -> anyhow::Result<()> {
             },
             finding.end_error,
             finding.worst_error,
+            finding.commands_per_action,
             finding.wall.as_secs_f64(),
         );
         findings.push(finding);
     }
     let completed = findings.iter().filter(|f| f.completed).count();
+    let stalled: Vec<&Finding> = findings
+        .iter()
+        .filter(|f| f.conditions.stall.is_some())
+        .collect();
+    let stopped_safely = stalled
+        .iter()
+        .filter(|f| f.not_moving || f.completed)
+        .count();
+    let most_per_action = findings
+        .iter()
+        .map(|f| f.commands_per_action)
+        .max()
+        .unwrap_or(0);
     let confirmed = findings.iter().filter(|f| f.confirmed).count();
     let correct = findings.iter().filter(|f| f.map_correct).count();
     let false_obstacles: usize = findings.iter().map(|f| f.false_obstacles).sum();
@@ -470,8 +669,10 @@ fn main() -> anyhow::Result<()> {
     );
     println!(
         "runs {} completed {completed} confirmed {confirmed} maps_correct {correct} \
-         false_obstacles {false_obstacles} end_error_p50 {median:.2} units",
-        findings.len()
+         false_obstacles {false_obstacles} end_error_p50 {median:.2} units stalls {} \
+         stopped_safely {stopped_safely} commands_per_action_max {most_per_action}",
+        findings.len(),
+        stalled.len(),
     );
     Ok(())
 }

@@ -399,6 +399,7 @@ impl Driving<'_> {
                 match self.event().await? {
                     RobotEvent::Done(done) if done == action => return Ok(true),
                     RobotEvent::Blocked { .. } if action == Action::Forward => return Ok(false),
+                    RobotEvent::Stalled => return Err(CalibrateError::Stuck(action)),
                     _ => {}
                 }
             }

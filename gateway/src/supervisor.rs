@@ -105,6 +105,13 @@ pub enum Answer {
 /// was never on, and a saved map is what the next run trusts.
 pub const MAX_UNSURE_TO_SAVE: u64 = 1;
 
+/// The cost of actions not yet in the published run.
+#[derive(Debug, Default)]
+struct Effort {
+    commands: u64,
+    unsure: u64,
+}
+
 /// A completed run waiting for sonar2.
 #[derive(Debug)]
 struct Confirming {
@@ -132,6 +139,8 @@ pub struct Supervisor {
     confirming: Option<Confirming>,
     /// The Hue adapter's last report, to tell what changed.
     bridge: Option<BridgeHealth>,
+    /// What the actions reported since the run last changed cost.
+    effort: Effort,
     state: State,
     out: Vec<Output>,
 }
@@ -199,6 +208,7 @@ impl Supervisor {
             connected: false,
             confirming: None,
             bridge: None,
+            effort: Effort::default(),
             state,
             out: Vec::new(),
         })
@@ -398,6 +408,7 @@ impl Supervisor {
                 pose: self.cleaner.pose(),
             });
         }
+        self.effort = Effort::default();
         self.emit(Update::Run {
             run: Run {
                 phase: Phase::Cleaning,
@@ -500,14 +511,14 @@ impl Supervisor {
                 Sonar::Other(_) => {}
             },
             RobotEvent::Effort { commands, unsure } => {
+                // Counted with the next change of the run (the next action, or its end), so
+                // the cost of an action adds no update of its own.
                 if self.cleaner.is_running() {
-                    let mut run = self.state.run.clone();
-                    run.commands += u64::from(commands);
+                    self.effort.commands += u64::from(commands);
                     if let Some(why) = unsure {
-                        run.unsure += 1;
+                        self.effort.unsure += 1;
                         tracing::info!(%why, "an action ended unsure of the robot's place");
                     }
-                    self.emit(Update::Run { run });
                 }
             }
             RobotEvent::Stalled => {
@@ -609,7 +620,7 @@ impl Supervisor {
         for output in outputs {
             match output {
                 CleanerOutput::Act(action) => {
-                    let mut run = self.state.run.clone();
+                    let mut run = self.run_with_effort();
                     run.actions += 1;
                     self.emit(Update::Run { run });
                     self.out.push(Output::Robot(RobotRequest::Act(action)));
@@ -643,7 +654,7 @@ impl Supervisor {
         let since = confirming.since;
         let seen = self.sonar_end_at.is_some_and(|at| at + window >= since);
         if seen {
-            let unsure = self.state.run.unsure;
+            let unsure = self.state.run.unsure + self.effort.unsure;
             if let Some(map) = self.confirming.take().and_then(|c| c.saved) {
                 if unsure <= MAX_UNSURE_TO_SAVE {
                     self.out.push(Output::SaveMap(map));
@@ -662,6 +673,15 @@ impl Supervisor {
         } else if now >= since + window {
             self.end_run(now, EndReason::NotConfirmed);
         }
+    }
+
+    /// The run as published, with the cost of the actions reported since.
+    fn run_with_effort(&mut self) -> Run {
+        let mut run = self.state.run.clone();
+        let effort = std::mem::take(&mut self.effort);
+        run.commands += effort.commands;
+        run.unsure += effort.unsure;
+        run
     }
 
     /// Ends the run for `reason`: the robot stops, the lamp stops blinking.
@@ -685,7 +705,7 @@ impl Supervisor {
             self.out.push(Output::Robot(RobotRequest::Alarm));
         }
         self.out.push(Output::Blinker(BlinkerCommand::Stop));
-        let mut run = self.state.run.clone();
+        let mut run = self.run_with_effort();
         run.phase = Phase::Ended;
         run.ended_at_ms = Some(millis(now));
         run.reason = Some(reason.clone());

@@ -80,11 +80,11 @@ impl Link {
             .expect("the link stopped")
     }
 
-    /// The next event that is not a sonar report.
+    /// The next event that is not a sonar report or an action's cost.
     async fn control_event(&mut self) -> RobotEvent {
         loop {
             match self.event().await {
-                RobotEvent::Sonar(_) => continue,
+                RobotEvent::Sonar(_) | RobotEvent::Effort { .. } => continue,
                 event => return event,
             }
         }

@@ -227,10 +227,7 @@ impl Session<'_> {
         shutdown: &CancellationToken,
     ) -> End {
         let (reader, writer) = stream.into_split();
-        let mut incoming = FramedRead::new(
-            reader,
-            JsonFrames::<Event>::with_max_frame_len(MAX_FRAME_LEN),
-        );
+        let mut heard = listen(reader, self.clock);
         let mut outgoing = FramedWrite::new(writer, JsonFrames::<Event>::new());
         if let Err(reason) = send(&mut outgoing, Command::Alarm).await {
             return End::Lost(reason);
@@ -239,6 +236,9 @@ impl Session<'_> {
         loop {
             let deadline = self.driver.deadline();
             tokio::select! {
+                // What the robot said first: a collision heard before an action's deadline
+                // belongs to that action, even when the deadline's turn comes in the same poll.
+                biased;
                 _ = shutdown.cancelled() => {
                     if self.driver.is_turning() {
                         // A turn cannot be interrupted: the alarm goes once it is over, so the
@@ -250,19 +250,19 @@ impl Session<'_> {
                     let _ = send(&mut outgoing, Command::Alarm).await;
                     return End::Stopped;
                 }
-                request = requests.recv() => match request {
-                    Some(request) => self.driver.request(self.clock.now(), request, &mut out),
-                    None => return End::Stopped,
-                },
-                item = incoming.next() => match item {
-                    Some(Ok(Ok(event))) => {
-                        if !self.robot_event(event, &mut out) {
+                item = heard.receiver.recv() => match item {
+                    Some((at, Ok(Ok(event)))) => {
+                        if !self.robot_event(at, event, &mut out) {
                             return End::Stopped;
                         }
                     }
-                    Some(Ok(Err(error))) => warn!(%error, "frame from the robot dropped"),
-                    Some(Err(error)) => return End::Lost(format!("read failed: {error}")),
+                    Some((_, Ok(Err(error)))) => warn!(%error, "frame from the robot dropped"),
+                    Some((_, Err(error))) => return End::Lost(format!("read failed: {error}")),
                     None => return End::Lost("the robot closed the connection".into()),
+                },
+                request = requests.recv() => match request {
+                    Some(request) => self.driver.request(self.clock.now(), request, &mut out),
+                    None => return End::Stopped,
                 },
                 _ = until(self.clock, deadline) => {
                     let now = self.clock.now().max(deadline.unwrap_or_default());
@@ -287,11 +287,10 @@ impl Session<'_> {
     }
 
     /// Handles one event from the robot; `false` if the application has gone.
-    fn robot_event(&mut self, event: Event, out: &mut Vec<Output>) -> bool {
+    fn robot_event(&mut self, at: Duration, event: Event, out: &mut Vec<Output>) -> bool {
         match event {
             Event::Collision(collision) => {
-                self.driver
-                    .collision(self.clock.now(), &collision.object_name, out);
+                self.driver.collision(at, &collision.object_name, out);
             }
             Event::SonarActivated(report) => {
                 self.driver.sonar(&report.sonar_name, report.distance, out);
@@ -312,6 +311,43 @@ impl Session<'_> {
 
 /// Writes one command as one whole frame (the codec encodes it into one buffer, flushed in one
 /// write), so the original, which does not join partial reads, never sees half a frame.
+/// What the robot sent, each with the time it was read.
+type Heard = (
+    Duration,
+    Result<Result<Event, crate::protocol::FrameError>, std::io::Error>,
+);
+
+/// How many frames the listener reads ahead of the session.
+const HEARD_BACKLOG: usize = 256;
+
+/// The listener: a task of its own that only reads the socket and stamps each frame with the
+/// time it was read, so the time of a collision is the socket's and not the session's, which
+/// may be waiting on the application or the robot's writes; it ends with the session.
+struct Listener {
+    receiver: mpsc::Receiver<Heard>,
+    _task: tokio_util::task::AbortOnDropHandle<()>,
+}
+
+fn listen(reader: tokio::net::tcp::OwnedReadHalf, clock: Clock) -> Listener {
+    let (sender, receiver) = mpsc::channel(HEARD_BACKLOG);
+    let task = tokio::spawn(async move {
+        let mut incoming = FramedRead::new(
+            reader,
+            JsonFrames::<Event>::with_max_frame_len(MAX_FRAME_LEN),
+        );
+        while let Some(item) = incoming.next().await {
+            let failed = item.is_err();
+            if sender.send((clock.now(), item)).await.is_err() || failed {
+                break;
+            }
+        }
+    });
+    Listener {
+        receiver,
+        _task: tokio_util::task::AbortOnDropHandle::new(task),
+    }
+}
+
 async fn send(
     outgoing: &mut FramedWrite<OwnedWriteHalf, JsonFrames<Event>>,
     command: Command,

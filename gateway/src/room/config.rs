@@ -84,7 +84,33 @@ pub struct PhysicsConfig {
     pub mover_reach: f64,
     /// Seeds the frame rate's and the relay's randomness, so a room replays the same way.
     pub seed: u64,
+    /// The frame rate changing mid-run, as a browser's does when other work takes the machine
+    /// or the window changes; `null`: the same all along.
+    pub rate_change: Option<RateChange>,
+    /// A time the page renders no frame at all (a hidden tab, a closed laptop lid, a crashed
+    /// page): the robot does not move, collides with nothing and no sonar reports it, while the
+    /// page's timers still run. `null`: none.
+    pub stall: Option<Stall>,
 }
+
+/// From `atMs` on, the page renders `factor` times as many frames a second.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase", deny_unknown_fields)]
+pub struct RateChange {
+    pub at_ms: f64,
+    pub factor: f64,
+}
+
+/// No frame from `atMs` for `forMs`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase", deny_unknown_fields)]
+pub struct Stall {
+    pub at_ms: f64,
+    pub for_ms: f64,
+}
+
+/// The longest stall a room takes, in ms: a day, for a page that never comes back.
+pub const MAX_STALL_MS: f64 = 86_400_000.0;
 
 impl Default for PhysicsConfig {
     fn default() -> Self {
@@ -101,6 +127,8 @@ impl Default for PhysicsConfig {
             obstacle_padding: 2.0,
             mover_reach: 3.0,
             seed: 0,
+            rate_change: None,
+            stall: None,
         }
     }
 }
@@ -352,6 +380,31 @@ impl RoomConfig {
         }
         if !(physics.mover_reach.is_finite() && physics.mover_reach >= 0.0) {
             return invalid("physics.moverReach".into(), "must not be negative");
+        }
+        if let Some(change) = physics.rate_change {
+            let fps = |f: f64| f * change.factor;
+            if !(change.at_ms.is_finite()
+                && change.at_ms >= 0.0
+                && change.factor.is_finite()
+                && fps(physics.fps.min) > 0.0
+                && fps(physics.fps.max) <= 1000.0)
+            {
+                return invalid(
+                    "physics.rateChange".into(),
+                    "must start at a time not below 0 and keep the rate above 0 and at most 1000",
+                );
+            }
+        }
+        if let Some(stall) = physics.stall {
+            if !(stall.at_ms.is_finite()
+                && stall.at_ms >= 0.0
+                && (0.0..=MAX_STALL_MS).contains(&stall.for_ms))
+            {
+                return invalid(
+                    "physics.stall".into(),
+                    "must start at a time not below 0 and last at most a day",
+                );
+            }
         }
         for (i, obstacle) in self.moving_obstacles.iter().enumerate() {
             let field = |name: &str| format!("movingObstacles[{i}].{name}");

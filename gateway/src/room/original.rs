@@ -9,7 +9,9 @@
 //!
 //! The rules, as the original's page runs them:
 //! - **Frames.** Each frame lasts `1000 / fps` ms, `fps` drawn afresh from the configured range
-//!   for every frame.
+//!   for every frame, times the rate change's factor once it has begun. During a stall no
+//!   frame runs: the page handles what reaches it and its timers run out, but the robot does
+//!   not move, nothing collides and no sonar looks, until the first frame after it.
 //! - **Relay.** A command reaches the page a delay after it arrived, drawn from the configured
 //!   range (7–160 ms); commands keep their order.
 //! - **Moves.** `moveForward`/`moveBackward` set the move going when they reach the page and
@@ -41,7 +43,9 @@
 //!   the original too. `alarm` during a turn ends the move and leaves the turn running.
 //! - The original mirrors a static obstacle's y; this room does not (see [`super::config`]).
 
-use super::config::{AxisFlags, ConfigError, Heading, PhysicsConfig, Range, RoomConfig};
+use super::config::{
+    AxisFlags, ConfigError, Heading, PhysicsConfig, Range, RateChange, RoomConfig, Stall,
+};
 use super::snapshot::{Activity, ObstacleView, Point, RobotView, RoomSnapshot, Size, SonarView};
 use super::world::{Outcome, SONAR_BAND};
 use crate::protocol::{Axis, Command, Event, SonarReport, FLOOR_BORDER};
@@ -65,6 +69,8 @@ pub struct OriginalWorld {
     moving_obstacles: Vec<MovingObstacle>,
     sonars: Vec<Sonar>,
     fps: Range,
+    rate_change: Option<RateChange>,
+    stall: Option<Stall>,
     relay_ms: Range,
     mover_reach: f64,
     rng: StdRng,
@@ -298,25 +304,27 @@ impl OriginalWorld {
                 last_report_ms: None,
             })
             .collect();
-        let mut rng = StdRng::seed_from_u64(physics.seed);
-        let first_frame_ms = 1000.0 / draw(&mut rng, physics.fps);
-        let world = OriginalWorld {
+        let rng = StdRng::seed_from_u64(physics.seed);
+        let mut world = OriginalWorld {
             floor,
             robot,
             static_obstacles,
             moving_obstacles,
             sonars,
             fps: physics.fps,
+            rate_change: physics.rate_change,
+            stall: physics.stall,
             relay_ms: physics.first_frame_ms,
             mover_reach: physics.mover_reach,
             rng,
             now_ms: 0.0,
-            next_frame_ms: first_frame_ms,
+            next_frame_ms: 0.0,
             relay: VecDeque::new(),
             last_delivery_ms: 0.0,
             frames: 0,
             commands: 0,
         };
+        world.next_frame_ms = world.frame_after(0.0);
         match world.fixed_blocker(world.robot.center) {
             None => Ok(world),
             Some(blocker) => Err(ConfigError::Invalid {
@@ -422,8 +430,24 @@ impl OriginalWorld {
         self.sense(at_ms, &mut events);
         self.now_ms = at_ms;
         self.frames += 1;
-        self.next_frame_ms = at_ms + 1000.0 / draw(&mut self.rng, self.fps);
+        self.next_frame_ms = self.frame_after(at_ms);
         events
+    }
+
+    /// When the frame after one at `at_ms` runs: a frame's time at the rate of the moment,
+    /// or the end of a stall it would fall in.
+    fn frame_after(&mut self, at_ms: f64) -> f64 {
+        let factor = match self.rate_change {
+            Some(change) if at_ms >= change.at_ms => change.factor,
+            _ => 1.0,
+        };
+        let next = at_ms + 1000.0 / (draw(&mut self.rng, self.fps) * factor);
+        match self.stall {
+            Some(stall) if next >= stall.at_ms && next < stall.at_ms + stall.for_ms => {
+                stall.at_ms + stall.for_ms
+            }
+            _ => next,
+        }
     }
 
     /// A command reaches the page at `at_ms`.
@@ -695,6 +719,49 @@ mod tests {
             "{:?}",
             world.robot_position()
         );
+    }
+
+    #[test]
+    fn a_frame_rate_that_halves_mid_run_halves_the_ground_a_move_covers() {
+        let mut world = room(1.5, 22.5, |c| {
+            c.physics.rate_change = Some(RateChange {
+                at_ms: 1000.0,
+                factor: 0.5,
+            })
+        });
+        world.receive(Command::MoveForward(250), 0.0);
+        world.advance_to(900.0);
+        // 60 frames a second: 15 steps of 0.2.
+        assert!(close(world.robot_position().y, 19.5));
+        world.receive(Command::MoveForward(250), 1000.0);
+        world.advance_to(2000.0);
+        // 30 a second from 1 s on: about 7 or 8 steps.
+        let moved = 19.5 - world.robot_position().y;
+        assert!((1.3..=1.7).contains(&moved), "{moved}");
+    }
+
+    #[test]
+    fn during_a_stall_nothing_moves_nothing_collides_and_no_sonar_reports() {
+        let mut world = room(1.5, 1.5, |c| {
+            c.physics.stall = Some(Stall {
+                at_ms: 100.0,
+                for_ms: 5000.0,
+            })
+        });
+        world.advance_to(99.0);
+        let before = world.frame();
+        // Into the top wall, a tile away: in any frame this would collide.
+        world.receive(Command::MoveForward(-1), 100.0);
+        world.receive(Command::MoveBackward(2000), 200.0);
+        let events = world.advance_to(5099.0);
+        assert!(events.is_empty(), "{events:?}");
+        assert_eq!(world.frame(), before, "no frame ran");
+        assert!(close(world.robot_position().y, 1.5));
+        // Back: the backward move's timer ran out meanwhile, so nothing moves after it either.
+        world.advance_to(6000.0);
+        assert!(world.frame() > before);
+        assert!(close(world.robot_position().y, 1.5));
+        assert!(world.is_idle());
     }
 
     #[test]
