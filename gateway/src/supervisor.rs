@@ -100,10 +100,13 @@ pub enum Answer {
     Stop(Result<(), StopError>),
 }
 
-/// The most actions of a run that may end unsure of the robot's place (see
-/// [`RobotEvent::Effort`]) for its map to be saved: past it the map may hold a tile the robot
-/// was never on, and a saved map is what the next run trusts.
-pub const MAX_UNSURE_TO_SAVE: u64 = 1;
+/// Whether a run whose `unsure` actions of `actions` ended unsure of the robot's place (see
+/// [`RobotEvent::Effort`]) doubts its own map too much to replace a saved one: at least 3, and
+/// more than one action in 20. Such a map may hold a tile the robot was never on, and a saved
+/// map is what the next run trusts; a lone doubt in a long run is the relay's noise.
+pub fn doubts_its_map(unsure: u64, actions: u64) -> bool {
+    unsure >= 3 && unsure * 20 > actions
+}
 
 /// The cost of actions not yet in the published run.
 #[derive(Debug, Default)]
@@ -141,6 +144,8 @@ pub struct Supervisor {
     bridge: Option<BridgeHealth>,
     /// What the actions reported since the run last changed cost.
     effort: Effort,
+    /// The run under way started from a saved map.
+    from_saved_map: bool,
     state: State,
     out: Vec<Output>,
 }
@@ -209,6 +214,7 @@ impl Supervisor {
             confirming: None,
             bridge: None,
             effort: Effort::default(),
+            from_saved_map: false,
             state,
             out: Vec::new(),
         })
@@ -360,6 +366,7 @@ impl Supervisor {
             );
             return Err(StartError::Refused(refusals));
         }
+        self.from_saved_map = matches!(saved, Loaded::Map(_));
         let saved = match saved {
             Loaded::None => None,
             Loaded::Map(map) => {
@@ -655,18 +662,31 @@ impl Supervisor {
         let seen = self.sonar_end_at.is_some_and(|at| at + window >= since);
         if seen {
             let unsure = self.state.run.unsure + self.effort.unsure;
+            let doubt = doubts_its_map(unsure, self.state.run.actions);
             if let Some(map) = self.confirming.take().and_then(|c| c.saved) {
-                if unsure <= MAX_UNSURE_TO_SAVE {
-                    self.out.push(Output::SaveMap(map));
-                } else {
+                if doubt && self.from_saved_map {
                     self.log(
                         now,
                         Level::Warning,
                         format!(
-                            "map not saved: {unsure} actions ended unsure of where the robot \
-                             was; the map saved before stays"
+                            "map not saved: {unsure} of {} actions ended unsure of where the \
+                             robot was; the map saved before stays",
+                            self.state.run.actions
                         ),
                     );
+                } else {
+                    if doubt {
+                        self.log(
+                            now,
+                            Level::Warning,
+                            format!(
+                                "{unsure} of {} actions ended unsure of where the robot was; \
+                                 the map is saved, as there was none",
+                                self.state.run.actions
+                            ),
+                        );
+                    }
+                    self.out.push(Output::SaveMap(map));
                 }
             }
             self.end_run(now, EndReason::Completed);

@@ -142,9 +142,13 @@ impl Harness {
     }
 
     fn start(&mut self) -> (Result<(), StartError>, Vec<Output>) {
+        self.start_from(Loaded::None)
+    }
+
+    fn start_from(&mut self, saved: Loaded) -> (Result<(), StartError>, Vec<Output>) {
         let out = self.send(Input::Start {
             by: "ada".into(),
-            saved: Loaded::None,
+            saved,
         });
         let answer = out.iter().find_map(|o| match o {
             Output::Answer(Answer::Start(a)) => Some(a.clone()),
@@ -592,26 +596,50 @@ fn r_end_a_sonar2_reading_that_puts_the_robot_a_tile_short_confirms_nothing() {
 
 #[test]
 fn r_map_a_run_unsure_of_the_robots_place_keeps_the_map_saved_before() {
+    let unsure = |h: &mut Harness, n| {
+        for _ in 0..n {
+            h.send(Input::Robot(RobotEvent::Effort {
+                commands: 6,
+                unsure: Some(crate::robot::Unsure::BudgetSpent),
+            }));
+        }
+    };
+    // Two doubts in a short run, from a saved map: too few to count.
     let mut h = Harness::ready();
-    let (_, out) = h.start();
-    for _ in 0..2 {
-        h.send(Input::Robot(RobotEvent::Effort {
-            commands: 6,
-            unsure: Some(crate::robot::Unsure::BudgetSpent),
-        }));
-    }
+    let (_, out) = h.start_from(Loaded::Map(TileMap::new(3, 2).unwrap()));
+    unsure(&mut h, 2);
+    h.drive(out, &[]);
+    h.sonar(Sonar::End, 0);
+    assert_eq!(h.saved_maps(), 1);
+    // Three: the saved map stays.
+    let mut h = Harness::ready();
+    let (_, out) = h.start_from(Loaded::Map(TileMap::new(3, 2).unwrap()));
+    unsure(&mut h, 3);
     h.drive(out, &[]);
     h.sonar(Sonar::End, 0);
     assert_eq!(h.end_reason(), Some(EndReason::Completed));
     assert_eq!(h.saved_maps(), 0, "an unsure map replaces nothing");
     let run = &h.sup.state().run;
-    assert_eq!((run.unsure, run.commands), (2, 12));
+    assert_eq!((run.unsure, run.commands), (3, 18));
     assert!(h
         .sup
         .state()
         .events
         .iter()
         .any(|e| e.text.contains("map not saved")));
+    // With no map saved before, it is saved all the same, and said.
+    let mut h = Harness::ready();
+    let (_, out) = h.start();
+    unsure(&mut h, 3);
+    h.drive(out, &[]);
+    h.sonar(Sonar::End, 0);
+    assert_eq!(h.saved_maps(), 1);
+    assert!(h
+        .sup
+        .state()
+        .events
+        .iter()
+        .any(|e| e.text.contains("the map is saved, as there was none")));
 }
 
 #[test]
