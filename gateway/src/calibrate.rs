@@ -84,6 +84,34 @@ pub struct Calibration {
     /// How far from the top wall the robot's centre stops when the wall stops it, if sonar1's
     /// readings could tell.
     pub wall_clearance: Option<Clearance>,
+    /// Set when the speed changed while measuring: the page's frame rate was too unsteady for
+    /// `tile_ms` to be trusted.
+    pub unsteady: Option<Unsteady>,
+}
+
+/// The speed over the first half of the readings against the second half's, when they
+/// disagree by more than [`UNSTEADY_RATIO`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Unsteady {
+    pub first: f64,
+    pub second: f64,
+}
+
+/// How far apart the two halves' speeds may be before the measurement is not trusted: the
+/// truncated readings of half a column already make them differ by up to a tenth or so.
+pub const UNSTEADY_RATIO: f64 = 1.25;
+
+/// Whether the speed changed between the first and the second half of `samples` (each half
+/// fitted on its own, sharing the middle reading).
+pub fn unsteadiness(samples: &[Sample]) -> Option<Unsteady> {
+    if samples.len() < 5 {
+        return None;
+    }
+    let middle = samples.len() / 2;
+    let first = fit(&samples[..=middle])?.slope.abs();
+    let second = fit(&samples[middle..])?.slope.abs();
+    let (slow, fast) = (first.min(second), first.max(second));
+    (slow <= f64::EPSILON || fast / slow > UNSTEADY_RATIO).then_some(Unsteady { first, second })
 }
 
 /// A distance known to lie within `within` of `units`.
@@ -250,6 +278,14 @@ pub async fn measure(
         Some(_) => robot.wall_clearance(speed, plan.tile_size, sonar_y).await?,
         None => None,
     };
+    let unsteady = unsteadiness(&samples);
+    if let Some(u) = unsteady {
+        warn!(
+            first = u.first,
+            second = u.second,
+            "the speed changed while measuring: the frame rate is unsteady"
+        );
+    }
     Ok(Calibration {
         samples,
         speed,
@@ -258,6 +294,7 @@ pub async fn measure(
         tile_ms,
         back_at,
         wall_clearance,
+        unsteady,
     })
 }
 
@@ -634,6 +671,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Ok::<_, anyhow::Error>(measured?)
     })?;
     print_report(&calibration, &config, &args);
+    if let Some(u) = calibration.unsteady {
+        println!(
+            "warning: the speed changed while measuring ({:.5} then {:.5} floor units per ms): \
+             the robot's frame rate is too unsteady to trust this tile_ms; run again when the \
+             page renders steadily (a small window, nothing else busy)",
+            u.first, u.second
+        );
+        if args.write {
+            println!("not written");
+        }
+        return Ok(ExitCode::FAILURE);
+    }
     if args.write {
         if let Some(path) = &args.config {
             let tile_ms = i64::try_from(calibration.tile_ms).unwrap_or(i64::MAX);
@@ -704,6 +753,35 @@ mod tests {
             .iter()
             .map(|&(moved_ms, distance)| Sample { moved_ms, distance })
             .collect()
+    }
+
+    /// sonar1's readings down the column of a robot at `speed` units per ms for the first
+    /// `change_at` tiles of 250 ms and `after` units per ms from then on.
+    fn column(speed: f64, after: f64, change_at: usize) -> Vec<Sample> {
+        let mut y = 1.3;
+        let mut samples = vec![Sample {
+            moved_ms: 0.0,
+            distance: -(y as i64),
+        }];
+        for i in 1..8 {
+            y += 250.0 * if i <= change_at { speed } else { after };
+            samples.push(Sample {
+                moved_ms: 250.0 * i as f64,
+                distance: -(y as i64),
+            });
+        }
+        samples
+    }
+
+    #[test]
+    fn a_steady_rate_is_trusted_at_any_speed_and_one_that_halves_is_not() {
+        // 60, 30 and 10 frames a second of 0.2 units: 0.012, 0.006, 0.002 units per ms.
+        for speed in [0.012, 0.006, 0.002] {
+            assert_eq!(unsteadiness(&column(speed, speed, 8)), None, "{speed}");
+        }
+        let halved = unsteadiness(&column(0.012, 0.006, 3)).expect("unsteady");
+        assert!(halved.first > 1.5 * halved.second, "{halved:?}");
+        assert!(unsteadiness(&column(0.006, 0.012, 4)).is_some());
     }
 
     #[test]
