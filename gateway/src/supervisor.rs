@@ -528,6 +528,9 @@ impl Supervisor {
                     }
                 }
             }
+            RobotEvent::Doubt { tiles } => {
+                self.cleaner_input(now, CleanerInput::Doubt { tiles });
+            }
             RobotEvent::Stalled => {
                 if self.is_running() {
                     self.end_run(now, EndReason::RobotNotMoving);

@@ -75,6 +75,10 @@ pub enum Input {
     Done,
     /// The forward move last sent was blocked: the robot did not move.
     Blocked,
+    /// The robot may not have been on these tiles when the cleaner believed it was (it was
+    /// found far from where it was believed): they are to be cleaned again, and what was
+    /// detected on them found again. Whatever is pending stays pending.
+    Doubt { tiles: Vec<Pos> },
     /// End the run now.
     Stop,
 }
@@ -344,6 +348,12 @@ impl Cleaner {
                 self.pending = None;
                 self.blocked(&mut out);
             }
+            Input::Doubt { tiles } => {
+                if !self.running {
+                    return Err(CleanerError::NotRunning);
+                }
+                self.doubt(&tiles, &mut out);
+            }
             Input::Stop => {
                 if !self.running {
                     return Err(CleanerError::NotRunning);
@@ -352,6 +362,31 @@ impl Cleaner {
             }
         }
         Ok(out)
+    }
+
+    /// Makes `tiles` `0` again where this run cleaned them or detected something on them
+    /// (never the robot's own tile, a saved obstacle or one confirmed this run), and plans
+    /// afresh after the pending action.
+    fn doubt(&mut self, tiles: &[Pos], out: &mut Vec<Output>) {
+        let mut changed = false;
+        for &pos in tiles {
+            if pos == self.pose.pos || !self.map.contains(pos) {
+                continue;
+            }
+            if matches!(self.map.get(pos), Some(Tile::Cleaned | Tile::Detected)) {
+                let i = self.map.index(pos);
+                self.blocks[i] = 0;
+                self.set(pos, Tile::Uncleaned, out);
+                changed = true;
+            }
+        }
+        if changed {
+            self.exhausted = false;
+            self.plan.clear();
+            if self.pending.is_none() {
+                self.next(out);
+            }
+        }
     }
 
     fn start(&mut self, saved: Option<TileMap>, out: &mut Vec<Output>) -> Result<(), CleanerError> {
@@ -1056,6 +1091,54 @@ fn short_path(d: &[u32], n: usize) -> Vec<usize> {
 mod tests {
     use super::*;
     use crate::sim::Room;
+
+    #[test]
+    fn r_floor_clean_tiles_in_doubt_are_cleaned_again_before_the_run_ends() {
+        let mut c = Cleaner::new(4, 4).unwrap();
+        let mut out = c.handle(Input::Start { saved: None }).unwrap();
+        let act = |out: &[Output]| out.iter().any(|o| matches!(o, Output::Act(_)));
+        // Along the first lane, then the robot is found far from where it was believed.
+        for _ in 0..6 {
+            assert!(act(&out));
+            out = c.handle(Input::Done).unwrap();
+        }
+        let lane: Vec<Pos> = (0..4).map(|x| Pos::new(x, 0)).collect();
+        let cleaned = |c: &Cleaner| {
+            lane.iter()
+                .filter(|&&p| c.map().get(p) == Some(Tile::Cleaned))
+                .count()
+        };
+        let before = cleaned(&c);
+        assert!(before >= 3, "{:?}", c.map());
+        let doubt = c
+            .handle(Input::Doubt {
+                tiles: lane.clone(),
+            })
+            .unwrap();
+        let reset = doubt
+            .iter()
+            .filter(|o| {
+                matches!(
+                    o,
+                    Output::Tile {
+                        tile: Tile::Uncleaned,
+                        ..
+                    }
+                )
+            })
+            .count();
+        assert_eq!(reset, before - usize::from(lane.contains(&c.pose().pos)));
+        let mut finished = false;
+        for _ in 0..200 {
+            out = c.handle(Input::Done).unwrap();
+            if out.iter().any(|o| matches!(o, Output::Finished { .. })) {
+                finished = true;
+                break;
+            }
+        }
+        assert!(finished);
+        assert_eq!(cleaned(&c), 4, "the lane was cleaned again: {:?}", c.map());
+    }
 
     /// Drives `room` from `saved`, and at the first input after which `at` holds, checks that
     /// the cleaner's trial of the rest of the run takes exactly the actions the run then

@@ -162,6 +162,10 @@ pub struct Correction {
     pub by: f64,
     /// The axis it moved along.
     pub axis: Axis,
+    /// For a wall stop that ends a span: how far the robot really went since the span began
+    /// less how far its moves were believed to take it, unclamped by the walls, which hide
+    /// a robot that drove much less than it was timed for; else `by`.
+    pub drift: f64,
 }
 
 /// One coordinate: a mean and its variance.
@@ -198,6 +202,8 @@ struct Span {
     start: f64,
     /// The signed distance moved since, as the uncorrected speed would time it.
     nominal: f64,
+    /// The signed distance moved since as believed when it was moved.
+    believed: f64,
 }
 
 /// Spans shorter than this many tiles say more about the timing of their last move than
@@ -355,6 +361,7 @@ impl PoseEstimator {
         let factor = self.speed_factor();
         if let Some(span) = self.span(axis) {
             span.nominal += sign * distance / factor;
+            span.believed += sign * distance;
         }
         self.shift(distance, sigma);
     }
@@ -425,6 +432,10 @@ impl PoseEstimator {
         c.var = (step * step / 12.0).max(1e-4);
         let at = c.mean;
         let min_span = MIN_SPAN_TILES * self.geometry.tile_along(heading);
+        let drift = match *self.span(axis) {
+            Some(span) => (at - span.start) - span.believed,
+            None => at - before,
+        };
         if let Some(span) = *self.span(axis) {
             if span.nominal.abs() >= min_span {
                 self.prior *= SPEED_MEMORY;
@@ -437,10 +448,12 @@ impl PoseEstimator {
         *self.span(axis) = Some(Span {
             start: at,
             nominal: 0.0,
+            believed: 0.0,
         });
         Correction {
             by: at - before,
             axis,
+            drift,
         }
     }
 
@@ -461,6 +474,7 @@ impl PoseEstimator {
         Correction {
             by: moved,
             axis: along,
+            drift: moved,
         }
     }
 }

@@ -211,6 +211,9 @@ struct Tracker {
     /// The tiles the robot's centre has stood on this run, row by row: free of anything fixed,
     /// so a move back over them meets nothing but a moving obstacle.
     visited: Vec<bool>,
+    /// Per axis (x, y), the tiles entered since that coordinate was last fixed by a wall or a
+    /// sonar: the ones in doubt if the fix finds the robot far from where it was believed.
+    since_fix: [Vec<Pos>; 2],
 }
 
 impl Tracker {
@@ -225,7 +228,33 @@ impl Tracker {
             if let Some(seen) = self.visited.get_mut(i) {
                 *seen = true;
             }
+            let most = self.visited.len();
+            for tiles in &mut self.since_fix {
+                if tiles.len() < most && tiles.last() != Some(&pose.pos) {
+                    tiles.push(pose.pos);
+                }
+            }
         }
+    }
+
+    /// A fix moved the estimate by `by` along `axis`: the tiles entered since the last fix on
+    /// it are in doubt if that is more than half a tile, and no longer count as visited.
+    fn fixed(&mut self, axis: shared::pose::Axis, by: f64) -> Option<Vec<Pos>> {
+        let (i, side) = match axis {
+            shared::pose::Axis::X => (0, self.locale.geometry.tile().0),
+            shared::pose::Axis::Y => (1, self.locale.geometry.tile().1),
+        };
+        let tiles = std::mem::take(&mut self.since_fix[i]);
+        if by.abs() < side / 2.0 || tiles.is_empty() || self.pose.is_none() {
+            return None;
+        }
+        for pos in &tiles {
+            let j = self.index(*pos);
+            if let Some(seen) = self.visited.get_mut(j) {
+                *seen = false;
+            }
+        }
+        Some(tiles)
     }
 
     /// How many tiles lie behind the robot up to the wall, if it has stood on all of them.
@@ -286,6 +315,7 @@ impl Driver {
         driver.tracker = locale.map(|locale| Tracker {
             estimate: PoseEstimator::new(locale.geometry.clone(), Pos::new(0, 0), Heading::North),
             visited: Vec::new(),
+            since_fix: [Vec::new(), Vec::new()],
             locale,
             pose: None,
             backing: 0.0,
@@ -472,6 +502,7 @@ impl Driver {
         tracker.pose = Some(pose);
         let (across, down) = tracker.locale.geometry.tiles;
         tracker.visited = vec![false; usize::from(across) * usize::from(down)];
+        tracker.since_fix = [Vec::new(), Vec::new()];
         tracker.visit();
         let estimate = tracker.estimate.estimate();
         out.push(Output::Emit(RobotEvent::Pose {
@@ -691,12 +722,22 @@ impl Driver {
             if (learned - factor).abs() > 0.002 {
                 debug!(factor = learned, "speed learned from a wall stop");
             }
-            PoseCorrection {
-                by: c.by,
-                axis: c.axis,
-                cause: "wall",
-            }
+            (
+                PoseCorrection {
+                    by: c.by,
+                    axis: c.axis,
+                    cause: "wall",
+                },
+                c.drift,
+            )
         });
+        if let Some((c, drift)) = correction {
+            self.fixed(c.axis, drift, out);
+        }
+        let correction = correction.map(|(c, _)| c);
+        let Some(tracker) = self.tracker.as_mut() else {
+            return;
+        };
         match running.step {
             Step::Action => {
                 let ahead = pose
@@ -776,7 +817,24 @@ impl Driver {
                 axis: c.axis,
                 cause: "sonar",
             };
+            self.fixed(c.axis, c.drift, out);
             self.note(Some(correction), out);
+        }
+    }
+
+    /// Tells the tiles in doubt when a fix along `axis` found the robot `drift` units from
+    /// where it was believed (see [`Tracker::fixed`]).
+    fn fixed(&mut self, axis: shared::pose::Axis, drift: f64, out: &mut Vec<Output>) {
+        let Some(tracker) = self.tracker.as_mut() else {
+            return;
+        };
+        if let Some(tiles) = tracker.fixed(axis, drift) {
+            info!(
+                drift,
+                tiles = tiles.len(),
+                "the robot was far from where it was believed: its last tiles in doubt"
+            );
+            out.push(Output::Emit(RobotEvent::Doubt { tiles }));
         }
     }
 
@@ -1538,6 +1596,8 @@ mod tests {
         real: f64,
         /// What each forward action sent first, its move of a tile, in ms.
         tiles_sent: Vec<i64>,
+        /// The tiles put in doubt, as the driver told them.
+        doubts: Vec<Vec<Pos>>,
     }
 
     impl FastRobot {
@@ -1549,6 +1609,11 @@ mod tests {
             let mut first = true;
             loop {
                 let mut stopped = None;
+                for o in &out {
+                    if let Output::Emit(RobotEvent::Doubt { tiles }) = o {
+                        self.doubts.push(tiles.clone());
+                    }
+                }
                 for command in sent(&out) {
                     let (ms, sign) = match command {
                         Command::MoveForward(ms) => (ms, 1.0),
@@ -1566,6 +1631,8 @@ mod tests {
                     if action == Action::Forward && std::mem::take(&mut first) {
                         self.tiles_sent.push(ms);
                     }
+                    // Until something is hit: further than the room.
+                    let ms = if ms < 0 { 100_000 } else { ms };
                     let speed = 3.0 / 250.0 * self.real;
                     let (dx, dy) = self.heading.delta();
                     let travel = sign * speed * ms as f64;
@@ -1610,6 +1677,7 @@ mod tests {
             heading: Heading::West,
             real: 1.05,
             tiles_sent: Vec::new(),
+            doubts: Vec::new(),
         };
         // Onto the west wall's tile (a touch starts the span), then along the lane east.
         robot.act(Action::Forward);
@@ -1646,6 +1714,46 @@ mod tests {
         // Tile 1 of row 1, within a few hundredths across the lane as well as along it.
         assert!((robot.at.0 - 4.5).abs() < 0.25, "{:?}", robot.at);
         assert!((robot.at.1 - 4.5).abs() < 0.1, "{:?}", robot.at);
+    }
+
+    #[test]
+    fn r_floor_clean_a_lane_at_half_the_speed_puts_its_tiles_in_doubt_and_teaches_the_speed() {
+        let (driver, _) = tracking(pose(1, 0, Heading::West));
+        let mut robot = FastRobot {
+            driver,
+            now: ms(0),
+            at: (4.5, 1.5),
+            heading: Heading::West,
+            real: 1.0,
+            tiles_sent: Vec::new(),
+            doubts: Vec::new(),
+        };
+        robot.act(Action::Forward);
+        robot.act(Action::TurnRight);
+        robot.act(Action::TurnRight);
+        // The page's frame rate halves: each tile covers half a tile.
+        robot.real = 0.5;
+        for _ in 0..7 {
+            robot.act(Action::Forward);
+        }
+        // The touch at the lane's end met no wall and went on until it: the robot is at the
+        // east wall after all, and the lane is in doubt.
+        assert!((robot.at.0 - 22.5).abs() < 0.3, "{:?}", robot.at);
+        let believed = robot.driver.estimate().unwrap();
+        assert!((believed.x - robot.at.0).abs() < 0.3, "{believed:?}");
+        assert_eq!(robot.doubts.len(), 1, "{:?}", robot.doubts);
+        let lane: Vec<Pos> = (1..=7).map(|x| Pos::new(x, 0)).collect();
+        assert!(
+            lane.iter().all(|p| robot.doubts[0].contains(p)),
+            "{:?}",
+            robot.doubts
+        );
+        // The next lane is timed for the new speed.
+        robot.act(Action::TurnRight);
+        robot.tiles_sent.clear();
+        robot.act(Action::Forward);
+        let sent = robot.tiles_sent[0];
+        assert!((440..=560).contains(&sent), "{sent} ms for a tile");
     }
 
     #[test]

@@ -32,7 +32,7 @@ pub use config::{RobotConfig, RobotConfigError};
 
 use crate::clock::Clock;
 use shared::pose::{Axis, Estimate};
-use shared::{Action, Pose};
+use shared::{Action, Pos, Pose};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
@@ -81,6 +81,11 @@ pub enum RobotEvent {
     Blocked { wall: bool },
     /// A sonar sees the robot.
     Sonar(SonarReading),
+    /// The robot was found far from where it was believed along an axis (more than half a
+    /// tile): it may not have been on these tiles, entered since that axis was last fixed,
+    /// when they were counted as its. They are to be cleaned again (the cleaner's
+    /// `Input::Doubt`).
+    Doubt { tiles: Vec<Pos> },
     /// The robot did not move when told to: a move that only a wall could end met none in
     /// far more than the time to cross the room (a page that stopped rendering, a stuck
     /// wheel). The action under way is cancelled and the robot told to stop; the estimate is
