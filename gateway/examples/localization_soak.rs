@@ -2,7 +2,8 @@
 //! original environment's physics, to measure how well the gateway knows where the robot is.
 //!
 //! `cargo run --release -p gateway --example localization_soak -- --runs N [--seed S] [--scale X]`
-//! (`--only K` runs only the K-th of them, to look into it with `RUST_LOG`)
+//! (`--only K` runs only the K-th of them, to look into it with `RUST_LOG`;
+//! `--default-room` runs the shipped default room instead, as `cargo xtask run` starts it)
 //!
 //! Each run picks the next of a set of scenes (empty; single boxes at most 1 unit wide, each on
 //! a tile's centre; a table on a tile corner; two boxes in different rows; a wall across the
@@ -199,6 +200,10 @@ struct Options {
     /// Run only this one of the runs, the others' draws skipped, to look into it.
     #[arg(long)]
     only: Option<usize>,
+    /// Run the shipped default room (its square robot, a table and a cat) with the default
+    /// configuration at `--scale`, as a new user starts it, and count the runs that complete.
+    #[arg(long)]
+    default_room: bool,
 }
 
 fn options() -> anyhow::Result<Options> {
@@ -576,6 +581,55 @@ async fn one_run(
     })
 }
 
+/// One run of the shipped default room with the defaults at `scale`: its end, in words, and
+/// whether it completed.
+async fn default_room_run(scale: f64) -> anyhow::Result<(String, bool)> {
+    let dir = tempfile::tempdir()?;
+    let mut config = Config {
+        time_scale: scale,
+        maps_dir: dir.path().to_path_buf(),
+        ..Config::default()
+    };
+    config.mqtt.embedded_listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.mqtt.credentials_file = dir.path().join("mqtt-credentials.toml");
+    let system = System::start(config).await?;
+    let ended = tokio::time::timeout(RUN_PATIENCE, async {
+        wait_for(&system, |s| s.conditions.refusals(&s.settings).is_empty()).await?;
+        system.app.start("soak").await?;
+        wait_for(&system, |s| s.run.phase == Phase::Ended).await
+    })
+    .await;
+    system.shutdown().await;
+    let state = ended.map_err(|_| anyhow::anyhow!("a run did not end in {RUN_PATIENCE:?}"))??;
+    let reason = state.run.reason;
+    Ok((
+        reason
+            .as_ref()
+            .map_or("no reason".into(), |r| r.to_string()),
+        reason == Some(EndReason::Completed),
+    ))
+}
+
+fn default_room(options: &Options) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Runtime::new()?;
+    let mut completed = 0;
+    for run in 0..options.runs {
+        let began = Instant::now();
+        let (outcome, done) = runtime.block_on(default_room_run(options.scale))?;
+        completed += usize::from(done);
+        println!(
+            "run {run} default room at scale {} outcome {outcome} wall {:.1} s",
+            options.scale,
+            began.elapsed().as_secs_f64()
+        );
+    }
+    println!(
+        "default room runs {} completed {completed} at scale {}",
+        options.runs, options.scale
+    );
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let options = options()?;
     if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
@@ -583,6 +637,9 @@ fn main() -> anyhow::Result<()> {
             .with_env_filter(filter)
             .with_writer(std::io::stderr)
             .init();
+    }
+    if options.default_room {
+        return default_room(&options);
     }
     let scenes = scenes()?;
     let mut rng = StdRng::seed_from_u64(options.seed);
