@@ -370,35 +370,105 @@ pub fn spawn_sensors(
     readings_rx
 }
 
-/// Values a virtual sensor published lately, to tell its own publications (which come back on
-/// its subscription) from values someone else set. A value someone sets that equals one of these
-/// changes nothing anyway, or next to nothing for the clock.
+/// The field a virtual sensor's JSON publications carry to tell their echo, when they come
+/// back on its own subscription, from a value someone else set: `{"temperature": 21.0,
+/// "source": "ddr-virtual-…"}`, an id of its own. Readers take only the configured field.
+pub const SOURCE_FIELD: &str = "source";
+
+/// Who published a payload, as a virtual sensor tells.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Origin {
+    /// A JSON object with this sensor's own [`SOURCE_FIELD`].
+    Ours,
+    /// Any other JSON object: someone else.
+    Outside,
+    /// A plain value, which carries no mark: only [`OwnEchoes`] can tell.
+    Unmarked,
+}
+
+fn origin(payload: &[u8], marker: &str) -> Origin {
+    let Ok(serde_json::Value::Object(object)) = serde_json::from_slice(payload) else {
+        return Origin::Unmarked;
+    };
+    match object.get(SOURCE_FIELD).and_then(serde_json::Value::as_str) {
+        Some(source) if source == marker => Origin::Ours,
+        _ => Origin::Outside,
+    }
+}
+
+/// A JSON object payload with [`SOURCE_FIELD`] set to `marker`; `None` for a plain value.
+fn marked(payload: &str, marker: &str) -> Option<String> {
+    let Ok(serde_json::Value::Object(mut object)) = serde_json::from_str(payload) else {
+        return None;
+    };
+    object.insert(SOURCE_FIELD.to_owned(), marker.into());
+    Some(serde_json::Value::Object(object).to_string())
+}
+
+/// A virtual sensor's own plain publications (no JSON field configured, so no
+/// [`SOURCE_FIELD`]) still on their way back to it, oldest first, to tell their echo on its
+/// subscription from a value someone else sets.
+///
+/// A reading is a fact with its own time, not a change: an outside value is taken even when it
+/// equals one the sensor published before (a thermometer back at an earlier reading, or
+/// repeating it, as most do every minute). So only the echo is skipped, and only once: a broker
+/// hands one client's publications back in the order they were sent, so an incoming value that
+/// equals the oldest one in flight is that echo, and anything else is someone else's. Whatever
+/// the broker lost never comes back: the list is cleared on every (re)connection, entries older
+/// than [`OwnEchoes::PATIENCE`] are forgotten, and it never holds more than [`OwnEchoes::KEEP`].
+/// An outside value equal to the oldest one in flight is taken for the echo, and the real echo
+/// that follows for a value set: harmless, unless another outside value came between them
+/// within the echo's few milliseconds. Only plain payloads run that risk; JSON ones are told
+/// apart by their mark.
 #[derive(Debug)]
-struct RecentlySent<T> {
-    values: VecDeque<T>,
+struct OwnEchoes<T> {
+    in_flight: VecDeque<(T, std::time::Instant)>,
 }
 
-impl<T> Default for RecentlySent<T> {
+impl<T> Default for OwnEchoes<T> {
     fn default() -> Self {
-        RecentlySent {
-            values: VecDeque::new(),
+        OwnEchoes {
+            in_flight: VecDeque::new(),
         }
     }
 }
 
-impl<T: PartialEq> RecentlySent<T> {
-    /// Enough to cover the publications still in flight after a burst of lateness.
-    const KEEP: usize = 32;
+impl<T: PartialEq> OwnEchoes<T> {
+    /// At one publication a period, far more than are ever in flight at once.
+    const KEEP: usize = 8;
+    /// An echo takes milliseconds; one not back after this was lost. Real time: it is the
+    /// network's delay, not the scaled clock's.
+    const PATIENCE: Duration = Duration::from_secs(3);
 
-    fn push(&mut self, value: T) {
-        if self.values.len() == Self::KEEP {
-            self.values.pop_front();
+    /// Notes a publication made at `now`.
+    fn sent(&mut self, value: T, now: std::time::Instant) {
+        if self.in_flight.len() == Self::KEEP {
+            self.in_flight.pop_front();
         }
-        self.values.push_back(value);
+        self.in_flight.push_back((value, now));
     }
 
-    fn contains(&self, value: &T) -> bool {
-        self.values.contains(value)
+    /// Whether `value`, received at `now`, is the echo of the oldest publication in flight (which
+    /// is then no longer in flight).
+    fn is_echo(&mut self, value: &T, now: std::time::Instant) -> bool {
+        while self
+            .in_flight
+            .front()
+            .is_some_and(|(_, at)| now.saturating_duration_since(*at) > Self::PATIENCE)
+        {
+            self.in_flight.pop_front();
+        }
+        if self.in_flight.front().is_some_and(|(v, _)| v == value) {
+            self.in_flight.pop_front();
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Forgets everything in flight: the connection it went out on is gone.
+    fn clear(&mut self) {
+        self.in_flight.clear();
     }
 }
 
@@ -518,7 +588,8 @@ async fn run_virtual<S: VirtualSensor>(
 ) {
     let period = Duration::from_millis(config.publish_period_ms);
     let topic = S::SENSOR.topic(&config).to_owned();
-    let mut sent = RecentlySent::<S::Value>::default();
+    let marker = format!("ddr-virtual-{:016x}", rand::random::<u64>());
+    let mut echoes = OwnEchoes::<S::Value>::default();
     let mut next = clock.now();
     // Publish only once subscribed: whoever sees a publication may answer with a value of their
     // own at once, and that one must not be missed.
@@ -528,7 +599,7 @@ async fn run_virtual<S: VirtualSensor>(
             _ = shutdown.cancelled() => break,
             _ = clock.sleep_until(next) => {
                 if *subscribed.borrow() {
-                    publish_current(&sensor, &session.publisher, &topic, &config, &clock, &mut sent);
+                    publish_current(&sensor, &session.publisher, &topic, &config, &clock, &marker, &mut echoes);
                 }
                 next += period;
                 // After a long stall (a suspended laptop), start the schedule again from now
@@ -543,8 +614,10 @@ async fn run_virtual<S: VirtualSensor>(
                 if changed.is_err() {
                     break;
                 }
+                // A new connection: what was in flight on the old one is not coming back.
+                echoes.clear();
                 if *subscribed.borrow_and_update() {
-                    publish_current(&sensor, &session.publisher, &topic, &config, &clock, &mut sent);
+                    publish_current(&sensor, &session.publisher, &topic, &config, &clock, &marker, &mut echoes);
                 }
             }
             message = session.messages.recv() => {
@@ -552,7 +625,12 @@ async fn run_virtual<S: VirtualSensor>(
                 match S::SENSOR.parse(&message.payload, &config) {
                     Ok(reading) => {
                         if let Some(value) = S::from_reading(reading) {
-                            if !sent.contains(&value) {
+                            let echo = match origin(&message.payload, &marker) {
+                                Origin::Ours => true,
+                                Origin::Outside => false,
+                                Origin::Unmarked => echoes.is_echo(&value, std::time::Instant::now()),
+                            };
+                            if !echo {
                                 sensor.set(value, clock.now());
                             }
                         }
@@ -571,11 +649,18 @@ fn publish_current<S: VirtualSensor>(
     topic: &str,
     config: &SensorsConfig,
     clock: &Clock,
-    sent: &mut RecentlySent<S::Value>,
+    marker: &str,
+    echoes: &mut OwnEchoes<S::Value>,
 ) {
     let value = sensor.current(clock.now());
-    if publisher.publish(topic, S::payload(value, config)) {
-        sent.push(value);
+    let payload = S::payload(value, config);
+    let payload = match marked(&payload, marker) {
+        Some(marked) => marked,
+        None => payload,
+    };
+    let plain = !payload.starts_with('{');
+    if publisher.publish(topic, payload) && plain {
+        echoes.sent(value, std::time::Instant::now());
     }
 }
 
@@ -787,6 +872,70 @@ mod tests {
         assert_eq!(clock.current(Duration::from_secs(260)), 3660);
         // Before the time it was set (cannot happen, but must not panic).
         assert_eq!(clock.current(Duration::from_secs(0)), 3600);
+    }
+
+    #[test]
+    fn r_temp_ok_only_the_echo_of_an_own_publication_is_skipped() {
+        let t0 = std::time::Instant::now();
+        let mut echoes = OwnEchoes::default();
+        // The thermometer published 21 and got it back.
+        echoes.sent(21.0, t0);
+        assert!(echoes.is_echo(&21.0, t0));
+        // Then someone set 30; it published 30 twice, one echo back so far.
+        assert!(!echoes.is_echo(&30.0, t0));
+        echoes.sent(30.0, t0);
+        echoes.sent(30.0, t0);
+        assert!(echoes.is_echo(&30.0, t0));
+        // Someone sets 21, an earlier value of its own, five times: each one is taken.
+        for _ in 0..5 {
+            assert!(!echoes.is_echo(&21.0, t0));
+        }
+        // The second 30 comes back after them, and is still its echo.
+        assert!(echoes.is_echo(&30.0, t0));
+        assert!(!echoes.is_echo(&30.0, t0), "an echo is skipped once");
+    }
+
+    #[test]
+    fn r_temp_ok_a_marked_publication_is_the_echo_and_nothing_else_is() {
+        let ours = marked(&temperature_payload(21.0, T), "ddr-virtual-1").unwrap();
+        assert_eq!(parse_temperature(ours.as_bytes(), T), Ok(21.0));
+        assert_eq!(origin(ours.as_bytes(), "ddr-virtual-1"), Origin::Ours);
+        assert_eq!(origin(ours.as_bytes(), "ddr-virtual-2"), Origin::Outside);
+        // `ddr sensor` and anyone else: the same value, no mark.
+        let theirs = temperature_payload(21.0, T);
+        assert_eq!(origin(theirs.as_bytes(), "ddr-virtual-1"), Origin::Outside);
+        assert_eq!(origin(b"21", "ddr-virtual-1"), Origin::Unmarked);
+        assert_eq!(marked("21", "ddr-virtual-1"), None);
+        let time = marked(&time_of_day_payload(36_000, F), "m").unwrap();
+        assert_eq!(parse_time_of_day(time.as_bytes(), F), Ok(36_000));
+    }
+
+    #[test]
+    fn lost_publications_are_forgotten() {
+        let t0 = std::time::Instant::now();
+        let mut echoes = OwnEchoes::default();
+        echoes.sent(30.0, t0);
+        let later = t0 + OwnEchoes::<f64>::PATIENCE + Duration::from_millis(1);
+        assert!(!echoes.is_echo(&30.0, later), "lost long ago: someone's 30");
+        echoes.sent(30.0, t0);
+        echoes.clear();
+        assert!(!echoes.is_echo(&30.0, t0), "cleared at a reconnection");
+        for n in 0..100 {
+            echoes.sent(f64::from(n), t0);
+        }
+        assert_eq!(echoes.in_flight.len(), OwnEchoes::<f64>::KEEP);
+    }
+
+    #[test]
+    fn r_time_ok_a_time_set_again_is_not_an_echo() {
+        let t0 = std::time::Instant::now();
+        let mut echoes = OwnEchoes::default();
+        // The clock was set to 10:00:00 and published it.
+        echoes.sent(36_000u32, t0);
+        assert!(echoes.is_echo(&36_000, t0));
+        // Set to 10:30:00, then to 10:00:00 again: both taken.
+        assert!(!echoes.is_echo(&37_800, t0));
+        assert!(!echoes.is_echo(&36_000, t0));
     }
 
     #[test]

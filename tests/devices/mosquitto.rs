@@ -73,3 +73,21 @@ async fn the_sensors_work_against_mosquitto_and_survive_its_restart() {
     shutdown.cancel();
     drop(mosquitto);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_temp_ok_a_temperature_the_thermometer_read_before_is_taken_again_on_mosquitto() {
+    let Some(binary) = mosquitto_or_skip("this test") else {
+        return;
+    };
+    let mosquitto = Mosquitto::start(&binary, free_port());
+    crate::virtual_sensors::a_repeated_temperature_is_taken(&mqtt(mosquitto.address())).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_time_ok_a_time_the_clock_was_set_to_before_is_taken_again_on_mosquitto() {
+    let Some(binary) = mosquitto_or_skip("this test") else {
+        return;
+    };
+    let mosquitto = Mosquitto::start(&binary, free_port());
+    crate::virtual_sensors::a_time_set_again_is_taken(&mqtt(mosquitto.address())).await;
+}

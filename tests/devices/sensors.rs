@@ -61,6 +61,42 @@ async fn readings_published_by_a_client_arrive_with_their_time() {
     shutdown.cancel();
 }
 
+/// A reading is a fact with its own time, not a change: the sensors task hands on every one,
+/// the same value again included, each stamped when it arrived.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_temp_ok_and_r_time_ok_every_repeated_reading_arrives_with_its_own_time() {
+    let broker = broker();
+    let mqtt = mqtt(broker.address());
+    let clock = clock();
+    let shutdown = CancellationToken::new();
+    let mut readings = spawn_sensors(&mqtt, SensorsConfig::default(), clock, shutdown.clone());
+    let mut client = TestClient::new(&mqtt, &[]);
+    let first = publish_until(&mut client, THERMOMETER, "30", &mut readings, |r| {
+        *r == Reading::Temperature(30.0)
+    })
+    .await;
+    let sequence = [
+        (THERMOMETER, "21", Reading::Temperature(21.0)),
+        (THERMOMETER, "21", Reading::Temperature(21.0)),
+        (THERMOMETER, "21", Reading::Temperature(21.0)),
+        (THERMOMETER, "21", Reading::Temperature(21.0)),
+        (THERMOMETER, "21", Reading::Temperature(21.0)),
+        (CLOCK, "10:00:00", Reading::TimeOfDay(36_000)),
+        (CLOCK, "10:30:00", Reading::TimeOfDay(37_800)),
+        (CLOCK, "10:00:00", Reading::TimeOfDay(36_000)),
+        (CLOCK, "10:00:00", Reading::TimeOfDay(36_000)),
+    ];
+    let mut last_at = first.at;
+    for (topic, payload, expected) in sequence {
+        client.publish(topic, payload).await;
+        let reading = next_reading(&mut readings, |_| true).await;
+        assert_eq!(reading.reading, expected, "{payload} on {topic}");
+        assert!(reading.at >= last_at, "each reading has its own time");
+        last_at = reading.at;
+    }
+    shutdown.cancel();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_payloads_on_each_topic_are_ignored_and_the_next_good_one_arrives() {
     let broker = broker();

@@ -208,3 +208,96 @@ async fn virtual_sensors_publish_plain_values_without_fields_and_can_be_turned_o
     .await;
     shutdown.cancel();
 }
+
+/// Waits until the virtual thermometer says `celsius` four times in a row (one publication of
+/// the value before may have been on its way).
+async fn thermometer_keeps(readings: &mut mpsc::Receiver<SensorReading>, celsius: f64) {
+    within(&format!("the thermometer keeps saying {celsius}"), async {
+        let mut in_a_row = 0;
+        while in_a_row < 4 {
+            let reading = next_reading(readings, is_temperature).await;
+            in_a_row = if reading.reading == Reading::Temperature(celsius) {
+                in_a_row + 1
+            } else {
+                0
+            };
+        }
+    })
+    .await;
+}
+
+/// Waits until the virtual clock says a time in `from..from + 60` four times in a row.
+async fn clock_keeps(readings: &mut mpsc::Receiver<SensorReading>, from: u32) {
+    within(&format!("the clock continues from {from}"), async {
+        let mut in_a_row = 0;
+        while in_a_row < 4 {
+            let now = seconds(&next_reading(readings, is_time).await);
+            in_a_row = if (from..from + 60).contains(&now) {
+                in_a_row + 1
+            } else {
+                0
+            };
+        }
+    })
+    .await;
+}
+
+/// The issue's sequence for the thermometer, on any broker: it reads 30, then someone publishes
+/// 21 (once its own first value) five times; each is taken, and it says 21 from then on.
+pub async fn a_repeated_temperature_is_taken(mqtt: &gateway::mqtt::Mqtt) {
+    let clock = clock();
+    let shutdown = CancellationToken::new();
+    let config = SensorsConfig::default();
+    assert_eq!(config.initial_temperature, 21.0);
+    let mut readings = spawn_sensors(mqtt, config.clone(), clock, shutdown.clone());
+    spawn_virtual_sensors(mqtt, config, clock, shutdown.clone()).unwrap();
+    thermometer_keeps(&mut readings, 21.0).await;
+
+    let mut client = TestClient::new(mqtt, &[]);
+    client.publish(THERMOMETER, "30").await;
+    thermometer_keeps(&mut readings, 30.0).await;
+    for _ in 0..5 {
+        client.publish(THERMOMETER, "21").await;
+        thermometer_keeps(&mut readings, 21.0).await;
+    }
+    // Back to 30 and to 21 once more: a value is never refused for having been seen before.
+    client.publish(THERMOMETER, "30").await;
+    thermometer_keeps(&mut readings, 30.0).await;
+    client.publish(THERMOMETER, r#"{"temperature": 21}"#).await;
+    thermometer_keeps(&mut readings, 21.0).await;
+    shutdown.cancel();
+}
+
+/// The same for the clock: set to 10:00:00, then 10:30:00, then 10:00:00 again.
+pub async fn a_time_set_again_is_taken(mqtt: &gateway::mqtt::Mqtt) {
+    let clock = clock();
+    let shutdown = CancellationToken::new();
+    let config = SensorsConfig::default();
+    let mut readings = spawn_sensors(mqtt, config.clone(), clock, shutdown.clone());
+    spawn_virtual_sensors(mqtt, config, clock, shutdown.clone()).unwrap();
+    next_reading(&mut readings, is_time).await;
+
+    let mut client = TestClient::new(mqtt, &[]);
+    for (payload, seconds) in [
+        ("10:00:00", 36_000),
+        ("10:30:00", 37_800),
+        ("10:00:00", 36_000),
+        ("10:00:00", 36_000),
+    ] {
+        client.publish(CLOCK, payload).await;
+        clock_keeps(&mut readings, seconds).await;
+    }
+    shutdown.cancel();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_temp_ok_a_temperature_the_thermometer_read_before_is_taken_again() {
+    let broker = broker();
+    a_repeated_temperature_is_taken(&mqtt(broker.address())).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_time_ok_a_time_the_clock_was_set_to_before_is_taken_again() {
+    let broker = broker();
+    a_time_set_again_is_taken(&mqtt(broker.address())).await;
+}

@@ -254,6 +254,43 @@ fn r_temp_ok_start_refused_above_the_threshold() {
 }
 
 #[test]
+fn r_temp_ok_a_repeated_reading_is_taken_with_its_own_time() {
+    let mut h = Harness::ready();
+    h.temperature(30.0);
+    assert!(h.start().0.is_err(), "30 °C is too hot");
+    let stale = h.cfg.stale_after_ms;
+    // 21 again and again, each a fresh fact: the last one keeps the reading fresh.
+    for _ in 0..5 {
+        h.advance(stale / 2);
+        h.time_of_day(9 * 3600 + 30 * 60);
+        h.temperature(21.0);
+    }
+    assert_eq!(h.sup.state().conditions.temperature, Some(21.0));
+    h.sonar(Sonar::Start, -1);
+    assert_eq!(h.start().0, Ok(()));
+}
+
+#[test]
+fn r_time_ok_a_time_set_again_is_taken_with_its_own_time() {
+    let mut h = Harness::ready();
+    h.time_of_day(10 * 3600);
+    h.advance(1000);
+    h.time_of_day(10 * 3600 + 30 * 60);
+    h.advance(1000);
+    h.time_of_day(10 * 3600);
+    assert_eq!(
+        h.sup.state().conditions.time,
+        Some(TimeOfDay::hm(10, 0)),
+        "the time set again, not the one before plus the clock"
+    );
+    h.advance(2000);
+    assert_eq!(
+        h.sup.state().conditions.time,
+        TimeOfDay::from_seconds(10 * 3600 + 2)
+    );
+}
+
+#[test]
 fn r_temp_ko_a_run_ends_when_it_gets_too_hot() {
     let mut h = Harness::ready();
     h.start().0.unwrap();
