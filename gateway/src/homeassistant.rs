@@ -7,10 +7,22 @@
 //! retained message on each) when the feature is switched off. Availability goes through the
 //! connection's last will: the broker says "offline" for a gateway that vanished.
 //!
+//! Every change of the state document goes out as it happens (a broker that cannot take one
+//! more gets the latest once it can). What one state does not say (the last run's outcome
+//! while a run goes, the run's highest progress, whether the robot has been located since the
+//! start) is kept in a small [`Memory`], so [`status`] stays a pure function.
+//!
 //! Commands: only START and STOP are ever offered (R-NoManual), and only when
 //! `[homeassistant] commands = true` and the broker refuses anonymous clients, since anyone who
-//! may publish on the command topic drives the robot. Without both, the vacuum entity only
-//! shows the state and the gateway does not subscribe to any command topic.
+//! may publish on the command topic drives the robot. The broker is asked again on every
+//! (re)connection and before every command, so a broker that starts taking anyone later turns
+//! the commands off. Without both, the vacuum entity only shows the state and the gateway does
+//! not subscribe to any command topic. A START or STOP refused is told to Home Assistant as an
+//! event (`start_refused`, `stop_refused`, with the reason) on an `event` entity.
+//!
+//! Switched off, the entities are removed in the order Home Assistant takes quietly: the
+//! availability "offline" first, then every discovery topic, and only once the broker has
+//! taken those the retained state, so no entity still there reads an empty document.
 
 use crate::app::AppHandle;
 use crate::mqtt::{Mqtt, MqttSession};
@@ -80,6 +92,7 @@ impl HomeAssistantConfig {
             state: format!("{base}/state"),
             availability: format!("{base}/availability"),
             command: format!("{base}/command"),
+            event: format!("{base}/event"),
         }
     }
 }
@@ -93,6 +106,9 @@ pub struct Topics {
     pub availability: String,
     /// `start` or `stop`, when commands are on.
     pub command: String,
+    /// A command refused, and why (`{"event_type": "start_refused", "reason": ...}`), not
+    /// retained.
+    pub event: String,
 }
 
 /// What Home Assistant may send on the command topic.
@@ -122,9 +138,16 @@ fn entities(
 ) -> Vec<(&'static str, &'static str, Value)> {
     let node = &config.node_id;
     let topics = config.topics();
+    // The default node is just "ddr": "ddr ddr Cleaner" and `vacuum.ddr_ddr_vacuum` say it twice.
+    // The unique ids keep the node whatever it is, so entities stay the same ones.
+    let (name, object_prefix) = if node == "ddr" {
+        ("ddr".to_owned(), "ddr".to_owned())
+    } else {
+        (format!("ddr {node}"), format!("ddr_{node}"))
+    };
     let device = json!({
         "identifiers": [format!("ddr_{node}")],
-        "name": format!("ddr {node}"),
+        "name": name,
         "manufacturer": "ddr",
         "model": "cleaning robot gateway",
         "sw_version": version,
@@ -133,7 +156,7 @@ fn entities(
         json!({
             "name": name,
             "unique_id": format!("ddr_{node}_{object}"),
-            "object_id": format!("ddr_{node}_{object}"),
+            "object_id": format!("{object_prefix}_{object}"),
             "state_topic": topics.state,
             "availability_topic": topics.availability,
             "payload_available": "online",
@@ -172,12 +195,49 @@ fn entities(
     lamp["payload_on"] = json!("ON");
     lamp["payload_off"] = json!("OFF");
     lamp["value_template"] = json!("{{ value_json.lamp }}");
+    // What the blinker wants is the lamp only while the bridge does it: unavailable otherwise.
+    if let Some(object) = lamp.as_object_mut() {
+        object.remove("availability_topic");
+        object.remove("payload_available");
+        object.remove("payload_not_available");
+    }
+    lamp["availability_mode"] = json!("all");
+    lamp["availability"] = json!([
+        {
+            "topic": topics.availability,
+            "payload_available": "online",
+            "payload_not_available": "offline",
+        },
+        {
+            "topic": topics.state,
+            "value_template": "{{ 'online' if value_json.lamp_reachable else 'offline' }}",
+            "payload_available": "online",
+            "payload_not_available": "offline",
+        },
+    ]);
+    let mut bridge = common("lamp_problem", "Lamp bridge");
+    bridge["device_class"] = json!("problem");
+    bridge["entity_category"] = json!("diagnostic");
+    bridge["payload_on"] = json!("ON");
+    bridge["payload_off"] = json!("OFF");
+    bridge["value_template"] = json!("{{ value_json.lamp_problem }}");
+    bridge["json_attributes_topic"] = json!(topics.state);
+    bridge["json_attributes_template"] = json!("{{ {'error': value_json.lamp_error} | tojson }}");
+    let mut refused = common("refused", "Command refused");
+    if let Some(object) = refused.as_object_mut() {
+        object.remove("state_topic");
+    }
+    refused["state_topic"] = json!(topics.event);
+    refused["event_types"] = json!([START_REFUSED, STOP_REFUSED]);
+    refused["icon"] = json!("mdi:alert-circle-outline");
     vec![
         ("vacuum", "vacuum", vacuum),
         ("sensor", "temperature", temperature),
         ("sensor", "progress", progress),
         ("sensor", "last_outcome", outcome),
         ("binary_sensor", "lamp", lamp),
+        ("binary_sensor", "lamp_problem", bridge),
+        ("event", "refused", refused),
     ]
 }
 
@@ -215,13 +275,16 @@ fn config_topic(config: &HomeAssistantConfig, component: &str, object: &str) -> 
 /// the next run, the nearest thing it has to a dock; a run that ended because something went
 /// wrong (not a user, the sensors' conditions or the gateway's own shutdown) is an error
 /// until the next one starts.
-fn vacuum_state(state: &State) -> &'static str {
-    match state.run.phase {
+/// `None` (Home Assistant's "unknown") before the robot has been seen anywhere since the
+/// gateway started: it is not idle elsewhere, the gateway just does not know yet.
+fn vacuum_state(state: &State, memory: &Memory) -> Option<&'static str> {
+    Some(match state.run.phase {
         Phase::Cleaning => "cleaning",
         Phase::Ended if is_fault(state.run.reason.as_ref()) => "error",
         Phase::Idle | Phase::Ended if state.conditions.at_start => "docked",
+        Phase::Idle if !memory.located => return None,
         Phase::Idle | Phase::Ended => "idle",
-    }
+    })
 }
 
 fn is_fault(reason: Option<&EndReason>) -> bool {
@@ -236,33 +299,95 @@ fn is_fault(reason: Option<&EndReason>) -> bool {
     )
 }
 
-/// The one JSON document every entity reads its value from.
-pub fn status(state: &State) -> Value {
+/// What the state document needs that one [`State`] does not say. [`Memory::observe`] each
+/// state before [`status`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Memory {
+    /// How the last run that ended ended, in words.
+    last_outcome: Option<String>,
+    /// The highest progress of the run going or last ended, in percent.
+    run_progress: u64,
+    /// Whether the last state seen was of a run going.
+    cleaning: bool,
+    /// Whether the robot has been at the start-point, or run, since the gateway started.
+    located: bool,
+}
+
+impl Memory {
+    pub fn observe(&mut self, state: &State) {
+        let now = progress(state);
+        let cleaning = state.run.phase == Phase::Cleaning;
+        if cleaning && !self.cleaning {
+            self.run_progress = now;
+        }
+        if state.run.phase != Phase::Idle {
+            self.run_progress = self.run_progress.max(now);
+        }
+        self.cleaning = cleaning;
+        if let (Phase::Ended, Some(reason)) = (state.run.phase, &state.run.reason) {
+            self.last_outcome = Some(reason.to_string());
+        }
+        self.located |= state.conditions.at_start || state.run.phase != Phase::Idle;
+    }
+}
+
+/// Cleaned of reachable so far, in percent.
+fn progress(state: &State) -> u64 {
     let (cleaned, reachable) = state.progress();
-    let progress = (100 * cleaned).checked_div(reachable).unwrap_or(0).min(100);
-    let last_outcome = match (state.run.phase, &state.run.reason) {
-        (Phase::Ended, Some(reason)) => reason.to_string(),
-        (Phase::Cleaning, _) => "cleaning".into(),
-        _ => "none yet".into(),
+    let percent = (100 * cleaned).checked_div(reachable).unwrap_or(0).min(100);
+    u64::try_from(percent).unwrap_or(100)
+}
+
+/// The one JSON document every entity reads its value from. The progress of a run never goes
+/// back (the map's last changes as a run ends can add reachable tiles); "Last run" is the last
+/// run that ended, also while the next one goes.
+pub fn status(state: &State, memory: &Memory) -> Value {
+    let (cleaned, _) = state.progress();
+    let progress = match state.run.phase {
+        Phase::Idle => progress(state),
+        Phase::Cleaning | Phase::Ended => memory.run_progress.max(progress(state)),
     };
+    let last_outcome = memory.last_outcome.as_deref().unwrap_or("none yet");
+    let health = state.lamp_health.as_ref();
+    let lamp_error = health.filter(|h| !h.ok).and_then(|h| h.last_error.clone());
     json!({
-        "state": vacuum_state(state),
+        "state": vacuum_state(state, memory),
         "temperature": state.conditions.temperature,
         "progress": progress,
         "tiles_cleaned": cleaned,
         "last_outcome": last_outcome,
         "reason": state.run.reason.as_ref().map(ToString::to_string),
         "lamp": if state.lamp_on { "ON" } else { "OFF" },
+        "lamp_reachable": lamp_error.is_none(),
+        "lamp_problem": if lamp_error.is_some() { "ON" } else { "OFF" },
+        "lamp_error": lamp_error,
     })
+}
+
+/// The event types of the `event` entity.
+pub const START_REFUSED: &str = "start_refused";
+pub const STOP_REFUSED: &str = "stop_refused";
+
+/// The event that tells Home Assistant a command was refused, and why.
+pub fn refusal_event(event_type: &str, reason: &str) -> Value {
+    json!({ "event_type": event_type, "reason": reason })
+}
+
+/// Why START was refused, in words said once (no "START refused: " in front).
+fn start_refusal(error: &crate::supervisor::StartError) -> String {
+    match error {
+        crate::supervisor::StartError::Refused(why) => shared::state::Refusals(why).to_string(),
+        other => other.to_string(),
+    }
 }
 
 /// How long the last messages (availability "offline", or the removals) may wait for the
 /// broker at the end.
 const LAST_WAIT: Duration = Duration::from_secs(2);
 
-/// The least time between two state publications: the lamp blinks, and Home Assistant needs no
-/// more than this.
-const STATE_INTERVAL: Duration = Duration::from_millis(500);
+/// How soon a state the broker could not take (its queue full) is tried again; meanwhile
+/// newer states replace it.
+const STATE_RETRY: Duration = Duration::from_millis(50);
 
 /// Publishes the discovery messages and the state while enabled, or removes the entities
 /// when not; ends at `shutdown`, saying "offline" first.
@@ -281,8 +406,10 @@ pub fn spawn(
     })
 }
 
-/// Publishes an empty retained message on every discovery topic and on the entities' own
-/// retained topics, once the broker is there.
+/// Removes the entities in the order Home Assistant takes quietly: "offline" on the
+/// availability topic, then an empty retained message on every discovery topic, and only once
+/// the broker has taken those, empty retained messages on the state and availability topics.
+/// An entity that still existed when the empty state arrived would log a template error.
 async fn remove(config: HomeAssistantConfig, mqtt: Mqtt, shutdown: CancellationToken) {
     let end = CancellationToken::new();
     let mut session = mqtt.session("homeassistant-off", Vec::new(), end.clone());
@@ -291,14 +418,31 @@ async fn remove(config: HomeAssistantConfig, mqtt: Mqtt, shutdown: CancellationT
         return;
     }
     let ours = config.topics();
-    let mut topics = discovery_topics(&config);
-    topics.extend([ours.state, ours.availability]);
-    let before = *session.acknowledged.borrow();
-    let sent = topics
-        .iter()
-        .filter(|topic| session.publisher.publish_reliably(topic, Vec::new(), true))
-        .count() as u64;
-    session.acknowledged_by(before + sent, LAST_WAIT).await;
+    let steps = [
+        vec![(ours.availability.clone(), b"offline".to_vec())],
+        discovery_topics(&config)
+            .into_iter()
+            .map(|topic| (topic, Vec::new()))
+            .collect(),
+        vec![(ours.state, Vec::new()), (ours.availability, Vec::new())],
+    ];
+    for step in steps {
+        let before = *session.acknowledged.borrow();
+        let sent = step
+            .iter()
+            .filter(|(topic, payload)| {
+                session
+                    .publisher
+                    .publish_reliably(topic, payload.clone(), true)
+            })
+            .count() as u64;
+        if !session.acknowledged_by(before + sent, LAST_WAIT).await {
+            tracing::warn!(
+                "Home Assistant: the broker did not acknowledge the removal of the entities"
+            );
+            return;
+        }
+    }
 }
 
 /// Whether the broker refuses anonymous clients, asked until it answers (with the one
@@ -336,23 +480,28 @@ async fn connected(session: &mut MqttSession, shutdown: &CancellationToken) -> b
     }
 }
 
+/// Whether Home Assistant's commands may be taken: asked of the broker (see
+/// [`Mqtt::refuses_anonymous`]), said in the log when it changes.
+async fn commands_allowed(
+    mqtt: &Mqtt,
+    shutdown: &CancellationToken,
+    was: Option<bool>,
+) -> Option<bool> {
+    let refuses = probe(mqtt, shutdown).await?;
+    if !refuses && was != Some(false) {
+        tracing::warn!(
+            "Home Assistant commands are off: the broker accepts clients without a login, so anyone could drive the robot"
+        );
+    } else if refuses && was == Some(false) {
+        tracing::info!("Home Assistant commands are on again: the broker requires a login");
+    }
+    Some(refuses)
+}
+
 async fn run(config: HomeAssistantConfig, mqtt: Mqtt, app: AppHandle, shutdown: CancellationToken) {
     let topics = config.topics();
-    let commands = if config.commands {
-        let Some(refuses) = probe(&mqtt, &shutdown).await else {
-            return;
-        };
-        if !refuses {
-            tracing::warn!(
-                "Home Assistant commands stay off: the broker accepts clients without a login, so anyone could drive the robot"
-            );
-        }
-        refuses
-    } else {
-        false
-    };
     let will = LastWill::new(&topics.availability, "offline", QoS::AtLeastOnce, true);
-    let subscriptions = if commands {
+    let subscriptions = if config.commands {
         vec![topics.command.clone()]
     } else {
         Vec::new()
@@ -361,39 +510,57 @@ async fn run(config: HomeAssistantConfig, mqtt: Mqtt, app: AppHandle, shutdown: 
     let mut session =
         mqtt.session_with_will("homeassistant", subscriptions, Some(will), end.clone());
     let _end = end.drop_guard();
-    let messages = discovery(&config, commands, env!("CARGO_PKG_VERSION"));
     let mut watch = app.watch();
+    let mut memory = Memory::default();
+    // Whether commands are taken, as the broker last answered; `None` until it has on this
+    // connection.
+    let mut commands: Option<bool> = None;
+    // Whether the discovery messages went out on this connection (with `commands` as then).
+    let mut announced: Option<bool> = None;
     // What was last published on this connection; `None` after a (re)connection.
     let mut published: Option<Value> = None;
-    let mut next_at = tokio::time::Instant::now();
-    tracing::info!(commands, prefix = %config.discovery_prefix, "Home Assistant discovery on");
+    tracing::info!(commands = config.commands, prefix = %config.discovery_prefix, "Home Assistant discovery on");
     loop {
         let connected = session.publisher.is_connected();
-        if connected && published.is_none() {
-            // A new connection: the broker may have lost what was retained.
-            for (topic, payload) in &messages {
-                session
-                    .publisher
-                    .publish_reliably(topic, payload.clone(), true);
+        if connected && commands.is_none() {
+            let answer = if config.commands {
+                tokio::select! {
+                    answer = commands_allowed(&mqtt, &shutdown, None) => answer,
+                    _ = shutdown.cancelled() => None,
+                }
+            } else {
+                Some(false)
+            };
+            let Some(answer) = answer else { break };
+            commands = Some(answer);
+        }
+        if connected && announced != commands {
+            // A new connection (the broker may have lost what was retained), or the commands
+            // changed.
+            let offer = commands.unwrap_or(false);
+            for (topic, payload) in discovery(&config, offer, env!("CARGO_PKG_VERSION")) {
+                session.publisher.publish_reliably(&topic, payload, true);
             }
             session
                 .publisher
                 .publish_reliably(&topics.availability, "online", true);
+            announced = commands;
         }
-        let now = tokio::time::Instant::now();
-        let current = status(&watch.borrow_and_update().state);
+        let state = watch.borrow_and_update().state.clone();
+        memory.observe(&state);
+        let current = status(&state, &memory);
         let changed = published.as_ref() != Some(&current);
-        if connected
-            && changed
-            && now >= next_at
-            && session
+        let mut retry_at = None;
+        if connected && changed {
+            if session
                 .publisher
                 .publish_reliably(&topics.state, current.to_string(), true)
-        {
-            published = Some(current);
-            next_at = now + STATE_INTERVAL;
+            {
+                published = Some(current);
+            } else {
+                retry_at = Some(tokio::time::Instant::now() + STATE_RETRY);
+            }
         }
-        let waiting = connected && changed && now < next_at;
         tokio::select! {
             _ = shutdown.cancelled() => break,
             gone = watch.changed() => if gone.is_err() { break },
@@ -402,31 +569,53 @@ async fn run(config: HomeAssistantConfig, mqtt: Mqtt, app: AppHandle, shutdown: 
                     break;
                 }
                 published = None;
+                commands = None;
+                announced = None;
             }
-            message = session.messages.recv(), if commands => {
+            message = session.messages.recv(), if config.commands => {
                 let Some(message) = message else { break };
-                match command(&message.payload) {
-                    Some(HaCommand::Start) => match app.start(STARTER).await {
-                        Ok(()) => tracing::info!("START from Home Assistant"),
-                        Err(e) => tracing::warn!("START from Home Assistant refused: {e}"),
-                    },
-                    Some(HaCommand::Stop) => match app.stop(STARTER).await {
-                        Ok(()) => tracing::info!("STOP from Home Assistant"),
-                        Err(e) => tracing::warn!("STOP from Home Assistant refused: {e}"),
-                    },
-                    None => tracing::warn!(
+                let Some(order) = command(&message.payload) else {
+                    tracing::warn!(
                         payload = %String::from_utf8_lossy(&message.payload).escape_debug(),
                         "not a Home Assistant command (start or stop): ignored"
-                    ),
+                    );
+                    continue;
+                };
+                // Asked again before acting: the broker may take anyone by now.
+                commands = commands_allowed(&mqtt, &shutdown, commands).await;
+                if commands != Some(true) {
+                    tracing::warn!("a Home Assistant command ignored: the broker accepts clients without a login");
+                    continue;
+                }
+                match order {
+                    HaCommand::Start => match app.start(STARTER).await {
+                        Ok(()) => tracing::info!("START from Home Assistant"),
+                        Err(e) => {
+                            let why = start_refusal(&e);
+                            tracing::warn!("START from Home Assistant refused: {why}");
+                            let event = refusal_event(START_REFUSED, &why);
+                            session.publisher.publish_reliably(&topics.event, event.to_string(), false);
+                        }
+                    },
+                    HaCommand::Stop => match app.stop(STARTER).await {
+                        Ok(()) => tracing::info!("STOP from Home Assistant"),
+                        Err(e) => {
+                            tracing::warn!("STOP from Home Assistant refused: {e}");
+                            let event = refusal_event(STOP_REFUSED, &e.to_string());
+                            session.publisher.publish_reliably(&topics.event, event.to_string(), false);
+                        }
+                    },
                 }
             }
-            _ = tokio::time::sleep_until(next_at), if waiting => {}
+            _ = tokio::time::sleep_until(retry_at.unwrap_or_else(tokio::time::Instant::now)), if retry_at.is_some() => {}
         }
     }
     // Said plainly rather than left to the last will, which comes only after the keep-alive.
     if session.publisher.is_connected() {
         let before = *session.acknowledged.borrow();
-        let state = status(&app.state().state);
+        let state = app.state().state.clone();
+        memory.observe(&state);
+        let state = status(&state, &memory);
         let sent = u64::from(session.publisher.publish_reliably(
             &topics.state,
             state.to_string(),
@@ -469,19 +658,30 @@ mod tests {
         State::idle(shared::TileMap::new(2, 2).unwrap(), settings)
     }
 
+    /// The document after `memory` has seen `state`, as the task does.
+    fn seen(state: &State, memory: &mut Memory) -> Value {
+        memory.observe(state);
+        status(state, memory)
+    }
+
     #[test]
     fn the_vacuum_is_docked_on_the_start_cleaning_in_a_run_and_in_error_after_a_fault() {
         let mut s = state();
-        assert_eq!(status(&s)["state"], "idle");
-        assert_eq!(status(&s)["last_outcome"], "none yet");
+        let mut m = Memory::default();
+        assert_eq!(
+            seen(&s, &mut m)["state"],
+            Value::Null,
+            "unknown until the robot is seen: not idle for a moment before docked"
+        );
+        assert_eq!(seen(&s, &mut m)["last_outcome"], "none yet");
         s.conditions.at_start = true;
         s.conditions.temperature = Some(21.5);
-        assert_eq!(status(&s)["state"], "docked");
-        assert_eq!(status(&s)["temperature"], 21.5);
+        assert_eq!(seen(&s, &mut m)["state"], "docked");
+        assert_eq!(seen(&s, &mut m)["temperature"], 21.5);
         s.run.phase = Phase::Cleaning;
         s.lamp_on = true;
         s.map.set(shared::Pos::new(0, 0), shared::Tile::Cleaned);
-        let now = status(&s);
+        let now = seen(&s, &mut m);
         assert_eq!(now["state"], "cleaning");
         assert_eq!(now["lamp"], "ON");
         assert_eq!(now["progress"], 25, "one of four tiles");
@@ -490,13 +690,121 @@ mod tests {
         s.run.reason = Some(EndReason::RobotLinkLost {
             reason: "reset".into(),
         });
-        let now = status(&s);
+        let now = seen(&s, &mut m);
         assert_eq!(now["state"], "error");
         assert_eq!(now["reason"], "robot link lost: reset");
         // A user's STOP or the sensors' conditions are no fault.
         s.run.reason = Some(EndReason::Stopped { by: "olga".into() });
-        assert_eq!(status(&s)["state"], "idle");
-        assert_eq!(status(&s)["last_outcome"], "stopped by olga");
+        assert_eq!(seen(&s, &mut m)["state"], "idle");
+        assert_eq!(seen(&s, &mut m)["last_outcome"], "stopped by olga");
+    }
+
+    #[test]
+    fn last_run_is_the_last_ended_run_also_during_the_next() {
+        let mut s = state();
+        let mut m = Memory::default();
+        s.run.phase = Phase::Cleaning;
+        assert_eq!(
+            seen(&s, &mut m)["last_outcome"],
+            "none yet",
+            "not \"cleaning\""
+        );
+        s.run.phase = Phase::Ended;
+        s.run.reason = Some(EndReason::Stopped { by: "olga".into() });
+        assert_eq!(seen(&s, &mut m)["last_outcome"], "stopped by olga");
+        s.run.phase = Phase::Cleaning;
+        s.run.reason = None;
+        assert_eq!(seen(&s, &mut m)["last_outcome"], "stopped by olga");
+    }
+
+    #[test]
+    fn progress_never_goes_back_within_a_run() {
+        let mut s = state();
+        let mut m = Memory::default();
+        s.run.phase = Phase::Cleaning;
+        for pos in [(0, 0), (1, 0), (0, 1)] {
+            s.map
+                .set(shared::Pos::new(pos.0, pos.1), shared::Tile::Cleaned);
+        }
+        s.map.set(shared::Pos::new(1, 1), shared::Tile::Obstacle);
+        assert_eq!(
+            seen(&s, &mut m)["progress"],
+            100,
+            "three of three reachable"
+        );
+        // As the run ends the last tile turns out free again: four reachable.
+        s.map.set(shared::Pos::new(1, 1), shared::Tile::Uncleaned);
+        s.run.phase = Phase::Ended;
+        s.run.reason = Some(EndReason::Stopped { by: "olga".into() });
+        assert_eq!(seen(&s, &mut m)["progress"], 100);
+        // The next run starts from its own progress.
+        s.run.phase = Phase::Cleaning;
+        s.run.reason = None;
+        assert_eq!(seen(&s, &mut m)["progress"], 75);
+    }
+
+    #[test]
+    fn the_lamp_is_unavailable_and_a_problem_while_the_bridge_fails() {
+        let mut s = state();
+        let mut m = Memory::default();
+        let now = seen(&s, &mut m);
+        assert_eq!(
+            now["lamp_reachable"], true,
+            "the mock lamp has no bridge to fail"
+        );
+        assert_eq!(now["lamp_problem"], "OFF");
+        s.lamp_health = Some(shared::state::LampHealth {
+            bridge: "http://10.0.0.2".into(),
+            ok: false,
+            last_error: Some("connection refused".into()),
+            ..Default::default()
+        });
+        s.lamp_on = true;
+        let now = seen(&s, &mut m);
+        assert_eq!(now["lamp_reachable"], false);
+        assert_eq!(now["lamp_problem"], "ON");
+        assert_eq!(now["lamp_error"], "connection refused");
+        s.lamp_health = Some(shared::state::LampHealth {
+            ok: true,
+            ..s.lamp_health.clone().unwrap()
+        });
+        let now = seen(&s, &mut m);
+        assert_eq!(now["lamp_reachable"], true);
+        assert_eq!(now["lamp_problem"], "OFF");
+    }
+
+    #[test]
+    fn a_refused_start_says_why_once() {
+        let error =
+            crate::supervisor::StartError::Refused(vec![shared::state::Refusal::NotAtStart {
+                sonar: "sonar1".into(),
+                distance: 5,
+            }]);
+        let why = start_refusal(&error);
+        assert!(!why.contains("START refused"), "{why}");
+        assert_eq!(
+            refusal_event(START_REFUSED, &why),
+            json!({"event_type": "start_refused", "reason": why})
+        );
+    }
+
+    #[test]
+    fn the_default_node_is_named_once() {
+        let config = HomeAssistantConfig::default();
+        let vacuum: Value = serde_json::from_str(&discovery(&config, false, "1")[0].1).unwrap();
+        assert_eq!(vacuum["device"]["name"], "ddr");
+        assert_eq!(vacuum["object_id"], "ddr_vacuum");
+        assert_eq!(
+            vacuum["unique_id"], "ddr_ddr_vacuum",
+            "the same entity as before"
+        );
+        let kitchen = HomeAssistantConfig {
+            node_id: "kitchen".into(),
+            ..HomeAssistantConfig::default()
+        };
+        let vacuum: Value = serde_json::from_str(&discovery(&kitchen, false, "1")[0].1).unwrap();
+        assert_eq!(vacuum["device"]["name"], "ddr kitchen");
+        assert_eq!(vacuum["object_id"], "ddr_kitchen_vacuum");
     }
 
     #[test]
@@ -528,6 +836,8 @@ mod tests {
                 "ha/sensor/kitchen/progress/config",
                 "ha/sensor/kitchen/last_outcome/config",
                 "ha/binary_sensor/kitchen/lamp/config",
+                "ha/binary_sensor/kitchen/lamp_problem/config",
+                "ha/event/kitchen/refused/config",
             ]
         );
         for bad in ["", "a/b", "a+b", "a#", "has space"] {

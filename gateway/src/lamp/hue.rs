@@ -526,7 +526,8 @@ async fn converge(
                 break;
             }
             if tokio::time::Instant::now() >= at {
-                tracing::warn!(%bridge, "Hue lamp left unconfirmed: the bridge did not answer within {FINAL_WAIT:?} of the shutdown");
+                let words = unconfirmed_at_shutdown(health.borrow().error.as_deref());
+                tracing::warn!(%bridge, "{words}");
                 break;
             }
         }
@@ -541,10 +542,34 @@ async fn converge(
     }
 }
 
+/// What the log says when the shutdown's wait for the bridge ends with the lamp unconfirmed:
+/// what the bridge last said, since a 401 or an untrusted certificate is an answer; "did not
+/// answer" only when nothing came back.
+fn unconfirmed_at_shutdown(last_error: Option<&str>) -> String {
+    match last_error {
+        Some(error) => format!(
+            "Hue lamp left unconfirmed at the shutdown, after {FINAL_WAIT:?} of trying: {error}"
+        ),
+        None => format!(
+            "Hue lamp left unconfirmed: the bridge did not answer within {FINAL_WAIT:?} of the shutdown"
+        ),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use serde_json::json;
+
+    #[test]
+    fn the_shutdown_says_what_the_bridge_answered() {
+        let refused =
+            unconfirmed_at_shutdown(Some("light 1: the bridge answered 401 Unauthorized"));
+        assert!(refused.contains("401"), "{refused}");
+        assert!(!refused.contains("did not answer"), "{refused}");
+        let silent = unconfirmed_at_shutdown(None);
+        assert!(silent.contains("did not answer"), "{silent}");
+    }
 
     fn config(api: HueApi) -> HueConfig {
         HueConfig {
