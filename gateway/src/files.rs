@@ -12,22 +12,74 @@ use std::path::Path;
 /// Who may read the file written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Access {
-    /// Everyone (0644): the saved map.
+    /// Everyone (0644).
     Shared,
-    /// Only its owner (0600): secrets and password hashes.
+    /// Only its owner (0600): secrets, password hashes, the saved map.
     Private,
     /// As the file it replaces; only its owner when there is none, since a configuration may
     /// hold passwords.
     AsBefore,
 }
 
-/// Writes `bytes` to `path` atomically, creating the folder if need be.
+/// Creates `folder` and any parent missing, each readable by the gateway's user only (0700):
+/// the gateway's data (history, maps, users, secrets) is nobody else's. A folder that exists
+/// already is left as it is.
+pub fn create_private_dir_all(folder: &Path) -> io::Result<()> {
+    let mut builder = fs::DirBuilder::new();
+    builder.recursive(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::DirBuilderExt;
+        builder.mode(0o700);
+    }
+    builder.create(folder)
+}
+
+/// Makes an existing folder the owner's only (0700): the gateway's data folder.
+pub fn make_private_dir(folder: &Path) -> io::Result<()> {
+    match mode(0o700) {
+        Some(permissions) => fs::set_permissions(folder, permissions),
+        None => Ok(()),
+    }
+}
+
+/// Makes an existing file readable by its owner only (0600); nothing if it does not exist.
+pub fn make_private(path: &Path) -> io::Result<()> {
+    match fs::metadata(path) {
+        Ok(_) => match mode(0o600) {
+            Some(permissions) => fs::set_permissions(path, permissions),
+            None => Ok(()),
+        },
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e),
+    }
+}
+
+/// Opens `path` for writing, creating it readable by its owner only (0600) if need be, and
+/// the folder too (0700); an existing file is made 0600. Not truncated.
+pub fn open_private(path: &Path) -> io::Result<File> {
+    if let Some(folder) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        create_private_dir_all(folder)?;
+    }
+    let mut options = fs::OpenOptions::new();
+    options.create(true).truncate(false).write(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.mode(0o600);
+    }
+    let file = options.open(path)?;
+    make_private(path)?;
+    Ok(file)
+}
+
+/// Writes `bytes` to `path` atomically, creating the folder if need be (0700).
 pub fn write_atomic(path: &Path, bytes: &[u8], access: Access) -> io::Result<()> {
     let folder = match path.parent() {
         Some(parent) if !parent.as_os_str().is_empty() => parent,
         _ => Path::new("."),
     };
-    fs::create_dir_all(folder)?;
+    create_private_dir_all(folder)?;
     let permissions = match access {
         Access::Shared => mode(0o644),
         Access::Private => mode(0o600),
@@ -114,5 +166,25 @@ mod tests {
         fs::set_permissions(&config, Permissions::from_mode(0o640)).unwrap();
         write_atomic(&config, b"edited", Access::AsBefore).unwrap();
         assert_eq!(mode_of(&config), 0o640);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn created_folders_and_opened_files_are_the_owner_s_only() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let mode_of = |path: &Path| fs::metadata(path).unwrap().permissions().mode() & 0o777;
+        let file = dir.path().join("data/deeper/history.db");
+        open_private(&file).unwrap();
+        assert_eq!(mode_of(&file), 0o600);
+        assert_eq!(mode_of(file.parent().unwrap()), 0o700);
+        assert_eq!(mode_of(&dir.path().join("data")), 0o700);
+        let old = dir.path().join("old");
+        fs::write(&old, b"x").unwrap();
+        fs::set_permissions(&old, Permissions::from_mode(0o644)).unwrap();
+        open_private(&old).unwrap();
+        assert_eq!(mode_of(&old), 0o600);
+        write_atomic(&dir.path().join("maps/m"), b"m", Access::Private).unwrap();
+        assert_eq!(mode_of(&dir.path().join("maps")), 0o700);
     }
 }

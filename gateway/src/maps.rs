@@ -106,7 +106,7 @@ impl MapStore {
             path: path.clone(),
             source,
         };
-        write_atomic(&path, mapfile::render(map).as_bytes(), Access::Shared).map_err(err)?;
+        write_atomic(&path, mapfile::render(map).as_bytes(), Access::Private).map_err(err)?;
         Ok(path)
     }
 }

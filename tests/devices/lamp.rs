@@ -564,3 +564,51 @@ async fn bridge_errors_name_their_cause() {
     };
     assert!(gateway::lamp::hue::spawn_hue(allowed).is_ok());
 }
+
+/// A v2 bridge that answers with a redirect to another host: the key is never sent there.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_hue_v2_key_is_not_sent_where_a_redirect_points() {
+    // Whoever the redirect names records what reaches it.
+    let thief = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let thief_addr = thief.local_addr().unwrap();
+    let (stolen_tx, mut stolen) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let thief_router = axum::Router::new().fallback(move |headers: axum::http::HeaderMap| {
+        let stolen_tx = stolen_tx.clone();
+        async move {
+            let key = headers
+                .get("hue-application-key")
+                .map(|v| v.to_str().unwrap_or("").to_owned())
+                .unwrap_or_default();
+            stolen_tx.send(key).ok();
+            "[]"
+        }
+    });
+    tokio::spawn(async move { axum::serve(thief, thief_router).await.ok() });
+    let bridge = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let bridge_addr = bridge.local_addr().unwrap();
+    let location = format!("http://{thief_addr}/clip/v2/resource/light");
+    let bridge_router = axum::Router::new().fallback(move || {
+        let location = location.clone();
+        async move {
+            (
+                axum::http::StatusCode::TEMPORARY_REDIRECT,
+                [(axum::http::header::LOCATION, location)],
+                "",
+            )
+        }
+    });
+    tokio::spawn(async move { axum::serve(bridge, bridge_router).await.ok() });
+
+    let mut hue = hue_config(format!("http://{bridge_addr}"), HueApi::V2, &["1"]);
+    hue.allow_plain_http = true;
+    let mut adapter = hue_adapter(hue);
+    let check = health_until(&mut adapter, "the check", |h| h.check.is_some()).await;
+    let said = check.check.unwrap().unwrap_err();
+    assert!(said.contains("307"), "{said}");
+    adapter.wanted.send_replace(Some(true));
+    health_until(&mut adapter, "the switch refused", |h| h.error.is_some()).await;
+    assert!(
+        stolen.try_recv().is_err(),
+        "the redirect was followed to another host"
+    );
+}

@@ -372,16 +372,18 @@ async fn slow_headers_are_closed() {
     let mut silent = TcpStream::connect(gateway.addr).await.unwrap();
     let mut partial = TcpStream::connect(gateway.addr).await.unwrap();
     partial
-        .write_all(b"GET /api/health HTTP/1.1\r\nhost: x\r\n")
+        .write_all(b"GET /api/health HTTP/1.1\r\nhost: 127.0.0.1\r\n")
         .await
         .unwrap();
     let mut upgrade = TcpStream::connect(gateway.addr).await.unwrap();
     upgrade
-        .write_all(b"GET /ws HTTP/1.1\r\nhost: x\r\nupgrade: websocket\r\nconnection: upgrade\r\n")
+        .write_all(
+            b"GET /ws HTTP/1.1\r\nhost: 127.0.0.1\r\nupgrade: websocket\r\nconnection: upgrade\r\n",
+        )
         .await
         .unwrap();
     let mut idle = TcpStream::connect(gateway.addr).await.unwrap();
-    idle.write_all(b"GET /api/health HTTP/1.1\r\nhost: x\r\n\r\n")
+    idle.write_all(b"GET /api/health HTTP/1.1\r\nhost: 127.0.0.1\r\n\r\n")
         .await
         .unwrap();
     assert!(until_closed(&mut silent).await.is_empty());
@@ -418,7 +420,7 @@ async fn connections_past_the_caps_are_refused() {
     // The fifth from this address is closed at once, with nothing said.
     let mut fifth = from().await;
     fifth
-        .write_all(b"GET /api/health HTTP/1.1\r\nhost: x\r\n\r\n")
+        .write_all(b"GET /api/health HTTP/1.1\r\nhost: 127.0.0.1\r\n\r\n")
         .await
         .ok();
     assert!(until_closed(&mut fifth).await.is_empty());
@@ -431,7 +433,7 @@ async fn connections_past_the_caps_are_refused() {
         .unwrap();
     assert_eq!(health.status(), 200);
     held[0]
-        .write_all(b"GET /api/health HTTP/1.1\r\nhost: x\r\nconnection: close\r\n\r\n")
+        .write_all(b"GET /api/health HTTP/1.1\r\nhost: 127.0.0.1\r\nconnection: close\r\n\r\n")
         .await
         .unwrap();
     let answer = until_closed(&mut held[0]).await;
@@ -730,4 +732,350 @@ fn concurrent_user_edits_are_not_lost() {
     }
     let users = gateway::web::users::Users::load(&dir.join("users.toml")).unwrap();
     assert_eq!(users.list().len(), 8, "{:?}", users.list());
+}
+
+/// A TCP connection to the gateway from `from` (another loopback address).
+async fn connect_from(gateway: &Gateway, from: &str) -> TcpStream {
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.bind(format!("{from}:0").parse().unwrap()).unwrap();
+    socket.connect(gateway.addr).await.unwrap()
+}
+
+/// A WebSocket upgrade from `from` with no token, answered: the socket (101) or the status.
+async fn socket_without_token(gateway: &Gateway, from: &str) -> Result<Socket, u16> {
+    let tcp = connect_from(gateway, from).await;
+    let request = format!("ws://{}/ws", gateway.addr)
+        .into_client_request()
+        .unwrap();
+    match tokio_tungstenite::client_async(request, tokio_tungstenite::MaybeTlsStream::Plain(tcp))
+        .await
+    {
+        Ok((socket, _)) => Ok(socket),
+        Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
+            Err(response.status().as_u16())
+        }
+        Err(other) => panic!("a WebSocket upgrade: {other}"),
+    }
+}
+
+/// A WebSocket that sends its token as its first message, as the console does; its first
+/// answer (the snapshot, or an error) read.
+async fn socket_with_first_message(gateway: &Gateway, from: &str, token: &str) -> (Socket, String) {
+    use futures_util::SinkExt;
+    let mut socket = socket_without_token(gateway, from).await.expect("upgraded");
+    let auth = serde_json::json!({"type": "auth", "token": token}).to_string();
+    socket
+        .send(tokio_tungstenite::tungstenite::Message::Text(auth.into()))
+        .await
+        .unwrap();
+    let first = within("the first answer", socket.next()).await;
+    let text = match first {
+        Some(Ok(tokio_tungstenite::tungstenite::Message::Text(text))) => text.to_string(),
+        other => format!("{other:?}"),
+    };
+    (socket, text)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sockets_without_credentials_cannot_take_the_live_view_places() {
+    let dir = folder("ws-pending");
+    let operator = add_user(&dir, "olga", "operator");
+    let viewer = add_user(&dir, "vic", "viewer");
+    let gateway = serve(&dir, &[("DDR_WEB__MAX_WS_CLIENTS", "2")]);
+    // An address with no credentials opens sockets and says nothing: a few wait for their
+    // token, the rest are refused at once, and none takes a live view.
+    let mut silent = Vec::new();
+    let mut refused = 0;
+    for _ in 0..40 {
+        match socket_without_token(&gateway, "127.0.0.7").await {
+            Ok(socket) => silent.push(socket),
+            Err(status) => {
+                assert_eq!(status, 503);
+                refused += 1;
+            }
+        }
+    }
+    assert_eq!(silent.len(), 4, "a few places per address");
+    assert_eq!(refused, 36);
+    // Another address still has its own few.
+    let other = socket_without_token(&gateway, "127.0.0.8").await;
+    assert!(other.is_ok(), "per address");
+    // The operator (token in the header) and a viewer (token as first message) take the two
+    // live-view places.
+    let olga = token(&gateway, "olga", &operator).await;
+    let _live = socket(&gateway, &olga).await;
+    let vic = token(&gateway, "vic", &viewer).await;
+    let (_viewer, first) = socket_with_first_message(&gateway, "127.0.0.2", &vic).await;
+    assert!(first.contains("snapshot"), "{first}");
+    // The silent ones are closed when their short wait for a token ends.
+    for socket in &mut silent {
+        assert_eq!(closed(socket).await, Some(4401));
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn upgraded_websockets_still_count_for_their_address() {
+    let dir = folder("ws-count");
+    let password = add_user(&dir, "olga", "operator");
+    let gateway = serve(&dir, &[("DDR_WEB__MAX_CONNECTIONS_PER_ADDRESS", "3")]);
+    let olga = token(&gateway, "olga", &password).await;
+    let mut sockets = Vec::new();
+    for _ in 0..3 {
+        let (socket, first) = socket_with_first_message(&gateway, "127.0.0.9", &olga).await;
+        assert!(first.contains("snapshot"), "{first}");
+        sockets.push(socket);
+    }
+    // Their connections still hold the address's three places.
+    let mut fourth = connect_from(&gateway, "127.0.0.9").await;
+    fourth
+        .write_all(b"GET /api/health HTTP/1.1\r\nhost: 127.0.0.1\r\n\r\n")
+        .await
+        .ok();
+    assert!(until_closed(&mut fourth).await.is_empty());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silent_connections_from_a_few_addresses_cannot_keep_others_out() {
+    let dir = folder("fair");
+    add_user(&dir, "olga", "operator");
+    let gateway = serve(
+        &dir,
+        &[
+            ("DDR_WEB__MAX_CONNECTIONS", "16"),
+            ("DDR_WEB__MAX_CONNECTIONS_PER_ADDRESS", "8"),
+        ],
+    );
+    // Two addresses fill every place with connections that say nothing.
+    let mut held = Vec::new();
+    for from in ["127.0.0.7", "127.0.0.8"] {
+        for _ in 0..8 {
+            held.push(connect_from(&gateway, from).await);
+        }
+    }
+    // Someone else is served, every time: an idle connection of an address holding the most
+    // gives its place up.
+    for _ in 0..4 {
+        let health = reqwest::Client::builder()
+            .local_address("127.0.0.2".parse::<IpAddr>().unwrap())
+            .pool_max_idle_per_host(0)
+            .build()
+            .unwrap()
+            .get(gateway.url("/api/health"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(health.status(), 200);
+    }
+    // The first to go was the oldest silent one of the two (equal) largest holders.
+    assert!(until_closed(&mut held[0]).await.is_empty());
+}
+
+/// The `Set-Cookie` of a login's answer, as the browser sends it back.
+fn device_cookie(response: &reqwest::Response) -> String {
+    let set = response.headers()["set-cookie"].to_str().unwrap();
+    assert!(
+        set.contains("HttpOnly") && set.contains("SameSite=Strict"),
+        "{set}"
+    );
+    set.split(';').next().unwrap().to_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_login_flood_cannot_lock_out_a_device_that_logged_in_before() {
+    let dir = folder("device-cookie");
+    let password = add_user(&dir, "olga", "operator");
+    let gateway = serve(&dir, &[]);
+    let http = client_from("127.0.0.5");
+    // Olga logged in from her phone before.
+    let first = login(&http, &gateway, "olga", &password).await;
+    assert_eq!(first.status(), 200);
+    let cookie = device_cookie(&first);
+    // Someone behind the same address guesses her password, and others', until the address
+    // is throttled.
+    for i in 0..30 {
+        let name = if i % 2 == 0 { "olga" } else { "admin" };
+        login(&http, &gateway, name, "guess").await;
+    }
+    let throttled = login(&http, &gateway, "olga", &password).await;
+    assert_eq!(throttled.status(), 429, "without the device cookie");
+    // From her device she still gets in.
+    let from_device = http
+        .post(gateway.url("/api/login"))
+        .header("cookie", &cookie)
+        .json(&serde_json::json!({"username": "olga", "password": password}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(from_device.status(), 200);
+    // A cookie is its user's only: for another name it is no device.
+    let borrowed = http
+        .post(gateway.url("/api/login"))
+        .header("cookie", &cookie)
+        .json(&serde_json::json!({"username": "admin", "password": "guess"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(borrowed.status(), 429);
+    // A device that guesses is throttled on its own.
+    let mut statuses = Vec::new();
+    for _ in 0..6 {
+        let guess = http
+            .post(gateway.url("/api/login"))
+            .header("cookie", &cookie)
+            .json(&serde_json::json!({"username": "olga", "password": "guess"}))
+            .send()
+            .await
+            .unwrap();
+        statuses.push(guess.status().as_u16());
+    }
+    assert_eq!(statuses, [401, 401, 401, 401, 401, 429]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn client_routes_do_not_serve_an_index_html_linked_out_of_the_static_folder() {
+    let dir = folder("index-link");
+    add_user(&dir, "olga", "operator");
+    let static_dir = dir.join("static");
+    std::fs::create_dir_all(&static_dir).unwrap();
+    std::fs::write(dir.join("secret.html"), "not for you").unwrap();
+    #[cfg(unix)]
+    std::os::unix::fs::symlink(dir.join("secret.html"), static_dir.join("index.html")).unwrap();
+    let gateway = serve(&dir, &[]);
+    let http = reqwest::Client::new();
+    for path in ["/", "/dashboard", "/history/3", "/index.html"] {
+        let response = http.get(gateway.url(path)).send().await.unwrap();
+        let status = response.status().as_u16();
+        let body = response.text().await.unwrap();
+        assert!(!body.contains("not for you"), "{path} leaked");
+        assert_eq!(status, 404, "{path}");
+    }
+}
+
+#[cfg(unix)]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_data_folder_is_readable_by_the_gateway_s_user_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = folder("private-data");
+    let password = add_user(&dir, "olga", "operator");
+    let gateway = serve(&dir, &[]);
+    // A login writes to the history's database (its -wal and -shm exist by then).
+    token(&gateway, "olga", &password).await;
+    let mode = |path: &Path| {
+        std::fs::metadata(path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .permissions()
+            .mode()
+            & 0o777
+    };
+    let data = dir.join("maps");
+    assert_eq!(mode(&data), 0o700, "the data folder");
+    for file in [
+        "history.sqlite3",
+        "history.sqlite3-wal",
+        "history.sqlite3-shm",
+    ] {
+        assert_eq!(mode(&data.join(file)), 0o600, "{file}");
+    }
+    for file in ["users.toml", "users.toml.lock"] {
+        assert_eq!(mode(&dir.join(file)), 0o600, "{file}");
+    }
+    drop(gateway);
+}
+
+/// A raw HTTP/1.1 GET of `path` naming `host`; the answer's status.
+async fn status_for_host(gateway: &Gateway, path: &str, host: &str) -> String {
+    let mut socket = TcpStream::connect(gateway.addr).await.unwrap();
+    socket
+        .write_all(
+            format!("GET {path} HTTP/1.1\r\nhost: {host}\r\nconnection: close\r\n\r\n").as_bytes(),
+        )
+        .await
+        .unwrap();
+    let answer = until_closed(&mut socket).await;
+    String::from_utf8_lossy(&answer)
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .to_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dns_rebinding_hosts_are_refused() {
+    let dir = folder("hosts");
+    add_user(&dir, "olga", "operator");
+    let gateway = serve(
+        &dir,
+        &[("DDR_WEB__ALLOWED_HOSTS", "[\"ddr.home.example\"]")],
+    );
+    let port = gateway.addr.port();
+    for host in [
+        "evil.example",
+        &format!("evil.example:{port}"),
+        "127.0.0.1.evil.example",
+    ] {
+        for path in ["/metrics", "/api/health", "/api/login", "/"] {
+            let status = status_for_host(&gateway, path, host).await;
+            assert!(status.starts_with("HTTP/1.1 421"), "{host}{path}: {status}");
+        }
+    }
+    for host in [
+        format!("127.0.0.1:{port}"),
+        format!("localhost:{port}"),
+        "ddr.home.example".to_owned(),
+    ] {
+        let status = status_for_host(&gateway, "/metrics", &host).await;
+        assert!(status.starts_with("HTTP/1.1 200"), "{host}: {status}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_path_segment_too_long_for_a_file_name_is_not_found() {
+    let dir = folder("long-path");
+    add_user(&dir, "olga", "operator");
+    let gateway = serve(&dir, &[]);
+    for path in [
+        format!("/{}", "a".repeat(256)),
+        format!("/{}.js", "a".repeat(300)),
+        format!("/pkg/{}", "b".repeat(4000)),
+    ] {
+        let status = status_for_host(&gateway, &path, "127.0.0.1").await;
+        assert!(
+            status.starts_with("HTTP/1.1 404"),
+            "{}…: {status}",
+            &path[..20]
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_http2_connections_are_closed_like_http1_ones() {
+    let dir = folder("h2-idle");
+    add_user(&dir, "olga", "operator");
+    // Idle past the header timeout (1 s), well before the read timeout (30 s).
+    let gateway = serve(
+        &dir,
+        &[
+            ("DDR_WEB__HEADER_TIMEOUT_SECS", "1"),
+            ("DDR_WEB__IDLE_TIMEOUT_SECS", "30"),
+            ("DDR_WEB__WS_PING_SECS", "5"),
+        ],
+    );
+    let mut socket = TcpStream::connect(gateway.addr).await.unwrap();
+    // The HTTP/2 preface and an empty SETTINGS frame; then nothing.
+    socket
+        .write_all(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n\x00\x00\x00\x04\x00\x00\x00\x00\x00")
+        .await
+        .unwrap();
+    let answer = until_closed(&mut socket).await;
+    // The frames the server sent: a GOAWAY among them says it closed the idle connection
+    // itself, rather than the read timeout cutting it.
+    let mut frames = Vec::new();
+    let mut rest = &answer[..];
+    while rest.len() >= 9 {
+        let len = usize::from(rest[0]) << 16 | usize::from(rest[1]) << 8 | usize::from(rest[2]);
+        frames.push(rest[3]);
+        rest = &rest[(9 + len).min(rest.len())..];
+    }
+    const GOAWAY: u8 = 0x7;
+    assert!(frames.contains(&GOAWAY), "frames {frames:?}");
 }

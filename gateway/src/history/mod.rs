@@ -82,7 +82,7 @@ pub enum HistoryError {
     },
     #[error("the history database {path} is unreadable ({problem}); it was left untouched: move it away to start a new history")]
     Corrupt { path: PathBuf, problem: String },
-    #[error("cannot create the folder of the history database {path}: {source}")]
+    #[error("cannot create the history database {path} or its folder: {source}")]
     Folder {
         path: PathBuf,
         source: std::io::Error,

@@ -76,11 +76,21 @@ impl SqliteStore {
     /// [`INTERRUPTED`].
     pub fn open(path: &Path) -> Result<SqliteStore, HistoryError> {
         inspect(path)?;
+        // Created 0600 in a 0700 folder before SQLite opens it: SQLite gives the -wal and -shm
+        // files the database's own permissions. An older file is made 0600 too.
+        let private = |source| HistoryError::Folder {
+            path: path.to_owned(),
+            source,
+        };
+        drop(crate::files::open_private(path).map_err(private)?);
+        // Its folder is the gateway's data folder (the saved map's too): nobody else's.
         if let Some(folder) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(folder).map_err(|source| HistoryError::Folder {
-                path: path.to_owned(),
-                source,
-            })?;
+            crate::files::make_private_dir(folder).map_err(private)?;
+        }
+        for suffix in ["-wal", "-shm"] {
+            let mut side = path.as_os_str().to_owned();
+            side.push(suffix);
+            crate::files::make_private(Path::new(&side)).map_err(private)?;
         }
         let corrupt = |e: rusqlite::Error| corrupt(path, e);
         let mut conn = Connection::open(path).map_err(corrupt)?;

@@ -447,6 +447,9 @@ pub fn spawn_hue(config: HueConfig) -> Result<Hue, HueError> {
         .timeout(Duration::from_millis(config.timeout_ms.max(1)))
         .connect_timeout(Duration::from_millis(config.timeout_ms.max(1)))
         .danger_accept_invalid_certs(config.accept_invalid_certs)
+        // The key goes to the configured bridge and nowhere else: a bridge never redirects,
+        // and following one would hand the key (v2's header) to whoever it names.
+        .redirect(reqwest::redirect::Policy::none())
         .build()?;
     let (wanted, wanted_rx) = watch::channel(None::<bool>);
     let (health_tx, health) = watch::channel(BridgeHealth {

@@ -35,6 +35,11 @@ pub struct WebConfig {
     pub tls_cert: Option<PathBuf>,
     /// The PEM private key of `tls_cert`.
     pub tls_key: Option<PathBuf>,
+    /// Host names (without port) requests may name in `Host` besides IP addresses,
+    /// `localhost` and names under `.localhost`: the names the gateway is reached by
+    /// (`ddr.home.example`). Any other is refused (421), so a page rebound by DNS to the
+    /// gateway's address cannot talk to it.
+    pub allowed_hosts: Vec<String>,
     /// Failed logins allowed per user name and address together within `login_window_secs`.
     pub login_max_failures: usize,
     /// Failed logins allowed per address, whatever the user names, within the window.
@@ -93,6 +98,7 @@ impl Default for WebConfig {
             cors_origins: Vec::new(),
             tls_cert: None,
             tls_key: None,
+            allowed_hosts: Vec::new(),
             login_max_failures: 5,
             login_max_failures_per_address: 20,
             login_window_secs: 60,
@@ -153,6 +159,15 @@ impl WebConfig {
         if let Some(secret) = &self.jwt_secret {
             if let Some(weakness) = super::tokens::secret_weakness(secret.as_bytes()) {
                 return Err(format!("jwt_secret: {weakness}"));
+            }
+        }
+        for host in &self.allowed_hosts {
+            if host.is_empty()
+                || !host
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b"-.".contains(&b))
+            {
+                return Err(format!("allowed_hosts: {host:?} is not a host name"));
             }
         }
         for origin in &self.cors_origins {

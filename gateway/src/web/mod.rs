@@ -8,8 +8,11 @@
 //! - [`users`]: the users file (argon2id hashes, roles), reread when it changes, and `ddr user`.
 //! - [`tokens`]: HS256 JWTs checked against the live users, their revocation on logout (kept
 //!   across restarts), the signing secret.
-//! - [`throttle`]: login attempts per user name and address, and per address.
-//! - [`server`]: the accept loop: timeouts and caps on connections.
+//! - [`throttle`]: login attempts per user name and address, and per address, or per trusted
+//!   device.
+//! - [`devices`]: device cookies, so a device that logged in before keeps its own login budget.
+//! - [`server`]: the accept loop: timeouts and caps on connections, fair when full.
+//! - [`hosts`]: the `Host` a request names must be the gateway's (no DNS rebinding).
 //! - [`routes`]: the REST API and the one list of its routes (router and OpenAPI paths).
 //! - [`ws`]: the live WebSocket: a snapshot, then updates, resynced when a client falls behind.
 //! - [`static_files`]: the built console from `static/` (tower-http's `ServeDir`), confined to
@@ -19,7 +22,9 @@
 //! - [`tls`]: serving over rustls when a certificate is configured.
 
 pub mod config;
+pub mod devices;
 pub mod errors;
+pub mod hosts;
 pub mod openapi;
 pub mod routes;
 pub mod server;
@@ -78,8 +83,12 @@ pub struct Web {
     pub throttle: throttle::Throttle,
     /// Password checks, a few at once: argon2 takes a core and ~19 MiB each.
     pub checkers: users::Checkers,
-    /// Places for WebSocket clients.
+    /// Places for live views: authenticated WebSocket clients.
     pub ws_clients: Arc<Semaphore>,
+    /// Places for WebSockets that have not sent their token yet, few and per address too.
+    pub ws_pending: ws::Pending,
+    /// Device cookies.
+    pub devices: devices::DeviceCookies,
     pub maps: MapStore,
     /// Cancelled when the server shuts down; every WebSocket client watches it.
     pub closing: CancellationToken,
@@ -157,6 +166,8 @@ pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<Path
         }),
         checkers: users::Checkers::start(verifications).map_err(WebError::Checkers)?,
         ws_clients: Arc::new(Semaphore::new(web.max_ws_clients)),
+        ws_pending: ws::Pending::new(ws::PENDING_MAX, ws::PENDING_PER_ADDRESS),
+        devices: devices::DeviceCookies::new(&secret),
         updates: ws::Updates::spawn(app.clone(), closing.clone()),
         app,
         closing,
@@ -207,6 +218,12 @@ pub fn router(web: Arc<Web>) -> Router {
     for (name, value) in headers {
         router = router.layer(SetResponseHeaderLayer::overriding(name, value));
     }
+    // A request under way keeps its connection from counting as idle.
+    router = router.layer(axum::middleware::from_fn(server::track));
+    let hosts = Arc::new(hosts::Hosts::new(config));
+    router = router.layer(axum::middleware::from_fn(move |request, next| {
+        hosts::check(hosts.clone(), request, next)
+    }));
     if config.tls_cert.is_some() {
         // Browsers that once reached the console over HTTPS never try plain HTTP again.
         router = router.layer(SetResponseHeaderLayer::overriding(

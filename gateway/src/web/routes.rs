@@ -11,7 +11,7 @@ use crate::app::{StartError, StopError};
 use crate::history::{HistoryError, HistoryReader};
 use axum::extract::{ConnectInfo, FromRequestParts, State};
 use axum::http::request::Parts;
-use axum::http::{header, HeaderValue, StatusCode};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Json, Router};
 use serde::Deserialize;
@@ -167,22 +167,39 @@ pub async fn metrics(
 pub async fn login(
     State(web): State<Shared>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
     ApiJson(request): ApiJson<LoginRequest>,
-) -> Result<Json<LoginResponse>, ApiError> {
+) -> Result<Response, ApiError> {
+    let now_secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    // A device this user logged in from before has a budget of its own (OWASP's device
+    // cookie): a flood from its address or under its name cannot lock it out.
+    let device = super::devices::from_headers(&headers)
+        .and_then(|value| web.devices.verify(value, &request.username, now_secs));
     // Counted before the password is checked, so a burst cannot slip past the limit.
-    let attempt = web
-        .throttle
-        .reserve(&request.username, peer.ip(), Instant::now())
-        .map_err(|wait| {
-            tracing::info!(user = %for_log(&request.username), %peer, "login throttled");
-            ApiError::TooManyRequests(wait)
-        })?;
+    let reserved = match &device {
+        Some(device) => web.throttle.reserve_device(&device.id, Instant::now()),
+        None => web
+            .throttle
+            .reserve(&request.username, peer.ip(), Instant::now()),
+    };
+    let attempt = reserved.map_err(|wait| {
+        tracing::info!(user = %for_log(&request.username), %peer, trusted = device.is_some(), "login throttled");
+        ApiError::TooManyRequests(wait)
+    })?;
     // argon2 is deliberately slow and big: a few at a time, off the async workers.
     let wait = Duration::from_millis(web.config.web.login_wait_ms);
     let users = web.users.current();
     let checked = web
         .checkers
-        .check(users, request.username.clone(), request.password, wait)
+        .check(
+            users,
+            request.username.clone(),
+            request.password,
+            wait,
+            device.is_some(),
+        )
         .await;
     let Ok(user) = checked else {
         attempt.not_checked();
@@ -198,13 +215,20 @@ pub async fn login(
     let role = user.role;
     let (token, claims) = web.tokens.issue(&user).map_err(|_| ApiError::Internal)?;
     tracing::info!(user = %claims.sub, role = role.as_str(), "login");
-    Ok(Json(LoginResponse {
+    let cookie = web.devices.issue(&claims.sub, now_secs);
+    let secure = web.config.web.tls_cert.is_some();
+    let mut response = Json(LoginResponse {
         token,
         token_type: "Bearer".into(),
         expires_at: claims.exp,
         username: claims.sub,
         role,
-    }))
+    })
+    .into_response();
+    if let Some(cookie) = super::devices::set_cookie(&cookie, secure) {
+        response.headers_mut().insert(header::SET_COOKIE, cookie);
+    }
+    Ok(response)
 }
 
 /// Revokes the token it is called with.

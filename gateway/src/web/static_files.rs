@@ -7,7 +7,9 @@
 //! console's `index.html` for client-side routes (no file extension), and cache headers:
 //! content-hashed names never change, so they are cached for good; everything else is checked
 //! again every time. A symbolic link that leads out of the folder is answered `404`: the
-//! folder's files are what is served, not whatever they point at.
+//! folder's files are what is served, not whatever they point at; client routes too, which
+//! serve `index.html` only when it stays inside. A segment longer than a file name can be is
+//! `404`, answered before the file system (which would fail with an error, not "no such file").
 
 use super::errors::ApiError;
 use axum::extract::Request;
@@ -24,11 +26,19 @@ use tower_http::services::{ServeDir, ServeFile};
 
 /// The console's files under `root`, as a router to fall back on after the API's routes.
 pub fn service(root: &Path) -> Router {
+    // Resolved once: a link is judged by where it leads against where the folder really is.
+    let real_root = Arc::new(std::fs::canonicalize(root).unwrap_or_else(|_| root.to_owned()));
     let index = ServeFile::new(root.join("index.html")).precompressed_gzip();
+    let index_root = (Arc::new(root.to_owned()), real_root.clone());
     let client_route = move |request: Request| {
         let index = index.clone();
+        let (root, real_root) = index_root.clone();
         async move {
             if Path::new(request.uri().path()).extension().is_some() {
+                return ApiError::NotFound("no such file".into()).into_response();
+            }
+            // The same rule as for the files: an index.html that leads out is not served.
+            if !stays_inside(&root, &real_root, "/index.html").await {
                 return ApiError::NotFound("no such file".into()).into_response();
             }
             match index.oneshot(request).await {
@@ -40,8 +50,6 @@ pub fn service(root: &Path) -> Router {
     let files = ServeDir::new(root)
         .precompressed_gzip()
         .fallback(client_route.into_service());
-    // Resolved once: a link is judged by where it leads against where the folder really is.
-    let real_root = Arc::new(std::fs::canonicalize(root).unwrap_or_else(|_| root.to_owned()));
     let root = Arc::new(root.to_owned());
     Router::new()
         .fallback_service(files)
@@ -85,11 +93,25 @@ async fn stays_inside(root: &Path, real_root: &Path, uri_path: &str) -> bool {
 /// letter or a NUL, however it is percent-encoded. `ServeDir` would not leave the folder for
 /// most of these either; this answers them plainly and keeps dotfiles private.
 async fn confined(request: Request, next: Next) -> Response {
-    if is_confined(request.uri().path()) {
-        next.run(request).await
-    } else {
+    let path = request.uri().path();
+    if !is_confined(path) {
         (StatusCode::BAD_REQUEST, "bad path").into_response()
+    } else if !fits_a_file_name(path) {
+        // The file system could not open it (ENAMETOOLONG), so there is no such file.
+        ApiError::NotFound("no such file".into()).into_response()
+    } else {
+        next.run(request).await
     }
+}
+
+/// The longest file name a file system takes, in bytes.
+const NAME_MAX: usize = 255;
+
+/// Whether every segment of a (confined) path fits in a file name.
+pub fn fits_a_file_name(uri_path: &str) -> bool {
+    percent_decode_str(uri_path)
+        .decode_utf8()
+        .is_ok_and(|decoded| decoded.split('/').all(|segment| segment.len() <= NAME_MAX))
 }
 
 /// Whether a request path names something inside the folder and not hidden.
@@ -168,6 +190,13 @@ mod tests {
         ] {
             assert!(!is_confined(bad), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_segment_too_long_for_a_file_name_is_no_file() {
+        assert!(fits_a_file_name(&format!("/{}", "a".repeat(255))));
+        assert!(!fits_a_file_name(&format!("/{}", "a".repeat(256))));
+        assert!(!fits_a_file_name(&format!("/x/{}/y", "%41".repeat(256))));
     }
 
     #[test]

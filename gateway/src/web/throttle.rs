@@ -40,12 +40,17 @@ struct State {
 /// dropped otherwise, it counts as a failure.
 pub struct Attempt<'a> {
     throttle: &'a Throttle,
-    keys: [String; 2],
+    /// The first is cleared by a success.
+    keys: Vec<String>,
     at: Instant,
 }
 
 fn keys(user: &str, address: IpAddr) -> [String; 2] {
     [format!("{address} {user}"), address.to_string()]
+}
+
+fn device_key(device: &str) -> String {
+    format!("device {device}")
 }
 
 impl Throttle {
@@ -67,6 +72,26 @@ impl Throttle {
         address: IpAddr,
         now: Instant,
     ) -> Result<Attempt<'_>, Duration> {
+        let keys = keys(user, address);
+        let limits = [self.limits.per_user_address, self.limits.per_address];
+        self.reserve_keys(keys.into_iter().zip(limits).collect(), now)
+    }
+
+    /// Reserves an attempt from a trusted device (see `web::devices`): counted against the
+    /// device alone, with the limit of a user at one address, so what others do from its
+    /// address or under its user's name cannot lock it out.
+    pub fn reserve_device(&self, device: &str, now: Instant) -> Result<Attempt<'_>, Duration> {
+        self.reserve_keys(
+            vec![(device_key(device), self.limits.per_user_address)],
+            now,
+        )
+    }
+
+    fn reserve_keys(
+        &self,
+        keyed: Vec<(String, usize)>,
+        now: Instant,
+    ) -> Result<Attempt<'_>, Duration> {
         let window = self.limits.window;
         let Ok(mut state) = self.state.lock() else {
             return Err(window);
@@ -84,10 +109,9 @@ impl Throttle {
             });
             state.pruned = Some(now);
         }
-        let keys = keys(user, address);
-        let limits = [self.limits.per_user_address, self.limits.per_address];
         let mut wait = None::<Duration>;
-        for (key, limit) in keys.iter().zip(limits) {
+        for (key, limit) in &keyed {
+            let limit = *limit;
             if let Some(times) = state.attempts.get_mut(key) {
                 while times
                     .front()
@@ -106,6 +130,7 @@ impl Throttle {
         if let Some(wait) = wait {
             return Err(wait.max(Duration::from_secs(1)));
         }
+        let keys: Vec<String> = keyed.into_iter().map(|(key, _)| key).collect();
         for key in &keys {
             state
                 .attempts
@@ -130,7 +155,7 @@ impl Throttle {
         (count(&pair), count(&addr))
     }
 
-    fn give_back(&self, keys: &[String; 2], at: Instant, clear_pair: bool) {
+    fn give_back(&self, keys: &[String], at: Instant, clear_pair: bool) {
         let Ok(mut state) = self.state.lock() else {
             return;
         };
@@ -142,7 +167,9 @@ impl Throttle {
             }
         }
         if clear_pair {
-            state.attempts.remove(&keys[0]);
+            if let Some(first) = keys.first() {
+                state.attempts.remove(first);
+            }
         }
     }
 }
@@ -229,6 +256,25 @@ mod tests {
             .count();
         assert_eq!(passed, 20);
         assert!(throttle.reserve("u0", ip("10.0.0.8"), t0).is_ok());
+    }
+
+    #[test]
+    fn a_trusted_device_has_its_own_budget_whatever_floods_its_address() {
+        let throttle = Throttle::new(limits());
+        let t0 = Instant::now();
+        // A flood fills the address's and the user's budgets there.
+        while let Ok(attempt) = throttle.reserve("olga", ip("10.0.0.5"), t0) {
+            attempt.failed();
+        }
+        assert!(throttle.reserve("olga", ip("10.0.0.5"), t0).is_err());
+        // Olga's device, from that address, still gets in.
+        throttle.reserve_device("d1", t0).unwrap().succeeded();
+        // A device that guesses is throttled on its own.
+        for _ in 0..5 {
+            throttle.reserve_device("d2", t0).unwrap().failed();
+        }
+        assert!(throttle.reserve_device("d2", t0).is_err());
+        assert!(throttle.reserve_device("d1", t0).is_ok());
     }
 
     #[test]

@@ -297,21 +297,26 @@ impl Users {
 /// keeps such a block per thread, so a login flood would leave hundreds of MiB behind. Here
 /// it keeps at most one per checker.
 pub struct Checkers {
+    general: Pool,
+    /// One checker kept for logins from trusted devices (`web::devices`), so a flood of
+    /// guesses that keeps the others busy cannot keep the people who belong out.
+    trusted: Pool,
+}
+
+/// Checker threads fed from one queue, with as many places.
+struct Pool {
     slots: Arc<tokio::sync::Semaphore>,
     jobs: std::sync::mpsc::Sender<Box<dyn FnOnce() + Send>>,
 }
 
-impl Checkers {
-    /// `count` checker threads (at least one).
-    pub fn start(count: usize) -> std::io::Result<Checkers> {
-        let count = count.max(1);
-        give_big_blocks_back();
+impl Pool {
+    fn start(name: &str, count: usize) -> std::io::Result<Pool> {
         let (jobs, queue) = std::sync::mpsc::channel::<Box<dyn FnOnce() + Send>>();
         let queue = Arc::new(std::sync::Mutex::new(queue));
         for i in 0..count {
             let queue = queue.clone();
             std::thread::Builder::new()
-                .name(format!("password-check-{i}"))
+                .name(format!("{name}-{i}"))
                 .spawn(move || loop {
                     let job = match queue.lock() {
                         Ok(queue) => queue.recv(),
@@ -323,32 +328,55 @@ impl Checkers {
                     }
                 })?;
         }
-        Ok(Checkers {
+        Ok(Pool {
             slots: Arc::new(tokio::sync::Semaphore::new(count)),
             jobs,
         })
     }
+}
+
+impl Checkers {
+    /// `count` checker threads (at least one), and one more for trusted devices.
+    pub fn start(count: usize) -> std::io::Result<Checkers> {
+        give_big_blocks_back();
+        Ok(Checkers {
+            general: Pool::start("password-check", count.max(1))?,
+            trusted: Pool::start("password-check-trusted", 1)?,
+        })
+    }
 
     /// Checks `password` for `name` against `users` once a checker is free, if one is within
-    /// `wait`; [`NotChecked`] if none was.
+    /// `wait`; [`NotChecked`] if none was. A login from a `trusted` device waits for the
+    /// trusted checker, or a general one, whichever is free first.
     pub async fn check(
         &self,
         users: Arc<Users>,
         name: String,
         password: String,
         wait: std::time::Duration,
+        trusted: bool,
     ) -> Result<Option<User>, NotChecked> {
-        let slot = tokio::time::timeout(wait, self.slots.clone().acquire_owned())
-            .await
-            .map_err(|_| NotChecked)?
-            .map_err(|_| NotChecked)?;
+        let acquire = |pool: &Pool| pool.slots.clone().acquire_owned();
+        let (slot, pool) = tokio::time::timeout(wait, async {
+            if trusted {
+                tokio::select! {
+                    slot = acquire(&self.trusted) => (slot, &self.trusted),
+                    slot = acquire(&self.general) => (slot, &self.general),
+                }
+            } else {
+                (acquire(&self.general).await, &self.general)
+            }
+        })
+        .await
+        .map_err(|_| NotChecked)?;
+        let slot = slot.map_err(|_| NotChecked)?;
         let (done, result) = tokio::sync::oneshot::channel();
         let job = Box::new(move || {
             let _slot = slot;
             done.send(users.authenticate(&name, &password).cloned())
                 .ok();
         });
-        self.jobs.send(job).map_err(|_| NotChecked)?;
+        pool.jobs.send(job).map_err(|_| NotChecked)?;
         // The check runs to its end even if this login is given up meanwhile.
         result.await.map_err(|_| NotChecked)
     }
@@ -386,15 +414,7 @@ impl EditLock {
             path: lock_path.clone(),
             source,
         };
-        if let Some(folder) = lock_path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(folder).map_err(err)?;
-        }
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&lock_path)
-            .map_err(err)?;
+        let file = crate::files::open_private(&lock_path).map_err(err)?;
         file.lock().map_err(err)?;
         Ok(EditLock { _file: file })
     }

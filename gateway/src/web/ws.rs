@@ -7,8 +7,13 @@
 //! lags the broadcast) it loses the updates it missed and gets a fresh snapshot instead.
 //!
 //! The token is checked again whenever the users file changes or a token is revoked, so a
-//! removed user, a changed password or role, or a logout closes the socket at once (4401). At
-//! most `max_ws_clients` are open at once; past it an upgrade is answered 503.
+//! removed user, a changed password or role, or a logout closes the socket at once (4401).
+//! Only an authenticated client takes one of the `max_ws_clients` live-view places; past them
+//! an upgrade with a token is answered 503, and a socket whose first message brings the token
+//! is closed (1013). A socket that has not sent its token yet holds one of a few places of its
+//! own ([`PENDING_MAX`], [`PENDING_PER_ADDRESS`] from one address) for at most [`AUTH_WAIT`],
+//! so clients without credentials cannot take the live views from those who have them. An
+//! upgraded socket keeps its connection's place (it still counts for its address).
 //!
 //! The token comes in the `Sec-WebSocket-Protocol` header (`bearer.<token>` beside
 //! [`WS_PROTOCOL`]) or in a first [`ClientMessage::Auth`]; never in the URL, where it would end
@@ -31,8 +36,77 @@ use tokio::sync::mpsc::{self, error::TrySendError};
 use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
-/// How long a client that did not send its token in the header has to send it.
-const AUTH_WAIT: Duration = Duration::from_secs(10);
+/// How long a client that did not send its token in the header has to send it: the console
+/// sends it as soon as the socket opens.
+pub const AUTH_WAIT: Duration = Duration::from_secs(3);
+/// Sockets waiting for their token at once, overall and from one address.
+pub const PENDING_MAX: usize = 32;
+pub const PENDING_PER_ADDRESS: usize = 4;
+/// The close code for "no live-view place now, try again later".
+pub const CLOSE_TRY_LATER: u16 = 1013;
+
+/// Places for sockets that have not sent their token yet, overall and per address.
+pub struct Pending {
+    max_total: usize,
+    max_per_address: usize,
+    open: Arc<std::sync::Mutex<(usize, std::collections::HashMap<std::net::IpAddr, usize>)>>,
+}
+
+/// A socket's pending place; dropping it gives it back.
+pub struct PendingPlace {
+    open: Arc<std::sync::Mutex<(usize, std::collections::HashMap<std::net::IpAddr, usize>)>>,
+    address: std::net::IpAddr,
+}
+
+impl Pending {
+    pub fn new(max_total: usize, max_per_address: usize) -> Pending {
+        Pending {
+            max_total,
+            max_per_address,
+            open: Arc::default(),
+        }
+    }
+
+    /// A place for a socket from `address` to wait for its token, if there is one.
+    pub fn admit(&self, address: std::net::IpAddr) -> Option<PendingPlace> {
+        let mut open = self.open.lock().ok()?;
+        let (total, per_address) = &mut *open;
+        let mine = per_address.entry(address).or_default();
+        if *total >= self.max_total || *mine >= self.max_per_address {
+            if *mine == 0 {
+                per_address.remove(&address);
+            }
+            return None;
+        }
+        *mine += 1;
+        *total += 1;
+        Some(PendingPlace {
+            open: self.open.clone(),
+            address,
+        })
+    }
+}
+
+impl Drop for PendingPlace {
+    fn drop(&mut self) {
+        if let Ok(mut open) = self.open.lock() {
+            let (total, per_address) = &mut *open;
+            *total = total.saturating_sub(1);
+            if let Some(n) = per_address.get_mut(&self.address) {
+                *n = n.saturating_sub(1);
+                if *n == 0 {
+                    per_address.remove(&self.address);
+                }
+            }
+        }
+    }
+}
+
+/// How a socket came in: with a verified token and its live-view place, or waiting for one.
+enum Entry {
+    Live(Claims, tokio::sync::OwnedSemaphorePermit),
+    Pending(PendingPlace),
+}
 /// Close codes in the private range: the token is missing or bad, or it expired.
 pub const CLOSE_UNAUTHORIZED: u16 = 4401;
 pub const CLOSE_EXPIRED: u16 = 4403;
@@ -192,20 +266,33 @@ fn offered(headers: &HeaderMap) -> (Option<String>, bool) {
 ))]
 pub async fn upgrade(
     State(web): State<Arc<Web>>,
+    axum::extract::ConnectInfo(peer): axum::extract::ConnectInfo<std::net::SocketAddr>,
+    connection: Option<axum::Extension<Arc<super::server::Ticket>>>,
     headers: HeaderMap,
     upgrade: WebSocketUpgrade,
 ) -> Response {
-    let Ok(place) = web.ws_clients.clone().try_acquire_owned() else {
-        tracing::warn!("refusing a WebSocket client: max_ws_clients are connected");
-        return super::errors::ApiError::Unavailable.into_response();
-    };
     let (token, ours) = offered(&headers);
-    let claims = match token {
-        Some(token) => match web.tokens.verify(&token, &web.users.current()) {
-            Ok(claims) => Some(claims),
-            Err(e) => return super::errors::ApiError::Unauthorized(e.to_string()).into_response(),
-        },
-        None => None,
+    let entry = match token {
+        Some(token) => {
+            let claims = match web.tokens.verify(&token, &web.users.current()) {
+                Ok(claims) => claims,
+                Err(e) => {
+                    return super::errors::ApiError::Unauthorized(e.to_string()).into_response()
+                }
+            };
+            let Ok(place) = web.ws_clients.clone().try_acquire_owned() else {
+                tracing::warn!("refusing a WebSocket client: max_ws_clients are connected");
+                return super::errors::ApiError::Unavailable.into_response();
+            };
+            Entry::Live(claims, place)
+        }
+        None => {
+            let Some(place) = web.ws_pending.admit(peer.ip()) else {
+                tracing::debug!(%peer, "refusing a WebSocket without a token: too many wait for theirs");
+                return super::errors::ApiError::Unavailable.into_response();
+            };
+            Entry::Pending(place)
+        }
     };
     let upgrade = if ours {
         upgrade.protocols([WS_PROTOCOL])
@@ -218,9 +305,12 @@ pub async fn upgrade(
         .read_buffer_size(4 * 1024)
         .write_buffer_size(16 * 1024)
         .on_upgrade(move |socket| async move {
-            let _place = place;
-            let _counted = ClientCount::new();
-            client(web, socket, claims).await
+            // The connection's place, held (and never idle) while the socket lives.
+            let _connection = connection.map(|axum::Extension(ticket)| {
+                let busy = ticket.slot().busy();
+                (ticket, busy)
+            });
+            client(web, socket, entry).await
         })
 }
 
@@ -281,27 +371,47 @@ fn until(exp: u64) -> Duration {
     Duration::from_secs(exp).saturating_sub(now)
 }
 
-async fn client(web: Arc<Web>, socket: WebSocket, claims: Option<Claims>) {
+async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry) {
     let (mut sink, mut stream) = socket.split();
-    let claims = match claims {
-        Some(claims) => claims,
-        None => match first_message_auth(&web, &mut stream).await {
-            Ok(claims) => claims,
-            Err(why) => {
-                let error = ServerMessage::Error {
-                    error: ErrorCode::Unauthorized,
-                    message: why.into(),
-                };
-                if let Some(message) = encode(&error) {
-                    sink.send(message).await.ok();
+    let (claims, _place) = match entry {
+        Entry::Live(claims, place) => (claims, place),
+        Entry::Pending(pending) => {
+            let refusal = match first_message_auth(&web, &mut stream).await {
+                Ok(claims) => {
+                    drop(pending);
+                    match web.ws_clients.clone().try_acquire_owned() {
+                        Ok(place) => Ok((claims, place)),
+                        Err(_) => {
+                            tracing::warn!(
+                                "closing a WebSocket client: max_ws_clients are connected"
+                            );
+                            Err((
+                                ErrorCode::Unavailable,
+                                CLOSE_TRY_LATER,
+                                "too many live views; try again later",
+                            ))
+                        }
+                    }
                 }
-                sink.send(close(CLOSE_UNAUTHORIZED, "unauthorized"))
-                    .await
-                    .ok();
-                return;
+                Err(why) => Err((ErrorCode::Unauthorized, CLOSE_UNAUTHORIZED, why)),
+            };
+            match refusal {
+                Ok(entry) => entry,
+                Err((error, code, why)) => {
+                    let error = ServerMessage::Error {
+                        error,
+                        message: why.into(),
+                    };
+                    if let Some(message) = encode(&error) {
+                        sink.send(message).await.ok();
+                    }
+                    sink.send(close(code, "refused")).await.ok();
+                    return;
+                }
             }
-        },
+        }
     };
+    let _counted = ClientCount::new();
     tracing::debug!(user = %claims.sub, "WebSocket client connected");
     let mut users = web.users.subscribe();
     let mut revocations = web.tokens.subscribe();
