@@ -12,8 +12,8 @@
 //! - a frame rate from 10–60 frames per second (jittering over a 5 fps band, frame by frame);
 //! - in a third of the runs, the rate halving or doubling at a moment mid-run;
 //! - the relay's delay between a command and the page: from 7 ms to 160–300 ms;
-//! - in one run in eight, a stall: the page renders nothing for 2–6 s, or never again (a
-//!   crashed page, a closed lid);
+//! - in one run in eight, a stall: the page renders nothing for 2–6 s, or (a third of them)
+//!   never again: a crashed page, a closed lid;
 //! - in a quarter of the runs, host load on the gateway's side: two threads that spin beside
 //!   it (on a 2-core machine, as busy as the machine gets);
 //! - a seed for the room's randomness. Then, as a user would:
@@ -111,7 +111,8 @@ impl Conditions {
         let relay_max_ms = rng.gen_range(160.0..=300.0);
         let stall = rng.gen_bool(1.0 / 8.0).then(|| {
             let at = rng.gen_range(5_000.0..40_000.0);
-            let lasts = rng.gen_bool(0.5).then(|| rng.gen_range(2_000.0..6_000.0));
+            // A third never come back (a crashed page); the others after 2–6 s.
+            let lasts = (!rng.gen_bool(1.0 / 3.0)).then(|| rng.gen_range(2_000.0..6_000.0));
             (at, lasts)
         });
         let load = rng.gen_bool(0.25);
