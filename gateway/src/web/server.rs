@@ -367,9 +367,15 @@ async fn connection<I>(
             tracing::debug!(%peer, "closed an idle connection to make room");
             return;
         }
-        _ = slot.idle_for(bounds.header_timeout) => {}
+        _ = slot.idle_for(bounds.header_timeout) => {
+            // Idle: no new request; a response still being sent finishes (the read timeout
+            // still bounds a peer that went silent), then the connection closes.
+            connection.as_mut().graceful_shutdown();
+            connection.await.ok();
+            return;
+        }
     }
-    // Shutting down, or idle: let a request under way finish, briefly.
+    // Shutting down: let a request under way finish, briefly.
     connection.as_mut().graceful_shutdown();
     tokio::time::timeout(Duration::from_secs(2), connection)
         .await
