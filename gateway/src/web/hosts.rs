@@ -53,9 +53,7 @@ impl Hosts {
             return true;
         }
         let host = host.trim_end_matches('.').to_ascii_lowercase();
-        host == "localhost"
-            || host.ends_with(".localhost")
-            || self.names.contains(&host)
+        host == "localhost" || host.ends_with(".localhost") || self.names.contains(&host)
     }
 }
 
