@@ -674,14 +674,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(u) = calibration.unsteady {
         println!(
             "warning: the speed changed while measuring ({:.5} then {:.5} floor units per ms): \
-             the robot's frame rate is too unsteady to trust this tile_ms; run again when the \
-             page renders steadily (a small window, nothing else busy)",
+             the robot's frame rate is too unsteady to trust this tile_ms. The gateway follows \
+             the speed as it runs, but run this again when the page renders steadily (a small \
+             window, nothing else busy)",
             u.first, u.second
         );
-        if args.write {
-            println!("not written");
-        }
-        return Ok(ExitCode::FAILURE);
     }
     if args.write {
         if let Some(path) = &args.config {

@@ -221,7 +221,7 @@ const SPEED_MEMORY: f64 = 0.25;
 
 /// The learned speed stays within these factors of the calibrated one: a page from 60 frames
 /// per second down to 15, or the other way round; beyond that the timing is not what is wrong.
-const SPEED_LIMITS: (f64, f64) = (0.25, 4.0);
+pub const SPEED_LIMITS: (f64, f64) = (0.25, 4.0);
 
 /// The pose estimate.
 #[derive(Clone, Debug, PartialEq)]

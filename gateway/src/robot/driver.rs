@@ -24,8 +24,9 @@
 //! - a touch that meets no wall is not a touch: the robot is short of the wall (the page
 //!   renders slower than it did, or not at all), so it moves on until the wall stops it, and
 //!   the collision's timing teaches the estimate the new speed. A move that only a wall can end
-//!   and that meets none in three times the time to cross the room means the robot does not
-//!   move: the driver stops it and reports [`RobotEvent::Stalled`];
+//!   and that meets none in the time to cross the room at the slowest speed the estimate
+//!   learns means the robot does not move: the driver stops it and reports
+//!   [`RobotEvent::Stalled`];
 //! - a correction stopped by an obstacle is not tried again;
 //! - one action sends at most [`MAX_COMMANDS_PER_ACTION`] commands, its own and every
 //!   correction together; what is left undone then is reported as [`Unsure`], with the count,
@@ -64,7 +65,8 @@ const MAX_GIVE_WAY: Duration = Duration::from_secs(15);
 pub const MAX_COMMANDS_PER_ACTION: u32 = 6;
 
 /// A move that only a wall can end is given this many times the time to cross the room at the
-/// speed believed before the robot counts as not moving.
+/// speed believed, and at least the time to cross it at the slowest speed the estimate would
+/// learn, before the robot counts as not moving.
 const REACH_PATIENCE: f64 = 3.0;
 
 /// The least real time waited after an action, whatever the clock's scale. Network and
@@ -455,16 +457,25 @@ impl Driver {
     }
 
     /// How long a move that only a wall can end gets before the robot counts as not moving:
-    /// [`REACH_PATIENCE`] times the time to cross the room along the heading, and the delays.
+    /// [`REACH_PATIENCE`] times the time to cross the room along the heading at the speed
+    /// believed, at least the time to cross it at the slowest speed the estimate learns (a
+    /// page far slower than calibrated is slow, not stalled), and the delays.
     fn reach_patience(&self) -> Duration {
-        let across = self.tracker.as_ref().map_or(0.0, |t| {
-            let g = &t.locale.geometry;
-            match shared::pose::axis_of(t.estimate.heading()) {
-                shared::pose::Axis::X => g.floor.0,
-                shared::pose::Axis::Y => g.floor.1,
-            }
-        });
-        self.move_time(across).mul_f64(REACH_PATIENCE)
+        let Some(tracker) = self.tracker.as_ref() else {
+            return self.timing.tile + self.timing.settle;
+        };
+        let g = &tracker.locale.geometry;
+        let heading = tracker.estimate.heading();
+        let across = match shared::pose::axis_of(heading) {
+            shared::pose::Axis::X => g.floor.0,
+            shared::pose::Axis::Y => g.floor.1,
+        };
+        let tiles = across / g.tile_along(heading).max(f64::EPSILON);
+        let slowest = self
+            .timing
+            .tile
+            .mul_f64(tiles / shared::pose::SPEED_LIMITS.0);
+        self.move_time(across).mul_f64(REACH_PATIENCE).max(slowest)
             + 2 * self.timing.latency
             + self.timing.settle
     }
@@ -1824,8 +1835,9 @@ mod tests {
         assert_eq!(sent(&out).last(), Some(&Command::MoveForward(-1)));
         // Nothing comes back, ever: the page renders no frame.
         let give_up = d.deadline().unwrap();
+        // The room crossed at a quarter of the calibrated speed, 8 s, and the settling.
         assert!(
-            give_up - at <= Duration::from_secs(8),
+            give_up - at <= Duration::from_millis(8_100),
             "noticed within a few seconds, not {give_up:?}"
         );
         out.clear();
