@@ -216,6 +216,9 @@ struct Tracker {
     /// Per axis (x, y), the tiles entered since that coordinate was last fixed by a wall or a
     /// sonar: the ones in doubt if the fix finds the robot far from where it was believed.
     since_fix: [Vec<Pos>; 2],
+    /// The tiles already put in doubt this run: each is cleaned again once at most, so a page
+    /// whose rate keeps swinging cannot keep the run re-cleaning for ever.
+    doubted: Vec<bool>,
 }
 
 impl Tracker {
@@ -250,13 +253,20 @@ impl Tracker {
         if by.abs() < side / 2.0 || tiles.is_empty() || self.pose.is_none() {
             return None;
         }
+        let tiles: Vec<Pos> = tiles
+            .into_iter()
+            .filter(|pos| {
+                let j = self.index(*pos);
+                !std::mem::replace(self.doubted.get_mut(j).unwrap_or(&mut true), true)
+            })
+            .collect();
         for pos in &tiles {
             let j = self.index(*pos);
             if let Some(seen) = self.visited.get_mut(j) {
                 *seen = false;
             }
         }
-        Some(tiles)
+        (!tiles.is_empty()).then_some(tiles)
     }
 
     /// How many tiles lie behind the robot up to the wall, if it has stood on all of them.
@@ -318,6 +328,7 @@ impl Driver {
             estimate: PoseEstimator::new(locale.geometry.clone(), Pos::new(0, 0), Heading::North),
             visited: Vec::new(),
             since_fix: [Vec::new(), Vec::new()],
+            doubted: Vec::new(),
             locale,
             pose: None,
             backing: 0.0,
@@ -514,6 +525,7 @@ impl Driver {
         let (across, down) = tracker.locale.geometry.tiles;
         tracker.visited = vec![false; usize::from(across) * usize::from(down)];
         tracker.since_fix = [Vec::new(), Vec::new()];
+        tracker.doubted = vec![false; tracker.visited.len()];
         tracker.visit();
         let estimate = tracker.estimate.estimate();
         out.push(Output::Emit(RobotEvent::Pose {
@@ -1765,6 +1777,22 @@ mod tests {
         robot.act(Action::Forward);
         let sent = robot.tiles_sent[0];
         assert!((440..=560).contains(&sent), "{sent} ms for a tile");
+    }
+
+    #[test]
+    fn r_floor_clean_a_tile_is_put_in_doubt_once_a_run_at_most() {
+        use shared::pose::Axis;
+        let (mut d, _) = tracking(pose(0, 0, Heading::East));
+        let t = d.tracker.as_mut().unwrap();
+        t.since_fix[0] = vec![Pos::new(1, 0), Pos::new(2, 0)];
+        assert_eq!(
+            t.fixed(Axis::X, 5.0),
+            Some(vec![Pos::new(1, 0), Pos::new(2, 0)])
+        );
+        t.since_fix[0] = vec![Pos::new(2, 0), Pos::new(3, 0)];
+        assert_eq!(t.fixed(Axis::X, 5.0), Some(vec![Pos::new(3, 0)]));
+        t.since_fix[0] = vec![Pos::new(2, 0)];
+        assert_eq!(t.fixed(Axis::X, 5.0), None, "cleaned again once already");
     }
 
     #[test]
