@@ -329,6 +329,28 @@ async fn r_avoid_fix_and_r_avoid_mobile_in_the_real_room() {
     let system = start(config(&dir)).await;
     wait_ready(&system).await;
     let mut updates = system.app.subscribe().0;
+    // Every tile's changes, read as they come (a reader that waits for the end would find the
+    // earliest gone from the bounded broadcast), until the run's end.
+    let tiles = tokio::spawn(async move {
+        let mut history: std::collections::HashMap<Pos, Vec<Tile>> = Default::default();
+        loop {
+            match updates.recv().await {
+                Ok(stamped) => match &stamped.update {
+                    shared::state::Update::Tile { pos, tile } => {
+                        history.entry(*pos).or_default().push(*tile)
+                    }
+                    shared::state::Update::Run { run } if run.phase == Phase::Ended => {
+                        return history
+                    }
+                    _ => {}
+                },
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                    panic!("the reader fell {n} updates behind")
+                }
+                Err(tokio::sync::broadcast::error::RecvError::Closed) => return history,
+            }
+        }
+    });
     system.app.start("alice").await.unwrap();
     let end = wait_ended(&system).await;
     // A cat can wall the robot in with tiles it blocked twice; either way the run ends itself.
@@ -342,12 +364,7 @@ async fn r_avoid_fix_and_r_avoid_mobile_in_the_real_room() {
     );
     assert_eq!(uncleaned_reachable(&end), 0);
     // Every tile that became x went through t (detected) and p (rechecked) first.
-    let mut history: std::collections::HashMap<Pos, Vec<Tile>> = Default::default();
-    while let Ok(stamped) = updates.try_recv() {
-        if let shared::state::Update::Tile { pos, tile } = stamped.update {
-            history.entry(pos).or_default().push(tile);
-        }
-    }
+    let history = tiles.await.unwrap();
     let obstacles: Vec<_> = history
         .iter()
         .filter(|(_, h)| h.last() == Some(&Tile::Obstacle))
