@@ -1624,6 +1624,25 @@ mod tests {
     }
 
     impl FastRobot {
+        /// A robot `real` times as fast as calibrated, driven from tile (1, 0) onto the west
+        /// wall's tile (a touch starts the span) and turned to face east along row 0.
+        fn on_the_west_wall(real: f64) -> FastRobot {
+            let (driver, _) = tracking(pose(1, 0, Heading::West));
+            let mut robot = FastRobot {
+                driver,
+                now: ms(0),
+                at: (4.5, 1.5),
+                heading: Heading::West,
+                real,
+                tiles_sent: Vec::new(),
+                doubts: Vec::new(),
+            };
+            robot.act(Action::Forward);
+            robot.act(Action::TurnRight);
+            robot.act(Action::TurnRight);
+            robot
+        }
+
         /// Acts, answering every command as the robot would, until the action is done.
         fn act(&mut self, action: Action) {
             let mut out = Vec::new();
@@ -1692,20 +1711,8 @@ mod tests {
 
     #[test]
     fn r_floor_clean_a_robot_faster_than_calibrated_is_timed_right_after_one_lane() {
-        let (driver, _) = tracking(pose(1, 0, Heading::West));
-        let mut robot = FastRobot {
-            driver,
-            now: ms(0),
-            at: (4.5, 1.5),
-            heading: Heading::West,
-            real: 1.05,
-            tiles_sent: Vec::new(),
-            doubts: Vec::new(),
-        };
-        // Onto the west wall's tile (a touch starts the span), then along the lane east.
-        robot.act(Action::Forward);
-        robot.act(Action::TurnRight);
-        robot.act(Action::TurnRight);
+        // Onto the west wall's tile (a touch starts the span), facing east along the lane.
+        let mut robot = FastRobot::on_the_west_wall(1.05);
         for _ in 0..7 {
             robot.act(Action::Forward);
         }
@@ -1741,19 +1748,7 @@ mod tests {
 
     #[test]
     fn r_floor_clean_a_lane_at_half_the_speed_puts_its_tiles_in_doubt_and_teaches_the_speed() {
-        let (driver, _) = tracking(pose(1, 0, Heading::West));
-        let mut robot = FastRobot {
-            driver,
-            now: ms(0),
-            at: (4.5, 1.5),
-            heading: Heading::West,
-            real: 1.0,
-            tiles_sent: Vec::new(),
-            doubts: Vec::new(),
-        };
-        robot.act(Action::Forward);
-        robot.act(Action::TurnRight);
-        robot.act(Action::TurnRight);
+        let mut robot = FastRobot::on_the_west_wall(1.0);
         // The page's frame rate halves: each tile covers half a tile.
         robot.real = 0.5;
         for _ in 0..7 {
