@@ -364,17 +364,23 @@ impl Cleaner {
         Ok(out)
     }
 
-    /// Makes `tiles` `0` again where this run cleaned them or detected something on them
-    /// (never the robot's own tile, a saved obstacle or one confirmed this run), and plans
-    /// afresh after the pending action.
+    /// Makes `tiles` `0` again where this run cleaned them or found something on them (`t`,
+    /// or `x` from this run's bumps; never the robot's own tile or a saved obstacle), and
+    /// plans afresh after the pending action. A tile found blocked while the robot was not
+    /// where it was believed may be a free one: it is tried again as if never bumped.
     fn doubt(&mut self, tiles: &[Pos], out: &mut Vec<Output>) {
         let mut changed = false;
         for &pos in tiles {
             if pos == self.pose.pos || !self.map.contains(pos) {
                 continue;
             }
-            if matches!(self.map.get(pos), Some(Tile::Cleaned | Tile::Detected)) {
-                let i = self.map.index(pos);
+            let i = self.map.index(pos);
+            let found = match self.map.get(pos) {
+                Some(Tile::Cleaned | Tile::Detected) => true,
+                Some(Tile::Obstacle) => self.blocks[i] > 0,
+                _ => false,
+            };
+            if found {
                 self.blocks[i] = 0;
                 self.set(pos, Tile::Uncleaned, out);
                 changed = true;
@@ -475,13 +481,14 @@ impl Cleaner {
         self.plan.clear();
         if let Some(ahead) = self.map.neighbor(self.pose.pos, self.pose.heading) {
             let i = self.map.index(ahead);
-            self.blocks[i] = self.blocks[i].saturating_add(1);
             self.bumped_from[i] = self.map.index(self.pose.pos) as u32;
             if std::mem::take(&mut self.unconfirmed[i]) {
-                // A saved obstacle, still there: it stays `x`.
+                // A saved obstacle, still there: it stays `x`, and no bump of this run counts
+                // on it (so a doubt leaves it alone).
                 self.send(Action::BackUp, out);
                 return;
             }
+            self.blocks[i] = self.blocks[i].saturating_add(1);
             let was = self.map.get(ahead);
             let tile = if was == Some(Tile::Rechecking) || self.blocks[i] >= BLOCKS_TO_OBSTACLE {
                 Tile::Obstacle
@@ -1138,6 +1145,80 @@ mod tests {
         }
         assert!(finished);
         assert_eq!(cleaned(&c), 4, "the lane was cleaned again: {:?}", c.map());
+    }
+
+    /// Drives `c` in a room whose only obstacle tiles are `blocked`, until `until` holds after
+    /// an answer or the run ends; returns whether it ended.
+    fn drive(
+        c: &mut Cleaner,
+        mut out: Vec<Output>,
+        blocked: &[Pos],
+        until: impl Fn(&Cleaner) -> bool,
+    ) -> bool {
+        for _ in 0..500 {
+            if out.iter().any(|o| matches!(o, Output::Finished { .. })) {
+                return true;
+            }
+            if until(c) {
+                return false;
+            }
+            let (w, h) = (c.map().width(), c.map().height());
+            let pose = c.pose();
+            let into_obstacle = c.pending() == Some(Action::Forward)
+                && pose
+                    .pos
+                    .step(pose.heading, w, h)
+                    .is_some_and(|p| blocked.contains(&p));
+            let input = if into_obstacle {
+                Input::Blocked
+            } else {
+                Input::Done
+            };
+            out = c.handle(input).unwrap();
+        }
+        panic!("the run did not end: {:?}", c.map());
+    }
+
+    #[test]
+    fn r_avoid_fix_an_obstacle_found_this_run_is_tried_again_when_in_doubt_a_saved_one_is_not() {
+        let found = Pos::new(2, 1);
+        let saved_at = Pos::new(1, 2);
+        let mut saved = TileMap::new(4, 4).unwrap();
+        saved.set(saved_at, Tile::Obstacle);
+        let mut c = Cleaner::new(4, 4).unwrap();
+        let out = c
+            .handle(Input::Start {
+                saved: Some(saved.to_saved()),
+            })
+            .unwrap();
+        let blocked = [found, saved_at];
+        // Both found: the new one bumped into until it is `x`, the saved one tried once.
+        let both = |c: &Cleaner| {
+            c.map().get(found) == Some(Tile::Obstacle)
+                && c.map().get(saved_at) == Some(Tile::Obstacle)
+                && !c.unconfirmed[c.map().index(saved_at)]
+        };
+        assert!(!drive(&mut c, out, &blocked, both), "{:?}", c.map());
+        let out = c
+            .handle(Input::Doubt {
+                tiles: vec![found, saved_at],
+            })
+            .unwrap();
+        let reset: Vec<Pos> = out
+            .iter()
+            .filter_map(|o| match o {
+                Output::Tile {
+                    pos,
+                    tile: Tile::Uncleaned,
+                } => Some(*pos),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(reset, vec![found], "only the obstacle this run found");
+        assert_eq!(c.map().get(saved_at), Some(Tile::Obstacle));
+        // Found again, and kept.
+        assert!(drive(&mut c, out, &blocked, |_| false));
+        assert_eq!(c.map().get(found), Some(Tile::Obstacle), "{:?}", c.map());
     }
 
     /// Drives `room` from `saved`, and at the first input after which `at` holds, checks that

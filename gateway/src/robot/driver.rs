@@ -64,6 +64,11 @@ const MAX_GIVE_WAY: Duration = Duration::from_secs(15);
 /// a bounded number of commands per action whatever the robot does.
 pub const MAX_COMMANDS_PER_ACTION: u32 = 6;
 
+/// How many times a tile may be put in doubt in one run. Once was too few: a tile re-cleaned
+/// while the estimate was still off (the speed not yet learned after the page's rate changed)
+/// kept its wrong state, and the obstacle on it went missing from the map.
+const MAX_DOUBTS_PER_TILE: u8 = 2;
+
 /// A move that only a wall can end is given this many times the time to cross the room at the
 /// speed believed, and at least the time to cross it at the slowest speed the estimate would
 /// learn, before the robot counts as not moving.
@@ -216,9 +221,10 @@ struct Tracker {
     /// Per axis (x, y), the tiles entered since that coordinate was last fixed by a wall or a
     /// sonar: the ones in doubt if the fix finds the robot far from where it was believed.
     since_fix: [Vec<Pos>; 2],
-    /// The tiles already put in doubt this run: each is cleaned again once at most, so a page
-    /// whose rate keeps swinging cannot keep the run re-cleaning for ever.
-    doubted: Vec<bool>,
+    /// How often each tile was put in doubt this run: each is cleaned again
+    /// [`MAX_DOUBTS_PER_TILE`] times at most, so a page whose rate keeps swinging cannot keep
+    /// the run re-cleaning for ever.
+    doubted: Vec<u8>,
 }
 
 impl Tracker {
@@ -242,8 +248,22 @@ impl Tracker {
         }
     }
 
-    /// A fix moved the estimate by `by` along `axis`: the tiles entered since the last fix on
-    /// it are in doubt if that is more than half a tile, and no longer count as visited.
+    /// Notes that a forward move was blocked short of `ahead`: a tile found blocked by where
+    /// the robot was believed, in doubt with the tiles entered if a fix finds it far off.
+    fn bumped(&mut self, ahead: Pos) {
+        let most = self.visited.len();
+        for tiles in &mut self.since_fix {
+            if tiles.len() < most && tiles.last() != Some(&ahead) {
+                tiles.push(ahead);
+            }
+        }
+    }
+
+    /// A fix moved the estimate by `by` along `axis`: of the tiles entered (or found blocked)
+    /// since the last fix on it, those where the drift had already grown past half a tile are
+    /// in doubt, and no longer count as visited. Drift grows with the distance driven (a speed
+    /// misjudged), so the k-th of n tiles is taken to be `by × k / n` off: a lane misjudged by
+    /// a tile at its end cleans its second half again, not all of it.
     fn fixed(&mut self, axis: shared::pose::Axis, by: f64) -> Option<Vec<Pos>> {
         let (i, side) = match axis {
             shared::pose::Axis::X => (0, self.locale.geometry.tile().0),
@@ -253,11 +273,21 @@ impl Tracker {
         if by.abs() < side / 2.0 || tiles.is_empty() || self.pose.is_none() {
             return None;
         }
+        let n = tiles.len() as f64;
         let tiles: Vec<Pos> = tiles
             .into_iter()
+            .enumerate()
+            .filter(|&(k, _)| by.abs() * (k as f64 + 1.0) / n >= side / 2.0)
+            .map(|(_, pos)| pos)
             .filter(|pos| {
                 let j = self.index(*pos);
-                !std::mem::replace(self.doubted.get_mut(j).unwrap_or(&mut true), true)
+                match self.doubted.get_mut(j) {
+                    Some(times) if *times < MAX_DOUBTS_PER_TILE => {
+                        *times += 1;
+                        true
+                    }
+                    _ => false,
+                }
             })
             .collect();
         for pos in &tiles {
@@ -378,6 +408,18 @@ impl Driver {
         }
     }
 
+    /// What a turn waits beyond its own time for the page's frames: the original ends a turn
+    /// only at the first frame after its tween, and drops a turn that comes before that, so at
+    /// 10 frames a second a turn needs up to 100 ms more than it says. The page's frame time
+    /// follows the speed learned (its robot steps once a frame, about 15 steps a tile at the
+    /// original's default speed): a tenth of a tile's time is about one and a half frames.
+    fn turn_frames(&self) -> Duration {
+        match &self.tracker {
+            Some(_) => self.tile_time() / 10,
+            None => Duration::ZERO,
+        }
+    }
+
     /// The application asks for something at `now`.
     ///
     /// One action at a time: an action requested while another runs is a bug in the caller; it
@@ -413,11 +455,11 @@ impl Driver {
             }
             Action::TurnLeft => {
                 self.send(Command::TurnLeft(millis(timing.turn)), out);
-                (timing.turn, Step::Action)
+                (timing.turn + self.turn_frames(), Step::Action)
             }
             Action::TurnRight => {
                 self.send(Command::TurnRight(millis(timing.turn)), out);
-                (timing.turn, Step::Action)
+                (timing.turn + self.turn_frames(), Step::Action)
             }
             Action::BackUp => self.back_up(out),
         };
@@ -525,7 +567,7 @@ impl Driver {
         let (across, down) = tracker.locale.geometry.tiles;
         tracker.visited = vec![false; usize::from(across) * usize::from(down)];
         tracker.since_fix = [Vec::new(), Vec::new()];
-        tracker.doubted = vec![false; tracker.visited.len()];
+        tracker.doubted = vec![0; tracker.visited.len()];
         tracker.visit();
         let estimate = tracker.estimate.estimate();
         out.push(Output::Emit(RobotEvent::Pose {
@@ -766,9 +808,16 @@ impl Driver {
                 let ahead = pose
                     .pos
                     .step(pose.heading, geometry.tiles.0, geometry.tiles.1);
-                if wall && ahead.is_some_and(|b| geometry.against_wall(b, pose.heading)) {
-                    // It overshot onto the last tile and met the wall beyond it: arrived.
-                    info!("the wall stopped the robot on the tile it was moving onto");
+                if wall && ahead.is_some() {
+                    // It overshot onto the tile ahead, or (believed short of it) was further
+                    // on than believed: the wall, which stands beyond the room's last tiles,
+                    // put the estimate right. Arrived, and the follow-up brings the robot back
+                    // to the tile's centre; a wall is never an obstacle on a tile.
+                    if ahead.is_some_and(|b| geometry.against_wall(b, pose.heading)) {
+                        info!("the wall stopped the robot on the tile it was moving onto");
+                    } else {
+                        info!("the wall stopped the robot: it was further on than believed");
+                    }
                     tracker.pose = pose
                         .after(Action::Forward, geometry.tiles.0, geometry.tiles.1)
                         .or(Some(pose));
@@ -778,6 +827,9 @@ impl Driver {
                     return;
                 }
                 if !wall {
+                    if let Some(ahead) = ahead {
+                        tracker.bumped(ahead);
+                    }
                     // The obstacle's edge is unknown; the robot got no further than a tile and
                     // a half, less the clearance the obstacle keeps.
                     let limit =
@@ -1470,7 +1522,9 @@ mod tests {
         d.request(ms(0), RobotRequest::Act(Action::TurnRight), &mut out);
         d.request(ms(100), RobotRequest::Alarm, &mut out);
         out.clear();
-        d.tick(ms(330), &mut out);
+        // The turn's time, the settling time and a frame of the page at the speed believed.
+        assert_eq!(d.deadline(), Some(ms(355)));
+        d.tick(ms(355), &mut out);
         assert_eq!(sent(&out), vec![Command::Alarm]);
         assert_eq!(d.estimate().unwrap().heading, Heading::South);
     }
@@ -1606,6 +1660,69 @@ mod tests {
         d.tick(at, &mut out);
         assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
         assert!((d.estimate().unwrap().x - 22.5).abs() < 0.1);
+    }
+
+    #[test]
+    fn r_avoid_fix_the_wall_met_tiles_short_of_it_is_no_obstacle_the_robot_comes_back_to_its_tile()
+    {
+        let (mut d, _) = tracking(pose(3, 0, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        out.clear();
+        // The page ran far faster than believed: the wall at x = 24 stopped the robot, which
+        // was believed to be moving from tile 3 onto tile 4.
+        d.collision(ms(240), crate::protocol::FLOOR_BORDER, &mut out);
+        assert!(
+            !events(&out)
+                .iter()
+                .any(|e| matches!(e, RobotEvent::Blocked { .. })),
+            "a wall is not an obstacle on a tile: {out:?}"
+        );
+        let commands = sent(&out);
+        // From x = 24 back to tile 4's centre (13.5), at the speed the stop taught.
+        assert!(
+            matches!(commands.as_slice(), [Command::MoveBackward(_)]),
+            "{commands:?}"
+        );
+        let at = d.deadline().unwrap();
+        out.clear();
+        d.tick(at, &mut out);
+        assert_eq!(
+            events(&out).last(),
+            Some(&RobotEvent::Done(Action::Forward))
+        );
+        assert!(
+            (d.estimate().unwrap().x - 13.5).abs() < 0.1,
+            "{:?}",
+            d.estimate()
+        );
+    }
+
+    #[test]
+    fn r_floor_clean_only_the_tiles_the_drift_had_reached_are_in_doubt() {
+        use shared::pose::Axis;
+        let (mut d, _) = tracking(pose(0, 0, Heading::East));
+        let t = d.tracker.as_mut().unwrap();
+        let lane: Vec<Pos> = (1..=6).map(|x| Pos::new(x, 0)).collect();
+        t.since_fix[0] = lane.clone();
+        // A tile off (3 units) after six: half a tile off from the third on.
+        assert_eq!(t.fixed(Axis::X, -3.0), Some(lane[2..].to_vec()));
+        t.since_fix[0] = vec![Pos::new(1, 1), Pos::new(2, 1)];
+        assert_eq!(t.fixed(Axis::X, 1.0), None, "under half a tile");
+    }
+
+    #[test]
+    fn r_avoid_fix_a_tile_found_blocked_before_the_robot_was_found_far_off_is_in_doubt() {
+        let (mut d, _) = tracking(pose(2, 0, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        // Blocked at once by something on the tile ahead, (3, 0).
+        d.collision(ms(20), "box", &mut out);
+        assert!(events(&out).contains(&RobotEvent::Blocked { wall: false }));
+        // Then a sonar finds the robot two tiles west of where it was believed.
+        let t = d.tracker.as_mut().unwrap();
+        let doubted = t.fixed(shared::pose::Axis::X, -6.0).unwrap_or_default();
+        assert!(doubted.contains(&Pos::new(3, 0)), "{doubted:?}");
     }
 
     /// A point robot in the shipped room (24×24 units, tiles of 3) that moves `real` times as
@@ -1775,19 +1892,19 @@ mod tests {
     }
 
     #[test]
-    fn r_floor_clean_a_tile_is_put_in_doubt_once_a_run_at_most() {
+    fn r_floor_clean_a_tile_is_put_in_doubt_twice_a_run_at_most() {
         use shared::pose::Axis;
         let (mut d, _) = tracking(pose(0, 0, Heading::East));
         let t = d.tracker.as_mut().unwrap();
-        t.since_fix[0] = vec![Pos::new(1, 0), Pos::new(2, 0)];
-        assert_eq!(
-            t.fixed(Axis::X, 5.0),
-            Some(vec![Pos::new(1, 0), Pos::new(2, 0)])
-        );
-        t.since_fix[0] = vec![Pos::new(2, 0), Pos::new(3, 0)];
-        assert_eq!(t.fixed(Axis::X, 5.0), Some(vec![Pos::new(3, 0)]));
-        t.since_fix[0] = vec![Pos::new(2, 0)];
-        assert_eq!(t.fixed(Axis::X, 5.0), None, "cleaned again once already");
+        let (a, b, c) = (Pos::new(1, 0), Pos::new(2, 0), Pos::new(3, 0));
+        t.since_fix[0] = vec![a, b];
+        assert_eq!(t.fixed(Axis::X, 5.0), Some(vec![a, b]));
+        t.since_fix[0] = vec![b, c];
+        assert_eq!(t.fixed(Axis::X, 5.0), Some(vec![b, c]));
+        t.since_fix[0] = vec![b, c];
+        assert_eq!(t.fixed(Axis::X, 5.0), Some(vec![c]));
+        t.since_fix[0] = vec![b, c];
+        assert_eq!(t.fixed(Axis::X, 5.0), None, "cleaned again twice already");
     }
 
     #[test]

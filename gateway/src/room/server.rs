@@ -195,14 +195,20 @@ enum Physics {
     Original(Box<OriginalWorld>),
 }
 
+/// A command as a connection read it, stamped with when it was read: the world applies it at
+/// that moment, not when the simulation next gets to run, so a busy host delays a command by
+/// the reader's lateness alone (at `--time-scale 20`, a 20 ms wait for a thread would otherwise
+/// start the move 400 simulated ms late).
+type Received = (SocketAddr, Command, Instant);
+
 /// Steps the world in step with the clock: simulated time is real time × `time_scale`.
 ///
-/// A command is applied as soon as it arrives, after the world has caught up with the clock, so
-/// its start is at most one frame late whatever the scale.
+/// A command is applied after the frames due before it was read, then the world catches up
+/// with the clock, so its start is at most one frame late whatever the scale.
 async fn simulate(
     mut world: World,
     time_scale: f64,
-    mut commands: mpsc::Receiver<(SocketAddr, Command)>,
+    mut commands: mpsc::Receiver<Received>,
     events: broadcast::Sender<Event>,
     snapshots: watch::Sender<RoomSnapshot>,
     cancel: CancellationToken,
@@ -214,17 +220,10 @@ async fn simulate(
         Duration::from_secs_f64(FRAME_MS / 1000.0),
     ));
     ticker.set_missed_tick_behavior(MissedTickBehavior::Delay);
-    let due_frame = || (start.elapsed().as_secs_f64() * time_scale * FRAMES_PER_SECOND) as u64;
-    loop {
-        let command = tokio::select! {
-            _ = cancel.cancelled() => break,
-            _ = ticker.tick() => None,
-            received = commands.recv() => match received {
-                Some(command) => Some(command),
-                None => break,
-            },
-        };
-        let due = due_frame();
+    let due_frame = |at: Instant| {
+        (at.saturating_duration_since(start).as_secs_f64() * time_scale * FRAMES_PER_SECOND) as u64
+    };
+    let catch_up = |world: &mut World, due: u64| {
         let mut steps = 0;
         while world.frame() < due && steps < MAX_STEPS_PER_TURN {
             for event in world.step() {
@@ -239,12 +238,24 @@ async fn simulate(
                 "world catching up with the clock"
             );
         }
-        if let Some((client, command)) = command {
+    };
+    loop {
+        let command = tokio::select! {
+            _ = cancel.cancelled() => break,
+            _ = ticker.tick() => None,
+            received = commands.recv() => match received {
+                Some(command) => Some(command),
+                None => break,
+            },
+        };
+        if let Some((client, command, read_at)) = command {
+            catch_up(&mut world, due_frame(read_at));
             match world.command(command) {
                 Outcome::Accepted => debug!(%client, ?command, "command"),
                 Outcome::Ignored(why) => info!(%client, ?command, why, "command ignored"),
             }
         }
+        catch_up(&mut world, due_frame(Instant::now()));
         snapshots.send_replace(world.snapshot());
     }
     debug!("world stopped");
@@ -252,17 +263,31 @@ async fn simulate(
 
 /// Runs the original physics against the clock: sleeps until the world's next frame is due
 /// (simulated time is real time × `time_scale`), or until a command arrives, which the world
-/// receives stamped with the simulated time of its arrival, after every frame due before it.
+/// receives stamped with the simulated time it was read at, after every frame due before it.
 async fn simulate_original(
     mut world: OriginalWorld,
     time_scale: f64,
-    mut commands: mpsc::Receiver<(SocketAddr, Command)>,
+    mut commands: mpsc::Receiver<Received>,
     events: broadcast::Sender<Event>,
     snapshots: watch::Sender<RoomSnapshot>,
     cancel: CancellationToken,
 ) {
     let start = Instant::now();
-    let now_ms = || start.elapsed().as_secs_f64() * time_scale * 1000.0;
+    let sim_ms =
+        |at: Instant| at.saturating_duration_since(start).as_secs_f64() * time_scale * 1000.0;
+    let catch_up = |world: &mut OriginalWorld, until_ms: f64| {
+        let mut steps = 0;
+        while world.next_frame_ms() <= until_ms && steps < MAX_STEPS_PER_TURN {
+            for event in world.step() {
+                // No receiver means no client: nothing to deliver, as in the original.
+                let _ = events.send(event);
+            }
+            steps += 1;
+        }
+        if steps == MAX_STEPS_PER_TURN {
+            debug!("world catching up with the clock");
+        }
+    };
     loop {
         let due = start + Duration::from_secs_f64(world.next_frame_ms() / 1000.0 / time_scale);
         let command = tokio::select! {
@@ -273,24 +298,15 @@ async fn simulate_original(
                 None => break,
             },
         };
-        let now = now_ms();
-        let mut steps = 0;
-        while world.next_frame_ms() <= now && steps < MAX_STEPS_PER_TURN {
-            for event in world.step() {
-                // No receiver means no client: nothing to deliver, as in the original.
-                let _ = events.send(event);
-            }
-            steps += 1;
-        }
-        if steps == MAX_STEPS_PER_TURN {
-            debug!("world catching up with the clock");
-        }
-        if let Some((client, command)) = command {
-            match world.receive(command, now.max(world.time_ms())) {
+        if let Some((client, command, read_at)) = command {
+            let at = sim_ms(read_at);
+            catch_up(&mut world, at);
+            match world.receive(command, at.max(world.time_ms())) {
                 Outcome::Accepted => debug!(%client, ?command, "command"),
                 Outcome::Ignored(why) => info!(%client, ?command, why, "command ignored"),
             }
         }
+        catch_up(&mut world, sim_ms(Instant::now()));
         snapshots.send_replace(world.snapshot());
     }
     debug!("world stopped");
@@ -310,7 +326,7 @@ impl Reserved {
 #[derive(Clone)]
 struct Shared {
     events: broadcast::Sender<Event>,
-    commands: mpsc::Sender<(SocketAddr, Command)>,
+    commands: mpsc::Sender<Received>,
     cancel: CancellationToken,
     tasks: TaskTracker,
 }
@@ -372,13 +388,17 @@ async fn serve(stream: TcpStream, client: SocketAddr, shared: Shared) {
 async fn read_commands(
     reader: OwnedReadHalf,
     client: SocketAddr,
-    commands: mpsc::Sender<(SocketAddr, Command)>,
+    commands: mpsc::Sender<Received>,
 ) -> &'static str {
     let mut frames = FramedRead::new(reader, JsonFrames::<Command>::new());
     while let Some(item) = frames.next().await {
         match item {
             Ok(Ok(command)) => {
-                if commands.send((client, command)).await.is_err() {
+                if commands
+                    .send((client, command, Instant::now()))
+                    .await
+                    .is_err()
+                {
                     return "room stopped";
                 }
             }
