@@ -228,11 +228,17 @@ impl App {
                 command = commands.recv() => match command {
                     Some(Command::Start { by, reply }) => {
                         self.start_reply = Some(reply);
-                        // Loading is a small read; a corrupt file is moved aside here.
-                        let store = self.store.clone();
-                        let saved = tokio::task::spawn_blocking(move || store.load())
-                            .await
-                            .unwrap_or(crate::maps::Loaded::None);
+                        // Decided before any file is touched: a refused START reads nothing.
+                        let saved = if self.supervisor.would_start(self.clock.now()) {
+                            // Loading is a small read; a corrupt file is moved aside here, and
+                            // the run that starts logs it.
+                            let store = self.store.clone();
+                            tokio::task::spawn_blocking(move || store.load())
+                                .await
+                                .unwrap_or(crate::maps::Loaded::None)
+                        } else {
+                            crate::maps::Loaded::None
+                        };
                         Input::Start { by, saved }
                     }
                     Some(Command::Stop { by, reply }) => {

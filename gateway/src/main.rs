@@ -34,15 +34,32 @@ enum Command {
     User(gateway::web::users::Args),
 }
 
+/// Logs go to stderr, filtered by `RUST_LOG`: plain text, coloured only on a terminal (a file
+/// or journald gets no escape codes), or one JSON object a line with `DDR_LOG_FORMAT=json`, for
+/// log collectors.
+fn init_logs() {
+    use std::io::IsTerminal;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        // rumqttd reports every client that leaves as an error: keep it quiet unless asked.
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,rumqttd=off"));
+    let logs = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match std::env::var("DDR_LOG_FORMAT").as_deref() {
+        Ok("json") => logs.json().init(),
+        Ok("text") | Err(_) => logs.with_ansi(std::io::stderr().is_terminal()).init(),
+        Ok(other) => {
+            logs.with_ansi(std::io::stderr().is_terminal()).init();
+            tracing::warn!(
+                format = other,
+                "DDR_LOG_FORMAT is text or json: logging text"
+            );
+        }
+    }
+}
+
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                // rumqttd reports every client that leaves as an error: keep it quiet unless asked.
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,rumqttd=off")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    init_logs();
     let cli = Cli::parse();
     let result = match cli.command.unwrap_or(Command::Serve(cli.serve)) {
         Command::Serve(args) => gateway::serve::run(args),

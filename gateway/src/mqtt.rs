@@ -592,11 +592,6 @@ impl Mqtt {
         options
     }
 
-    /// A bare rumqttc client and its event loop; the caller polls the loop.
-    pub fn client(&self, client_id_suffix: &str) -> (AsyncClient, EventLoop) {
-        AsyncClient::new(self.options(client_id_suffix), REQUEST_CAPACITY)
-    }
-
     /// A connection kept up by a task of its own: it reconnects with backoff, subscribes to
     /// `topics` after every CONNACK, and hands on every message it receives. It ends when
     /// `shutdown` is cancelled or when the [`MqttSession::messages`] receiver is dropped.

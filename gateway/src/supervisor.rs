@@ -352,6 +352,17 @@ impl Supervisor {
         }
     }
 
+    /// Whether a START at `now` would be taken: the shell reads the saved map only then, so
+    /// a refused START touches no file (a corrupt map is moved aside only by a run that starts,
+    /// which logs it).
+    pub fn would_start(&self, now: Duration) -> bool {
+        !self.is_running()
+            && self
+                .conditions(now)
+                .refusals(&self.state.settings)
+                .is_empty()
+    }
+
     fn start(&mut self, now: Duration, by: &str, saved: Loaded) -> Result<(), StartError> {
         if self.is_running() {
             return Err(StartError::AlreadyRunning);

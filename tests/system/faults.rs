@@ -249,6 +249,40 @@ async fn fault_a_corrupt_saved_map_is_moved_aside_and_the_run_starts_empty() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fault_a_refused_start_touches_no_file_a_corrupt_map_stays_where_it_is() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("refused-corrupt-map");
+    let corrupt = "ddr-map v1 8x8\n0000\nnot a map\n";
+    std::fs::write(dir.join("map-8x8.map"), corrupt).unwrap();
+    let system = start(calm_config(&dir)).await;
+    wait_ready(&system).await;
+    let mqtt = Publisher::connect(&system).await;
+    mqtt.publish("ddr/sensors/thermometer", "30");
+    wait_for(&system, "too hot", |s| {
+        s.conditions.temperature == Some(30.0)
+    })
+    .await;
+    let refused = system.app.start("alice").await;
+    assert!(
+        matches!(refused, Err(gateway::app::StartError::Refused(_))),
+        "{refused:?}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("map-8x8.map")).unwrap(),
+        corrupt
+    );
+    assert!(!dir.join("map-8x8.map.corrupt-1").exists());
+    assert!(!system
+        .app
+        .state()
+        .state
+        .events
+        .iter()
+        .any(|e| e.text.contains("saved map")));
+    system.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn r_temp_ko_and_r_end_against_a_real_mosquitto() {
     let _turn = my_turn().await;
     let Some(binary) = mosquitto_or_skip("this test") else {

@@ -16,7 +16,7 @@ use rusqlite::{params, Connection, OpenFlags, OptionalExtension, Row};
 use shared::api::{EventsPage, HistoryEvent, RunDetail, RunSummary, RunsPage};
 use shared::state::{Level, LogEntry};
 use shared::{Heading, Pose};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -530,11 +530,6 @@ pub fn decode_path(text: &str) -> Result<Vec<Pose>, String> {
             Ok(Pose::new(x, y, heading))
         })
         .collect()
-}
-
-/// The file a store at `dir` would use by default, for tests and tools.
-pub fn default_path(dir: &Path) -> PathBuf {
-    dir.join(super::FILE_NAME)
 }
 
 #[cfg(test)]

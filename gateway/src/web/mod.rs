@@ -49,6 +49,7 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::set_header::SetResponseHeaderLayer;
+use tower_http::trace::TraceLayer;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WebError {
@@ -220,6 +221,17 @@ pub fn router(web: Arc<Web>) -> Router {
     }
     // A request under way keeps its connection from counting as idle.
     router = router.layer(axum::middleware::from_fn(server::track));
+    // Every line a request logs carries its method and path; never its query, which may hold
+    // a token.
+    router = router.layer(TraceLayer::new_for_http().make_span_with(
+        |request: &axum::http::Request<axum::body::Body>| {
+            tracing::info_span!(
+                "request",
+                method = %request.method(),
+                path = %request.uri().path()
+            )
+        },
+    ));
     let hosts = Arc::new(hosts::Hosts::new(config));
     router = router.layer(axum::middleware::from_fn(move |request, next| {
         hosts::check(hosts.clone(), request, next)
