@@ -857,6 +857,37 @@ impl Driver {
                         .moved_until_stopped(if behind { -got } else { got }, jitter);
                 }
                 self.note(correction, out);
+                if !wall
+                    && matches!(running.step, Step::Touch { .. })
+                    && running.action == Action::Forward
+                {
+                    // A wall was to be touched and something else stopped the robot: it was
+                    // short of the tile believed, with that something between it and the wall.
+                    // The move onto the tile was blocked after all: the tile stays unentered,
+                    // found blocked, and the back-up (by the wall behind, the estimate being
+                    // unsure) finds out how far short the robot was.
+                    info!(
+                        object,
+                        "touching the wall, the robot met something else: short of its tile"
+                    );
+                    let back =
+                        pose.pos
+                            .step(pose.heading.opposite(), geometry.tiles.0, geometry.tiles.1);
+                    if let (Some(back), Some(tracker)) = (back, self.tracker.as_mut()) {
+                        let i = tracker.index(pose.pos);
+                        if let Some(seen) = tracker.visited.get_mut(i) {
+                            *seen = false;
+                        }
+                        tracker.bumped(pose.pos);
+                        tracker.pose = Some(Pose {
+                            pos: back,
+                            heading: pose.heading,
+                        });
+                        self.blocked_after = Some(moved.min(self.timing.tile));
+                        self.emit_estimate(None, out);
+                        return self.finish(RobotEvent::Blocked { wall: false }, out);
+                    }
+                }
                 if !wall && matches!(running.step, Step::Recentre { .. }) {
                     // A recentring that something stops would only meet it again: the estimate
                     // and the room disagree, and trying again does not correct.
@@ -1930,6 +1961,32 @@ mod tests {
         assert_eq!(events(&out), vec![RobotEvent::Done(Action::Forward)]);
         let e = d.estimate().unwrap();
         assert!((e.x - 22.5).abs() < 0.15 && e.sigma_x < 0.15, "{e:?}");
+    }
+
+    #[test]
+    fn r_avoid_fix_a_touch_stopped_short_of_the_wall_by_an_obstacle_is_a_blocked_move() {
+        let (mut d, _) = tracking(pose(6, 7, Heading::East));
+        let mut out = Vec::new();
+        d.request(ms(0), RobotRequest::Act(Action::Forward), &mut out);
+        d.tick(ms(280), &mut out);
+        assert!(matches!(sent(&out).last(), Some(Command::MoveForward(t)) if *t > 0));
+        out.clear();
+        // The page had slowed down: the robot was still a tile short, and a box between it and
+        // the wall stopped the touch.
+        d.collision(ms(300), "box", &mut out);
+        assert_eq!(events(&out), vec![RobotEvent::Blocked { wall: false }]);
+        assert!(sent(&out).is_empty());
+        let t = d.tracker.as_ref().unwrap();
+        assert_eq!(
+            t.pose,
+            Some(pose(6, 7, Heading::East)),
+            "the tile not entered"
+        );
+        assert!(!t.visited[t.index(Pos::new(7, 7))]);
+        assert!(
+            t.since_fix[0].contains(&Pos::new(7, 7)),
+            "in doubt if far off"
+        );
     }
 
     #[test]
