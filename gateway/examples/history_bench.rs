@@ -8,6 +8,7 @@
 //! cargo run --release -p gateway --example history_bench -- --runs 10000 --events 1000000
 //! ```
 
+use gateway::clock::WallTime;
 use gateway::config::CleaningConfig;
 use gateway::history::sqlite::{SqliteReader, SqliteStore};
 use gateway::history::{FinishedRun, HistoryReader, HistoryStore, Record, Recorder, Writer};
@@ -193,16 +194,19 @@ fn decisions(round: u64, writer: Option<&Writer>) -> anyhow::Result<Vec<Duration
         height: 20,
         ..CleaningConfig::default()
     };
+    let wall = WallTime {
+        origin_ms: 1_797_325_200_000,
+        scale: 1.0,
+    };
     let setup = Setup {
         lamp_period_ms: 1000,
         start_sonar: "sonar1".into(),
         virtual_clock: false,
         virtual_thermometer: false,
-        wall_origin_ms: 1_797_325_200_000,
-        time_scale: 1.0,
+        wall,
     };
     let mut sup = Supervisor::new(cfg, setup)?;
-    let mut recorder = Recorder::new(1_797_325_200_000, 1.0, sup.state());
+    let mut recorder = Recorder::new(wall, sup.state());
     let mut now = Duration::ZERO;
     sup.started(now);
     let ready = [

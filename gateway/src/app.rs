@@ -148,7 +148,7 @@ pub fn spawn(
     let (commands, command_rx) = mpsc::channel(16);
     let (history, reader) = match parts.history {
         Some((writer, reader)) => {
-            let recorder = Recorder::new(clock.origin_wall_ms(), clock.scale(), supervisor.state());
+            let recorder = Recorder::new(clock.wall_time(), supervisor.state());
             (Some((recorder, writer)), Some(reader))
         }
         None => (None, None),

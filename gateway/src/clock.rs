@@ -18,12 +18,35 @@ pub struct Clock {
     scale: f64,
 }
 
-fn wall_now_ms() -> u64 {
+/// Now on the wall clock, in milliseconds since the Unix epoch.
+pub fn wall_now_ms() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |since| {
-            u64::try_from(since.as_millis()).unwrap_or(u64::MAX)
-        })
+        .map_or(0, millis)
+}
+
+/// A duration in whole milliseconds, saturating.
+pub fn millis(duration: Duration) -> u64 {
+    u64::try_from(duration.as_millis()).unwrap_or(u64::MAX)
+}
+
+/// How a simulated time reads on the wall clock: the wall-clock time at the clock's zero and
+/// the scale. Plain data, so the pure supervisor and history recorder stamp what they report
+/// without reading a clock.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WallTime {
+    /// The wall-clock time at simulated zero, in ms since the Unix epoch.
+    pub origin_ms: u64,
+    /// Simulated time per real time.
+    pub scale: f64,
+}
+
+impl WallTime {
+    /// The wall-clock time of the simulated time `at`, in ms since the Unix epoch.
+    pub fn ms_at(&self, at: Duration) -> u64 {
+        let real = at.as_secs_f64() * 1000.0 / self.scale;
+        self.origin_ms.saturating_add(real as u64)
+    }
 }
 
 /// A scale that is not a finite number above zero.
@@ -57,10 +80,12 @@ impl Clock {
         self.scale
     }
 
-    /// The wall-clock time when the clock was made, in milliseconds since the Unix epoch: with
-    /// the scale, what turns a simulated time into the time of day it happened at.
-    pub fn origin_wall_ms(&self) -> u64 {
-        self.origin_wall_ms
+    /// What turns a simulated time of this clock into the wall-clock time it happened at.
+    pub fn wall_time(&self) -> WallTime {
+        WallTime {
+            origin_ms: self.origin_wall_ms,
+            scale: self.scale,
+        }
     }
 
     /// Simulated time since the clock was made.

@@ -17,6 +17,7 @@
 //! - Every change of the published [`State`] is an [`Update`], applied here with
 //!   [`State::apply`] and emitted, so a console applying the same updates holds the same state.
 
+use crate::clock::{millis, WallTime};
 use crate::config::CleaningConfig;
 use crate::lamp::hue::BridgeHealth;
 use crate::lamp::BlinkerCommand;
@@ -160,10 +161,9 @@ pub struct Setup {
     /// The gateway's virtual clock and thermometer run (so `ddr sensor` can set them).
     pub virtual_clock: bool,
     pub virtual_thermometer: bool,
-    /// The wall-clock time at the clock's zero (ms since the Unix epoch) and the clock's scale:
-    /// what stamps each event with the time of day it happened at.
-    pub wall_origin_ms: u64,
-    pub time_scale: f64,
+    /// How simulated times read on the wall clock: what stamps each event with the time of
+    /// day it happened at.
+    pub wall: WallTime,
 }
 
 impl Setup {
@@ -173,15 +173,8 @@ impl Setup {
             start_sonar: config.robot.sonar_start.clone(),
             virtual_clock: config.sensors.virtual_clock,
             virtual_thermometer: config.sensors.virtual_thermometer,
-            wall_origin_ms: clock.origin_wall_ms(),
-            time_scale: clock.scale(),
+            wall: clock.wall_time(),
         }
-    }
-
-    /// The wall-clock time of the simulated time `at`, in ms since the Unix epoch.
-    fn wall_ms(&self, at: Duration) -> u64 {
-        let real = at.as_secs_f64() * 1000.0 / self.time_scale;
-        self.wall_origin_ms.saturating_add(real as u64)
     }
 }
 
@@ -761,7 +754,7 @@ impl Supervisor {
         }
         let entry = LogEntry {
             at_ms: millis(now),
-            wall_ms: self.setup.wall_ms(now),
+            wall_ms: self.setup.wall.ms_at(now),
             level,
             text,
         };
@@ -773,10 +766,6 @@ impl Supervisor {
         self.state.apply(&update, self.cfg.events_kept);
         self.out.push(Output::Update(update));
     }
-}
-
-fn millis(at: Duration) -> u64 {
-    u64::try_from(at.as_millis()).unwrap_or(u64::MAX)
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@
 
 pub mod sqlite;
 
+use crate::clock::{millis, wall_now_ms, WallTime};
 use serde::{Deserialize, Serialize};
 use shared::api::{EventsPage, HistoryEvent, RunDetail, RunsPage};
 use shared::state::{EndReason, LogEntry, Phase, State, Update};
@@ -158,8 +159,7 @@ pub trait HistoryReader: Send + Sync + std::fmt::Debug + 'static {
 /// the state after them, and the clock's wall time at its zero, to stamp the run.
 #[derive(Debug)]
 pub struct Recorder {
-    wall_origin_ms: u64,
-    time_scale: f64,
+    wall: WallTime,
     /// Where the robot stood last, so a run's path starts where the run does.
     pose: Pose,
     /// The path of the run going.
@@ -173,10 +173,9 @@ pub struct Recorder {
 const MOVED_AT_LEAST: usize = 32;
 
 impl Recorder {
-    pub fn new(wall_origin_ms: u64, time_scale: f64, initial: &State) -> Recorder {
+    pub fn new(wall: WallTime, initial: &State) -> Recorder {
         Recorder {
-            wall_origin_ms,
-            time_scale,
+            wall,
             pose: initial.pose,
             path: None,
             sent: 0,
@@ -185,8 +184,7 @@ impl Recorder {
 
     /// The wall-clock time of gateway time `at_ms`.
     fn wall_ms(&self, at_ms: u64) -> u64 {
-        let real = at_ms as f64 / self.time_scale;
-        self.wall_origin_ms.saturating_add(real as u64)
+        self.wall.ms_at(Duration::from_millis(at_ms))
     }
 
     /// The records for one batch of `updates`, after which the state is `state`. A run's end
@@ -463,17 +461,6 @@ enum Work {
     Prune(u64),
 }
 
-fn millis(d: Duration) -> u64 {
-    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
-}
-
-/// Now on the wall clock, ms since the Unix epoch.
-fn wall_now_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, millis)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -527,7 +514,13 @@ mod tests {
     fn a_run_is_recorded_from_its_start_pose_to_its_end_after_its_last_event() {
         let mut state = idle();
         // Twice as fast as real time, from a wall clock at 1 000 000 ms.
-        let mut recorder = Recorder::new(1_000_000, 2.0, &state);
+        let mut recorder = Recorder::new(
+            WallTime {
+                origin_ms: 1_000_000,
+                scale: 2.0,
+            },
+            &state,
+        );
         let start = [run(Phase::Cleaning, 1000, None), event(1000, "started")];
         for u in &start {
             state.apply(u, 10);
@@ -588,7 +581,13 @@ mod tests {
     #[test]
     fn a_run_going_sends_its_path_in_chunks() {
         let mut state = idle();
-        let mut recorder = Recorder::new(0, 1.0, &state);
+        let mut recorder = Recorder::new(
+            WallTime {
+                origin_ms: 0,
+                scale: 1.0,
+            },
+            &state,
+        );
         let start = [run(Phase::Cleaning, 1000, None)];
         state.apply(&start[0], 10);
         recorder.record(&start, &state);

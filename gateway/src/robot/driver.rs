@@ -1195,7 +1195,7 @@ impl Driver {
 
 /// A duration as the protocol's whole milliseconds.
 fn millis(duration: Duration) -> i64 {
-    i64::try_from(duration.as_millis()).unwrap_or(i64::MAX)
+    i64::try_from(crate::clock::millis(duration)).unwrap_or(i64::MAX)
 }
 
 #[cfg(test)]

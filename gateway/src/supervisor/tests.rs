@@ -26,8 +26,10 @@ fn setup() -> Setup {
         start_sonar: "sonar1".to_owned(),
         virtual_clock: false,
         virtual_thermometer: false,
-        wall_origin_ms: WALL_ORIGIN_MS,
-        time_scale: 1.0,
+        wall: WallTime {
+            origin_ms: WALL_ORIGIN_MS,
+            scale: 1.0,
+        },
     }
 }
 
@@ -574,7 +576,10 @@ fn events_carry_the_wall_clock_time_they_happened_at() {
     let mut sup = Supervisor::new(
         config(),
         Setup {
-            time_scale: 4.0,
+            wall: WallTime {
+                origin_ms: WALL_ORIGIN_MS,
+                scale: 4.0,
+            },
             ..setup()
         },
     )
