@@ -800,8 +800,8 @@ async fn the_console_works_out_a_large_saved_maps_preview_in_slices() {
         }
         map.push('\n');
     }
-    std::fs::create_dir_all(dir.join("maps")).expect("maps folder");
-    std::fs::write(dir.join("maps/map-40x40.map"), map).expect("saved map");
+    std::fs::create_dir_all(dir.join("data/maps")).expect("maps folder");
+    std::fs::write(dir.join("data/maps/map-40x40.map"), map).expect("saved map");
     let (_gateway, _driver, desk) = square_room_as_olga(&dir, 40).await;
     // Every 10 ms until the preview is drawn: the longest the page went without answering,
     // and whether the progress line was on screen at one of those moments.

@@ -26,6 +26,10 @@ pub struct Config {
     /// Simulated time runs this many times faster than real time: 1 with a real robot; more
     /// for a quick demo against the built-in room (which then runs at the same scale).
     pub time_scale: f64,
+    /// The folder the gateway keeps what it makes and learns in: the users, the secrets, the
+    /// revoked tokens, the MQTT credentials, `maps_dir` and the history. Each of those given as a relative path is taken
+    /// relative to it (`"."`: the current folder, as before there was one).
+    pub data_dir: PathBuf,
     /// The folder the learned map is saved in (one file per grid size).
     pub maps_dir: PathBuf,
     pub cleaning: CleaningConfig,
@@ -43,6 +47,7 @@ impl Default for Config {
     fn default() -> Self {
         Config {
             time_scale: 1.0,
+            data_dir: PathBuf::from(DEFAULT_DATA_DIR),
             maps_dir: PathBuf::from("maps"),
             cleaning: CleaningConfig::default(),
             room: RoomConfigSection::default(),
@@ -124,6 +129,8 @@ pub struct Overrides {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub time_scale: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    pub data_dir: Option<PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub maps_dir: Option<PathBuf>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub robot: Option<RobotOverride>,
@@ -160,6 +167,10 @@ pub enum ConfigError {
 /// The file read when `--config` is not given, if it exists.
 pub const DEFAULT_FILE: &str = "ddr.toml";
 
+/// Where the gateway's own files go unless told otherwise: a folder of their own, which git
+/// ignores, so running from the repository leaves nothing else behind.
+pub const DEFAULT_DATA_DIR: &str = "data";
+
 impl Config {
     /// Loads the configuration: defaults, then `file` (or `ddr.toml` if it exists), then the
     /// `DDR_` environment, then `overrides`. A named file that is missing is an error.
@@ -180,14 +191,54 @@ impl Config {
         file: figment::providers::Data<Toml>,
         overrides: &Overrides,
     ) -> Result<Config, ConfigError> {
-        let config: Config = Figment::from(Serialized::defaults(Config::default()))
+        let mut config: Config = Figment::from(Serialized::defaults(Config::default()))
             .merge(file)
             .merge(Env::prefixed("DDR_").split("__"))
             .merge(Serialized::defaults(overrides))
             .extract()
             .map_err(|e| ConfigError::Load(Box::new(e)))?;
         config.validate()?;
+        config.place_data();
         Ok(config)
+    }
+
+    /// The files a gateway from before `data_dir` kept in the current folder that are still
+    /// there while the data is kept elsewhere: at start each is warned about, so a user who
+    /// upgraded does not silently get a new operator and new secrets.
+    pub fn data_left_behind(&self) -> Vec<PathBuf> {
+        let here = Path::new(".");
+        if self.data_dir.as_os_str().is_empty() || self.data_dir == here {
+            return Vec::new();
+        }
+        let kept = [
+            &self.web.users_file,
+            &self.web.secret_file,
+            &self.web.revoked_file,
+            &self.mqtt.credentials_file,
+        ];
+        kept.into_iter()
+            .filter_map(|path| path.file_name().map(PathBuf::from))
+            .filter(|old| old.is_file() && !kept.iter().any(|k| k.as_path() == old.as_path()))
+            .collect()
+    }
+
+    /// Puts each data file given as a relative path in `data_dir`.
+    fn place_data(&mut self) {
+        let dir = self.data_dir.clone();
+        let history = self.history.file.as_mut();
+        let paths = [
+            Some(&mut self.maps_dir),
+            Some(&mut self.web.users_file),
+            Some(&mut self.web.secret_file),
+            Some(&mut self.web.revoked_file),
+            Some(&mut self.mqtt.credentials_file),
+            history,
+        ];
+        for path in paths.into_iter().flatten() {
+            if path.is_relative() {
+                *path = dir.join(&*path);
+            }
+        }
     }
 
     /// Checks what serde cannot.
@@ -286,6 +337,41 @@ mod tests {
             Config::default(),
             "keep ddr.example.toml in step with the defaults"
         );
+    }
+
+    #[test]
+    #[allow(clippy::result_large_err)] // figment's Jail decides the closure's error type
+    fn the_gateways_own_files_go_in_the_data_folder_unless_given_elsewhere() {
+        figment::Jail::expect_with(|jail| {
+            let c = Config::load(None, &Overrides::default()).map_err(|e| e.to_string())?;
+            assert_eq!(c.web.users_file, Path::new("data/users.toml"));
+            assert_eq!(c.web.secret_file, Path::new("data/jwt-secret"));
+            assert_eq!(
+                c.mqtt.credentials_file,
+                Path::new("data/mqtt-credentials.toml")
+            );
+            assert_eq!(c.maps_dir, Path::new("data/maps"));
+            assert_eq!(
+                c.web.static_dir,
+                Path::new("static"),
+                "not the gateway's data"
+            );
+            jail.create_file("users.toml", "")?;
+            assert_eq!(c.data_left_behind(), vec![PathBuf::from("users.toml")]);
+            jail.create_file("ddr.toml", "[web]\nusers_file = \"/etc/ddr/users.toml\"\n")?;
+            let overrides = Overrides {
+                data_dir: Some(PathBuf::from(".")),
+                ..Overrides::default()
+            };
+            let c = Config::load(None, &overrides).map_err(|e| e.to_string())?;
+            assert_eq!(c.web.users_file, Path::new("/etc/ddr/users.toml"));
+            assert_eq!(c.maps_dir, Path::new("./maps"));
+            assert!(
+                c.data_left_behind().is_empty(),
+                "the current folder is the data folder"
+            );
+            Ok(())
+        });
     }
 
     #[test]

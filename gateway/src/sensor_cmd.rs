@@ -35,6 +35,10 @@ pub struct Args {
     /// The configuration file, for its `[mqtt]` and `[sensors]` tables (topics, fields, credentials).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The gateway's data folder, where the embedded broker's credentials are (default: from
+    /// the configuration).
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -50,6 +54,7 @@ pub enum SensorKind {
 fn load_config(args: &Args) -> anyhow::Result<Config> {
     let overrides = Overrides {
         mqtt: args.broker.clone().map(|broker| MqttOverride { broker }),
+        data_dir: args.data_dir.clone(),
         ..Overrides::default()
     };
     Ok(Config::load(args.config.as_deref(), &overrides)?)

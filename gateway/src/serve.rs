@@ -38,7 +38,10 @@ pub struct Args {
     /// embedded one.
     #[arg(long)]
     pub broker: Option<String>,
-    /// The folder the learned map is saved in.
+    /// The folder the gateway keeps its own files in (users, secrets, maps; default: data).
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
+    /// The folder the learned map is saved in (relative: within the data folder).
     #[arg(long)]
     pub maps_dir: Option<PathBuf>,
     /// Serve the console and the API on this address (e.g. 0.0.0.0:8080).
@@ -50,6 +53,7 @@ impl Args {
     fn overrides(&self) -> Overrides {
         Overrides {
             time_scale: self.time_scale,
+            data_dir: self.data_dir.clone(),
             maps_dir: self.maps_dir.clone(),
             robot: self.robot.clone().map(|address| RobotOverride { address }),
             mqtt: self.broker.clone().map(|broker| MqttOverride { broker }),
@@ -63,6 +67,15 @@ impl Args {
 /// A second signal during it exits at once.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let config = Config::load(args.config.as_deref(), &args.overrides())?;
+    for file in config.data_left_behind() {
+        // Never moved for the user: the old file may belong to another gateway.
+        tracing::warn!(
+            "{} is in the current folder, but the gateway keeps its data in {}: move it there, \
+             or set data_dir = \".\" to keep using it",
+            file.display(),
+            config.data_dir.display()
+        );
+    }
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     runtime.block_on(async {
         // Listening from the start: a signal that comes while starting up still shuts down

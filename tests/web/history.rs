@@ -368,7 +368,7 @@ fn serve_refused(dir: &Path) -> (std::process::ExitStatus, String) {
 #[test]
 fn the_real_binary_refuses_a_corrupt_or_newer_history_and_leaves_it_untouched() {
     let dir = folder("history-refused");
-    let file = dir.join("maps").join(gateway::history::FILE_NAME);
+    let file = dir.join("data/maps").join(gateway::history::FILE_NAME);
     std::fs::create_dir_all(file.parent().unwrap()).unwrap();
     let garbage: Vec<u8> = (0..10_000u32).map(|i| (i * 13 % 255) as u8).collect();
     std::fs::write(&file, &garbage).unwrap();
@@ -390,7 +390,7 @@ fn the_real_binary_refuses_a_corrupt_or_newer_history_and_leaves_it_untouched() 
     assert!(said.contains("schema version 99, newer"), "{said}");
     assert_eq!(std::fs::read(&file).unwrap(), newer);
     assert!(
-        !dir.join("users.toml").exists(),
+        !dir.join("data/users.toml").exists(),
         "refused before anything else started"
     );
 }

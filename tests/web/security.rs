@@ -485,7 +485,7 @@ async fn logged_out_token_is_refused_after_a_restart() {
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(dir.join("revoked-tokens.json"))
+        let mode = std::fs::metadata(dir.join("data").join("revoked-tokens.json"))
             .unwrap()
             .permissions()
             .mode();
@@ -498,7 +498,7 @@ async fn forged_lifetimes_and_unknown_subjects_are_refused() {
     let dir = folder("forged");
     add_user(&dir, "olga", "operator");
     let gateway = serve(&dir, &[]);
-    let users = gateway::web::users::Users::load(&dir.join("users.toml")).unwrap();
+    let users = gateway::web::users::Users::load(&dir.join("data").join("users.toml")).unwrap();
     let ver = users.find("olga").unwrap().stamp();
     let signer =
         gateway::web::tokens::Tokens::new(SECRET.as_bytes(), std::time::Duration::from_secs(3600));
@@ -617,7 +617,7 @@ fn a_weak_secret_is_refused() {
 async fn the_first_password_stays_out_of_the_logs() {
     let dir = folder("first");
     let gateway = serve(&dir, &[]);
-    let file = dir.join("admin-password");
+    let file = dir.join("data").join("admin-password");
     let line = std::fs::read_to_string(&file).unwrap();
     let password = line.trim().strip_prefix("admin ").unwrap().to_owned();
     #[cfg(unix)]
@@ -630,6 +630,37 @@ async fn the_first_password_stays_out_of_the_logs() {
     let log = gateway.log();
     assert!(log.iter().any(|l| l.contains("admin-password")), "{log:#?}");
     assert!(log.iter().all(|l| !l.contains(&password)));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_gateway_keeps_its_files_in_the_data_folder_and_warns_of_ones_left_behind() {
+    let dir = folder("data-dir");
+    // A users file from before the data folder, in the folder the gateway runs in.
+    std::fs::write(dir.join("users.toml"), "").unwrap();
+    let gateway = serve(&dir, &[]);
+    let password = std::fs::read_to_string(dir.join("data/admin-password")).unwrap();
+    let password = password.trim().strip_prefix("admin ").unwrap().to_owned();
+    token(&gateway, "admin", &password).await;
+    let mut here: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    here.sort();
+    assert_eq!(
+        here,
+        ["data", "users.toml"],
+        "nothing else beside the data folder"
+    );
+    for file in ["users.toml", "mqtt-credentials.toml", "maps"] {
+        assert!(dir.join("data").join(file).exists(), "{file}");
+    }
+    assert_eq!(std::fs::read_to_string(dir.join("users.toml")).unwrap(), "");
+    let log = gateway.log();
+    assert!(
+        log.iter()
+            .any(|l| l.contains("users.toml is in the current folder")),
+        "{log:#?}"
+    );
 }
 
 /// Whether a client logging in as `login` gets a CONNACK from the broker at `addr`.
@@ -661,12 +692,12 @@ async fn anonymous_broker_clients_are_refused() {
     let listen = format!("127.0.0.1:{port}");
     let gateway = serve(&dir, &[("DDR_MQTT__EMBEDDED_LISTEN", &listen)]);
     let addr: SocketAddr = listen.parse().unwrap();
-    let text = std::fs::read_to_string(dir.join("mqtt-credentials.toml")).unwrap();
+    let text = std::fs::read_to_string(dir.join("data").join("mqtt-credentials.toml")).unwrap();
     let credentials: gateway::mqtt::Credentials = toml::from_str(&text).unwrap();
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(dir.join("mqtt-credentials.toml"))
+        let mode = std::fs::metadata(dir.join("data").join("mqtt-credentials.toml"))
             .unwrap()
             .permissions()
             .mode();
@@ -730,7 +761,7 @@ fn concurrent_user_edits_are_not_lost() {
     for mut run in runs {
         assert!(run.wait().unwrap().success());
     }
-    let users = gateway::web::users::Users::load(&dir.join("users.toml")).unwrap();
+    let users = gateway::web::users::Users::load(&dir.join("data").join("users.toml")).unwrap();
     assert_eq!(users.list().len(), 8, "{:?}", users.list());
 }
 
@@ -967,8 +998,9 @@ async fn the_data_folder_is_readable_by_the_gateway_s_user_only() {
             .mode()
             & 0o777
     };
-    let data = dir.join("maps");
-    assert_eq!(mode(&data), 0o700, "the data folder");
+    let data = dir.join("data").join("maps");
+    assert_eq!(mode(&dir.join("data")), 0o700, "the data folder");
+    assert_eq!(mode(&data), 0o700, "the maps folder");
     for file in [
         "history.sqlite3",
         "history.sqlite3-wal",
@@ -977,7 +1009,7 @@ async fn the_data_folder_is_readable_by_the_gateway_s_user_only() {
         assert_eq!(mode(&data.join(file)), 0o600, "{file}");
     }
     for file in ["users.toml", "users.toml.lock"] {
-        assert_eq!(mode(&dir.join(file)), 0o600, "{file}");
+        assert_eq!(mode(&dir.join("data").join(file)), 0o600, "{file}");
     }
     drop(gateway);
 }

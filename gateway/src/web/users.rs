@@ -534,6 +534,9 @@ pub struct Args {
     /// The configuration file (default: ddr.toml in the current folder, if there is one).
     #[arg(long, env = "DDR_CONFIG", global = true)]
     pub config: Option<PathBuf>,
+    /// The gateway's data folder, as for `ddr serve` (default: from the configuration).
+    #[arg(long, global = true)]
+    pub data_dir: Option<PathBuf>,
     #[command(subcommand)]
     pub action: Action,
 }
@@ -605,7 +608,11 @@ pub fn run(args: Args) -> anyhow::Result<std::process::ExitCode> {
     let path = match args.users {
         Some(path) => path,
         None => {
-            crate::config::Config::load(args.config.as_deref(), &Default::default())?
+            let overrides = crate::config::Overrides {
+                data_dir: args.data_dir.clone(),
+                ..Default::default()
+            };
+            crate::config::Config::load(args.config.as_deref(), &overrides)?
                 .web
                 .users_file
         }
