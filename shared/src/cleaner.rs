@@ -31,8 +31,9 @@
 //!    weighed too: the rest of the round is driven from each of the nearest few by that order,
 //!    and the one that ends soonest goes next (a rollout, as on a saved map below).
 //! 4. **Finish.** Then it drives to the end-point and finishes [`Outcome::Completed`], with the
-//!    map to save; if the end-point cannot be reached, it finishes
-//!    [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
+//!    map to save. If the end-point cannot be reached, the obstacles this run found on the
+//!    shortest way to it are tried once more (a moving obstacle may have gone); only then does
+//!    it finish [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
 //!
 //! A tile that blocks a third time in one run becomes `x` at once, so a robot among obstacles
 //! that keep moving still finishes.
@@ -169,6 +170,9 @@ pub struct Cleaner {
     trial: bool,
     /// Whether this run started from a saved map, so the map is worth driving ahead on.
     known: bool,
+    /// Per tile, whether it was reopened this run on the way to an end-point that seemed cut
+    /// off (see [`Self::reopen_towards_end`]): once a tile at most, so the run ends.
+    reopened: Vec<bool>,
     /// Whether no `0` tile or saved obstacle to try can be reached: found by a search that
     /// found none, and kept until the robot gets onto a tile that was blocked, the only way to
     /// open a way to more. Spares every step of a recheck round a search of the whole room.
@@ -276,6 +280,7 @@ impl Cleaner {
             tour_index: vec![0; blocks.len()],
             bumped_from: vec![NO_TILE; blocks.len()],
             unconfirmed: vec![false; blocks.len()],
+            reopened: vec![false; blocks.len()],
             flood: Flood::default(),
             vertical: false,
             forced: None,
@@ -414,6 +419,7 @@ impl Cleaner {
         self.blocks.fill(0);
         self.bumped_from.fill(NO_TILE);
         self.unconfirmed.fill(false);
+        self.reopened.fill(false);
         self.vertical = false;
         self.known = saved.is_some();
         self.exhausted = false;
@@ -534,9 +540,65 @@ impl Cleaner {
             if self.plan_to(Goal::Tile(end)) {
                 continue;
             }
+            if self.reopen_towards_end(out) {
+                continue;
+            }
             self.finish(Outcome::EndUnreachable, out);
             return;
         }
+    }
+
+    /// Before the end-point counts as unreachable, the obstacles this run found on the
+    /// shortest way to it (as if they were free) are tried once more, as `p`: a moving obstacle
+    /// bumped into on a tile three times, or a tile found blocked while the robot was not where
+    /// it was believed, may be free now. Saved obstacles, and tiles reopened before, are not.
+    /// Whether any was reopened.
+    fn reopen_towards_end(&mut self, out: &mut Vec<Output>) -> bool {
+        let may_reopen = |c: &Cleaner, pos: Pos| {
+            let i = c.map.index(pos);
+            c.map.get(pos) == Some(Tile::Obstacle) && c.blocks[i] > 0 && !c.reopened[i]
+        };
+        let mut free = self.map.clone();
+        let candidates: Vec<Pos> = self
+            .map
+            .iter()
+            .map(|(pos, _)| pos)
+            .filter(|&pos| may_reopen(self, pos))
+            .collect();
+        if candidates.is_empty() {
+            return false;
+        }
+        for &pos in &candidates {
+            free.set(pos, Tile::Cleaned);
+        }
+        let end = self.map.end();
+        let path = match self
+            .planner
+            .plan(&free, self.pose, Goal::Tile(end), passable)
+        {
+            Some((_, path)) => path.to_vec(),
+            None => return false,
+        };
+        let (width, height) = (self.map.width(), self.map.height());
+        let mut pose = self.pose;
+        let mut reopened = false;
+        for action in path {
+            let Some(next) = pose.after(action, width, height) else {
+                break;
+            };
+            pose = next;
+            if may_reopen(self, pose.pos) {
+                let i = self.map.index(pose.pos);
+                self.reopened[i] = true;
+                self.set(pose.pos, Tile::Rechecking, out);
+                reopened = true;
+            }
+        }
+        if reopened {
+            self.exhausted = false;
+            self.plan_tour();
+        }
+        reopened
     }
 
     /// Plans one step to a neighbour still to visit. A saved obstacle beside the robot goes
@@ -1175,6 +1237,63 @@ mod tests {
                 Input::Done
             };
             out = c.handle(input).unwrap();
+        }
+        panic!("the run did not end: {:?}", c.map());
+    }
+
+    #[test]
+    fn r_avoid_mobile_an_end_point_cut_off_by_what_this_run_found_is_tried_again_before_giving_up()
+    {
+        // A corridor one tile wide; a cat sits on its third tile for the first two bumps.
+        let cat = Pos::new(0, 2);
+        let mut c = Cleaner::new(1, 4).unwrap();
+        let mut out = c.handle(Input::Start { saved: None }).unwrap();
+        let mut bumps = 0;
+        for _ in 0..100 {
+            if let Some(Output::Finished { outcome, .. }) =
+                out.iter().find(|o| matches!(o, Output::Finished { .. }))
+            {
+                assert_eq!(*outcome, Outcome::Completed, "{:?}", c.map());
+                assert_eq!(bumps, 2);
+                assert_eq!(c.map().get(cat), Some(Tile::Cleaned));
+                return;
+            }
+            let pose = c.pose();
+            let into_cat = c.pending() == Some(Action::Forward)
+                && pose.pos.step(pose.heading, 1, 4) == Some(cat);
+            out = if into_cat && bumps < 2 {
+                bumps += 1;
+                c.handle(Input::Blocked).unwrap()
+            } else {
+                c.handle(Input::Done).unwrap()
+            };
+        }
+        panic!("the run did not end: {:?}", c.map());
+    }
+
+    #[test]
+    fn r_end_an_end_point_walled_off_by_obstacles_that_stay_is_unreachable_in_the_end() {
+        let wall = Pos::new(0, 2);
+        let mut c = Cleaner::new(1, 4).unwrap();
+        let mut out = c.handle(Input::Start { saved: None }).unwrap();
+        for _ in 0..100 {
+            if let Some(Output::Finished { outcome, .. }) =
+                out.iter().find(|o| matches!(o, Output::Finished { .. }))
+            {
+                assert_eq!(*outcome, Outcome::EndUnreachable);
+                assert_eq!(c.map().get(wall), Some(Tile::Obstacle));
+                return;
+            }
+            let pose = c.pose();
+            let into_wall = c.pending() == Some(Action::Forward)
+                && pose.pos.step(pose.heading, 1, 4) == Some(wall);
+            out = c
+                .handle(if into_wall {
+                    Input::Blocked
+                } else {
+                    Input::Done
+                })
+                .unwrap();
         }
         panic!("the run did not end: {:?}", c.map());
     }

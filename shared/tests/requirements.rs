@@ -260,6 +260,12 @@ fn r_avoid_mobile_a_p_tile_that_blocks_again_becomes_x() {
     assert_eq!(acts(&out), [Action::Forward]);
     let out = cleaner.handle(Input::Blocked).unwrap();
     assert_eq!(tiles(&out), vec![(Pos::new(1, 0), Tile::Obstacle)]);
+    // It cuts the end-point off: before giving up, tried once more (a mover may have gone).
+    let out = cleaner.handle(Input::Done).unwrap();
+    assert_eq!(tiles(&out), vec![(Pos::new(1, 0), Tile::Rechecking)]);
+    assert_eq!(acts(&out), [Action::Forward]);
+    let out = cleaner.handle(Input::Blocked).unwrap();
+    assert_eq!(tiles(&out), vec![(Pos::new(1, 0), Tile::Obstacle)]);
     let out = cleaner.handle(Input::Done).unwrap();
     assert!(out.contains(&Output::Finished {
         outcome: Outcome::EndUnreachable,
