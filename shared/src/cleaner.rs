@@ -136,6 +136,11 @@ pub enum CleanerError {
 /// Blocks of one tile after which it is taken for an obstacle without a recheck.
 const BLOCKS_TO_OBSTACLE: u8 = 3;
 
+/// How many times a tile on the way to an end-point that seems cut off is tried again when it
+/// was free earlier in the run: a cat that sweeps across the only way through is passed on one
+/// of these, a table is not tried more than once.
+const REOPEN_MOVING: u8 = 3;
+
 /// The cleaner. See the [module documentation](self) for how it cleans.
 #[derive(Clone, Debug)]
 pub struct Cleaner {
@@ -170,9 +175,12 @@ pub struct Cleaner {
     trial: bool,
     /// Whether this run started from a saved map, so the map is worth driving ahead on.
     known: bool,
-    /// Per tile, whether it was reopened this run on the way to an end-point that seemed cut
-    /// off (see [`Self::reopen_towards_end`]): once a tile at most, so the run ends.
-    reopened: Vec<bool>,
+    /// Per tile, how often it was reopened this run on the way to an end-point that seemed
+    /// cut off (see [`Self::reopen_towards_end`]): a bounded number of times, so the run ends.
+    reopened: Vec<u8>,
+    /// Per tile, whether it was free this run before something blocked it: what blocks it
+    /// moves, so it is worth trying again more often than a table.
+    was_free: Vec<bool>,
     /// Whether no `0` tile or saved obstacle to try can be reached: found by a search that
     /// found none, and kept until the robot gets onto a tile that was blocked, the only way to
     /// open a way to more. Spares every step of a recheck round a search of the whole room.
@@ -280,7 +288,8 @@ impl Cleaner {
             tour_index: vec![0; blocks.len()],
             bumped_from: vec![NO_TILE; blocks.len()],
             unconfirmed: vec![false; blocks.len()],
-            reopened: vec![false; blocks.len()],
+            reopened: vec![0; blocks.len()],
+            was_free: vec![false; blocks.len()],
             flood: Flood::default(),
             vertical: false,
             forced: None,
@@ -419,7 +428,8 @@ impl Cleaner {
         self.blocks.fill(0);
         self.bumped_from.fill(NO_TILE);
         self.unconfirmed.fill(false);
-        self.reopened.fill(false);
+        self.reopened.fill(0);
+        self.was_free.fill(false);
         self.vertical = false;
         self.known = saved.is_some();
         self.exhausted = false;
@@ -496,6 +506,9 @@ impl Cleaner {
             }
             self.blocks[i] = self.blocks[i].saturating_add(1);
             let was = self.map.get(ahead);
+            if was == Some(Tile::Cleaned) {
+                self.was_free[i] = true;
+            }
             let tile = if was == Some(Tile::Rechecking) || self.blocks[i] >= BLOCKS_TO_OBSTACLE {
                 Tile::Obstacle
             } else {
@@ -551,12 +564,14 @@ impl Cleaner {
     /// Before the end-point counts as unreachable, the obstacles this run found on the
     /// shortest way to it (as if they were free) are tried once more, as `p`: a moving obstacle
     /// bumped into on a tile three times, or a tile found blocked while the robot was not where
-    /// it was believed, may be free now. Saved obstacles, and tiles reopened before, are not.
+    /// it was believed, may be free now. Saved obstacles are not; a tile is reopened once, or
+    /// [`REOPEN_MOVING`] times if it was free earlier in the run (what blocks it moves).
     /// Whether any was reopened.
     fn reopen_towards_end(&mut self, out: &mut Vec<Output>) -> bool {
         let may_reopen = |c: &Cleaner, pos: Pos| {
             let i = c.map.index(pos);
-            c.map.get(pos) == Some(Tile::Obstacle) && c.blocks[i] > 0 && !c.reopened[i]
+            let most = if c.was_free[i] { REOPEN_MOVING } else { 1 };
+            c.map.get(pos) == Some(Tile::Obstacle) && c.blocks[i] > 0 && c.reopened[i] < most
         };
         let mut free = self.map.clone();
         let candidates: Vec<Pos> = self
@@ -589,7 +604,7 @@ impl Cleaner {
             pose = next;
             if may_reopen(self, pose.pos) {
                 let i = self.map.index(pose.pos);
-                self.reopened[i] = true;
+                self.reopened[i] += 1;
                 self.set(pose.pos, Tile::Rechecking, out);
                 reopened = true;
             }
@@ -1262,6 +1277,40 @@ mod tests {
             let into_cat = c.pending() == Some(Action::Forward)
                 && pose.pos.step(pose.heading, 1, 4) == Some(cat);
             out = if into_cat && bumps < 2 {
+                bumps += 1;
+                c.handle(Input::Blocked).unwrap()
+            } else {
+                c.handle(Input::Done).unwrap()
+            };
+        }
+        panic!("the run did not end: {:?}", c.map());
+    }
+
+    #[test]
+    fn r_avoid_mobile_a_cat_that_sits_on_the_way_to_the_end_for_a_while_is_waited_out() {
+        // 3×3: after the robot has cleaned (2, 1), a cat comes to sit on it and on (1, 2), both
+        // ways to the end-point, for the next `stays` bumps, then leaves.
+        let ways = [Pos::new(2, 1), Pos::new(1, 2)];
+        let mut c = Cleaner::new(3, 3).unwrap();
+        let mut out = c.handle(Input::Start { saved: None }).unwrap();
+        let stays = 7;
+        let mut bumps = 0;
+        for _ in 0..300 {
+            if let Some(Output::Finished { outcome, .. }) =
+                out.iter().find(|o| matches!(o, Output::Finished { .. }))
+            {
+                assert_eq!(*outcome, Outcome::Completed, "{:?}", c.map());
+                assert!(bumps >= stays, "{bumps}");
+                return;
+            }
+            let pose = c.pose();
+            let cat_came = c.map().get(ways[0]) != Some(Tile::Uncleaned);
+            let into_cat = c.pending() == Some(Action::Forward)
+                && pose
+                    .pos
+                    .step(pose.heading, 3, 3)
+                    .is_some_and(|p| ways.contains(&p));
+            out = if cat_came && into_cat && bumps < stays {
                 bumps += 1;
                 c.handle(Input::Blocked).unwrap()
             } else {
