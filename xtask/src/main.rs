@@ -6,10 +6,14 @@
 //!   it, with the web app manifest, its icons and the service worker (given the build's file
 //!   list). `wasm-opt` shrinks the wasm further when one that understands it is on PATH.
 //! - `run` builds the console, then runs `ddr` in release with the arguments given.
+//! - `layers` reads the gateway's sources and reports its import circles, its public items and
+//!   its largest files (see [`layers`]).
 //!
 //! Both first make sure the active toolchain has the `wasm32-unknown-unknown` target: rustup
 //! adds `rust-toolchain.toml`'s targets only when it installs the toolchain itself, so a
 //! toolchain that was already there often lacks it.
+
+mod layers;
 
 use anyhow::{bail, Context, Result};
 use blake2::{Blake2s256, Digest};
@@ -28,6 +32,15 @@ enum Task {
     Run {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
+    },
+    /// Report a crate's import circles, public items and largest files, from its sources.
+    Layers {
+        /// The source folder to read.
+        #[arg(long, default_value = "gateway/src")]
+        src: PathBuf,
+        /// How many of the largest files to list.
+        #[arg(long, default_value_t = 10)]
+        largest: usize,
     },
 }
 
@@ -62,6 +75,15 @@ fn run(task: Task) -> Result<ExitCode> {
     match task {
         Task::Console(args) => {
             console(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Task::Layers { src, largest } => {
+            let src = if src.is_relative() {
+                root().join(src)
+            } else {
+                src
+            };
+            layers::report(&layers::read(&src)?, largest);
             Ok(ExitCode::SUCCESS)
         }
         Task::Run { args } => {
