@@ -1256,34 +1256,48 @@ mod tests {
         panic!("the run did not end: {:?}", c.map());
     }
 
+    /// Answers `c` until its run ends: a forward move into a tile `blocks` says is blocked
+    /// (given the cleaner, which may be asked what it has cleaned) is blocked, every other
+    /// action done. The outcome.
+    fn finish_with(
+        c: &mut Cleaner,
+        mut out: Vec<Output>,
+        mut blocks: impl FnMut(&Cleaner, Pos) -> bool,
+    ) -> Outcome {
+        for _ in 0..500 {
+            if let Some(Output::Finished { outcome, .. }) =
+                out.iter().find(|o| matches!(o, Output::Finished { .. }))
+            {
+                return *outcome;
+            }
+            let pose = c.pose();
+            let (w, h) = (c.map().width(), c.map().height());
+            let ahead = pose.pos.step(pose.heading, w, h);
+            let blocked =
+                c.pending() == Some(Action::Forward) && ahead.is_some_and(|ahead| blocks(c, ahead));
+            out = c
+                .handle(if blocked { Input::Blocked } else { Input::Done })
+                .unwrap();
+        }
+        panic!("the run did not end: {:?}", c.map());
+    }
+
     #[test]
     fn r_avoid_mobile_an_end_point_cut_off_by_what_this_run_found_is_tried_again_before_giving_up()
     {
         // A corridor one tile wide; a cat sits on its third tile for the first two bumps.
         let cat = Pos::new(0, 2);
         let mut c = Cleaner::new(1, 4).unwrap();
-        let mut out = c.handle(Input::Start { saved: None }).unwrap();
+        let out = c.handle(Input::Start { saved: None }).unwrap();
         let mut bumps = 0;
-        for _ in 0..100 {
-            if let Some(Output::Finished { outcome, .. }) =
-                out.iter().find(|o| matches!(o, Output::Finished { .. }))
-            {
-                assert_eq!(*outcome, Outcome::Completed, "{:?}", c.map());
-                assert_eq!(bumps, 2);
-                assert_eq!(c.map().get(cat), Some(Tile::Cleaned));
-                return;
-            }
-            let pose = c.pose();
-            let into_cat = c.pending() == Some(Action::Forward)
-                && pose.pos.step(pose.heading, 1, 4) == Some(cat);
-            out = if into_cat && bumps < 2 {
-                bumps += 1;
-                c.handle(Input::Blocked).unwrap()
-            } else {
-                c.handle(Input::Done).unwrap()
-            };
-        }
-        panic!("the run did not end: {:?}", c.map());
+        let outcome = finish_with(&mut c, out, |_, ahead| {
+            let blocked = ahead == cat && bumps < 2;
+            bumps += usize::from(blocked);
+            blocked
+        });
+        assert_eq!(outcome, Outcome::Completed, "{:?}", c.map());
+        assert_eq!(bumps, 2);
+        assert_eq!(c.map().get(cat), Some(Tile::Cleaned));
     }
 
     #[test]
@@ -1292,59 +1306,27 @@ mod tests {
         // ways to the end-point, for the next `stays` bumps, then leaves.
         let ways = [Pos::new(2, 1), Pos::new(1, 2)];
         let mut c = Cleaner::new(3, 3).unwrap();
-        let mut out = c.handle(Input::Start { saved: None }).unwrap();
+        let out = c.handle(Input::Start { saved: None }).unwrap();
         let stays = 7;
         let mut bumps = 0;
-        for _ in 0..300 {
-            if let Some(Output::Finished { outcome, .. }) =
-                out.iter().find(|o| matches!(o, Output::Finished { .. }))
-            {
-                assert_eq!(*outcome, Outcome::Completed, "{:?}", c.map());
-                assert!(bumps >= stays, "{bumps}");
-                return;
-            }
-            let pose = c.pose();
+        let outcome = finish_with(&mut c, out, |c, ahead| {
             let cat_came = c.map().get(ways[0]) != Some(Tile::Uncleaned);
-            let into_cat = c.pending() == Some(Action::Forward)
-                && pose
-                    .pos
-                    .step(pose.heading, 3, 3)
-                    .is_some_and(|p| ways.contains(&p));
-            out = if cat_came && into_cat && bumps < stays {
-                bumps += 1;
-                c.handle(Input::Blocked).unwrap()
-            } else {
-                c.handle(Input::Done).unwrap()
-            };
-        }
-        panic!("the run did not end: {:?}", c.map());
+            let blocked = cat_came && ways.contains(&ahead) && bumps < stays;
+            bumps += usize::from(blocked);
+            blocked
+        });
+        assert_eq!(outcome, Outcome::Completed, "{:?}", c.map());
+        assert!(bumps >= stays, "{bumps}");
     }
 
     #[test]
     fn r_end_an_end_point_walled_off_by_obstacles_that_stay_is_unreachable_in_the_end() {
         let wall = Pos::new(0, 2);
         let mut c = Cleaner::new(1, 4).unwrap();
-        let mut out = c.handle(Input::Start { saved: None }).unwrap();
-        for _ in 0..100 {
-            if let Some(Output::Finished { outcome, .. }) =
-                out.iter().find(|o| matches!(o, Output::Finished { .. }))
-            {
-                assert_eq!(*outcome, Outcome::EndUnreachable);
-                assert_eq!(c.map().get(wall), Some(Tile::Obstacle));
-                return;
-            }
-            let pose = c.pose();
-            let into_wall = c.pending() == Some(Action::Forward)
-                && pose.pos.step(pose.heading, 1, 4) == Some(wall);
-            out = c
-                .handle(if into_wall {
-                    Input::Blocked
-                } else {
-                    Input::Done
-                })
-                .unwrap();
-        }
-        panic!("the run did not end: {:?}", c.map());
+        let out = c.handle(Input::Start { saved: None }).unwrap();
+        let outcome = finish_with(&mut c, out, |_, ahead| ahead == wall);
+        assert_eq!(outcome, Outcome::EndUnreachable);
+        assert_eq!(c.map().get(wall), Some(Tile::Obstacle));
     }
 
     #[test]
