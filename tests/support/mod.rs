@@ -186,6 +186,16 @@ pub async fn wait_ended(system: &System) -> State {
     wait_for(system, "the run to end", |s| s.run.phase == Phase::Ended).await
 }
 
+/// Publishes `celsius` as the thermometer, as a real one would, and waits until the system
+/// has it.
+pub async fn thermometer_reads(system: &System, mqtt: &Publisher, celsius: f64) -> State {
+    mqtt.publish("ddr/sensors/thermometer", &celsius.to_string());
+    wait_for(system, "the temperature", |s| {
+        s.conditions.temperature == Some(celsius)
+    })
+    .await
+}
+
 /// Publishes on the system's broker, as `mosquitto_pub` would.
 pub struct Publisher {
     session: gateway::mqtt::MqttSession,

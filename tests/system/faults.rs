@@ -257,11 +257,7 @@ async fn fault_a_refused_start_touches_no_file_a_corrupt_map_stays_where_it_is()
     let system = start(calm_config(&dir)).await;
     wait_ready(&system).await;
     let mqtt = Publisher::connect(&system).await;
-    mqtt.publish("ddr/sensors/thermometer", "30");
-    wait_for(&system, "too hot", |s| {
-        s.conditions.temperature == Some(30.0)
-    })
-    .await;
+    thermometer_reads(&system, &mqtt, 30.0).await;
     let refused = system.app.start("alice").await;
     assert!(
         matches!(refused, Err(gateway::app::StartError::Refused(_))),

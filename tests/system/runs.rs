@@ -196,11 +196,7 @@ async fn r_temp_ok_and_r_time_ok_start_needs_both() {
     let system = start(config(&dir)).await;
     wait_ready(&system).await;
     let mqtt = Publisher::connect(&system).await;
-    mqtt.publish("ddr/sensors/thermometer", "30");
-    wait_for(&system, "too hot", |s| {
-        s.conditions.temperature == Some(30.0)
-    })
-    .await;
+    thermometer_reads(&system, &mqtt, 30.0).await;
     mqtt.publish("ddr/sensors/clock", "12:00");
     wait_for(&system, "out of hours", |s| !s.conditions.time_ok).await;
     match system.app.start("alice").await {
