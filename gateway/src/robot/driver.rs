@@ -239,23 +239,26 @@ impl Tracker {
             if let Some(seen) = self.visited.get_mut(i) {
                 *seen = true;
             }
-            let most = self.visited.len();
-            for tiles in &mut self.since_fix {
-                if tiles.len() < most && tiles.last() != Some(&pose.pos) {
-                    tiles.push(pose.pos);
-                }
+            self.note_since_fix(pose.pos);
+        }
+    }
+
+    /// Notes `pos` among the tiles since the last fix on each axis: a tile entered, or one
+    /// found blocked by where the robot was believed, in doubt if a fix finds it far off.
+    fn note_since_fix(&mut self, pos: Pos) {
+        let most = self.visited.len();
+        for tiles in &mut self.since_fix {
+            if tiles.len() < most && tiles.last() != Some(&pos) {
+                tiles.push(pos);
             }
         }
     }
 
-    /// Notes that a forward move was blocked short of `ahead`: a tile found blocked by where
-    /// the robot was believed, in doubt with the tiles entered if a fix finds it far off.
-    fn bumped(&mut self, ahead: Pos) {
-        let most = self.visited.len();
-        for tiles in &mut self.since_fix {
-            if tiles.len() < most && tiles.last() != Some(&ahead) {
-                tiles.push(ahead);
-            }
+    /// Notes that the robot was not on `pos` after all.
+    fn unvisit(&mut self, pos: Pos) {
+        let i = self.index(pos);
+        if let Some(seen) = self.visited.get_mut(i) {
+            *seen = false;
         }
     }
 
@@ -290,11 +293,8 @@ impl Tracker {
                 }
             })
             .collect();
-        for pos in &tiles {
-            let j = self.index(*pos);
-            if let Some(seen) = self.visited.get_mut(j) {
-                *seen = false;
-            }
+        for &pos in &tiles {
+            self.unvisit(pos);
         }
         (!tiles.is_empty()).then_some(tiles)
     }
@@ -414,9 +414,10 @@ impl Driver {
     /// follows the speed learned (its robot steps once a frame, about 15 steps a tile at the
     /// original's default speed): a tenth of a tile's time is about one and a half frames.
     fn turn_frames(&self) -> Duration {
-        match &self.tracker {
-            Some(_) => self.tile_time() / 10,
-            None => Duration::ZERO,
+        if self.tracker.is_some() {
+            self.tile_time() / 10
+        } else {
+            Duration::ZERO
         }
     }
 
@@ -828,7 +829,7 @@ impl Driver {
                 }
                 if !wall {
                     if let Some(ahead) = ahead {
-                        tracker.bumped(ahead);
+                        tracker.note_since_fix(ahead);
                     }
                     // The obstacle's edge is unknown; the robot got no further than a tile and
                     // a half, less the clearance the obstacle keeps.
@@ -874,11 +875,8 @@ impl Driver {
                         pose.pos
                             .step(pose.heading.opposite(), geometry.tiles.0, geometry.tiles.1);
                     if let (Some(back), Some(tracker)) = (back, self.tracker.as_mut()) {
-                        let i = tracker.index(pose.pos);
-                        if let Some(seen) = tracker.visited.get_mut(i) {
-                            *seen = false;
-                        }
-                        tracker.bumped(pose.pos);
+                        tracker.unvisit(pose.pos);
+                        tracker.note_since_fix(pose.pos);
                         tracker.pose = Some(Pose {
                             pos: back,
                             heading: pose.heading,
