@@ -9,13 +9,12 @@
 //! ```
 
 use gateway::clock::WallTime;
-use gateway::config::CleaningConfig;
 use gateway::history::sqlite::{SqliteReader, SqliteStore};
 use gateway::history::{FinishedRun, HistoryReader, HistoryStore, Record, Recorder, Writer};
-use gateway::maps::Loaded;
-use gateway::robot::{RobotEvent, RobotRequest, Sonar, SonarReading};
-use gateway::sensors::{Reading, SensorReading};
-use gateway::supervisor::{Input, Output, Setup, Supervisor};
+use gateway::supervisor::{
+    CleaningConfig, Input, Loaded, Output, Reading, RobotEvent, RobotRequest, SensorReading, Setup,
+    Sonar, SonarReading, Supervisor,
+};
 use shared::state::{EndReason, Level, LogEntry};
 use shared::Action;
 use shared::{Heading, Pos, Pose, Tile, TileMap};

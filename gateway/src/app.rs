@@ -8,19 +8,22 @@
 //! reaches it through an [`AppHandle`]: start, stop, and a stream of state.
 
 use crate::clock::Clock;
-use crate::config::CleaningConfig;
-use crate::history::{HistoryNews, HistoryReader, Recorder, Writer};
-use crate::lamp::BlinkerCommand;
+use crate::history::{HistoryReader, Recorder, Writer};
 use crate::maps::MapStore;
-use crate::robot::{RobotEvent, RobotRequest};
-use crate::sensors::SensorReading;
-use crate::supervisor::{Answer, Input, Output, Supervisor};
+use crate::supervisor::{
+    Answer, BlinkerCommand, BridgeHealth, CleaningConfig, HistoryNews, Input, Loaded, Output,
+    RobotEvent, RobotRequest, SensorReading, Setup, Supervisor,
+};
 pub use crate::supervisor::{StartError, StopError};
 use shared::state::{State, Update};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
+
+/// The longest the shutdown waits for a task's last words (alarm, lamp off, state; real
+/// time).
+pub const LAST_WORDS: Duration = Duration::from_secs(5);
 
 /// How often conditions are re-judged while nothing else happens (simulated time).
 const TICK: Duration = Duration::from_millis(200);
@@ -124,7 +127,7 @@ pub struct Parts {
     pub blinker: mpsc::Sender<BlinkerCommand>,
     pub lamp: watch::Receiver<bool>,
     /// The Hue adapter's news of the bridge, when one is configured.
-    pub bridge: Option<watch::Receiver<crate::lamp::hue::BridgeHealth>>,
+    pub bridge: Option<watch::Receiver<BridgeHealth>>,
     /// Where runs and events are recorded and read back from; `None`: the history is off.
     pub history: Option<(Writer, Arc<dyn HistoryReader>)>,
 }
@@ -133,7 +136,7 @@ pub struct Parts {
 /// its last requests (the robot's alarm, the lamp off) are on their way.
 pub fn spawn(
     cleaning: CleaningConfig,
-    setup: crate::supervisor::Setup,
+    setup: Setup,
     store: MapStore,
     parts: Parts,
     clock: Clock,
@@ -209,7 +212,7 @@ impl App {
         robot_events: mpsc::Receiver<RobotEvent>,
         mut sensors: mpsc::Receiver<SensorReading>,
         mut lamp: watch::Receiver<bool>,
-        mut bridge: Option<watch::Receiver<crate::lamp::hue::BridgeHealth>>,
+        mut bridge: Option<watch::Receiver<BridgeHealth>>,
         shutdown: CancellationToken,
     ) {
         let mut robot_events = Some(robot_events);
@@ -235,9 +238,9 @@ impl App {
                             let store = self.store.clone();
                             tokio::task::spawn_blocking(move || store.load())
                                 .await
-                                .unwrap_or(crate::maps::Loaded::None)
+                                .unwrap_or(Loaded::None)
                         } else {
-                            crate::maps::Loaded::None
+                            Loaded::None
                         };
                         Input::Start { by, saved }
                     }
@@ -383,9 +386,7 @@ impl App {
 }
 
 /// The bridge's next report; `None` once the adapter has ended.
-async fn next_report(
-    bridge: &mut Option<watch::Receiver<crate::lamp::hue::BridgeHealth>>,
-) -> Option<crate::lamp::hue::BridgeHealth> {
+async fn next_report(bridge: &mut Option<watch::Receiver<BridgeHealth>>) -> Option<BridgeHealth> {
     match bridge {
         Some(rx) => match rx.changed().await {
             Ok(()) => Some(rx.borrow_and_update().clone()),

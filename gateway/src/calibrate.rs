@@ -21,8 +21,9 @@
 use crate::clock::Clock;
 use crate::config::{Config, Overrides, RobotOverride, DEFAULT_FILE};
 use crate::files::{write_atomic, Access};
-use crate::robot::{self, RobotConfig, RobotEvent, RobotLink, RobotRequest, Sonar};
+use crate::robot::{self, RobotConfig, RobotLink};
 use crate::room::{self, RoomConfig};
+use crate::supervisor::{RobotEvent, RobotRequest, Sonar};
 use anyhow::Context;
 use shared::{Action, Heading, Pos, Pose};
 use std::path::{Path, PathBuf};

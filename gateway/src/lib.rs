@@ -34,6 +34,7 @@ pub mod lamp;
 pub mod maps;
 pub mod metrics;
 pub mod mqtt;
+pub mod observers;
 pub mod protocol;
 pub mod robot;
 pub mod room;

@@ -5,6 +5,7 @@
 //! is reported and moved aside, and the run starts from an empty map.
 
 use crate::files::{write_atomic, Access};
+use crate::supervisor::Loaded;
 use shared::{mapfile, TileMap};
 use std::fs;
 use std::io;
@@ -16,19 +17,6 @@ pub struct MapStore {
     dir: PathBuf,
     width: u16,
     height: u16,
-}
-
-/// What loading found.
-#[derive(Debug)]
-pub enum Loaded {
-    /// No map saved yet.
-    None,
-    Map(TileMap),
-    /// The file was unusable and has been moved to `moved_to`.
-    Corrupt {
-        problem: String,
-        moved_to: Option<PathBuf>,
-    },
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -2,13 +2,12 @@
 //!
 //! The parts count through the `metrics` facade (a counter is bumped where its event happens,
 //! with no handle passed down to it), and one process-wide recorder keeps the values and
-//! renders them. Runs are counted from the published state, so the supervisor stays pure.
+//! renders them. Runs are counted from the published state (by
+//! [`crate::observers::spawn_run_counter`]), so the supervisor stays pure.
 
-use crate::app::AppHandle;
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
-use shared::state::{EndReason, Phase};
+use shared::state::EndReason;
 use std::sync::OnceLock;
-use tokio_util::sync::CancellationToken;
 
 /// Runs ended, by outcome.
 pub const RUNS: &str = "ddr_runs_total";
@@ -85,36 +84,4 @@ pub fn outcome(reason: &EndReason) -> &'static str {
         EndReason::RobotNotMoving => "robot_not_moving",
         EndReason::Shutdown => "shutdown",
     }
-}
-
-/// Counts every run that ends, once, from the published state.
-pub fn spawn_run_counter(
-    app: AppHandle,
-    shutdown: CancellationToken,
-) -> tokio::task::JoinHandle<()> {
-    handle();
-    let mut watch = app.watch();
-    drop(app);
-    tokio::spawn(async move {
-        // The start of the last run counted: a run is known by when it started.
-        let mut counted: Option<Option<u64>> = None;
-        loop {
-            {
-                let published = watch.borrow_and_update();
-                let run = &published.state.run;
-                if run.phase == Phase::Ended && counted != Some(run.started_at_ms) {
-                    counted = Some(run.started_at_ms);
-                    if let Some(reason) = &run.reason {
-                        metrics::counter!(RUNS, "outcome" => outcome(reason)).increment(1);
-                    }
-                    metrics::counter!(ACTIONS).increment(run.actions);
-                    metrics::counter!(BUMPS).increment(run.bumps);
-                }
-            }
-            tokio::select! {
-                _ = shutdown.cancelled() => break,
-                gone = watch.changed() => if gone.is_err() { break },
-            }
-        }
-    })
 }

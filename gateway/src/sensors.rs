@@ -19,6 +19,7 @@
 
 use crate::clock::Clock;
 use crate::mqtt::{Message, Mqtt, Publisher};
+use crate::supervisor::{Reading, SensorReading};
 use serde::{Deserialize, Serialize};
 use shared::TimeOfDay;
 use std::collections::VecDeque;
@@ -107,23 +108,6 @@ impl SensorsConfig {
         }
         Ok(())
     }
-}
-
-/// A value a sensor reported.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Reading {
-    /// Degrees Celsius, finite and within [`MIN_TEMPERATURE`]..=[`MAX_TEMPERATURE`].
-    Temperature(f64),
-    /// Seconds since midnight, below [`SECONDS_PER_DAY`].
-    TimeOfDay(u32),
-}
-
-/// A reading and when it arrived.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SensorReading {
-    pub reading: Reading,
-    /// The clock's [`Clock::now`] when the reading was received.
-    pub at: Duration,
 }
 
 /// Why a payload is not a reading.

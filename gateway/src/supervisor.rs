@@ -17,13 +17,15 @@
 //! - Every change of the published [`State`] is an [`Update`], applied here with
 //!   [`State::apply`] and emitted, so a console applying the same updates holds the same state.
 
+pub mod config;
+pub mod messages;
+
 use crate::clock::{millis, WallTime};
-use crate::config::CleaningConfig;
-use crate::lamp::hue::BridgeHealth;
-use crate::lamp::BlinkerCommand;
-use crate::maps::Loaded;
-use crate::robot::{RobotEvent, RobotRequest, Sonar};
-use crate::sensors::{Reading, SensorReading};
+pub use config::CleaningConfig;
+pub use messages::{
+    BlinkerCommand, BridgeHealth, HistoryNews, Loaded, PoseCorrection, Reading, RobotEvent,
+    RobotRequest, SensorReading, Sonar, SonarReading, Unsure,
+};
 use shared::state::{
     Conditions, EndReason, LampHealth, Level, LogEntry, Phase, Refusal, Refusals, Run, Settings,
     State, Update,
@@ -76,7 +78,7 @@ pub enum Input {
     /// The gateway is stopping: end a run that is going.
     Shutdown,
     /// The history started or stopped dropping records.
-    History(crate::history::HistoryNews),
+    History(HistoryNews),
 }
 
 /// What the supervisor wants done, in order.
@@ -164,18 +166,6 @@ pub struct Setup {
     /// How simulated times read on the wall clock: what stamps each event with the time of
     /// day it happened at.
     pub wall: WallTime,
-}
-
-impl Setup {
-    pub fn new(config: &crate::config::Config, clock: &crate::clock::Clock) -> Setup {
-        Setup {
-            lamp_period_ms: config.lamp.period_ms,
-            start_sonar: config.robot.sonar_start.clone(),
-            virtual_clock: config.sensors.virtual_clock,
-            virtual_thermometer: config.sensors.virtual_thermometer,
-            wall: clock.wall_time(),
-        }
-    }
 }
 
 impl Supervisor {
@@ -279,8 +269,8 @@ impl Supervisor {
             }
             Input::History(news) => {
                 let level = match news {
-                    crate::history::HistoryNews::Dropping { .. } => Level::Warning,
-                    crate::history::HistoryNews::Writing { .. } => Level::Info,
+                    HistoryNews::Dropping { .. } => Level::Warning,
+                    HistoryNews::Writing { .. } => Level::Info,
                 };
                 self.log(now, level, news.to_string());
             }

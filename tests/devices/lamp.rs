@@ -1,8 +1,9 @@
 //! The blinker, the mock lamp and the Hue adapter, in scaled time, on the embedded broker.
 
 use crate::support::devices::*;
-use gateway::lamp::hue::{BridgeHealth, Hue};
-use gateway::lamp::{spawn_lamps, BlinkerCommand, HueApi, HueConfig, LampConfig};
+use gateway::lamp::hue::Hue;
+use gateway::lamp::{spawn_lamps, HueApi, HueConfig, LampConfig};
+use gateway::supervisor::{BlinkerCommand, BridgeHealth};
 use std::time::Duration;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;

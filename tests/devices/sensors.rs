@@ -2,7 +2,8 @@
 
 use crate::support::devices::*;
 use gateway::mqtt::start_embedded_broker;
-use gateway::sensors::{spawn_sensors, Reading, SensorsConfig};
+use gateway::sensors::{spawn_sensors, SensorsConfig};
+use gateway::supervisor::Reading;
 use tokio_util::sync::CancellationToken;
 
 const THERMOMETER: &str = "ddr/sensors/thermometer";

@@ -2,9 +2,8 @@
 //! anyone publishing on their topics.
 
 use crate::support::devices::*;
-use gateway::sensors::{
-    spawn_sensors, spawn_virtual_sensors, Reading, SensorReading, SensorsConfig,
-};
+use gateway::sensors::{spawn_sensors, spawn_virtual_sensors, SensorsConfig};
+use gateway::supervisor::{Reading, SensorReading};
 use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;

@@ -7,10 +7,11 @@
 use crate::support::{show_logs, within};
 use gateway::clock::Clock;
 use gateway::protocol::{Command, JsonFrames};
-use gateway::robot::{self, RobotConfig, RobotEvent, RobotLink, RobotRequest, Sonar, SonarReading};
+use gateway::robot::{self, RobotConfig, RobotLink};
 use gateway::room::config::Heading;
 use gateway::room::snapshot::{Activity, RoomSnapshot};
 use gateway::room::{self as virtual_room, RoomConfig, RoomHandle};
+use gateway::supervisor::{RobotEvent, RobotRequest, Sonar, SonarReading};
 use shared::Action;
 use std::net::SocketAddr;
 use std::time::Duration;

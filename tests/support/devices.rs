@@ -6,7 +6,7 @@ use gateway::clock::Clock;
 use gateway::mqtt::{
     start_embedded_broker, BrokerAddress, EmbeddedBroker, Mqtt, MqttConfig, MqttSession,
 };
-use gateway::sensors::{Reading, SensorReading};
+use gateway::supervisor::{Reading, SensorReading};
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::sync::mpsc;

@@ -285,29 +285,6 @@ impl Health {
     }
 }
 
-/// A change in how writing goes, for the event log.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum HistoryNews {
-    /// Records are being dropped, and why.
-    Dropping { why: String },
-    /// Writing works again; `lost` records were lost since the start.
-    Writing { lost: u64 },
-}
-
-impl std::fmt::Display for HistoryNews {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            HistoryNews::Dropping { why } => write!(
-                f,
-                "history: {why}; runs and events are not being recorded, the cleaning goes on"
-            ),
-            HistoryNews::Writing { lost } => {
-                write!(f, "history: recording again ({lost} records were lost)")
-            }
-        }
-    }
-}
-
 impl Writer {
     /// Queues `record` for the database, or drops it.
     pub fn send(&self, record: Record) {

@@ -8,18 +8,10 @@
 use super::{hue, CtrlEvent, LampConfig};
 use crate::clock::Clock;
 use crate::mqtt::{Mqtt, Publisher};
+use crate::supervisor::{BlinkerCommand, BridgeHealth};
 use std::time::Duration;
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
-
-/// What the application logic tells the blinker.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BlinkerCommand {
-    /// Cleaning started: blink, starting with the lamp on. Ignored while already blinking.
-    Start,
-    /// Cleaning ended: stop blinking and switch the lamp off.
-    Stop,
-}
 
 /// The handle of a running blinker.
 #[derive(Debug)]
@@ -28,7 +20,7 @@ pub struct Blinker {
     /// The lamp as the blinker last set it: `true` is on.
     pub lamp: watch::Receiver<bool>,
     /// How the Hue bridge is doing, when one is configured.
-    pub bridge: Option<watch::Receiver<hue::BridgeHealth>>,
+    pub bridge: Option<watch::Receiver<BridgeHealth>>,
     /// The blinker's task: it ends once the lamp's last "off" is out and, with a Hue bridge,
     /// confirmed by it or given up on after [`hue::FINAL_WAIT`].
     pub task: tokio::task::JoinHandle<()>,

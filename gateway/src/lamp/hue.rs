@@ -16,6 +16,7 @@
 //! cause, never with the request's URL, which holds the v1 credential. Nothing here can stop
 //! cleaning.
 
+use crate::supervisor::BridgeHealth;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use tokio::sync::watch;
@@ -300,20 +301,6 @@ fn listed_lights(api: HueApi, body: &serde_json::Value) -> Vec<String> {
             })
             .unwrap_or_default(),
     }
-}
-
-/// How the bridge is doing, as the adapter last found it; the application logic turns it into
-/// the lamp health of the published state.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct BridgeHealth {
-    /// The bridge's address (never with the credential).
-    pub bridge: String,
-    /// How many wanted states every light has confirmed so far.
-    pub confirmed: u64,
-    /// Why the last attempt failed, in words; `None` once one succeeds.
-    pub error: Option<String>,
-    /// The check at start: what was found, or what is wrong. `None` until it has run.
-    pub check: Option<Result<String, String>>,
 }
 
 /// Retries of an unconfirmed state: soon at first, then at most this far apart (real time, as

@@ -9,7 +9,7 @@ pub mod blinker;
 pub mod hue;
 pub mod mock;
 
-pub use blinker::{spawn_blinker, Blinker, BlinkerCommand};
+pub use blinker::{spawn_blinker, Blinker};
 pub use hue::{HueApi, HueColor, HueConfig};
 pub use mock::spawn_mock_lamp;
 

@@ -36,8 +36,8 @@
 //! could correct them anyway.
 
 use super::config::{RobotConfig, MIN_TURN_MS};
-use super::{PoseCorrection, RobotEvent, RobotRequest, Unsure};
 use crate::protocol::Command;
+use crate::supervisor::{PoseCorrection, RobotEvent, RobotRequest, Unsure};
 use shared::pose::{Estimate, Geometry, PoseEstimator, SonarPlace};
 use shared::{Action, Heading, Pos, Pose};
 use std::time::Duration;

@@ -8,9 +8,9 @@
 
 use super::config::RobotConfig;
 use super::driver::{Driver, Locale, Output, Timing};
-use super::{RobotEvent, RobotRequest, Sonar, SonarReading};
 use crate::clock::Clock;
 use crate::protocol::{Axis, Command, Event, JsonFrames, SonarReport};
+use crate::supervisor::{RobotEvent, RobotRequest, Sonar, SonarReading};
 use futures_util::{SinkExt, StreamExt};
 use shared::Backoff;
 use std::future::Future;

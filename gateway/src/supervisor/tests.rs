@@ -1,7 +1,7 @@
 //! The supervisor's requirement tests, stepped by hand: no runtime, no sockets, no sleeps.
 
+use super::SonarReading;
 use super::*;
-use crate::robot::SonarReading;
 use shared::Tile;
 
 fn ms(n: u64) -> Duration {
@@ -601,7 +601,7 @@ fn events_carry_the_wall_clock_time_they_happened_at() {
 
 #[test]
 fn a_history_that_drops_records_is_said_in_the_event_log_and_the_cleaning_goes_on() {
-    use crate::history::HistoryNews;
+    use super::HistoryNews;
     let mut h = Harness::ready();
     h.start().0.unwrap();
     h.send(Input::History(HistoryNews::Dropping {
@@ -642,7 +642,7 @@ fn r_map_a_run_unsure_of_the_robots_place_keeps_the_map_saved_before() {
         for _ in 0..n {
             h.send(Input::Robot(RobotEvent::Effort {
                 commands: 6,
-                unsure: Some(crate::robot::Unsure::BudgetSpent),
+                unsure: Some(super::Unsure::BudgetSpent),
             }));
         }
     };
