@@ -43,4 +43,5 @@ pub mod sensors;
 pub mod serve;
 pub mod simulate;
 pub mod supervisor;
+pub mod user_cmd;
 pub mod web;

@@ -31,7 +31,7 @@ enum Command {
     /// Publish one sensor value (`temperature 30`, `time 10:59:30`) for the system to react to.
     Sensor(gateway::sensor_cmd::Args),
     /// Manage the console's users: add, list, remove.
-    User(gateway::web::users::Args),
+    User(gateway::user_cmd::Args),
 }
 
 /// Logs go to stderr, filtered by `RUST_LOG`: plain text, coloured only on a terminal (a file
@@ -67,7 +67,7 @@ fn main() -> ExitCode {
         Command::Room(args) => gateway::room::run(args),
         Command::Calibrate(args) => gateway::calibrate::run(args),
         Command::Sensor(args) => gateway::sensor_cmd::run(args),
-        Command::User(args) => gateway::web::users::run(args),
+        Command::User(args) => gateway::user_cmd::run(args),
     };
     match result {
         Ok(code) => code,

@@ -50,7 +50,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let mut total = 0.0_f64;
     let mut max = 0.0_f64;
-    let limit = sim::action_limit(room.width(), room.height());
+    let limit = shared::sweep::action_limit(room.width(), room.height());
     let report = sim::run(&room, saved, limit, |cleaner, input| {
         let t = Instant::now();
         let out = cleaner.handle(input);

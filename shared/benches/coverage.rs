@@ -460,7 +460,7 @@ fn nearest_first(room: &Room) -> Baseline {
     let free = |t: Tile| matches!(t, Tile::Uncleaned | Tile::Cleaned);
     let mut actions = 0;
     let mut sweep = None;
-    let limit = sim::action_limit(w, h);
+    let limit = shared::sweep::action_limit(w, h);
     let outcome = 'run: loop {
         let end = map.end();
         let plan = bfs(&map, pose, |_, t| t == Tile::Uncleaned, free)
@@ -536,7 +536,7 @@ fn cleaner(room: &Room, saved: Option<TileMap>) -> (sim::Report, usize) {
     let report = sim::run(
         room,
         saved,
-        sim::action_limit(room.width(), room.height()),
+        shared::sweep::action_limit(room.width(), room.height()),
         |c, i| {
             let out = c.handle(i)?;
             for o in &out {
@@ -666,7 +666,7 @@ fn main() {
                 .map(|saved| cleaner(room, Some(saved.clone())).0);
             let (a1, an) = (first.actions.len(), base.actions);
             if class.name == "empty" {
-                empty_exact &= a1 == sim::sweep_actions(room.width(), room.height());
+                empty_exact &= a1 == shared::sweep::sweep_actions(room.width(), room.height());
             }
             let ratio = |a: usize, b: usize| if b == 0 { 1.0 } else { a as f64 / b as f64 };
             t.rooms += 1;
@@ -800,7 +800,7 @@ fn decision_times() {
         let mut saved = None;
         for run in ["first", "second"] {
             let mut times = Vec::new();
-            let limit = sim::action_limit(room.width(), room.height());
+            let limit = shared::sweep::action_limit(room.width(), room.height());
             let report = sim::run(&room, saved.clone(), limit, |c, i| {
                 let mut best = f64::MAX;
                 for _ in 0..3 {

@@ -46,7 +46,7 @@ fn situations(room: &Room) -> Vec<(TileMap, Pose)> {
     sim::run(
         room,
         None,
-        sim::action_limit(room.width(), room.height()),
+        shared::sweep::action_limit(room.width(), room.height()),
         |c, input| {
             if input == Input::Done && c.planned().next().is_none() {
                 // The pending action's result decides; look at the state just after it.

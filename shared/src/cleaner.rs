@@ -64,7 +64,7 @@
 use crate::geom::{Action, Heading, Pos, Pose};
 use crate::map::{SizeError, Tile, TileMap};
 use crate::planner::{Goal, Planner};
-use crate::sim;
+use crate::sweep;
 use serde::{Deserialize, Serialize};
 
 /// What happened, as the cleaner is told.
@@ -458,7 +458,7 @@ impl Cleaner {
             };
         } else {
             // Knowing nothing but the room's shape, lanes along its longer side turn less.
-            self.vertical = sim::columns_are_cheaper(width, height);
+            self.vertical = sweep::columns_are_cheaper(width, height);
         }
         self.set(start, Tile::Cleaned, out);
         self.next(out);
@@ -863,7 +863,7 @@ impl Cleaner {
         let mut trial = self.clone();
         trial.trial = true;
         let (w, h) = (self.map.width(), self.map.height());
-        let limit = sim::action_limit(w, h);
+        let limit = sweep::action_limit(w, h);
         let mut out = Vec::new();
         if trial.pending.is_none() {
             trial.next(&mut out);
@@ -1174,7 +1174,7 @@ fn short_path(d: &[u32], n: usize) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::Room;
+    use crate::sim::{self, Room};
 
     #[test]
     fn r_floor_clean_tiles_in_doubt_are_cleaned_again_before_the_run_ends() {
@@ -1383,7 +1383,7 @@ mod tests {
         let room = Room::parse(room).unwrap();
         let mut sent = 0;
         let mut predicted = None;
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = sweep::action_limit(room.width(), room.height());
         let report = sim::Drive::new(&room, cleaner, saved, limit)
             .to_end(|c, i| {
                 let out = c.handle(i)?;
@@ -1429,7 +1429,7 @@ mod tests {
     /// Drives `room` from `saved` twice, looking ahead and by the rules alone, and checks that
     /// looking ahead cleans the same, ends the same and costs no more. Whether it cost less.
     fn looks_ahead_no_worse(room: &Room, saved: Option<TileMap>) -> bool {
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = sweep::action_limit(room.width(), room.height());
         let ahead = sim::run(room, saved.clone(), limit, |c, i| c.handle(i)).unwrap();
         let mut rules = Cleaner::new(room.width().into(), room.height().into()).unwrap();
         rules.trial = true;
@@ -1452,7 +1452,7 @@ mod tests {
     fn r_map_looking_ahead_never_costs_more_than_the_rules_alone_where_the_map_is_right() {
         let mut better = 0;
         for room in furnished_rooms(100) {
-            let limit = sim::action_limit(room.width(), room.height());
+            let limit = sweep::action_limit(room.width(), room.height());
             let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
             let Some(saved) = first.saved else { continue };
             better += usize::from(looks_ahead_no_worse(&room, Some(saved)));
@@ -1479,7 +1479,7 @@ mod tests {
         // first lane: the rules try it as the robot passes above it, before the lane goes on,
         // not on a drive back later. (Looking ahead may find a cheaper order still.)
         let room = Room::parse("........\n...###..\n........\n........\n").unwrap();
-        let limit = sim::action_limit(8, 4);
+        let limit = sweep::action_limit(8, 4);
         let saved = sim::run(&room, None, limit, |c, i| c.handle(i))
             .unwrap()
             .saved;
@@ -1559,7 +1559,7 @@ mod tests {
     #[test]
     fn a_run_from_a_saved_map_is_priced_by_driving_it_on_the_map() {
         let room = Room::parse(ROOM).unwrap();
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = sweep::action_limit(room.width(), room.height());
         let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
         // A cleaner that follows its rules alone, as its trials do: one that looks ahead
         // itself does better than the trial of its rules (see below).

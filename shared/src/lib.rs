@@ -15,6 +15,8 @@
 //! - [`api`]: the REST and WebSocket messages between the gateway and the console.
 //! - [`backoff`]: the waits between reconnection attempts, doubling, with jitter.
 //! - [`time`]: the time of day (`HH:MM[:SS]`) and the working window.
+//! - [`sweep`]: the arithmetic of a sweep of an empty room: the coverage yardstick, the lanes
+//!   the cleaner prefers, the bound on a run's actions.
 //! - [`sim`]: a ground-truth room in memory that answers the cleaner's actions, for tests and
 //!   `ddr simulate`.
 
@@ -28,6 +30,7 @@ pub mod planner;
 pub mod pose;
 pub mod sim;
 pub mod state;
+pub mod sweep;
 pub mod time;
 
 pub use backoff::Backoff;

@@ -62,7 +62,7 @@ proptest! {
 
     #[test]
     fn r_floor_clean_r_obstacle_every_reachable_tile_and_nothing_else(room in rooms()) {
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = shared::sweep::action_limit(room.width(), room.height());
         let report = sim::run(&room, None, limit, |c, i| c.handle(i))
             .map_err(|e| TestCaseError::fail(format!("{e}\n{}", room.render())))?;
         prop_assert_eq!(report.cleaned_tiles, report.reachable_tiles, "\n{}", room.render());
@@ -92,7 +92,7 @@ proptest! {
 
     #[test]
     fn r_map_a_second_run_from_the_saved_map_learns_the_same_map(room in rooms()) {
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = shared::sweep::action_limit(room.width(), room.height());
         let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
         prop_assume!(first.saved.is_some());
         let saved = first.saved.clone();
@@ -105,7 +105,7 @@ proptest! {
 
     #[test]
     fn r_map_a_second_run_cleans_no_less_and_ends_the_same_way(room in rooms()) {
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = shared::sweep::action_limit(room.width(), room.height());
         let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
         prop_assume!(first.saved.is_some());
         let second = sim::run(&room, first.saved.clone(), limit, |c, i| c.handle(i)).unwrap();
@@ -120,7 +120,7 @@ proptest! {
     /// second; without them, 440 and 426.)
     #[test]
     fn r_map_a_second_run_costs_no_more_where_nothing_moves(room in fixed_rooms()) {
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = shared::sweep::action_limit(room.width(), room.height());
         let first = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
         prop_assume!(first.saved.is_some());
         let second = sim::run(&room, first.saved.clone(), limit, |c, i| c.handle(i)).unwrap();
@@ -141,7 +141,7 @@ proptest! {
     fn r_map_a_map_saved_in_a_changed_room_never_costs_a_tile_or_the_end(
         (before, now) in changed_rooms()
     ) {
-        let limit = sim::action_limit(now.width(), now.height());
+        let limit = shared::sweep::action_limit(now.width(), now.height());
         let first = sim::run(&before, None, limit, |c, i| c.handle(i)).unwrap();
         prop_assume!(first.saved.is_some());
         let saved = first.saved.clone().unwrap();
@@ -191,7 +191,7 @@ proptest! {
 
     #[test]
     fn map_files_round_trip(room in rooms()) {
-        let limit = sim::action_limit(room.width(), room.height());
+        let limit = shared::sweep::action_limit(room.width(), room.height());
         let report = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
         let text = mapfile::render(&report.map);
         prop_assert_eq!(mapfile::parse(&text).unwrap(), report.map.clone());

@@ -16,7 +16,7 @@ fn simulate(room: &Room, saved: Option<TileMap>) -> sim::Report {
     sim::run(
         room,
         saved,
-        sim::action_limit(room.width(), room.height()),
+        shared::sweep::action_limit(room.width(), room.height()),
         |c, i| c.handle(i),
     )
     .unwrap()
@@ -60,7 +60,7 @@ fn r_floor_clean_empty_8x8_room_in_87_actions() {
     assert_eq!(report.outcome, Outcome::Completed);
     assert_eq!(report.cleaned_tiles, 64);
     assert_eq!(report.actions.len(), 87);
-    assert_eq!(report.actions.len(), sim::sweep_actions(8, 8));
+    assert_eq!(report.actions.len(), shared::sweep::sweep_actions(8, 8));
     assert_eq!(report.bumps, 0);
 }
 
@@ -107,7 +107,7 @@ fn r_floor_clean_a_room_taller_than_wide_sweeps_in_columns() {
     assert_eq!(report.outcome, Outcome::Completed);
     assert_eq!(report.cleaned_tiles, 21);
     assert_eq!(report.actions.len(), 26);
-    assert_eq!(report.actions.len(), sim::sweep_actions(3, 7));
+    assert_eq!(report.actions.len(), shared::sweep::sweep_actions(3, 7));
     assert_eq!(
         &report.actions[..3],
         [Action::TurnRight, Action::TurnRight, Action::Forward]

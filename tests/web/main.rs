@@ -6,5 +6,6 @@ mod support;
 
 mod history;
 mod rest;
+mod router;
 mod security;
 mod ws;

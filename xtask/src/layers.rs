@@ -1,7 +1,11 @@
 //! `cargo xtask layers`: how a crate's files depend on each other, read from its sources.
 //!
-//! Every `crate::` path in a file (in `use` declarations, braces expanded, and inline) points
-//! at the module file it names, or the nearest one above it. The files and those edges form a
+//! Every `crate::` and `super::` path in a file (in `use` declarations, braces expanded, and
+//! inline) points at the module file it names, or the nearest one above it. A `super::` after
+//! a module written inline at the top level of a file is read from inside that module. Unit
+//! tests (a `#[cfg(test)]` module, by convention at the end of its file) are left out: a test
+//! may drive its module with what sits above it, as the cleaner's tests drive it in the
+//! simulator. The files and those edges form a
 //! graph whose strongly connected components of more than one file are import circles: code
 //! that cannot be understood, tested or moved one file at a time. It also counts the public
 //! items (`pub` without a restriction, against `pub(crate)` and `pub(super)`) and lists the
@@ -43,7 +47,7 @@ pub fn read(src: &Path) -> Result<Layers> {
     }
     for (module, (_, text)) in &sources {
         let mut to = BTreeSet::new();
-        for path in crate_paths(text) {
+        for path in paths_named(module, text) {
             if let Some(target) = owner(&path, &layers.files) {
                 if &target != module && !module.starts_with(&format!("{target}::")) {
                     to.insert(target);
@@ -105,8 +109,9 @@ fn owner(path: &str, files: &BTreeMap<String, PathBuf>) -> Option<String> {
         .find(|prefix| files.contains_key(prefix))
 }
 
-/// Every path after `crate::` in `text`, outside comments, with `use` braces expanded.
-pub fn crate_paths(text: &str) -> Vec<String> {
+/// Every path `text`, the source of `module`, names through `crate::` or `super::`, outside
+/// comments, with `use` braces expanded and `super` resolved: absolute, without `crate::`.
+pub fn paths_named(module: &str, text: &str) -> Vec<String> {
     let code: String = text
         .lines()
         .map(|line| match line.find("//") {
@@ -115,18 +120,71 @@ pub fn crate_paths(text: &str) -> Vec<String> {
         })
         .collect::<Vec<_>>()
         .join("\n");
+    let code = match code.find("#[cfg(test)]\nmod ") {
+        Some(at) => &code[..at],
+        None => code.as_str(),
+    };
+    let mut here: Vec<&str> = if module == "crate" {
+        Vec::new()
+    } else {
+        module.split("::").collect()
+    };
+    let inline = code
+        .lines()
+        .scan(0usize, |offset, line| {
+            let at = *offset;
+            *offset += line.len() + 1;
+            Some((at, line))
+        })
+        .find(|(_, line)| inline_module(line))
+        .map(|(at, line)| (at, line.split_whitespace().nth_back(1).unwrap_or("")));
     let mut paths = Vec::new();
-    let mut rest = code.as_str();
-    while let Some(at) = rest.find("crate::") {
-        let before = rest[..at].chars().last();
-        rest = &rest[at + "crate::".len()..];
+    let mut at = 0;
+    while let Some((found, token)) = next_token(&code[at..]) {
+        let start = at + found;
+        if let Some((inline_at, name)) = inline {
+            if start >= inline_at && here.last() != Some(&name) && here.len() < 64 {
+                here.push(name);
+            }
+        }
+        let before = code[..start].chars().last();
+        at = start + token.len();
         if before.is_some_and(|c| c.is_alphanumeric() || c == '_') {
             continue;
         }
-        let tree = use_tree(rest);
-        expand("", tree, &mut paths);
+        let mut base = if token == "crate::" {
+            Vec::new()
+        } else {
+            here[..here.len().saturating_sub(1)].to_vec()
+        };
+        while token == "super::" && code[at..].starts_with("super::") {
+            at += "super::".len();
+            base.pop();
+        }
+        let tree = use_tree(&code[at..]);
+        expand(&base.join("::"), tree, &mut paths);
     }
+    paths.retain(|p| !p.is_empty() && !p.ends_with('*'));
     paths
+}
+
+/// The next `crate::` or `super::` in `text`: where, and which.
+fn next_token(text: &str) -> Option<(usize, &'static str)> {
+    let krate = text.find("crate::").map(|at| (at, "crate::"));
+    let parent = text.find("super::").map(|at| (at, "super::"));
+    match (krate, parent) {
+        (Some(a), Some(b)) => Some(if a.0 <= b.0 { a } else { b }),
+        (a, b) => a.or(b),
+    }
+}
+
+/// `mod name {` at the start of a line: a module written inline.
+fn inline_module(line: &str) -> bool {
+    let words: Vec<&str> = line.split_whitespace().collect();
+    matches!(
+        words.as_slice(),
+        ["mod", _, "{"] | ["pub", "mod", _, "{"] | ["pub(crate)", "mod", _, "{"]
+    ) && !line.starts_with(' ')
 }
 
 /// The text of a path or use tree at the start of `text`: up to the first character that ends
@@ -309,13 +367,34 @@ mod tests {
     use super::*;
 
     #[test]
+    fn super_is_read_from_the_file_or_from_its_inline_module_and_unit_tests_are_left_out() {
+        let text = "use super::openapi;\n\
+                    fn f() { super::super::files::write(); }\n\
+                    mod inline {\n\
+                        use super::*;\n\
+                        fn g() { super::super::openapi::document(); }\n\
+                    }\n\
+                    #[cfg(test)]\n\
+                    mod tests { use crate::sim::Room; }\n";
+        assert_eq!(
+            paths_named("web::routes", text),
+            [
+                "web::openapi",
+                "files::write",
+                "web::routes",
+                "web::openapi::document"
+            ]
+        );
+    }
+
+    #[test]
     fn use_braces_and_inline_paths_are_read_comments_are_not() {
         let text = "use crate::clock::{millis, WallTime};\n\
                     use crate::{config::{Config, Overrides as O}, web};\n\
                     // use crate::ignored;\n\
                     fn f() { crate::maps::load(); let x = not_crate::y; }\n";
         assert_eq!(
-            crate_paths(text),
+            paths_named("crate", text),
             [
                 "clock::millis",
                 "clock::WallTime",

@@ -157,7 +157,7 @@ impl WebConfig {
             return Err("tls_cert and tls_key go together".into());
         }
         if let Some(secret) = &self.jwt_secret {
-            if let Some(weakness) = super::tokens::secret_weakness(secret.as_bytes()) {
+            if let Some(weakness) = super::secret::secret_weakness(secret.as_bytes()) {
                 return Err(format!("jwt_secret: {weakness}"));
             }
         }

@@ -5,9 +5,10 @@
 //!
 //! # Layout
 //! - [`config`]: the `[web]` table of the configuration.
-//! - [`users`]: the users file (argon2id hashes, roles), reread when it changes, and `ddr user`.
+//! - [`users`]: the users file (argon2id hashes, roles), reread when it changes.
+//! - [`secret`]: the JWT signing secret, its strength and its file.
 //! - [`tokens`]: HS256 JWTs checked against the live users, their revocation on logout (kept
-//!   across restarts), the signing secret.
+//!   across restarts).
 //! - [`throttle`]: login attempts per user name and address, and per address, or per trusted
 //!   device.
 //! - [`devices`]: device cookies, so a device that logged in before keeps its own login budget.
@@ -27,6 +28,7 @@ pub mod errors;
 pub mod hosts;
 pub mod openapi;
 pub mod routes;
+pub mod secret;
 pub mod server;
 pub mod static_files;
 pub mod throttle;
@@ -56,7 +58,7 @@ pub enum WebError {
     #[error(transparent)]
     Users(#[from] users::UsersError),
     #[error(transparent)]
-    Secret(#[from] tokens::SecretError),
+    Secret(#[from] secret::SecretError),
     #[error(transparent)]
     Tls(#[from] tls::TlsError),
     #[error(transparent)]
@@ -142,7 +144,7 @@ pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<Path
         }
         None => None,
     };
-    let secret = tokens::load_or_create_secret(web.jwt_secret.as_deref(), &web.secret_file)?;
+    let secret = secret::load_or_create_secret(web.jwt_secret.as_deref(), &web.secret_file)?;
     let closing = CancellationToken::new();
     let users = Arc::new(users::LiveUsers::new(users));
     users.clone().watch(closing.clone());
@@ -179,8 +181,9 @@ pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<Path
 /// The whole router: the API, the WebSocket, the console, and the headers on every answer.
 pub fn router(web: Arc<Web>) -> Router {
     let config = &web.config.web;
-    let (api, _) = routes::api();
+    let (api, doc) = routes::api();
     let mut router = api
+        .layer(axum::Extension(routes::Document::new(&doc)))
         .fallback_service(static_files::service(&config.static_dir))
         .layer(axum::extract::DefaultBodyLimit::max(config.body_limit))
         .with_state(web.clone());

@@ -1,7 +1,7 @@
-//! The OpenAPI 3 document. Its paths come from the route list in [`super::routes::api`], which
-//! also makes the router, so the two cannot drift apart; this file holds what is not a route.
+//! The OpenAPI 3 document's frame: its title, description and bearer scheme. Its paths come
+//! from the route list in `routes::api`, which also makes the router, so the two cannot drift
+//! apart; the document is made once, with the router.
 
-use std::sync::OnceLock;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::OpenApi;
 
@@ -26,10 +26,4 @@ pub fn base() -> utoipa::openapi::OpenApi {
         ),
     );
     doc
-}
-
-/// The whole document, made once.
-pub fn document() -> &'static utoipa::openapi::OpenApi {
-    static DOCUMENT: OnceLock<utoipa::openapi::OpenApi> = OnceLock::new();
-    DOCUMENT.get_or_init(|| super::routes::api().1)
 }

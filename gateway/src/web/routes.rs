@@ -110,7 +110,6 @@ pub async fn health() -> Json<Health> {
     })
 }
 
-/// Exchanges a user name and password for a token.
 /// The gateway's counters in the Prometheus text format, to loopback clients or to a bearer of
 /// `[web] metrics_token`, as `[web] metrics` says.
 #[utoipa::path(get, path = route::METRICS, responses(
@@ -156,6 +155,7 @@ pub async fn metrics(
         .into_response())
 }
 
+/// Exchanges a user name and password for a token.
 #[utoipa::path(post, path = route::LOGIN, responses(
     (status = 200, description = "`{token, token_type, expires_at, username, role}`"),
     (status = 400, description = "malformed body"),
@@ -579,10 +579,29 @@ pub async fn config(State(web): State<Shared>, _caller: Caller) -> Json<ConfigVi
     })
 }
 
+/// The OpenAPI document as served, encoded once when the router is made.
+#[derive(Clone, Debug)]
+pub struct Document(axum::body::Bytes);
+
+impl Document {
+    pub fn new(doc: &utoipa::openapi::OpenApi) -> Document {
+        match serde_json::to_vec(doc) {
+            Ok(json) => Document(json.into()),
+            Err(e) => {
+                tracing::error!("cannot encode the OpenAPI document: {e}");
+                Document(axum::body::Bytes::from_static(b"{}"))
+            }
+        }
+    }
+}
+
 /// This document.
-#[utoipa::path(get, path = route::OPENAPI, responses((status = 200, description = "OpenAPI 3")))]
-pub async fn openapi() -> Json<&'static utoipa::openapi::OpenApi> {
-    Json(super::openapi::document())
+#[utoipa::path(get, path = route::OPENAPI, responses(
+    (status = 200, description = "OpenAPI 3"),
+    (status = 401, description = "missing, expired or bad token"),
+))]
+pub async fn openapi(_caller: Caller, axum::Extension(doc): axum::Extension<Document>) -> Response {
+    ([(header::CONTENT_TYPE, "application/json")], doc.0).into_response()
 }
 
 #[cfg(test)]
@@ -647,7 +666,7 @@ mod tests {
 
     #[test]
     fn the_openapi_document_is_openapi_3_with_the_bearer_scheme() {
-        let json = serde_json::to_value(super::super::openapi::document()).expect("JSON");
+        let json = serde_json::to_value(api().1).expect("JSON");
         assert!(json["openapi"]
             .as_str()
             .is_some_and(|v| v.starts_with("3.")));
