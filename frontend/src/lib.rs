@@ -7,7 +7,8 @@
 //! - [`history`]: the History tab's list, a run's replay, and a run's facts in words.
 //!
 //! The browser-only parts (wasm32):
-//! - `app`: the root component: the session, the live socket, the REST calls.
+//! - `app`: the root component: the session, the live socket and the tab, routing each message
+//!   to its page (login, live, preview, history and a run's replay), which makes its own calls.
 //! - `view`: the components it draws with, one per file.
 //! - `canvas`: the map canvas.
 //! - `net`: the gateway over HTTP and the WebSocket.

@@ -50,7 +50,7 @@ impl Working {
             }
         };
         let room = Room::from_saved(&map);
-        let limit = sim::action_limit(map.width(), map.height());
+        let limit = shared::sweep::action_limit(map.width(), map.height());
         let drive = sim::Drive::of(&room, saved.cloned(), limit).map_err(|e| e.to_string())?;
         let reachable = room.reachable().iter().filter(|&&r| r).count();
         Ok(Working {

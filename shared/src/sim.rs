@@ -17,7 +17,6 @@ use crate::cleaner::{Cleaner, CleanerError, Input, Outcome, Output};
 use crate::geom::{Action, Heading, Pos, Pose};
 use crate::map::{SizeError, Tile, TileMap, MAX_SIDE};
 use crate::mapfile::numbered_lines;
-pub use crate::sweep::action_limit;
 use serde::Serialize;
 use std::collections::VecDeque;
 

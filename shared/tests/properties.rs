@@ -3,7 +3,7 @@
 
 use proptest::prelude::*;
 use shared::sim::{self, Cell, Room};
-use shared::{mapfile, Outcome, Pos, Tile};
+use shared::{mapfile, Outcome, Pos, Tile, TileMap};
 
 /// A random room: each tile is fixed with probability `fixed`, mobile with probability
 /// `mobile`, free otherwise.
@@ -31,6 +31,26 @@ fn changed_rooms() -> impl Strategy<Value = (Room, Room)> {
         .prop_map(|(w, h, fixed, mobile, a, b)| {
             (room(w, h, fixed, mobile, a), room(w, h, fixed, mobile, b))
         })
+}
+
+/// A map of any size up to 40×40, each tile any of the five.
+fn maps() -> impl Strategy<Value = TileMap> {
+    (1usize..=40, 1usize..=40).prop_flat_map(|(w, h)| {
+        let tile = prop_oneof![
+            Just(Tile::Uncleaned),
+            Just(Tile::Cleaned),
+            Just(Tile::Detected),
+            Just(Tile::Rechecking),
+            Just(Tile::Obstacle),
+        ];
+        proptest::collection::vec(tile, w * h).prop_map(move |tiles| {
+            let mut map = TileMap::new(w, h).unwrap();
+            for (i, tile) in tiles.into_iter().enumerate() {
+                map.set(Pos::new((i % w) as u16, (i / w) as u16), tile);
+            }
+            map
+        })
+    })
 }
 
 fn room(w: usize, h: usize, fixed: u32, mobile: u32, seed: u64) -> Room {
@@ -189,13 +209,11 @@ proptest! {
         let _ = mapfile::parse(&format!("{header} {w}x{h}\n{body}"));
     }
 
+    /// Any map, of any size up to 40×40 with any tiles, reads back as it was written.
     #[test]
-    fn map_files_round_trip(room in rooms()) {
-        let limit = shared::sweep::action_limit(room.width(), room.height());
-        let report = sim::run(&room, None, limit, |c, i| c.handle(i)).unwrap();
-        let text = mapfile::render(&report.map);
-        prop_assert_eq!(mapfile::parse(&text).unwrap(), report.map.clone());
-        prop_assert_eq!(report.map.get(Pos::new(0, 0)), Some(Tile::Cleaned));
+    fn map_files_round_trip(map in maps()) {
+        let text = mapfile::render(&map);
+        prop_assert_eq!(mapfile::parse(&text).unwrap(), map);
     }
 
     #[test]

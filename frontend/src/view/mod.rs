@@ -3,7 +3,7 @@
 //! rendering). The rest are functions from what they show to markup, because every component
 //! type costs the bundle about a kilobyte and these own nothing. The state goes down by
 //! reference (the canvas gets its map and plan); what the user does goes back through
-//! callbacks; the session, the socket and the REST calls stay in [`crate::app::App`].
+//! callbacks; the session, the socket and the REST calls stay in [`crate::app::App`] and its pages.
 
 pub mod banner;
 pub mod conditions;
