@@ -3,7 +3,7 @@
 //!
 //! `cargo run --release -p gateway --example fault_soak -- [--runs 20] [--seed S] [--scale 8]`
 //!
-//! The gateway (`gateway::serve::System`, no web server) drives the built-in room through a
+//! The gateway (`gateway::testing::serve::System`, no web server) drives the built-in room through a
 //! recording TCP relay, on an MQTT broker of this program's own, with a Hue bridge of its own
 //! (an axum fake that records every request and can go down and come back on its port). Runs
 //! take the fault kinds in turn; before each, the robot is put back on the start-point (a fresh
@@ -24,11 +24,11 @@
 //! START is accepted once the conditions hold again); and maps torn or lost (a saved map that
 //! no longer parses, or that was there and is gone; must be 0). Not part of CI.
 
-use gateway::config::Config;
-use gateway::lamp::HueConfig;
-use gateway::mqtt::{start_embedded_broker, EmbeddedBroker};
-use gateway::room::{self, RoomConfig};
-use gateway::serve::System;
+use gateway::testing::config::Config;
+use gateway::testing::lamp::HueConfig;
+use gateway::testing::mqtt::{start_embedded_broker, EmbeddedBroker};
+use gateway::testing::room::{self, RoomConfig};
+use gateway::testing::serve::System;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use shared::state::{Phase, State};

@@ -8,10 +8,12 @@
 //! cargo run --release -p gateway --example history_bench -- --runs 10000 --events 1000000
 //! ```
 
-use gateway::clock::WallTime;
-use gateway::history::sqlite::{SqliteReader, SqliteStore};
-use gateway::history::{FinishedRun, HistoryReader, HistoryStore, Record, Recorder, Writer};
-use gateway::supervisor::{
+use gateway::testing::clock::WallTime;
+use gateway::testing::history::sqlite::{SqliteReader, SqliteStore};
+use gateway::testing::history::{
+    FinishedRun, HistoryReader, HistoryStore, Record, Recorder, Writer,
+};
+use gateway::testing::supervisor::{
     CleaningConfig, Input, Loaded, Output, Reading, RobotEvent, RobotRequest, SensorReading, Setup,
     Sonar, SonarReading, Supervisor,
 };
@@ -109,7 +111,7 @@ fn main() -> anyhow::Result<()> {
     runtime.block_on(async {
         let store = SqliteStore::open(&path)?;
         let reader = Arc::new(SqliteReader::open(&path)?);
-        let history = gateway::history::spawn(Box::new(store), reader, 4096, 365);
+        let history = gateway::testing::history::spawn(Box::new(store), reader, 4096, 365);
         let mut times = Vec::with_capacity(100_000);
         for i in 0..100_000u64 {
             let record = Record::Event(LogEntry {
@@ -145,7 +147,7 @@ fn main() -> anyhow::Result<()> {
     runtime.block_on(async {
         let store = SqliteStore::open(&path)?;
         let reader = Arc::new(SqliteReader::open(&path)?);
-        let history = gateway::history::spawn(Box::new(store), reader, 4096, 365);
+        let history = gateway::testing::history::spawn(Box::new(store), reader, 4096, 365);
         let (mut off, mut on) = (Vec::new(), Vec::new());
         for round in 0..10 {
             off.extend(decisions(round, None)?);
@@ -274,7 +276,7 @@ fn decisions(round: u64, writer: Option<&Writer>) -> anyhow::Result<Vec<Duration
 /// Times 200 calls of `query`: p50 and max.
 fn report(
     what: &str,
-    mut query: impl FnMut() -> Result<(), gateway::history::HistoryError>,
+    mut query: impl FnMut() -> Result<(), gateway::testing::history::HistoryError>,
 ) -> anyhow::Result<()> {
     let mut times: Vec<Duration> = Vec::with_capacity(200);
     for _ in 0..200 {

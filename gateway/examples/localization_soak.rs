@@ -18,12 +18,12 @@
 //!   it (on a 2-core machine, as busy as the machine gets);
 //! - a seed for the room's randomness. Then, as a user would:
 //!
-//! 1. **Calibration.** `gateway::calibrate::measure` drives a twin of the run's room (the same
+//! 1. **Calibration.** `gateway::testing::calibrate::measure` drives a twin of the run's room (the same
 //!    scene and frame rate, its own seed) from the start-point and measures `tile_ms`. The run's
 //!    room then starts fresh, with the robot on the start tile's centre, as if it had been
 //!    carried back. Should calibration fail, the run says so and takes `tile_ms` from the mean
 //!    frame rate instead (`derived`).
-//! 2. **The run.** `gateway::serve::System::start` starts the whole gateway (robot link, app,
+//! 2. **The run.** `gateway::testing::serve::System::start` starts the whole gateway (robot link, app,
 //!    cleaner, sensors, lamp; no web server) with its built-in room in original physics
 //!    (`[room] physics = "original"`), the calibrated `[robot] tile_ms`, every other key at its
 //!    default, and a fresh maps folder. Once START is possible it starts through the app, and
@@ -54,15 +54,15 @@
 //! part of CI; it stops by itself (every run is bounded by the gateway's working window, and by
 //! ten minutes of real time).
 
-use gateway::calibrate::{self, Plan};
-use gateway::clock::Clock;
-use gateway::config::Config;
-use gateway::robot;
-use gateway::room::config::{
+use gateway::testing::calibrate::{self, Plan};
+use gateway::testing::clock::Clock;
+use gateway::testing::config::Config;
+use gateway::testing::robot;
+use gateway::testing::room::config::{
     MovingObstacleConfig, Range, RateChange, Stall, StaticObstacleConfig, Vec2, MAX_STALL_MS,
 };
-use gateway::room::{self, truth, PhysicsModel, RoomConfig};
-use gateway::serve::System;
+use gateway::testing::room::{self, truth, PhysicsModel, RoomConfig};
+use gateway::testing::serve::System;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use shared::state::{EndReason, Phase, State};

@@ -19,9 +19,9 @@
 //! `cargo run --release -p gateway --example login_flood -- --logins 500 --idle 5000`
 
 use futures_util::{SinkExt, StreamExt};
-use gateway::config::Config;
-use gateway::serve::System;
-use gateway::web::users::{Role, Users};
+use gateway::testing::config::Config;
+use gateway::testing::serve::System;
+use gateway::testing::web::users::{Role, Users};
 use rand::distributions::{Alphanumeric, DistString};
 use rand::rngs::OsRng;
 use std::net::{IpAddr, SocketAddr};
@@ -481,7 +481,7 @@ async fn run(o: Options) -> anyhow::Result<()> {
     );
 
     let system = System::start(config).await?;
-    let web = gateway::web::start(system.app.clone(), &system.config).await?;
+    let web = gateway::testing::web::start(system.app.clone(), &system.config).await?;
     let addr = web.local_addr;
     let (rss, _) = memory_mib();
     println!("started: RSS {rss:.0} MiB");

@@ -10,9 +10,9 @@
 //! It stops by itself after `--secs`. Not part of CI.
 
 use futures_util::StreamExt;
-use gateway::config::Config;
-use gateway::serve::System;
-use gateway::web::users::Role;
+use gateway::testing::config::Config;
+use gateway::testing::serve::System;
+use gateway::testing::web::users::Role;
 use shared::api::{WS_PROTOCOL, WS_TOKEN_PREFIX};
 use shared::state::Phase;
 use std::collections::HashMap;
@@ -117,7 +117,7 @@ fn main() -> anyhow::Result<()> {
 }
 
 async fn run(o: Options) -> anyhow::Result<()> {
-    use gateway::web::users::{random_password, Users};
+    use gateway::testing::web::users::{random_password, Users};
     use rand::distributions::{Alphanumeric, DistString};
     use rand::rngs::OsRng;
     let dir = tempfile::tempdir()?;
@@ -142,7 +142,7 @@ async fn run(o: Options) -> anyhow::Result<()> {
     users.save()?;
 
     let system = System::start(config).await?;
-    let web = gateway::web::start(system.app.clone(), &system.config).await?;
+    let web = gateway::testing::web::start(system.app.clone(), &system.config).await?;
     let addr = web.local_addr;
     let (token, _) = web
         .web

@@ -23,12 +23,12 @@ use tokio_util::sync::CancellationToken;
 
 /// The longest the shutdown waits for a task's last words (alarm, lamp off, state; real
 /// time).
-pub const LAST_WORDS: Duration = Duration::from_secs(5);
+pub(crate) const LAST_WORDS: Duration = Duration::from_secs(5);
 
 /// How often conditions are re-judged while nothing else happens (simulated time).
 const TICK: Duration = Duration::from_millis(200);
 /// Updates a subscriber may fall behind by before it must start again from a snapshot.
-pub const UPDATE_BACKLOG: usize = 1024;
+pub(crate) const UPDATE_BACKLOG: usize = 1024;
 
 /// An update with its place in the sequence, so a subscriber can line it up with a snapshot.
 #[derive(Clone, Debug, PartialEq)]
@@ -114,27 +114,27 @@ impl AppHandle {
     }
 
     /// The recorded runs and events; `None` when the history is off.
-    pub fn history(&self) -> Option<&Arc<dyn HistoryReader>> {
+    pub(crate) fn history(&self) -> Option<&Arc<dyn HistoryReader>> {
         self.history.as_ref()
     }
 }
 
 /// The channels the application talks to the other tasks on.
-pub struct Parts {
-    pub robot_requests: mpsc::Sender<RobotRequest>,
-    pub robot_events: mpsc::Receiver<RobotEvent>,
-    pub sensors: mpsc::Receiver<SensorReading>,
-    pub blinker: mpsc::Sender<BlinkerCommand>,
-    pub lamp: watch::Receiver<bool>,
+pub(crate) struct Parts {
+    pub(crate) robot_requests: mpsc::Sender<RobotRequest>,
+    pub(crate) robot_events: mpsc::Receiver<RobotEvent>,
+    pub(crate) sensors: mpsc::Receiver<SensorReading>,
+    pub(crate) blinker: mpsc::Sender<BlinkerCommand>,
+    pub(crate) lamp: watch::Receiver<bool>,
     /// The Hue adapter's news of the bridge, when one is configured.
-    pub bridge: Option<watch::Receiver<BridgeHealth>>,
+    pub(crate) bridge: Option<watch::Receiver<BridgeHealth>>,
     /// Where runs and events are recorded and read back from; `None`: the history is off.
-    pub history: Option<(Writer, Arc<dyn HistoryReader>)>,
+    pub(crate) history: Option<(Writer, Arc<dyn HistoryReader>)>,
 }
 
 /// Starts the application task; its handle ends once a run going at shutdown has ended and
 /// its last requests (the robot's alarm, the lamp off) are on their way.
-pub fn spawn(
+pub(crate) fn spawn(
     cleaning: CleaningConfig,
     setup: Setup,
     store: MapStore,

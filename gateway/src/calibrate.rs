@@ -38,31 +38,31 @@ pub struct Args {
     /// The robot's host:port. Default: `[robot] address` from --config, else a built-in virtual
     /// room started on loopback (a demo).
     #[arg(long, value_name = "HOST:PORT")]
-    pub robot: Option<String>,
+    pub(crate) robot: Option<String>,
     /// Tiles along one side of the room's grid.
     #[arg(long, default_value_t = 8)]
-    pub tiles: u32,
+    pub(crate) tiles: u32,
     /// The room's side in floor units (the unit sonar distances are reported in).
     #[arg(long, default_value_t = 24.0)]
-    pub floor_size: f64,
+    pub(crate) floor_size: f64,
     /// The configuration file: its `[robot]` table gives the timing to start from and the sonar
     /// names, and `--write` stores the result there.
     #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Write the measured `tile_ms` into the `[robot]` table of --config (created if missing).
     #[arg(long, requires = "config")]
-    pub write: bool,
+    pub(crate) write: bool,
     /// How many times faster than real time the robot runs: 1 for a real robot or the original
     /// environment; the built-in virtual room runs at this scale too.
     #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
-    pub time_scale: f64,
+    pub(crate) time_scale: f64,
 }
 
 /// One stop on the way: the forward time driven so far and what sonar1 reported there.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sample {
     /// Milliseconds of forward moves since the start-point.
-    pub moved_ms: f64,
+    pub(crate) moved_ms: f64,
     /// sonar1's distance, in floor units.
     pub distance: i64,
 }
@@ -75,9 +75,9 @@ pub struct Calibration {
     /// Floor units per millisecond of forward move.
     pub speed: f64,
     /// Root mean square distance of the readings from the fitted line, in floor units.
-    pub residual: f64,
+    pub(crate) residual: f64,
     /// The side of one tile, in floor units.
-    pub tile_size: f64,
+    pub(crate) tile_size: f64,
     /// How long one tile forward takes at that speed.
     pub tile_ms: u64,
     /// What sonar1 reported once the robot was back, if it saw it.
@@ -87,24 +87,24 @@ pub struct Calibration {
     pub wall_clearance: Option<Clearance>,
     /// Set when the speed changed while measuring: the page's frame rate was too unsteady for
     /// `tile_ms` to be trusted.
-    pub unsteady: Option<Unsteady>,
+    pub(crate) unsteady: Option<Unsteady>,
 }
 
 /// The speed over the first half of the readings against the second half's, when they
 /// disagree by more than [`UNSTEADY_RATIO`].
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Unsteady {
-    pub first: f64,
-    pub second: f64,
+pub(crate) struct Unsteady {
+    pub(crate) first: f64,
+    pub(crate) second: f64,
 }
 
 /// How far apart the two halves' speeds may be before the measurement is not trusted: the
 /// truncated readings of half a column already make them differ by up to a tenth or so.
-pub const UNSTEADY_RATIO: f64 = 1.25;
+pub(crate) const UNSTEADY_RATIO: f64 = 1.25;
 
 /// Whether the speed changed between the first and the second half of `samples` (each half
 /// fitted on its own, sharing the middle reading).
-pub fn unsteadiness(samples: &[Sample]) -> Option<Unsteady> {
+pub(crate) fn unsteadiness(samples: &[Sample]) -> Option<Unsteady> {
     if samples.len() < 5 {
         return None;
     }
@@ -119,16 +119,16 @@ pub fn unsteadiness(samples: &[Sample]) -> Option<Unsteady> {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Clearance {
     pub units: f64,
-    pub within: f64,
+    pub(crate) within: f64,
 }
 
 /// How to drive the robot while measuring.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plan {
     /// The most forward moves to make (one tile each at the assumed speed).
-    pub steps: u32,
+    pub(crate) steps: u32,
     /// The side of one tile, in floor units.
-    pub tile_size: f64,
+    pub(crate) tile_size: f64,
 }
 
 impl Plan {
@@ -317,7 +317,7 @@ fn interval(s: f64, d: i64) -> (f64, f64) {
 /// Where the wall stop must be for readings `(back, d)` taken `back` units from it: the
 /// stretch of the candidates (every 0.05 unit over `0..=limit`) that the most readings agree
 /// with, as its middle and half its width; `None` when no candidate suits half of them.
-pub fn wall_stop(readings: &[(f64, i64)], sonar: f64, limit: f64) -> Option<Clearance> {
+pub(crate) fn wall_stop(readings: &[(f64, i64)], sonar: f64, limit: f64) -> Option<Clearance> {
     let candidates: Vec<f64> = (0..=(limit / 0.05).round() as usize)
         .map(|i| i as f64 * 0.05)
         .collect();
@@ -347,17 +347,17 @@ pub fn wall_stop(readings: &[(f64, i64)], sonar: f64, limit: f64) -> Option<Clea
 
 /// A least-squares line.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Line {
+pub(crate) struct Line {
     /// Floor units per millisecond (signed as the sonar's distances).
-    pub slope: f64,
+    pub(crate) slope: f64,
     /// The distance at time zero.
-    pub intercept: f64,
+    pub(crate) intercept: f64,
     /// Root mean square distance of the points from the line.
-    pub residual: f64,
+    pub(crate) residual: f64,
 }
 
 /// Fits distance against forward time; `None` without two different times.
-pub fn fit(samples: &[Sample]) -> Option<Line> {
+pub(crate) fn fit(samples: &[Sample]) -> Option<Line> {
     let n = samples.len() as f64;
     if samples.len() < 2 {
         return None;
@@ -564,18 +564,12 @@ pub fn read_robot_config(
         })
 }
 
-/// Sets `tile_ms` in the `[robot]` table of the TOML file at `path`, keeping everything else
-/// as it was, comments included. A missing file is created.
+/// Sets every `(key, value)` in the `[robot]` table of the TOML file at `path`, in one write,
+/// keeping everything else as it was, comments included. A missing file is created.
 ///
 /// Written atomically: a temporary file in the same folder, synced, then renamed over the old
 /// one, so a crash leaves the old file or the new one, never half of one.
-pub fn write_tile_ms(path: &Path, tile_ms: u64) -> Result<(), CalibrateError> {
-    let value = i64::try_from(tile_ms).unwrap_or(i64::MAX);
-    write_robot_keys(path, &[("tile_ms", toml_edit::Value::from(value))])
-}
-
-/// [`write_tile_ms`] for every `(key, value)` of the `[robot]` table, in one write.
-pub fn write_robot_keys(
+pub(crate) fn write_robot_keys(
     path: &Path,
     keys: &[(&str, toml_edit::Value)],
 ) -> Result<(), CalibrateError> {
@@ -745,6 +739,12 @@ fn print_report(calibration: &Calibration, config: &RobotConfig, args: &Args) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Sets `tile_ms` alone.
+    fn write_tile_ms(path: &Path, tile_ms: u64) -> Result<(), CalibrateError> {
+        let value = i64::try_from(tile_ms).unwrap_or(i64::MAX);
+        write_robot_keys(path, &[("tile_ms", toml_edit::Value::from(value))])
+    }
 
     fn samples(points: &[(f64, i64)]) -> Vec<Sample> {
         points

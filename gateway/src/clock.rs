@@ -19,14 +19,14 @@ pub struct Clock {
 }
 
 /// Now on the wall clock, in milliseconds since the Unix epoch.
-pub fn wall_now_ms() -> u64 {
+pub(crate) fn wall_now_ms() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, millis)
 }
 
 /// A duration in whole milliseconds, saturating.
-pub fn millis(duration: Duration) -> u64 {
+pub(crate) fn millis(duration: Duration) -> u64 {
     u64::try_from(duration.as_millis()).unwrap_or(u64::MAX)
 }
 
@@ -43,7 +43,7 @@ pub struct WallTime {
 
 impl WallTime {
     /// The wall-clock time of the simulated time `at`, in ms since the Unix epoch.
-    pub fn ms_at(&self, at: Duration) -> u64 {
+    pub(crate) fn ms_at(&self, at: Duration) -> u64 {
         let real = at.as_secs_f64() * 1000.0 / self.scale;
         self.origin_ms.saturating_add(real as u64)
     }
@@ -55,15 +55,6 @@ impl WallTime {
 pub struct ScaleError(pub f64);
 
 impl Clock {
-    /// Real time.
-    pub fn real() -> Self {
-        Clock {
-            origin: Instant::now(),
-            origin_wall_ms: wall_now_ms(),
-            scale: 1.0,
-        }
-    }
-
     /// Time running `scale` times faster than real time.
     pub fn scaled(scale: f64) -> Result<Self, ScaleError> {
         if !(scale.is_finite() && scale > 0.0) {
@@ -76,12 +67,12 @@ impl Clock {
         })
     }
 
-    pub fn scale(&self) -> f64 {
+    pub(crate) fn scale(&self) -> f64 {
         self.scale
     }
 
     /// What turns a simulated time of this clock into the wall-clock time it happened at.
-    pub fn wall_time(&self) -> WallTime {
+    pub(crate) fn wall_time(&self) -> WallTime {
         WallTime {
             origin_ms: self.origin_wall_ms,
             scale: self.scale,
@@ -94,7 +85,7 @@ impl Clock {
     }
 
     /// The real duration that `simulated` takes.
-    pub fn to_real(&self, simulated: Duration) -> Duration {
+    pub(crate) fn to_real(self, simulated: Duration) -> Duration {
         simulated.div_f64(self.scale)
     }
 
@@ -104,7 +95,7 @@ impl Clock {
     }
 
     /// Waits until the simulated time `at` (as given by [`Clock::now`]).
-    pub async fn sleep_until(&self, at: Duration) {
+    pub(crate) async fn sleep_until(&self, at: Duration) {
         let real = self.to_real(at);
         tokio::time::sleep_until(self.origin + real).await;
     }

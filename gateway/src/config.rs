@@ -69,7 +69,7 @@ pub struct RoomConfigSection {
     /// A room file (the original environment's scene JSON); unset: the shipped default room.
     pub config: Option<PathBuf>,
     /// Where the built-in room listens; unset: a free port on 127.0.0.1.
-    pub listen: Option<SocketAddr>,
+    pub(crate) listen: Option<SocketAddr>,
     /// The rules the built-in room runs by (`square` or `original`), whatever the room file
     /// says; unset: the room file's `physics` (square when it has none).
     pub physics: Option<crate::room::PhysicsModel>,
@@ -79,36 +79,36 @@ pub struct RoomConfigSection {
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Overrides {
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub time_scale: Option<f64>,
+    pub(crate) time_scale: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub data_dir: Option<PathBuf>,
+    pub(crate) data_dir: Option<PathBuf>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub maps_dir: Option<PathBuf>,
+    pub(crate) maps_dir: Option<PathBuf>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub robot: Option<RobotOverride>,
+    pub(crate) robot: Option<RobotOverride>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub mqtt: Option<MqttOverride>,
+    pub(crate) mqtt: Option<MqttOverride>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub web: Option<WebOverride>,
+    pub(crate) web: Option<WebOverride>,
 }
 
 #[derive(Clone, Debug, Serialize)]
-pub struct WebOverride {
-    pub listen: SocketAddr,
+pub(crate) struct WebOverride {
+    pub(crate) listen: SocketAddr,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
-pub struct RobotOverride {
-    pub address: String,
+pub(crate) struct RobotOverride {
+    pub(crate) address: String,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
-pub struct MqttOverride {
-    pub broker: String,
+pub(crate) struct MqttOverride {
+    pub(crate) broker: String,
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
+pub(crate) enum ConfigError {
     /// Not `#[from]`: a source would make `{:#}` print figment's message twice.
     #[error("configuration: {0}")]
     Load(Box<figment::Error>),
@@ -117,16 +117,16 @@ pub enum ConfigError {
 }
 
 /// The file read when `--config` is not given, if it exists.
-pub const DEFAULT_FILE: &str = "ddr.toml";
+pub(crate) const DEFAULT_FILE: &str = "ddr.toml";
 
 /// Where the gateway's own files go unless told otherwise: a folder of their own, which git
 /// ignores, so running from the repository leaves nothing else behind.
-pub const DEFAULT_DATA_DIR: &str = "data";
+pub(crate) const DEFAULT_DATA_DIR: &str = "data";
 
 impl Config {
     /// Loads the configuration: defaults, then `file` (or `ddr.toml` if it exists), then the
     /// `DDR_` environment, then `overrides`. A named file that is missing is an error.
-    pub fn load(file: Option<&Path>, overrides: &Overrides) -> Result<Config, ConfigError> {
+    pub(crate) fn load(file: Option<&Path>, overrides: &Overrides) -> Result<Config, ConfigError> {
         match file {
             Some(path) => Self::load_from(Toml::file_exact(path), overrides),
             None => Self::load_from(Toml::file(DEFAULT_FILE), overrides),
@@ -135,7 +135,7 @@ impl Config {
 
     /// As [`Config::load`], from `file` if it exists: for `ddr calibrate --write`, which
     /// creates the file it is given.
-    pub fn load_if_there(file: &Path, overrides: &Overrides) -> Result<Config, ConfigError> {
+    pub(crate) fn load_if_there(file: &Path, overrides: &Overrides) -> Result<Config, ConfigError> {
         Self::load_from(Toml::file(file), overrides)
     }
 
@@ -157,7 +157,7 @@ impl Config {
     /// The files a gateway from before `data_dir` kept in the current folder that are still
     /// there while the data is kept elsewhere: at start each is warned about, so a user who
     /// upgraded does not silently get a new operator and new secrets.
-    pub fn data_left_behind(&self) -> Vec<PathBuf> {
+    pub(crate) fn data_left_behind(&self) -> Vec<PathBuf> {
         let here = Path::new(".");
         if self.data_dir.as_os_str().is_empty() || self.data_dir == here {
             return Vec::new();
@@ -194,7 +194,7 @@ impl Config {
     }
 
     /// Checks what serde cannot.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let invalid = |key, problem: String| Err(ConfigError::Invalid { key, problem });
         if !(self.time_scale.is_finite() && self.time_scale > 0.0) {
             return invalid(

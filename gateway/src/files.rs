@@ -11,9 +11,7 @@ use std::path::Path;
 
 /// Who may read the file written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Access {
-    /// Everyone (0644).
-    Shared,
+pub(crate) enum Access {
     /// Only its owner (0600): secrets, password hashes, the saved map.
     Private,
     /// As the file it replaces; only its owner when there is none, since a configuration may
@@ -24,7 +22,7 @@ pub enum Access {
 /// Creates `folder` and any parent missing, each readable by the gateway's user only (0700):
 /// the gateway's data (history, maps, users, secrets) is nobody else's. A folder that exists
 /// already is left as it is.
-pub fn create_private_dir_all(folder: &Path) -> io::Result<()> {
+pub(crate) fn create_private_dir_all(folder: &Path) -> io::Result<()> {
     let mut builder = fs::DirBuilder::new();
     builder.recursive(true);
     #[cfg(unix)]
@@ -36,7 +34,7 @@ pub fn create_private_dir_all(folder: &Path) -> io::Result<()> {
 }
 
 /// Makes an existing folder the owner's only (0700): the gateway's data folder.
-pub fn make_private_dir(folder: &Path) -> io::Result<()> {
+pub(crate) fn make_private_dir(folder: &Path) -> io::Result<()> {
     match mode(0o700) {
         Some(permissions) => fs::set_permissions(folder, permissions),
         None => Ok(()),
@@ -44,7 +42,7 @@ pub fn make_private_dir(folder: &Path) -> io::Result<()> {
 }
 
 /// Makes an existing file readable by its owner only (0600); nothing if it does not exist.
-pub fn make_private(path: &Path) -> io::Result<()> {
+pub(crate) fn make_private(path: &Path) -> io::Result<()> {
     match fs::metadata(path) {
         Ok(_) => match mode(0o600) {
             Some(permissions) => fs::set_permissions(path, permissions),
@@ -57,7 +55,7 @@ pub fn make_private(path: &Path) -> io::Result<()> {
 
 /// Opens `path` for writing, creating it readable by its owner only (0600) if need be, and
 /// the folder too (0700); an existing file is made 0600. Not truncated.
-pub fn open_private(path: &Path) -> io::Result<File> {
+pub(crate) fn open_private(path: &Path) -> io::Result<File> {
     if let Some(folder) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         create_private_dir_all(folder)?;
     }
@@ -74,14 +72,13 @@ pub fn open_private(path: &Path) -> io::Result<File> {
 }
 
 /// Writes `bytes` to `path` atomically, creating the folder if need be (0700).
-pub fn write_atomic(path: &Path, bytes: &[u8], access: Access) -> io::Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8], access: Access) -> io::Result<()> {
     let folder = match path.parent() {
         Some(parent) if !parent.as_os_str().is_empty() => parent,
         _ => Path::new("."),
     };
     create_private_dir_all(folder)?;
     let permissions = match access {
-        Access::Shared => mode(0o644),
         Access::Private => mode(0o600),
         Access::AsBefore => match fs::metadata(path) {
             Ok(metadata) => Some(metadata.permissions()),
@@ -130,8 +127,8 @@ mod tests {
     fn writes_replace_the_whole_file_and_create_the_folder() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("deep/er/file.txt");
-        write_atomic(&path, b"a long first version", Access::Shared).unwrap();
-        write_atomic(&path, b"short", Access::Shared).unwrap();
+        write_atomic(&path, b"a long first version", Access::Private).unwrap();
+        write_atomic(&path, b"short", Access::Private).unwrap();
         assert_eq!(fs::read(&path).unwrap(), b"short");
         assert!(leftovers(path.parent().unwrap()).is_empty());
     }
@@ -143,7 +140,7 @@ mod tests {
         let path = dir.path().join("taken");
         fs::create_dir(&path).unwrap();
         fs::write(path.join("inside"), b"kept").unwrap();
-        assert!(write_atomic(&path, b"new", Access::Shared).is_err());
+        assert!(write_atomic(&path, b"new", Access::Private).is_err());
         assert_eq!(fs::read(path.join("inside")).unwrap(), b"kept");
         assert!(leftovers(dir.path()).is_empty());
     }
@@ -158,7 +155,7 @@ mod tests {
         write_atomic(&secret, b"s", Access::Private).unwrap();
         assert_eq!(mode_of(&secret), 0o600);
         let map = dir.path().join("map");
-        write_atomic(&map, b"m", Access::Shared).unwrap();
+        write_atomic(&map, b"m", Access::Private).unwrap();
         assert_eq!(mode_of(&map), 0o644);
         let config = dir.path().join("ddr.toml");
         write_atomic(&config, b"new", Access::AsBefore).unwrap();

@@ -21,27 +21,147 @@
 //! - [`serve`]: `ddr serve`, every part wired together.
 //! - [`metrics`]: the counters behind `GET /metrics`.
 //! - [`homeassistant`]: the robot in Home Assistant, over MQTT discovery.
-//! - [`web`]: login, the REST API, the live WebSocket and the console's files; `ddr user`.
+//! - [`web`]: login, the REST API, the live WebSocket and the console's files.
+//! - [`user_cmd`]: `ddr user`, managing the console's users.
+//! - [`observers`]: the tasks that watch the published state (run counter, state topic).
+//!
+//! Every module is private to the crate. What the binary needs is [`commands`]; what the
+//! integration tests and examples reach into is [`testing`], and nothing else is public, so
+//! the compiler reports what nothing uses.
 
-pub mod app;
-pub mod calibrate;
-pub mod clock;
-pub mod config;
-pub mod files;
-pub mod history;
-pub mod homeassistant;
-pub mod lamp;
-pub mod maps;
-pub mod metrics;
-pub mod mqtt;
-pub mod observers;
-pub mod protocol;
-pub mod robot;
-pub mod room;
-pub mod sensor_cmd;
-pub mod sensors;
-pub mod serve;
-pub mod simulate;
-pub mod supervisor;
-pub mod user_cmd;
-pub mod web;
+mod app;
+mod calibrate;
+mod clock;
+mod config;
+mod files;
+mod history;
+mod homeassistant;
+mod lamp;
+mod maps;
+mod metrics;
+mod mqtt;
+mod observers;
+mod protocol;
+mod robot;
+mod room;
+mod sensor_cmd;
+mod sensors;
+mod serve;
+mod simulate;
+mod supervisor;
+mod user_cmd;
+mod web;
+
+/// The subcommands of `ddr`: their arguments and entry points, all the binary uses.
+pub mod commands {
+    pub use crate::calibrate::{run as calibrate, Args as CalibrateArgs};
+    pub use crate::room::{run as room, Args as RoomArgs};
+    pub use crate::sensor_cmd::{run as sensor, Args as SensorArgs};
+    pub use crate::serve::{run as serve, Args as ServeArgs};
+    pub use crate::simulate::{run as simulate, Args as SimulateArgs};
+    pub use crate::user_cmd::{run as user, Args as UserArgs};
+}
+
+/// What the integration tests, the examples and the benchmarks drive: each part on its own,
+/// against real sockets, brokers and files. Not an interface for other crates.
+#[doc(hidden)]
+pub mod testing {
+    pub mod app {
+        pub use crate::app::{StartError, StopError};
+    }
+    pub mod calibrate {
+        pub use crate::calibrate::{measure, read_robot_config, CalibrateError, Calibration, Plan};
+    }
+    pub mod clock {
+        pub use crate::clock::{Clock, WallTime};
+    }
+    pub mod config {
+        pub use crate::config::Config;
+    }
+    pub mod history {
+        pub use crate::history::{
+            spawn, FinishedRun, HistoryError, HistoryReader, HistoryStore, Record, Recorder,
+            Writer, FILE_NAME,
+        };
+        pub mod sqlite {
+            pub use crate::history::sqlite::{SqliteReader, SqliteStore};
+        }
+    }
+    pub mod homeassistant {
+        pub use crate::homeassistant::HomeAssistantConfig;
+    }
+    pub mod lamp {
+        pub use crate::lamp::{
+            spawn_lamps, spawn_mock_lamp, HueApi, HueColor, HueConfig, LampConfig,
+        };
+        pub mod hue {
+            pub use crate::lamp::hue::{spawn_hue, Hue, HueError};
+        }
+    }
+    pub mod maps {
+        pub use crate::maps::MapStore;
+    }
+    pub mod mqtt {
+        pub use crate::mqtt::{
+            start_embedded_broker, BrokerAddress, Credentials, EmbeddedBroker, Message, Mqtt,
+            MqttConfig, MqttError, MqttSession,
+        };
+    }
+    pub mod protocol {
+        pub use crate::protocol::{Axis, Command, Event, JsonFrames, SonarReport, FLOOR_BORDER};
+    }
+    pub mod robot {
+        pub use crate::robot::{spawn, RobotConfig, RobotLink};
+    }
+    pub mod room {
+        pub use crate::room::{
+            spawn, PhysicsModel, RoomConfig, RoomHandle, RoomSnapshot, World, MAX_CLIENTS,
+        };
+        pub mod config {
+            pub use crate::room::config::{
+                AxisFlags, Heading, MovingObstacleConfig, Range, RateChange, Stall,
+                StaticObstacleConfig, Vec2, MAX_STALL_MS,
+            };
+        }
+        pub mod snapshot {
+            pub use crate::room::snapshot::{Activity, Point, RoomSnapshot};
+        }
+        pub mod truth {
+            pub use crate::room::truth::{
+                tiles_a_mover_can_block, tiles_blocked_by_static_obstacles,
+            };
+        }
+        pub mod world {
+            pub use crate::room::world::{
+                Outcome, FRAMES_PER_SECOND, FRAME_MS, MIN_TURN_MS, SONAR_PERIOD_FRAMES,
+            };
+        }
+    }
+    pub mod sensors {
+        pub use crate::sensors::{spawn_sensors, spawn_virtual_sensors, SensorsConfig};
+    }
+    pub mod serve {
+        pub use crate::serve::System;
+    }
+    pub mod supervisor {
+        pub use crate::supervisor::{
+            BlinkerCommand, BridgeHealth, CleaningConfig, Input, Loaded, Output, Reading,
+            RobotEvent, RobotRequest, SensorReading, Setup, Sonar, SonarReading, Supervisor,
+        };
+    }
+    pub mod web {
+        pub use crate::web::{router, start, WebServer};
+        pub mod config {
+            pub use crate::web::config::MetricsAccess;
+        }
+        pub mod tokens {
+            pub use crate::web::tokens::Tokens;
+        }
+        pub mod users {
+            pub use crate::web::users::{random_password, Role, Users};
+        }
+        pub mod ws {
+            pub use crate::web::ws::{feed, Frame, Updates, CLOSE_EXPIRED};
+        }
+    }
+}

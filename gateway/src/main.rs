@@ -15,23 +15,23 @@ struct Cli {
     command: Option<Command>,
     /// With no subcommand, `ddr` serves: these are `ddr serve`'s flags.
     #[command(flatten)]
-    serve: gateway::serve::Args,
+    serve: gateway::commands::ServeArgs,
 }
 
 #[derive(Subcommand)]
 enum Command {
     /// Run the gateway: the cleaner, the robot link, the sensors, the lamp (the default).
-    Serve(gateway::serve::Args),
+    Serve(gateway::commands::ServeArgs),
     /// Run the cleaner against a room described as text, instantly, and report.
-    Simulate(gateway::simulate::Args),
+    Simulate(gateway::commands::SimulateArgs),
     /// Run the virtual room: a robot reached over TCP with the virtual robot's protocol.
-    Room(gateway::room::Args),
+    Room(gateway::commands::RoomArgs),
     /// Measure how long one tile forward takes, with sonar1, and optionally store it.
-    Calibrate(gateway::calibrate::Args),
+    Calibrate(gateway::commands::CalibrateArgs),
     /// Publish one sensor value (`temperature 30`, `time 10:59:30`) for the system to react to.
-    Sensor(gateway::sensor_cmd::Args),
+    Sensor(gateway::commands::SensorArgs),
     /// Manage the console's users: add, list, remove.
-    User(gateway::user_cmd::Args),
+    User(gateway::commands::UserArgs),
 }
 
 /// Logs go to stderr, filtered by `RUST_LOG`: plain text, coloured only on a terminal (a file
@@ -62,12 +62,12 @@ fn main() -> ExitCode {
     init_logs();
     let cli = Cli::parse();
     let result = match cli.command.unwrap_or(Command::Serve(cli.serve)) {
-        Command::Serve(args) => gateway::serve::run(args),
-        Command::Simulate(args) => gateway::simulate::run(args),
-        Command::Room(args) => gateway::room::run(args),
-        Command::Calibrate(args) => gateway::calibrate::run(args),
-        Command::Sensor(args) => gateway::sensor_cmd::run(args),
-        Command::User(args) => gateway::user_cmd::run(args),
+        Command::Serve(args) => gateway::commands::serve(args),
+        Command::Simulate(args) => gateway::commands::simulate(args),
+        Command::Room(args) => gateway::commands::room(args),
+        Command::Calibrate(args) => gateway::commands::calibrate(args),
+        Command::Sensor(args) => gateway::commands::sensor(args),
+        Command::User(args) => gateway::commands::user(args),
     };
     match result {
         Ok(code) => code,

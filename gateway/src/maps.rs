@@ -36,14 +36,14 @@ impl MapStore {
 
     /// The saved map's path: one file per grid size, so changing the grid never loads a map
     /// for another one.
-    pub fn path(&self) -> PathBuf {
+    pub(crate) fn path(&self) -> PathBuf {
         self.dir
             .join(format!("map-{}x{}.map", self.width, self.height))
     }
 
     /// Reads the saved map. Never fails: a missing file is [`Loaded::None`], an unusable one is
     /// moved aside and reported.
-    pub fn load(&self) -> Loaded {
+    pub(crate) fn load(&self) -> Loaded {
         let path = self.path();
         let text = match fs::read(&path) {
             Ok(bytes) => bytes,

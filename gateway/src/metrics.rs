@@ -10,27 +10,27 @@ use shared::state::EndReason;
 use std::sync::OnceLock;
 
 /// Runs ended, by outcome.
-pub const RUNS: &str = "ddr_runs_total";
+pub(crate) const RUNS: &str = "ddr_runs_total";
 /// Actions sent to the robot in ended runs.
-pub const ACTIONS: &str = "ddr_actions_total";
+pub(crate) const ACTIONS: &str = "ddr_actions_total";
 /// Blocked forward moves in ended runs.
-pub const BUMPS: &str = "ddr_bumps_total";
+pub(crate) const BUMPS: &str = "ddr_bumps_total";
 /// WebSocket clients connected now.
-pub const WS_CLIENTS: &str = "ddr_ws_clients";
+pub(crate) const WS_CLIENTS: &str = "ddr_ws_clients";
 /// Logins refused for a wrong user name or password.
-pub const LOGIN_FAILURES: &str = "ddr_login_failures_total";
+pub(crate) const LOGIN_FAILURES: &str = "ddr_login_failures_total";
 /// Connections to the robot made again after one was lost.
-pub const ROBOT_RECONNECTS: &str = "ddr_robot_link_reconnects_total";
+pub(crate) const ROBOT_RECONNECTS: &str = "ddr_robot_link_reconnects_total";
 /// Connections to the MQTT broker made again after one was lost, by session.
-pub const MQTT_RECONNECTS: &str = "ddr_mqtt_reconnects_total";
+pub(crate) const MQTT_RECONNECTS: &str = "ddr_mqtt_reconnects_total";
 /// Requests to the Hue bridge that failed.
-pub const HUE_ERRORS: &str = "ddr_hue_errors_total";
+pub(crate) const HUE_ERRORS: &str = "ddr_hue_errors_total";
 
 static HANDLE: OnceLock<Option<PrometheusHandle>> = OnceLock::new();
 
 /// The process's recorder, installed at the first call; `None` if another recorder was
 /// installed first (the metrics are then that recorder's business).
-pub fn handle() -> Option<&'static PrometheusHandle> {
+pub(crate) fn handle() -> Option<&'static PrometheusHandle> {
     HANDLE
         .get_or_init(|| {
             let recorder = PrometheusBuilder::new().build_recorder();
@@ -66,12 +66,12 @@ fn describe() {
 }
 
 /// The text Prometheus scrapes.
-pub fn render() -> String {
+pub(crate) fn render() -> String {
     handle().map(PrometheusHandle::render).unwrap_or_default()
 }
 
 /// The `outcome` label of a run that ended for `reason`.
-pub fn outcome(reason: &EndReason) -> &'static str {
+pub(crate) fn outcome(reason: &EndReason) -> &'static str {
     match reason {
         EndReason::Completed => "completed",
         EndReason::NotConfirmed => "not_confirmed",

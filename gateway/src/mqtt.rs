@@ -29,7 +29,7 @@ use tokio_util::sync::CancellationToken;
 
 /// The largest packet a client accepts or sends. A sensor payload is a few bytes; anything bigger
 /// than this is a mistake, and the client drops the connection and reconnects rather than buffer it.
-pub const MAX_PACKET_SIZE: usize = 64 * 1024;
+pub(crate) const MAX_PACKET_SIZE: usize = 64 * 1024;
 
 /// How many incoming messages wait for a slow task before newer ones are dropped.
 const INCOMING_CAPACITY: usize = 64;
@@ -58,13 +58,13 @@ pub struct MqttConfig {
     pub password: Option<String>,
     /// A PEM file of the certificate authorities to trust for `mqtts://`; unset: the usual
     /// public roots.
-    pub ca_file: Option<PathBuf>,
+    pub(crate) ca_file: Option<PathBuf>,
     /// The embedded broker's user name and password, generated at first start (mode 0600), for
     /// the gateway's own clients, `ddr sensor` and the user's sensors.
     pub credentials_file: PathBuf,
     /// The start of every MQTT client id the gateway uses (`ddr-sensors-...`), so a shared broker's
     /// logs tell its clients apart.
-    pub client_prefix: String,
+    pub(crate) client_prefix: String,
 }
 
 impl Default for MqttConfig {
@@ -100,7 +100,7 @@ impl fmt::Debug for Credentials {
 impl MqttConfig {
     /// The embedded broker's credentials: the configured ones, else those in
     /// `credentials_file`, made up and written there (0600) if it does not exist yet.
-    pub fn embedded_credentials(&self) -> Result<Credentials, MqttError> {
+    pub(crate) fn embedded_credentials(&self) -> Result<Credentials, MqttError> {
         if let (Some(username), Some(password)) = (&self.username, &self.password) {
             return Ok(Credentials {
                 username: username.clone(),
@@ -135,7 +135,7 @@ impl MqttConfig {
     }
 
     /// The credentials in `credentials_file`, if it exists.
-    pub fn stored_credentials(&self) -> Result<Option<Credentials>, MqttError> {
+    pub(crate) fn stored_credentials(&self) -> Result<Option<Credentials>, MqttError> {
         let err = |e: String| MqttError::Credentials {
             path: self.credentials_file.clone(),
             problem: e,
@@ -182,10 +182,10 @@ pub enum MqttError {
 /// Where clients reach a broker.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct BrokerAddress {
-    pub host: String,
-    pub port: u16,
+    pub(crate) host: String,
+    pub(crate) port: u16,
     /// `mqtts://`: TLS over TCP.
-    pub tls: bool,
+    pub(crate) tls: bool,
 }
 
 impl BrokerAddress {
@@ -493,7 +493,7 @@ impl fmt::Debug for EmbeddedBroker {
 
 /// Starts what `config` asks for: the embedded broker when no broker is configured, and the
 /// [`Mqtt`] connector for the chosen broker. Keep the broker alive as long as the gateway runs.
-pub fn start(config: &MqttConfig) -> Result<(Mqtt, Option<EmbeddedBroker>), MqttError> {
+pub(crate) fn start(config: &MqttConfig) -> Result<(Mqtt, Option<EmbeddedBroker>), MqttError> {
     match &config.broker {
         Some(url) => Ok((Mqtt::new(config, BrokerAddress::parse(url)?)?, None)),
         None => {
@@ -549,18 +549,14 @@ impl Mqtt {
     }
 
     /// The same connector, logging in as `credentials`.
-    pub fn with_credentials(mut self, credentials: Credentials) -> Self {
+    pub(crate) fn with_credentials(mut self, credentials: Credentials) -> Self {
         self.credentials = Some((credentials.username, credentials.password));
         self
     }
 
-    pub fn broker(&self) -> &BrokerAddress {
-        &self.broker
-    }
-
     /// The client options for one connection, named `{prefix}-{suffix}-{pid}-{serial}`: unique, so
     /// two gateways (or two tasks) never kick each other off a shared broker.
-    pub fn options(&self, client_id_suffix: &str) -> MqttOptions {
+    pub(crate) fn options(&self, client_id_suffix: &str) -> MqttOptions {
         let mut options = self.anonymous_options(client_id_suffix);
         if let Some((user, password)) = &self.credentials {
             options.set_credentials(user.clone(), password.clone());
@@ -606,7 +602,7 @@ impl Mqtt {
 
     /// [`Mqtt::session`] with a last will, which the broker publishes when the connection
     /// ends without a goodbye.
-    pub fn session_with_will(
+    pub(crate) fn session_with_will(
         &self,
         client_id_suffix: &str,
         topics: Vec<String>,
@@ -653,7 +649,7 @@ impl Mqtt {
     /// Whether the broker turns away a client that does not log in: connects once without
     /// credentials and reads the answer. Whoever can publish without a login on a broker that
     /// takes anonymous clients could otherwise give the gateway commands.
-    pub async fn refuses_anonymous(&self) -> Result<bool, MqttError> {
+    pub(crate) async fn refuses_anonymous(&self) -> Result<bool, MqttError> {
         let (client, mut eventloop) =
             AsyncClient::new(self.anonymous_options("probe"), REQUEST_CAPACITY);
         let answer = tokio::time::timeout(Duration::from_secs(5), eventloop.poll()).await;
@@ -734,20 +730,20 @@ pub struct MqttSession {
     /// a session without topics): from then on, nothing published on them is missed.
     pub subscribed: watch::Receiver<bool>,
     /// How many QoS 1 publications the broker has acknowledged on this session.
-    pub acknowledged: watch::Receiver<u64>,
+    pub(crate) acknowledged: watch::Receiver<u64>,
 }
 
 impl MqttSession {
     /// Waits, for at most `patience`, until the broker has acknowledged `count` QoS 1
     /// publications on this session; whether it has.
-    pub async fn acknowledged_by(&mut self, count: u64, patience: Duration) -> bool {
+    pub(crate) async fn acknowledged_by(&mut self, count: u64, patience: Duration) -> bool {
         let reached = self.acknowledged.wait_for(|n| *n >= count);
         matches!(tokio::time::timeout(patience, reached).await, Ok(Ok(_)))
     }
 
     /// The next message, or `None` once `shutdown` is cancelled or the session has ended: the
     /// loop every subscriber task runs.
-    pub async fn next_message(&mut self, shutdown: &CancellationToken) -> Option<Message> {
+    pub(crate) async fn next_message(&mut self, shutdown: &CancellationToken) -> Option<Message> {
         tokio::select! {
             _ = shutdown.cancelled() => None,
             message = self.messages.recv() => message,
@@ -793,7 +789,7 @@ impl Publisher {
     }
 
     /// Whether the connection is up now.
-    pub fn is_connected(&self) -> bool {
+    pub(crate) fn is_connected(&self) -> bool {
         *self.connected.borrow()
     }
 }

@@ -9,7 +9,7 @@ use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
 /// Counts every run that ends, once, from the published state.
-pub fn spawn_run_counter(
+pub(crate) fn spawn_run_counter(
     app: AppHandle,
     shutdown: CancellationToken,
 ) -> tokio::task::JoinHandle<()> {
@@ -51,7 +51,7 @@ const LAST_STATE_WAIT: Duration = Duration::from_secs(2);
 /// is read only when it is sent, so a broker that stalls gets one stale state, never a queue of
 /// them, and a reconnection gets the current state once. It ends after the application, with
 /// its final state published (for at most [`LAST_STATE_WAIT`]).
-pub fn spawn_state_topic(
+pub(crate) fn spawn_state_topic(
     mqtt: &Mqtt,
     topic: String,
     app: AppHandle,

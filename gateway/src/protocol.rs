@@ -17,11 +17,11 @@ use std::marker::PhantomData;
 use tokio_util::codec::{Decoder, Encoder};
 
 /// The byte that opens and closes every frame.
-pub const DELIMITER: u8 = b';';
+pub(crate) const DELIMITER: u8 = b';';
 
 /// Default longest frame a reader accepts: commands and events are well under 200 bytes, so this
 /// only bounds what a broken or hostile peer can make us buffer.
-pub const DEFAULT_MAX_FRAME_LEN: usize = 64 * 1024;
+pub(crate) const DEFAULT_MAX_FRAME_LEN: usize = 64 * 1024;
 
 /// How much of a bad frame goes into its error, so a huge frame cannot flood the log.
 const EXCERPT_LEN: usize = 120;
@@ -107,7 +107,7 @@ impl Event {
     }
 
     /// A `collision` with the named object.
-    pub fn collision(object_name: impl Into<String>) -> Self {
+    pub(crate) fn collision(object_name: impl Into<String>) -> Self {
         Event::Collision(CollisionReport {
             object_name: object_name.into(),
         })
@@ -200,18 +200,13 @@ impl<D> JsonFrames<D> {
     }
 
     /// A codec that accepts frames up to `max_frame_len` bytes.
-    pub fn with_max_frame_len(max_frame_len: usize) -> Self {
+    pub(crate) fn with_max_frame_len(max_frame_len: usize) -> Self {
         JsonFrames {
             max_frame_len,
             discarding: None,
             scanned: 0,
             _decodes: PhantomData,
         }
-    }
-
-    /// The longest frame this codec accepts.
-    pub fn max_frame_len(&self) -> usize {
-        self.max_frame_len
     }
 }
 

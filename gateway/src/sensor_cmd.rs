@@ -23,26 +23,26 @@ const DEADLINE: Duration = Duration::from_secs(5);
 pub struct Args {
     /// Which sensor to set.
     #[arg(value_enum)]
-    pub sensor: SensorKind,
+    pub(crate) sensor: SensorKind,
     /// The value: °C for the temperature (`30`, `21.5`); `HH:MM`, `HH:MM:SS` or seconds since
     /// midnight for the time.
     #[arg(allow_negative_numbers = true)]
-    pub value: String,
+    pub(crate) value: String,
     /// The broker, `mqtt://host:port` or `mqtts://host:port`. Default: the configuration's
     /// broker, or the embedded broker's address.
     #[arg(long)]
-    pub broker: Option<String>,
+    pub(crate) broker: Option<String>,
     /// The configuration file, for its `[mqtt]` and `[sensors]` tables (topics, fields, credentials).
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// The gateway's data folder, where the embedded broker's credentials are (default: from
     /// the configuration).
     #[arg(long)]
-    pub data_dir: Option<PathBuf>,
+    pub(crate) data_dir: Option<PathBuf>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SensorKind {
+pub(crate) enum SensorKind {
     /// The thermometer, in °C.
     Temperature,
     /// The clock's time of day.

@@ -28,13 +28,13 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
 /// The coldest temperature accepted, in °C.
-pub const MIN_TEMPERATURE: f64 = -50.0;
+pub(crate) const MIN_TEMPERATURE: f64 = -50.0;
 /// The hottest temperature accepted, in °C.
-pub const MAX_TEMPERATURE: f64 = 100.0;
+pub(crate) const MAX_TEMPERATURE: f64 = 100.0;
 /// Payloads longer than this are refused unread: a sensor value is a few bytes.
-pub const MAX_PAYLOAD_LEN: usize = 1024;
+pub(crate) const MAX_PAYLOAD_LEN: usize = 1024;
 /// Seconds in a day; a time of day is below this.
-pub use shared::time::SECONDS_PER_DAY;
+pub(crate) use shared::time::SECONDS_PER_DAY;
 
 /// The `[sensors]` table of the configuration.
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
@@ -94,7 +94,7 @@ pub enum SensorsConfigError {
 
 impl SensorsConfig {
     /// Checks the values the virtual sensors start from, so a typo fails at start-up.
-    pub fn validate(&self) -> Result<(), SensorsConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), SensorsConfigError> {
         check_temperature(self.initial_temperature)
             .map_err(SensorsConfigError::InitialTemperature)?;
         if self.publish_period_ms == 0 {
@@ -205,7 +205,7 @@ fn parse_number(text: &str) -> Result<f64, PayloadError> {
 }
 
 /// Parses a thermometer payload; `field` is the JSON field to read, if configured.
-pub fn parse_temperature(payload: &[u8], field: Option<&str>) -> Result<f64, PayloadError> {
+pub(crate) fn parse_temperature(payload: &[u8], field: Option<&str>) -> Result<f64, PayloadError> {
     let text = payload_text(payload)?;
     let celsius = match payload_value(text, field)? {
         serde_json::Value::Number(number) => number
@@ -239,7 +239,7 @@ fn seconds_of_day(seconds: f64) -> Option<u32> {
 }
 
 /// Parses a clock payload; `field` is the JSON field to read, if configured.
-pub fn parse_time_of_day(payload: &[u8], field: Option<&str>) -> Result<u32, PayloadError> {
+pub(crate) fn parse_time_of_day(payload: &[u8], field: Option<&str>) -> Result<u32, PayloadError> {
     let text = payload_text(payload)?;
     match payload_value(text, field)? {
         serde_json::Value::Number(number) => number
@@ -252,14 +252,14 @@ pub fn parse_time_of_day(payload: &[u8], field: Option<&str>) -> Result<u32, Pay
 }
 
 /// `HH:MM:SS` for a time of day in seconds since midnight (past a day, the day is dropped).
-pub fn format_time_of_day(seconds: u32) -> String {
+pub(crate) fn format_time_of_day(seconds: u32) -> String {
     TimeOfDay::from_seconds(seconds % SECONDS_PER_DAY)
         .unwrap_or_default()
         .to_string()
 }
 
 /// The payload a thermometer publishes: `{"<field>": 21.5}`, or a plain number with no field.
-pub fn temperature_payload(celsius: f64, field: Option<&str>) -> String {
+pub(crate) fn temperature_payload(celsius: f64, field: Option<&str>) -> String {
     let number = serde_json::Value::from(celsius);
     match field {
         Some(field) => serde_json::json!({ field: number }).to_string(),
@@ -268,7 +268,7 @@ pub fn temperature_payload(celsius: f64, field: Option<&str>) -> String {
 }
 
 /// The payload a clock publishes: `{"<field>": "09:30:00"}`, or plain `09:30:00` with no field.
-pub fn time_of_day_payload(seconds: u32, field: Option<&str>) -> String {
+pub(crate) fn time_of_day_payload(seconds: u32, field: Option<&str>) -> String {
     let text = format_time_of_day(seconds);
     match field {
         Some(field) => serde_json::json!({ field: text }).to_string(),
@@ -357,7 +357,7 @@ pub fn spawn_sensors(
 /// The field a virtual sensor's JSON publications carry to tell their echo, when they come
 /// back on its own subscription, from a value someone else set: `{"temperature": 21.0,
 /// "source": "ddr-virtual-…"}`, an id of its own. Readers take only the configured field.
-pub const SOURCE_FIELD: &str = "source";
+pub(crate) const SOURCE_FIELD: &str = "source";
 
 /// Who published a payload, as a virtual sensor tells.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

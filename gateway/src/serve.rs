@@ -26,26 +26,26 @@ use tokio_util::sync::CancellationToken;
 pub struct Args {
     /// The configuration file (default: ddr.toml in the current folder, if there is one).
     #[arg(long, env = "DDR_CONFIG")]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Run this many times faster than real time (only sensible with the built-in room).
     #[arg(long)]
-    pub time_scale: Option<f64>,
+    pub(crate) time_scale: Option<f64>,
     /// Drive the robot at HOST:PORT instead of the built-in virtual room.
     #[arg(long)]
-    pub robot: Option<String>,
+    pub(crate) robot: Option<String>,
     /// Use the MQTT broker at this URL (mqtt://host:port or mqtts://host:port) instead of the
     /// embedded one.
     #[arg(long)]
-    pub broker: Option<String>,
+    pub(crate) broker: Option<String>,
     /// The folder the gateway keeps its own files in (users, secrets, maps; default: data).
     #[arg(long)]
-    pub data_dir: Option<PathBuf>,
+    pub(crate) data_dir: Option<PathBuf>,
     /// The folder the learned map is saved in (relative: within the data folder).
     #[arg(long)]
-    pub maps_dir: Option<PathBuf>,
+    pub(crate) maps_dir: Option<PathBuf>,
     /// Serve the console and the API on this address (e.g. 0.0.0.0:8080).
     #[arg(long)]
-    pub listen: Option<SocketAddr>,
+    pub(crate) listen: Option<SocketAddr>,
 }
 
 impl Args {
@@ -159,9 +159,9 @@ pub struct System {
     pub clock: Clock,
     pub config: Config,
     /// Where the robot link connects: the built-in room or the configured robot.
-    pub robot_address: String,
+    pub(crate) robot_address: String,
     /// The MQTT broker everything uses.
-    pub broker_address: String,
+    pub(crate) broker_address: String,
     /// The built-in virtual room, when no robot is configured.
     pub room: Option<RoomHandle>,
     /// Makes clients of the broker everything uses.

@@ -16,16 +16,16 @@ use std::time::Instant;
 pub struct Args {
     /// The room: one line per row, `.` free, `#` obstacle, `m` mobile obstacle (blocks once).
     #[arg(long)]
-    pub room: PathBuf,
+    pub(crate) room: PathBuf,
     /// A saved map to start from, as written after a completed run.
     #[arg(long)]
-    pub map: Option<PathBuf>,
+    pub(crate) map: Option<PathBuf>,
     /// Print one JSON object instead of a report.
     #[arg(long)]
-    pub json: bool,
+    pub(crate) json: bool,
     /// Write the map to save (if the run completed) to this file.
     #[arg(long)]
-    pub save: Option<PathBuf>,
+    pub(crate) save: Option<PathBuf>,
 }
 
 /// What `--json` prints.

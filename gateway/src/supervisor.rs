@@ -17,8 +17,8 @@
 //! - Every change of the published [`State`] is an [`Update`], applied here with
 //!   [`State::apply`] and emitted, so a console applying the same updates holds the same state.
 
-pub mod config;
-pub mod messages;
+pub(crate) mod config;
+pub(crate) mod messages;
 
 use crate::clock::{millis, WallTime};
 pub use config::CleaningConfig;
@@ -107,7 +107,7 @@ pub enum Answer {
 /// [`RobotEvent::Effort`]) doubts its own map too much to replace a saved one: at least 3, and
 /// more than one action in 20. Such a map may hold a tile the robot was never on, and a saved
 /// map is what the next run trusts; a lone doubt in a long run is the relay's noise.
-pub fn doubts_its_map(unsure: u64, actions: u64) -> bool {
+pub(crate) fn doubts_its_map(unsure: u64, actions: u64) -> bool {
     unsure >= 3 && unsure * 20 > actions
 }
 
@@ -209,7 +209,7 @@ impl Supervisor {
     }
 
     /// Whether a run is going (cleaning, or completed and waiting for sonar2).
-    pub fn is_running(&self) -> bool {
+    pub(crate) fn is_running(&self) -> bool {
         self.cleaner.is_running() || self.confirming.is_some()
     }
 
@@ -338,7 +338,7 @@ impl Supervisor {
     /// Whether a START at `now` would be taken: the shell reads the saved map only then, so
     /// a refused START touches no file (a corrupt map is moved aside only by a run that starts,
     /// which logs it).
-    pub fn would_start(&self, now: Duration) -> bool {
+    pub(crate) fn would_start(&self, now: Duration) -> bool {
         !self.is_running()
             && self
                 .conditions(now)

@@ -9,19 +9,19 @@ use std::path::PathBuf;
 pub struct Args {
     /// The users file (default: `[web] users_file` from the configuration).
     #[arg(long, global = true)]
-    pub users: Option<PathBuf>,
+    pub(crate) users: Option<PathBuf>,
     /// The configuration file (default: ddr.toml in the current folder, if there is one).
     #[arg(long, env = "DDR_CONFIG", global = true)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// The gateway's data folder, as for `ddr serve` (default: from the configuration).
     #[arg(long, global = true)]
-    pub data_dir: Option<PathBuf>,
+    pub(crate) data_dir: Option<PathBuf>,
     #[command(subcommand)]
-    pub action: Action,
+    pub(crate) action: Action,
 }
 
 #[derive(clap::Subcommand, Debug)]
-pub enum Action {
+pub(crate) enum Action {
     /// Add a user; asks for the password twice, or reads one line from stdin.
     Add {
         name: String,
@@ -68,7 +68,7 @@ fn read_password(name: &str, from_stdin: bool) -> anyhow::Result<String> {
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
-pub enum RoleArg {
+pub(crate) enum RoleArg {
     Operator,
     Viewer,
 }

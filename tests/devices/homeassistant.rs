@@ -10,8 +10,8 @@ use crate::support::mosquitto::{mosquitto_or_skip, Mosquitto};
 use crate::support::*;
 #[allow(unused_imports)]
 use crate::support::{BridgeAnswer, FakeBridge};
-use gateway::homeassistant::HomeAssistantConfig;
-use gateway::serve::System;
+use gateway::testing::homeassistant::HomeAssistantConfig;
+use gateway::testing::serve::System;
 use serde_json::Value;
 use shared::state::{EndReason, Phase};
 use std::collections::BTreeMap;
@@ -43,7 +43,7 @@ fn enabled(commands: bool) -> HomeAssistantConfig {
 
 /// Everything published under the discovery prefix and the gateway's topics, as it comes.
 struct Listener {
-    session: gateway::mqtt::MqttSession,
+    session: gateway::testing::mqtt::MqttSession,
     /// The last payload seen on each topic.
     seen: BTreeMap<String, Vec<u8>>,
     /// Every message, in the order it came.
@@ -52,7 +52,7 @@ struct Listener {
 }
 
 impl Listener {
-    async fn connect(mqtt: &gateway::mqtt::Mqtt) -> Listener {
+    async fn connect(mqtt: &gateway::testing::mqtt::Mqtt) -> Listener {
         let end = CancellationToken::new();
         let mut session = mqtt.session(
             "test-homeassistant",
@@ -387,8 +387,11 @@ async fn commands_stay_off_on_a_broker_that_takes_anyone_and_switching_off_remov
     system.shutdown().await;
     // A new Home Assistant finds nothing retained: the broker sends what it retains right
     // after the subscription, so anything before a marker published afterwards would show.
-    let mqtt = gateway::mqtt::Mqtt::new(&gateway::mqtt::MqttConfig::default(), mosquitto.address())
-        .unwrap();
+    let mqtt = gateway::testing::mqtt::Mqtt::new(
+        &gateway::testing::mqtt::MqttConfig::default(),
+        mosquitto.address(),
+    )
+    .unwrap();
     let mut fresh = Listener::connect(&mqtt).await;
     let marker = "ddr/homeassistant/marker";
     let end = CancellationToken::new();
@@ -433,7 +436,8 @@ fn check_removal_order(listener: &Listener) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn switching_off_removes_the_entities_in_an_order_home_assistant_takes_quietly() {
     let _turn = my_turn().await;
-    let broker = gateway::mqtt::start_embedded_broker(([127, 0, 0, 1], 0).into(), None).unwrap();
+    let broker =
+        gateway::testing::mqtt::start_embedded_broker(([127, 0, 0, 1], 0).into(), None).unwrap();
     let dir = temp_dir("homeassistant-off");
     let mut config = calm_config(&dir);
     config.mqtt.broker = Some(format!("mqtt://{}", broker.local_addr()));
@@ -553,17 +557,17 @@ async fn the_lamp_is_unavailable_and_a_problem_while_its_bridge_is_down() {
     let dir = temp_dir("homeassistant-bridge");
     let mut bridge = FakeBridge::start(
         BridgeAnswer::Success,
-        gateway::clock::Clock::scaled(crate::support::SCALE).unwrap(),
+        gateway::testing::clock::Clock::scaled(crate::support::SCALE).unwrap(),
     )
     .await;
     let mut config = calm_config(&dir);
     config.homeassistant = enabled(false);
-    config.lamp.hue = Some(gateway::lamp::HueConfig {
+    config.lamp.hue = Some(gateway::testing::lamp::HueConfig {
         bridge: bridge.url(),
         user: "u".into(),
         lights: vec!["1".into()],
         timeout_ms: 300,
-        ..gateway::lamp::HueConfig::default()
+        ..gateway::testing::lamp::HueConfig::default()
     });
     let system = System::start(config).await.expect("the system starts");
     let mut listener = Listener::connect(&system.mqtt).await;
@@ -600,13 +604,13 @@ async fn the_lamp_is_unavailable_and_a_problem_while_its_bridge_is_down() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_turn_off_when_the_broker_starts_taking_anonymous_clients() {
     let _turn = my_turn().await;
-    let credentials = gateway::mqtt::Credentials {
+    let credentials = gateway::testing::mqtt::Credentials {
         username: "ddr".into(),
         password: "a-broker-password-1".into(),
     };
     let port = free_port();
     let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
-    let broker = gateway::mqtt::start_embedded_broker(addr, Some(&credentials)).unwrap();
+    let broker = gateway::testing::mqtt::start_embedded_broker(addr, Some(&credentials)).unwrap();
     let dir = temp_dir("homeassistant-reprobe");
     let mut config = calm_config(&dir);
     config.mqtt.broker = Some(format!("mqtt://{addr}"));
@@ -625,7 +629,7 @@ async fn commands_turn_off_when_the_broker_starts_taking_anonymous_clients() {
 
     // The broker restarts taking anyone.
     crate::support::devices::stop_broker(broker).await;
-    let _anonymous = gateway::mqtt::start_embedded_broker(addr, None).unwrap();
+    let _anonymous = gateway::testing::mqtt::start_embedded_broker(addr, None).unwrap();
     listener
         .until("the vacuum without commands", |seen| {
             seen.get(VACUUM)
@@ -634,9 +638,9 @@ async fn commands_turn_off_when_the_broker_starts_taking_anonymous_clients() {
         })
         .await;
     wait_ready(&system).await;
-    let anonymous = gateway::mqtt::Mqtt::new(
-        &gateway::mqtt::MqttConfig::default(),
-        gateway::mqtt::BrokerAddress::tcp(addr),
+    let anonymous = gateway::testing::mqtt::Mqtt::new(
+        &gateway::testing::mqtt::MqttConfig::default(),
+        gateway::testing::mqtt::BrokerAddress::tcp(addr),
     )
     .unwrap();
     let end = CancellationToken::new();

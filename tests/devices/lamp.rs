@@ -1,9 +1,9 @@
 //! The blinker, the mock lamp and the Hue adapter, in scaled time, on the embedded broker.
 
 use crate::support::devices::*;
-use gateway::lamp::hue::Hue;
-use gateway::lamp::{spawn_lamps, HueApi, HueConfig, LampConfig};
-use gateway::supervisor::{BlinkerCommand, BridgeHealth};
+use gateway::testing::lamp::hue::Hue;
+use gateway::testing::lamp::{spawn_lamps, HueApi, HueConfig, LampConfig};
+use gateway::testing::supervisor::{BlinkerCommand, BridgeHealth};
 use std::time::Duration;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
@@ -32,7 +32,7 @@ fn hue_config(bridge: String, api: HueApi, lights: &[&str]) -> HueConfig {
 /// The next `n` changes of the blinker's lamp, each with the simulated time it happened.
 async fn changes(
     lamp: &mut watch::Receiver<bool>,
-    clock: gateway::clock::Clock,
+    clock: gateway::testing::clock::Clock,
     n: usize,
 ) -> Vec<(bool, Duration)> {
     let mut out = Vec::new();
@@ -167,7 +167,8 @@ async fn the_mock_lamp_ignores_malformed_and_foreign_events() {
     let broker = broker();
     let mqtt = mqtt(broker.address());
     let shutdown = CancellationToken::new();
-    let mut mock = gateway::lamp::spawn_mock_lamp(&mqtt, "ddr/lamp/ctrl".into(), shutdown.clone());
+    let mut mock =
+        gateway::testing::lamp::spawn_mock_lamp(&mqtt, "ddr/lamp/ctrl".into(), shutdown.clone());
     let mut client = TestClient::new(&mqtt, &[]);
     // Repeat until the mock lamp's subscription is up (QoS 0 before it is lost by design).
     within("the mock lamp turns on", async {
@@ -282,7 +283,7 @@ async fn the_hue_adapter_puts_alternating_v1_states() {
     let mut bridge = FakeBridge::start(BridgeAnswer::Success, clock()).await;
     let mut hue = hue_config(bridge.url(), HueApi::V1, &["1", "2"]);
     hue.brightness = Some(50);
-    hue.color = Some(gateway::lamp::HueColor { x: 0.6, y: 0.3 });
+    hue.color = Some(gateway::testing::lamp::HueColor { x: 0.6, y: 0.3 });
     let seen = blink_with_hue(hue, 6).await;
     assert_blinks(&seen[..6]);
     let requests = requests_until_off(&mut bridge, &["/lights/1/", "/lights/2/"], 12).await;
@@ -374,7 +375,7 @@ async fn a_bridge_that_answers_errors_is_tried_again_until_it_takes_the_state() 
 
 /// The adapter on its own, with its health.
 fn hue_adapter(hue: HueConfig) -> Hue {
-    gateway::lamp::hue::spawn_hue(hue).expect("the adapter starts")
+    gateway::testing::lamp::hue::spawn_hue(hue).expect("the adapter starts")
 }
 
 async fn health_until(
@@ -556,14 +557,14 @@ async fn bridge_errors_name_their_cause() {
     // v2 over plain HTTP would send the key in clear: refused unless allowed.
     let plain = hue_config("http://127.0.0.1:1".into(), HueApi::V2, &["a"]);
     assert!(matches!(
-        gateway::lamp::hue::spawn_hue(plain.clone()),
-        Err(gateway::lamp::hue::HueError::KeyInClear)
+        gateway::testing::lamp::hue::spawn_hue(plain.clone()),
+        Err(gateway::testing::lamp::hue::HueError::KeyInClear)
     ));
     let allowed = HueConfig {
         allow_plain_http: true,
         ..plain
     };
-    assert!(gateway::lamp::hue::spawn_hue(allowed).is_ok());
+    assert!(gateway::testing::lamp::hue::spawn_hue(allowed).is_ok());
 }
 
 /// A v2 bridge that answers with a redirect to another host: the key is never sent there.

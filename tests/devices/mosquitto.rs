@@ -2,8 +2,8 @@
 //! when mosquitto is not installed, except under CI, where a missing mosquitto is a failure.
 
 use crate::support::devices::*;
-use gateway::sensors::{spawn_sensors, spawn_virtual_sensors, SensorsConfig};
-use gateway::supervisor::Reading;
+use gateway::testing::sensors::{spawn_sensors, spawn_virtual_sensors, SensorsConfig};
+use gateway::testing::supervisor::Reading;
 use tokio_util::sync::CancellationToken;
 
 const THERMOMETER: &str = "ddr/sensors/thermometer";

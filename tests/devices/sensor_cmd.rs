@@ -1,8 +1,8 @@
 //! `ddr sensor`, the binary, against the embedded broker.
 
 use crate::support::devices::*;
-use gateway::sensors::{spawn_sensors, SensorsConfig};
-use gateway::supervisor::Reading;
+use gateway::testing::sensors::{spawn_sensors, SensorsConfig};
+use gateway::testing::supervisor::Reading;
 use std::process::Output;
 use tokio_util::sync::CancellationToken;
 

@@ -1,9 +1,9 @@
 //! The sensors task against the real embedded broker: readings, bad payloads, broker restarts.
 
 use crate::support::devices::*;
-use gateway::mqtt::start_embedded_broker;
-use gateway::sensors::{spawn_sensors, SensorsConfig};
-use gateway::supervisor::Reading;
+use gateway::testing::mqtt::start_embedded_broker;
+use gateway::testing::sensors::{spawn_sensors, SensorsConfig};
+use gateway::testing::supervisor::Reading;
 use tokio_util::sync::CancellationToken;
 
 const THERMOMETER: &str = "ddr/sensors/thermometer";

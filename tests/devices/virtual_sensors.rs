@@ -2,8 +2,8 @@
 //! anyone publishing on their topics.
 
 use crate::support::devices::*;
-use gateway::sensors::{spawn_sensors, spawn_virtual_sensors, SensorsConfig};
-use gateway::supervisor::{Reading, SensorReading};
+use gateway::testing::sensors::{spawn_sensors, spawn_virtual_sensors, SensorsConfig};
+use gateway::testing::supervisor::{Reading, SensorReading};
 use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -243,7 +243,7 @@ async fn clock_keeps(readings: &mut mpsc::Receiver<SensorReading>, from: u32) {
 
 /// The sequence for the thermometer, on any broker: it reads 30, then someone publishes
 /// 21 (once its own first value) five times; each is taken, and it says 21 from then on.
-pub async fn a_repeated_temperature_is_taken(mqtt: &gateway::mqtt::Mqtt) {
+pub async fn a_repeated_temperature_is_taken(mqtt: &gateway::testing::mqtt::Mqtt) {
     let clock = clock();
     let shutdown = CancellationToken::new();
     let config = SensorsConfig::default();
@@ -268,7 +268,7 @@ pub async fn a_repeated_temperature_is_taken(mqtt: &gateway::mqtt::Mqtt) {
 }
 
 /// The same for the clock: set to 10:00:00, then 10:30:00, then 10:00:00 again.
-pub async fn a_time_set_again_is_taken(mqtt: &gateway::mqtt::Mqtt) {
+pub async fn a_time_set_again_is_taken(mqtt: &gateway::testing::mqtt::Mqtt) {
     let clock = clock();
     let shutdown = CancellationToken::new();
     let config = SensorsConfig::default();

@@ -1,10 +1,10 @@
 //! `ddr calibrate` against the virtual room: the speed it measures with sonar1, the robot back
 //! where it started, and `--write` editing the config file without losing the user's comments.
 
-use gateway::calibrate::{self, CalibrateError, Calibration, Plan};
-use gateway::clock::Clock;
-use gateway::robot::{self, RobotConfig};
-use gateway::room::{self, RoomConfig, RoomSnapshot};
+use gateway::testing::calibrate::{self, CalibrateError, Calibration, Plan};
+use gateway::testing::clock::Clock;
+use gateway::testing::robot::{self, RobotConfig};
+use gateway::testing::room::{self, RoomConfig, RoomSnapshot};
 use std::net::SocketAddr;
 use std::process::Command;
 use tokio_util::sync::CancellationToken;

@@ -5,13 +5,13 @@
 //! guards; every wait is for an event or for the room's ground truth.
 
 use crate::support::{show_logs, within};
-use gateway::clock::Clock;
-use gateway::protocol::{Command, JsonFrames};
-use gateway::robot::{self, RobotConfig, RobotLink};
-use gateway::room::config::Heading;
-use gateway::room::snapshot::{Activity, RoomSnapshot};
-use gateway::room::{self as virtual_room, RoomConfig, RoomHandle};
-use gateway::supervisor::{RobotEvent, RobotRequest, Sonar, SonarReading};
+use gateway::testing::clock::Clock;
+use gateway::testing::protocol::{Command, JsonFrames};
+use gateway::testing::robot::{self, RobotConfig, RobotLink};
+use gateway::testing::room::config::Heading;
+use gateway::testing::room::snapshot::{Activity, RoomSnapshot};
+use gateway::testing::room::{self as virtual_room, RoomConfig, RoomHandle};
+use gateway::testing::supervisor::{RobotEvent, RobotRequest, Sonar, SonarReading};
 use shared::Action;
 use std::net::SocketAddr;
 use std::time::Duration;

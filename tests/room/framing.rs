@@ -2,8 +2,8 @@
 //! split and merged frames, huge lines, clients that vanish or never read.
 
 use crate::support::room::*;
-use gateway::protocol::{Command, FLOOR_BORDER};
-use gateway::room::{self, RoomHandle};
+use gateway::testing::protocol::{Command, FLOOR_BORDER};
+use gateway::testing::room::{self, RoomHandle};
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::{TcpSocket, TcpStream};
 

@@ -1,10 +1,10 @@
 //! The virtual room's kinematics, by stepping the pure world: distance, turns, collisions, alarm.
 
 use crate::support::room::*;
-use gateway::protocol::{Command, FLOOR_BORDER};
-use gateway::room::config::Heading;
-use gateway::room::world::{Outcome, FRAME_MS, MIN_TURN_MS};
-use gateway::room::World;
+use gateway::testing::protocol::{Command, FLOOR_BORDER};
+use gateway::testing::room::config::Heading;
+use gateway::testing::room::world::{Outcome, FRAME_MS, MIN_TURN_MS};
+use gateway::testing::room::World;
 
 /// Floor units per millisecond of the shipped rooms' robot: 0.2 per frame at 60 frames/s.
 const UNITS_PER_MS: f64 = 0.2 * 60.0 / 1000.0;
@@ -251,7 +251,7 @@ fn a_robot_that_meets_a_wall_stops_against_it_not_a_step_short() {
         collisions += world
             .step()
             .iter()
-            .filter(|e| matches!(e, gateway::protocol::Event::Collision(_)))
+            .filter(|e| matches!(e, gateway::testing::protocol::Event::Collision(_)))
             .count();
     }
     assert_eq!(collisions, 1);

@@ -1,10 +1,10 @@
 //! The virtual room's moving obstacles: where they are over time, and what they block.
 
 use crate::support::room::*;
-use gateway::protocol::Command;
-use gateway::room::config::Heading;
-use gateway::room::world::FRAMES_PER_SECOND;
-use gateway::room::World;
+use gateway::testing::protocol::Command;
+use gateway::testing::room::config::Heading;
+use gateway::testing::room::world::FRAMES_PER_SECOND;
+use gateway::testing::room::World;
 
 #[test]
 fn a_moving_obstacle_swings_on_its_axis_by_its_speed_and_range() {

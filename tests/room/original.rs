@@ -2,10 +2,10 @@
 //! against the clock, frame by frame, and clients see the original's collisions.
 
 use crate::support::room::*;
-use gateway::protocol::{Command, FLOOR_BORDER};
-use gateway::room::config::Heading;
-use gateway::room::snapshot::Activity;
-use gateway::room::{spawn, PhysicsModel};
+use gateway::testing::protocol::{Command, FLOOR_BORDER};
+use gateway::testing::room::config::Heading;
+use gateway::testing::room::snapshot::Activity;
+use gateway::testing::room::{spawn, PhysicsModel};
 use std::net::SocketAddr;
 
 /// Fast enough for a test; the frames are simulated, so the physics is the same at any scale.

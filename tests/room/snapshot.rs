@@ -1,9 +1,9 @@
 //! The room's ground truth as JSON, for the console's "true room" overlay.
 
 use crate::support::room::*;
-use gateway::protocol::Command;
-use gateway::room::snapshot::{Activity, RoomSnapshot};
-use gateway::room::World;
+use gateway::testing::protocol::Command;
+use gateway::testing::room::snapshot::{Activity, RoomSnapshot};
+use gateway::testing::room::World;
 
 #[test]
 fn the_snapshot_holds_the_room_in_floor_units() {

@@ -1,10 +1,10 @@
 //! The virtual room's sonars: who reports, with which distance and axis, and how often.
 
 use crate::support::room::*;
-use gateway::protocol::{Axis, Command, Event, SonarReport};
-use gateway::room::config::Heading;
-use gateway::room::world::{FRAMES_PER_SECOND, SONAR_PERIOD_FRAMES};
-use gateway::room::World;
+use gateway::testing::protocol::{Axis, Command, Event, SonarReport};
+use gateway::testing::room::config::Heading;
+use gateway::testing::room::world::{FRAMES_PER_SECOND, SONAR_PERIOD_FRAMES};
+use gateway::testing::room::World;
 
 /// Every sonar report, with the frame it came in.
 fn reports(world: &mut World, frames: u64) -> Vec<(u64, SonarReport)> {

@@ -2,9 +2,9 @@
 //! only how soon things happen, never where the robot ends up.
 
 use crate::support::room::*;
-use gateway::protocol::{Axis, Command, Event, SonarReport};
-use gateway::room::snapshot::Point;
-use gateway::room::{self, World};
+use gateway::testing::protocol::{Axis, Command, Event, SonarReport};
+use gateway::testing::room::snapshot::Point;
+use gateway::testing::room::{self, World};
 use std::time::Instant;
 
 /// A drive through the empty room: turns of several lengths (one under the minimum), moves

@@ -2,11 +2,11 @@
 //! scaled clock (and, from the module above, the fake Hue bridge and mosquitto).
 #![allow(dead_code)]
 
-use gateway::clock::Clock;
-use gateway::mqtt::{
+use gateway::testing::clock::Clock;
+use gateway::testing::mqtt::{
     start_embedded_broker, BrokerAddress, EmbeddedBroker, Mqtt, MqttConfig, MqttSession,
 };
-use gateway::supervisor::{Reading, SensorReading};
+use gateway::testing::supervisor::{Reading, SensorReading};
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::sync::mpsc;
@@ -73,7 +73,7 @@ impl TestClient {
     }
 
     /// The next message on the client's topics.
-    pub async fn next_message(&mut self) -> gateway::mqtt::Message {
+    pub async fn next_message(&mut self) -> gateway::testing::mqtt::Message {
         within("a message arrives", self.session.messages.recv())
             .await
             .unwrap()

@@ -5,8 +5,8 @@
 
 #![allow(dead_code)]
 
-use gateway::config::Config;
-use gateway::serve::System;
+use gateway::testing::config::Config;
+use gateway::testing::serve::System;
 use shared::state::{Phase, State};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -198,7 +198,7 @@ pub async fn thermometer_reads(system: &System, mqtt: &Publisher, celsius: f64) 
 
 /// Publishes on the system's broker, as `mosquitto_pub` would.
 pub struct Publisher {
-    session: gateway::mqtt::MqttSession,
+    session: gateway::testing::mqtt::MqttSession,
     _end: tokio_util::sync::DropGuard,
 }
 
@@ -288,7 +288,7 @@ pub struct FakeBridge {
 #[derive(Clone)]
 struct Bridge {
     answer: Arc<std::sync::Mutex<BridgeAnswer>>,
-    clock: gateway::clock::Clock,
+    clock: gateway::testing::clock::Clock,
     log: Arc<tokio::sync::watch::Sender<Vec<HueRequest>>>,
 }
 
@@ -362,7 +362,7 @@ async fn record(
 impl FakeBridge {
     /// A bridge on a free loopback port that answers `answer` to everything and stamps each
     /// request with `clock`.
-    pub async fn start(answer: BridgeAnswer, clock: gateway::clock::Clock) -> FakeBridge {
+    pub async fn start(answer: BridgeAnswer, clock: gateway::testing::clock::Clock) -> FakeBridge {
         let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let (log, requests) = tokio::sync::watch::channel(Vec::new());
@@ -584,7 +584,7 @@ pub struct Login {
 
 /// The web server of a test: its base URL and an operator and a viewer with fresh passwords.
 pub struct TestWeb {
-    pub server: gateway::web::WebServer,
+    pub server: gateway::testing::web::WebServer,
     pub base: String,
     pub operator: Login,
     pub viewer: Login,
@@ -606,7 +606,7 @@ pub fn web_config(mut config: Config, dir: &std::path::Path) -> Config {
 
 /// Starts the web server of `system` with an operator `olga` and a viewer `vic`.
 pub async fn start_web(system: &System) -> TestWeb {
-    use gateway::web::users::{random_password, Role, Users};
+    use gateway::testing::web::users::{random_password, Role, Users};
     let operator = Login {
         name: "olga",
         password: random_password(),
@@ -623,7 +623,7 @@ pub async fn start_web(system: &System) -> TestWeb {
         .add(viewer.name, Role::Viewer, &viewer.password)
         .unwrap();
     users.save().unwrap();
-    let server = gateway::web::start(system.app.clone(), &system.config)
+    let server = gateway::testing::web::start(system.app.clone(), &system.config)
         .await
         .expect("the web server starts");
     assert!(server.first_password.is_none(), "the users file was there");

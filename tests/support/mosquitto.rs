@@ -1,6 +1,6 @@
 //! A mosquitto of a test's own, shared by the device tests and the system tests.
 
-use gateway::mqtt::BrokerAddress;
+use gateway::testing::mqtt::BrokerAddress;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -2,10 +2,10 @@
 #![allow(dead_code)]
 
 use futures_util::{SinkExt, StreamExt};
-use gateway::protocol::{Command, Event, JsonFrames};
-use gateway::room::config::Heading;
-use gateway::room::snapshot::{Activity, RoomSnapshot};
-use gateway::room::{RoomConfig, RoomHandle, World};
+use gateway::testing::protocol::{Command, Event, JsonFrames};
+use gateway::testing::room::config::Heading;
+use gateway::testing::room::snapshot::{Activity, RoomSnapshot};
+use gateway::testing::room::{RoomConfig, RoomHandle, World};
 use tokio::net::TcpStream;
 use tokio_util::codec::Framed;
 

@@ -4,15 +4,15 @@
 //! saved) and recovers when the device returns.
 
 use crate::support::*;
-use gateway::lamp::HueConfig;
-use gateway::mqtt::start_embedded_broker;
-use gateway::room::{self, RoomConfig};
-use gateway::serve::System;
+use gateway::testing::lamp::HueConfig;
+use gateway::testing::mqtt::start_embedded_broker;
+use gateway::testing::room::{self, RoomConfig};
+use gateway::testing::serve::System;
 use shared::state::{EndReason, Phase, Refusal};
 use shared::Tile;
 use std::net::SocketAddr;
 
-async fn start(config: gateway::config::Config) -> System {
+async fn start(config: gateway::testing::config::Config) -> System {
     System::start(config).await.expect("the system starts")
 }
 
@@ -44,7 +44,7 @@ async fn fault_the_robot_link_drops_mid_run_and_comes_back() {
     );
     assert!(!end.conditions.robot_connected);
     match system.app.start("alice").await {
-        Err(gateway::app::StartError::Refused(why)) => {
+        Err(gateway::testing::app::StartError::Refused(why)) => {
             assert!(why.contains(&Refusal::RobotUnreachable), "{why:?}")
         }
         other => panic!("{other:?}"),
@@ -153,7 +153,7 @@ async fn fault_stale_sensor_readings_count_as_unknown() {
     })
     .await;
     match system.app.start("alice").await {
-        Err(gateway::app::StartError::Refused(why)) => {
+        Err(gateway::testing::app::StartError::Refused(why)) => {
             assert_eq!(why, vec![Refusal::TemperatureUnknown])
         }
         other => panic!("{other:?}"),
@@ -260,7 +260,7 @@ async fn fault_a_refused_start_touches_no_file_a_corrupt_map_stays_where_it_is()
     thermometer_reads(&system, &mqtt, 30.0).await;
     let refused = system.app.start("alice").await;
     assert!(
-        matches!(refused, Err(gateway::app::StartError::Refused(_))),
+        matches!(refused, Err(gateway::testing::app::StartError::Refused(_))),
         "{refused:?}"
     );
     assert_eq!(
@@ -321,12 +321,12 @@ async fn r_temp_ko_and_r_end_against_a_real_mosquitto() {
 
 /// The latest states on the broker's state topic, as a consumer sees them.
 struct StateWatcher {
-    client: gateway::mqtt::MqttSession,
+    client: gateway::testing::mqtt::MqttSession,
     _end: tokio_util::sync::DropGuard,
 }
 
 impl StateWatcher {
-    async fn connect(mqtt: &gateway::mqtt::Mqtt) -> StateWatcher {
+    async fn connect(mqtt: &gateway::testing::mqtt::Mqtt) -> StateWatcher {
         let end = tokio_util::sync::CancellationToken::new();
         let mut client = mqtt.session("test-state", vec!["ddr/state".into()], end.clone());
         within(
@@ -377,7 +377,7 @@ async fn sigterm_mid_run_stops_robot_and_lamp() {
     let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap();
     let bridge = FakeBridge::start(
         BridgeAnswer::Success,
-        gateway::clock::Clock::scaled(SCALE).unwrap(),
+        gateway::testing::clock::Clock::scaled(SCALE).unwrap(),
     )
     .await;
     let mut config = web_config(config(&dir), &dir);
@@ -393,17 +393,17 @@ async fn sigterm_mid_run_stops_robot_and_lamp() {
     });
     let file = dir.join("ddr.toml");
     std::fs::write(&file, toml::to_string(&config).unwrap()).unwrap();
-    let mut users = gateway::web::users::Users::load(&config.web.users_file).unwrap();
+    let mut users = gateway::testing::web::users::Users::load(&config.web.users_file).unwrap();
     users
         .add(
             "olga",
-            gateway::web::users::Role::Operator,
+            gateway::testing::web::users::Role::Operator,
             "a long enough password",
         )
         .unwrap();
     users.save().unwrap();
 
-    let mqtt = gateway::mqtt::Mqtt::new(&config.mqtt, broker.address()).unwrap();
+    let mqtt = gateway::testing::mqtt::Mqtt::new(&config.mqtt, broker.address()).unwrap();
     let mut states = StateWatcher::connect(&mqtt).await;
     let log = std::fs::File::create(dir.join("ddr.log")).unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_ddr"))
@@ -496,8 +496,11 @@ async fn assert_no_backlog(broker: SocketAddr, name: &str) {
     let mut config = calm_config(&dir);
     config.mqtt.broker = Some(format!("mqtt://{}", link.addr));
     let system = start(config.clone()).await;
-    let direct =
-        gateway::mqtt::Mqtt::new(&config.mqtt, gateway::mqtt::BrokerAddress::tcp(broker)).unwrap();
+    let direct = gateway::testing::mqtt::Mqtt::new(
+        &config.mqtt,
+        gateway::testing::mqtt::BrokerAddress::tcp(broker),
+    )
+    .unwrap();
     let mut states = StateWatcher::connect(&direct).await;
     wait_ready(&system).await;
     system.app.start("alice").await.unwrap();

@@ -3,14 +3,14 @@
 //! on loopback in scaled time. Tests are named after the requirement ids.
 
 use crate::support::*;
-use gateway::app::{StartError, StopError};
-use gateway::clock::Clock;
-use gateway::lamp::{HueApi, HueConfig};
-use gateway::serve::System;
+use gateway::testing::app::{StartError, StopError};
+use gateway::testing::clock::Clock;
+use gateway::testing::lamp::{HueApi, HueConfig};
+use gateway::testing::serve::System;
 use shared::state::{EndReason, Phase, Refusal, State};
 use shared::{Pos, Tile};
 
-async fn start(config: gateway::config::Config) -> System {
+async fn start(config: gateway::testing::config::Config) -> System {
     System::start(config).await.expect("the system starts")
 }
 
@@ -154,7 +154,7 @@ async fn r_floor_clean_r_end_r_map_r_blink_hue_a_full_run_of_the_default_room() 
     system.shutdown().await;
 }
 
-fn config_again(dir: &std::path::Path) -> gateway::config::Config {
+fn config_again(dir: &std::path::Path) -> gateway::testing::config::Config {
     calm_config(dir)
 }
 

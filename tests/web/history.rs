@@ -316,7 +316,9 @@ async fn with_the_history_off_the_event_log_pages_from_memory_and_runs_are_404()
     let dir = crate::support::temp_dir("history-off");
     let mut config = crate::support::web_config(crate::support::calm_config(&dir), &dir);
     config.history.enabled = false;
-    let system = gateway::serve::System::start(config).await.unwrap();
+    let system = gateway::testing::serve::System::start(config)
+        .await
+        .unwrap();
     let web = crate::support::start_web(&system).await;
     let token = web.token(&web.viewer).await;
     let auth = Some(token.as_str());
@@ -342,7 +344,7 @@ async fn with_the_history_off_the_event_log_pages_from_memory_and_runs_are_404()
         .events
         .iter()
         .any(|e| e.entry.text == "gateway started"));
-    assert!(!dir.join(gateway::history::FILE_NAME).exists());
+    assert!(!dir.join(gateway::testing::history::FILE_NAME).exists());
     web.server.shutdown().await;
     system.shutdown().await;
 }
@@ -368,7 +370,9 @@ fn serve_refused(dir: &Path) -> (std::process::ExitStatus, String) {
 #[test]
 fn the_real_binary_refuses_a_corrupt_or_newer_history_and_leaves_it_untouched() {
     let dir = folder("history-refused");
-    let file = dir.join("data/maps").join(gateway::history::FILE_NAME);
+    let file = dir
+        .join("data/maps")
+        .join(gateway::testing::history::FILE_NAME);
     std::fs::create_dir_all(file.parent().unwrap()).unwrap();
     let garbage: Vec<u8> = (0..10_000u32).map(|i| (i * 13 % 255) as u8).collect();
     std::fs::write(&file, &garbage).unwrap();

@@ -3,15 +3,15 @@
 //! A real HTTP client on loopback; the robot is the built-in virtual room in scaled time.
 
 use crate::support::*;
-use gateway::maps::MapStore;
-use gateway::serve::System;
-use gateway::web::tokens::Tokens;
+use gateway::testing::maps::MapStore;
+use gateway::testing::serve::System;
+use gateway::testing::web::tokens::Tokens;
 use shared::api::{ConfigView, ErrorCode, EventsPage, Health, SavedMap, Status};
 use shared::state::{Phase, Refusal};
 use shared::{Tile, TileMap};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-async fn start(config: gateway::config::Config) -> System {
+async fn start(config: gateway::testing::config::Config) -> System {
     System::start(config).await.expect("the system starts")
 }
 
@@ -463,10 +463,10 @@ fn r_auth_ddr_user_adds_lists_and_removes_users() {
     );
     let text = std::fs::read_to_string(&file).unwrap();
     assert!(!text.contains("a-long-password"), "only hashes are stored");
-    let loaded = gateway::web::users::Users::load(&file).unwrap();
+    let loaded = gateway::testing::web::users::Users::load(&file).unwrap();
     assert_eq!(
         loaded.verify("ann", "a-long-password"),
-        Some(gateway::web::users::Role::Operator)
+        Some(gateway::testing::web::users::Role::Operator)
     );
     assert!(ddr_user(&["remove", "bo", "--users", users], "")
         .status
@@ -624,7 +624,7 @@ async fn metrics_count_runs_and_failed_logins_for_loopback_or_a_bearer_of_the_me
     // With metrics = "token": only a bearer of the token; "off": not there at all.
     let dir = temp_dir("web-metrics-token");
     let mut config = web_config(calm_config(&dir), &dir);
-    config.web.metrics = gateway::web::config::MetricsAccess::Token;
+    config.web.metrics = gateway::testing::web::config::MetricsAccess::Token;
     config.web.metrics_token = Some("scraper-token-0123456789".into());
     let system = start(config).await;
     let web = start_web(&system).await;
@@ -651,7 +651,7 @@ async fn metrics_count_runs_and_failed_logins_for_loopback_or_a_bearer_of_the_me
     system.shutdown().await;
     let dir = temp_dir("web-metrics-off");
     let mut config = web_config(calm_config(&dir), &dir);
-    config.web.metrics = gateway::web::config::MetricsAccess::Off;
+    config.web.metrics = gateway::testing::web::config::MetricsAccess::Off;
     let system = start(config).await;
     let web = start_web(&system).await;
     assert_eq!(web.get("/metrics", None).await.status(), 404);

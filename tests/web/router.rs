@@ -8,7 +8,7 @@ use crate::support::*;
 use axum::body::Body;
 use axum::extract::ConnectInfo;
 use axum::http::{header, Method, Request, StatusCode};
-use gateway::serve::System;
+use gateway::testing::serve::System;
 use shared::api::route;
 use std::net::SocketAddr;
 use tower::ServiceExt;
@@ -33,8 +33,8 @@ impl Probe {
         let operator = web.token(&web.operator).await;
         let viewer = web.token(&web.viewer).await;
         let peer = SocketAddr::from(([127, 0, 0, 1], 40000));
-        let router =
-            gateway::web::router(web.server.web.clone()).layer(axum::Extension(ConnectInfo(peer)));
+        let router = gateway::testing::web::router(web.server.web.clone())
+            .layer(axum::Extension(ConnectInfo(peer)));
         Probe {
             router,
             host: web.server.local_addr.to_string(),

@@ -498,10 +498,13 @@ async fn forged_lifetimes_and_unknown_subjects_are_refused() {
     let dir = folder("forged");
     add_user(&dir, "olga", "operator");
     let gateway = serve(&dir, &[]);
-    let users = gateway::web::users::Users::load(&dir.join("data").join("users.toml")).unwrap();
+    let users =
+        gateway::testing::web::users::Users::load(&dir.join("data").join("users.toml")).unwrap();
     let ver = users.find("olga").unwrap().stamp();
-    let signer =
-        gateway::web::tokens::Tokens::new(SECRET.as_bytes(), std::time::Duration::from_secs(3600));
+    let signer = gateway::testing::web::tokens::Tokens::new(
+        SECRET.as_bytes(),
+        std::time::Duration::from_secs(3600),
+    );
     let forge = |sub: &str, iat: u64, exp: u64| {
         signer
             .sign_raw(&serde_json::json!({"sub": sub, "role": "operator", "iat": iat, "exp": exp, "jti": "f", "ver": ver}))
@@ -693,7 +696,7 @@ async fn anonymous_broker_clients_are_refused() {
     let gateway = serve(&dir, &[("DDR_MQTT__EMBEDDED_LISTEN", &listen)]);
     let addr: SocketAddr = listen.parse().unwrap();
     let text = std::fs::read_to_string(dir.join("data").join("mqtt-credentials.toml")).unwrap();
-    let credentials: gateway::mqtt::Credentials = toml::from_str(&text).unwrap();
+    let credentials: gateway::testing::mqtt::Credentials = toml::from_str(&text).unwrap();
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
@@ -730,8 +733,8 @@ async fn anonymous_broker_clients_are_refused() {
 fn an_anonymous_broker_off_loopback_is_refused() {
     let open = SocketAddr::from(([0, 0, 0, 0], 0));
     assert!(matches!(
-        gateway::mqtt::start_embedded_broker(open, None),
-        Err(gateway::mqtt::MqttError::Anonymous(_))
+        gateway::testing::mqtt::start_embedded_broker(open, None),
+        Err(gateway::testing::mqtt::MqttError::Anonymous(_))
     ));
 }
 
@@ -761,7 +764,8 @@ fn concurrent_user_edits_are_not_lost() {
     for mut run in runs {
         assert!(run.wait().unwrap().success());
     }
-    let users = gateway::web::users::Users::load(&dir.join("data").join("users.toml")).unwrap();
+    let users =
+        gateway::testing::web::users::Users::load(&dir.join("data").join("users.toml")).unwrap();
     assert_eq!(users.list().len(), 8, "{:?}", users.list());
 }
 

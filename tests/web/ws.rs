@@ -4,7 +4,7 @@
 
 use crate::support::*;
 use futures_util::{SinkExt, StreamExt};
-use gateway::serve::System;
+use gateway::testing::serve::System;
 use shared::api::{ClientMessage, ErrorCode, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
 use shared::state::{Phase, State};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -14,7 +14,7 @@ use tokio_tungstenite::tungstenite::Message;
 type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-async fn start(config: gateway::config::Config) -> System {
+async fn start(config: gateway::testing::config::Config) -> System {
     System::start(config).await.expect("the system starts")
 }
 
@@ -196,7 +196,7 @@ async fn r_auth_no_token_no_feed_and_an_expired_token_closes_the_socket() {
     })
     .await
     .expect("the socket closes when the token expires");
-    assert_eq!(closed, Some(gateway::web::ws::CLOSE_EXPIRED));
+    assert_eq!(closed, Some(gateway::testing::web::ws::CLOSE_EXPIRED));
 
     web.server.shutdown().await;
     system.shutdown().await;
@@ -208,7 +208,7 @@ async fn a_slow_client_gets_a_fresh_snapshot_instead_of_what_it_missed() {
     let dir = temp_dir("ws-slow");
     let system = start(calm_config(&dir)).await;
     // A client whose queue holds two messages and that reads nothing for a while.
-    use gateway::web::ws::{feed, Frame, Updates};
+    use gateway::testing::web::ws::{feed, Frame, Updates};
     let stop = tokio_util::sync::CancellationToken::new();
     let updates = Updates::spawn(system.app.clone(), stop.clone());
     let (queue, mut slow) = tokio::sync::mpsc::channel::<Frame>(2);

@@ -13,7 +13,7 @@
 //! ends ([`HistoryNews`]). The writer commits each batch as it comes, so a gateway killed mid-run
 //! loses only what was still queued (milliseconds' worth).
 
-pub mod sqlite;
+pub(crate) mod sqlite;
 
 use crate::clock::{millis, wall_now_ms, WallTime};
 use serde::{Deserialize, Serialize};
@@ -33,11 +33,11 @@ pub struct HistoryConfig {
     /// Keep the history at all; off, the event log lives in memory only.
     pub enabled: bool,
     /// The database file; unset: `history.sqlite3` in `maps_dir`.
-    pub file: Option<PathBuf>,
+    pub(crate) file: Option<PathBuf>,
     /// Runs and events older than this many days are deleted, at start and daily.
-    pub keep_days: u32,
+    pub(crate) keep_days: u32,
     /// Records that may wait for the database; past it they are dropped (and said so once).
-    pub queue: usize,
+    pub(crate) queue: usize,
 }
 
 impl Default for HistoryConfig {
@@ -53,13 +53,13 @@ impl Default for HistoryConfig {
 
 impl HistoryConfig {
     /// The database file, given the folder the maps are saved in.
-    pub fn path(&self, maps_dir: &Path) -> PathBuf {
+    pub(crate) fn path(&self, maps_dir: &Path) -> PathBuf {
         self.file
             .clone()
             .unwrap_or_else(|| maps_dir.join(FILE_NAME))
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub(crate) fn validate(&self) -> Result<(), String> {
         if self.keep_days == 0 {
             return Err("keep_days: zero would delete every run as it is written".into());
         }
@@ -129,8 +129,8 @@ pub struct FinishedRun {
 /// How many rows a prune deleted.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Pruned {
-    pub runs: usize,
-    pub events: usize,
+    pub(crate) runs: usize,
+    pub(crate) events: usize,
 }
 
 /// The write side of a history database; owned by the writer task, which calls it off the
@@ -305,7 +305,7 @@ impl Writer {
     }
 
     /// Why records are being dropped now; `None` while writing works.
-    pub fn outage(&self) -> Option<String> {
+    pub(crate) fn outage(&self) -> Option<String> {
         self.health
             .outage
             .lock()
@@ -317,14 +317,14 @@ impl Writer {
 /// An open history: the writer's queue, a reader, and the task that writes.
 pub struct History {
     pub writer: Writer,
-    pub reader: Arc<dyn HistoryReader>,
+    pub(crate) reader: Arc<dyn HistoryReader>,
     /// Ends once every [`Writer`] is dropped and what they queued is written.
     pub task: tokio::task::JoinHandle<()>,
 }
 
 /// `wall_ms` (ms since the Unix epoch) as RFC 3339 in the local time zone, as the history
 /// gives times out.
-pub fn wall_time(wall_ms: u64) -> String {
+pub(crate) fn wall_time(wall_ms: u64) -> String {
     sqlite::rfc3339(
         i64::try_from(wall_ms).unwrap_or(i64::MAX),
         sqlite::offset_at(wall_ms),
@@ -339,7 +339,7 @@ const BATCH: usize = 512;
 /// Opens (creating and migrating) the SQLite history `config` names and starts its writer.
 /// A database newer than this gateway, or one that cannot be read, is refused and left as it
 /// is. Must run inside a tokio runtime.
-pub fn open(config: &HistoryConfig, maps_dir: &Path) -> Result<History, HistoryError> {
+pub(crate) fn open(config: &HistoryConfig, maps_dir: &Path) -> Result<History, HistoryError> {
     let path = config.path(maps_dir);
     let store = sqlite::SqliteStore::open(&path)?;
     let reader = sqlite::SqliteReader::open(&path)?;

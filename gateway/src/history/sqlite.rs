@@ -55,13 +55,13 @@ const MIGRATIONS: &[&str] = &[
 ];
 
 /// The schema version this gateway writes.
-pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
+pub(crate) const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
 
 /// How long a statement waits for the other connection's lock.
 const BUSY: Duration = Duration::from_secs(5);
 
 /// The outcome of a run the gateway stopped without ending (killed, power cut).
-pub const INTERRUPTED: &str = "interrupted";
+pub(crate) const INTERRUPTED: &str = "interrupted";
 
 /// The write side: one connection, owned by the writer task.
 pub struct SqliteStore {
@@ -478,7 +478,7 @@ fn count(value: i64) -> u64 {
 }
 
 /// The local time zone's offset from UTC at `wall_ms`, in seconds east.
-pub fn offset_at(wall_ms: u64) -> i32 {
+pub(crate) fn offset_at(wall_ms: u64) -> i32 {
     Local
         .timestamp_millis_opt(int(wall_ms))
         .single()
@@ -486,7 +486,7 @@ pub fn offset_at(wall_ms: u64) -> i32 {
 }
 
 /// `wall_ms` as RFC 3339 in the zone `offset` seconds east of UTC, to the millisecond.
-pub fn rfc3339(wall_ms: i64, offset: i32) -> String {
+pub(crate) fn rfc3339(wall_ms: i64, offset: i32) -> String {
     FixedOffset::east_opt(offset)
         .or_else(|| FixedOffset::east_opt(0))
         .and_then(|zone| zone.timestamp_millis_opt(wall_ms).single())
@@ -495,7 +495,7 @@ pub fn rfc3339(wall_ms: i64, offset: i32) -> String {
 }
 
 /// A path as compact text: `x,yH` per pose, separated by spaces.
-pub fn encode_path(path: &[Pose]) -> String {
+pub(crate) fn encode_path(path: &[Pose]) -> String {
     let mut text = String::with_capacity(path.len() * 5);
     for (i, pose) in path.iter().enumerate() {
         if i > 0 {
@@ -512,7 +512,7 @@ pub fn encode_path(path: &[Pose]) -> String {
 }
 
 /// Reads [`encode_path`]'s text back.
-pub fn decode_path(text: &str) -> Result<Vec<Pose>, String> {
+pub(crate) fn decode_path(text: &str) -> Result<Vec<Pose>, String> {
     text.split_whitespace()
         .map(|step| {
             let bad = || format!("{step:?} is not x,yH");

@@ -29,7 +29,7 @@ impl Default for HomeAssistantConfig {
 
 impl HomeAssistantConfig {
     /// Why the table cannot be used, if it cannot.
-    pub fn validate(&self) -> Result<(), String> {
+    pub(crate) fn validate(&self) -> Result<(), String> {
         let id = &self.node_id;
         if id.is_empty()
             || id.len() > 64
@@ -55,7 +55,7 @@ impl HomeAssistantConfig {
     }
 
     /// Where the entities' state, availability and commands travel.
-    pub fn topics(&self) -> Topics {
+    pub(crate) fn topics(&self) -> Topics {
         let base = format!("{}/homeassistant", self.node_id);
         Topics {
             state: format!("{base}/state"),
@@ -68,14 +68,14 @@ impl HomeAssistantConfig {
 
 /// The topics of the entities.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Topics {
+pub(crate) struct Topics {
     /// One JSON document for every entity (see [`status`]), retained.
-    pub state: String,
+    pub(crate) state: String,
     /// `online` or `offline`, retained; `offline` is also the connection's last will.
-    pub availability: String,
+    pub(crate) availability: String,
     /// `start` or `stop`, when commands are on.
-    pub command: String,
+    pub(crate) command: String,
     /// A command refused, and why (`{"event_type": "start_refused", "reason": ...}`), not
     /// retained.
-    pub event: String,
+    pub(crate) event: String,
 }

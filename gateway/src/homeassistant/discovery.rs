@@ -8,16 +8,16 @@ use shared::state::{EndReason, Phase, State};
 
 /// What Home Assistant may send on the command topic.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum HaCommand {
+pub(crate) enum HaCommand {
     Start,
     Stop,
 }
 
 /// The user name runs started or stopped from Home Assistant are recorded under.
-pub const STARTER: &str = "homeassistant";
+pub(crate) const STARTER: &str = "homeassistant";
 
 /// A command payload, or `None` for anything else (logged and dropped by the caller).
-pub fn command(payload: &[u8]) -> Option<HaCommand> {
+pub(crate) fn command(payload: &[u8]) -> Option<HaCommand> {
     match payload {
         b"start" => Some(HaCommand::Start),
         b"stop" => Some(HaCommand::Stop),
@@ -138,7 +138,7 @@ fn entities(
 
 /// The discovery messages, (topic, payload), to publish retained: one per entity, under
 /// `<prefix>/<component>/<node_id>/<object>/config`.
-pub fn discovery(
+pub(crate) fn discovery(
     config: &HomeAssistantConfig,
     commands: bool,
     version: &str,
@@ -152,7 +152,7 @@ pub fn discovery(
 }
 
 /// Every discovery topic, for the empty retained messages that remove the entities.
-pub fn discovery_topics(config: &HomeAssistantConfig) -> Vec<String> {
+pub(crate) fn discovery_topics(config: &HomeAssistantConfig) -> Vec<String> {
     entities(config, false, "")
         .into_iter()
         .map(|(component, object, _)| config_topic(config, component, object))
@@ -198,7 +198,7 @@ fn is_fault(reason: Option<&EndReason>) -> bool {
 /// What the state document needs that one [`State`] does not say. [`Memory::observe`] each
 /// state before [`status`].
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Memory {
+pub(crate) struct Memory {
     /// How the last run that ended ended, in words.
     last_outcome: Option<String>,
     /// The highest progress of the run going or last ended, in percent.
@@ -210,7 +210,7 @@ pub struct Memory {
 }
 
 impl Memory {
-    pub fn observe(&mut self, state: &State) {
+    pub(crate) fn observe(&mut self, state: &State) {
         let now = progress(state);
         let cleaning = state.run.phase == Phase::Cleaning;
         if cleaning && !self.cleaning {
@@ -237,7 +237,7 @@ fn progress(state: &State) -> u64 {
 /// The one JSON document every entity reads its value from. The progress of a run never goes
 /// back (the map's last changes as a run ends can add reachable tiles); "Last run" is the last
 /// run that ended, also while the next one goes.
-pub fn status(state: &State, memory: &Memory) -> Value {
+pub(crate) fn status(state: &State, memory: &Memory) -> Value {
     let (cleaned, _) = state.progress();
     let progress = match state.run.phase {
         Phase::Idle => progress(state),
@@ -261,16 +261,16 @@ pub fn status(state: &State, memory: &Memory) -> Value {
 }
 
 /// The event types of the `event` entity.
-pub const START_REFUSED: &str = "start_refused";
-pub const STOP_REFUSED: &str = "stop_refused";
+pub(crate) const START_REFUSED: &str = "start_refused";
+pub(crate) const STOP_REFUSED: &str = "stop_refused";
 
 /// The event that tells Home Assistant a command was refused, and why.
-pub fn refusal_event(event_type: &str, reason: &str) -> Value {
+pub(crate) fn refusal_event(event_type: &str, reason: &str) -> Value {
     json!({ "event_type": event_type, "reason": reason })
 }
 
 /// Why START was refused, in words said once (no "START refused: " in front).
-pub fn start_refusal(error: &crate::supervisor::StartError) -> String {
+pub(crate) fn start_refusal(error: &crate::supervisor::StartError) -> String {
     match error {
         crate::supervisor::StartError::Refused(why) => shared::state::Refusals(why).to_string(),
         other => other.to_string(),

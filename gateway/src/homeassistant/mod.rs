@@ -29,11 +29,11 @@
 //! - [`discovery`]: the messages, as pure functions.
 //! - this file: the task that moves them to the broker.
 
-pub mod config;
-pub mod discovery;
+pub(crate) mod config;
+pub(crate) mod discovery;
 
-pub use config::{HomeAssistantConfig, Topics};
-pub use discovery::{
+pub use config::HomeAssistantConfig;
+pub(crate) use discovery::{
     command, discovery, discovery_topics, refusal_event, start_refusal, status, HaCommand, Memory,
     STARTER, START_REFUSED, STOP_REFUSED,
 };
@@ -55,7 +55,7 @@ const STATE_RETRY: Duration = Duration::from_millis(50);
 
 /// Publishes the discovery messages and the state while enabled, or removes the entities
 /// when not; ends at `shutdown`, saying "offline" first.
-pub fn spawn(
+pub(crate) fn spawn(
     config: HomeAssistantConfig,
     mqtt: Mqtt,
     app: AppHandle,

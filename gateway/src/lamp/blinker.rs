@@ -20,16 +20,16 @@ pub struct Blinker {
     /// The lamp as the blinker last set it: `true` is on.
     pub lamp: watch::Receiver<bool>,
     /// How the Hue bridge is doing, when one is configured.
-    pub bridge: Option<watch::Receiver<BridgeHealth>>,
+    pub(crate) bridge: Option<watch::Receiver<BridgeHealth>>,
     /// The blinker's task: it ends once the lamp's last "off" is out and, with a Hue bridge,
     /// confirmed by it or given up on after [`hue::FINAL_WAIT`].
-    pub task: tokio::task::JoinHandle<()>,
+    pub(crate) task: tokio::task::JoinHandle<()>,
 }
 
 /// Starts the blinker, and the Hue adapter when `config.hue` is set. The lamp starts off. On
 /// `shutdown` (or when every command sender is gone) the blinker switches the lamp off and ends,
 /// once the Hue adapter has that "off" confirmed or has given up on it.
-pub fn spawn_blinker(
+pub(crate) fn spawn_blinker(
     config: LampConfig,
     mqtt: &Mqtt,
     clock: Clock,

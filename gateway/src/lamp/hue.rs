@@ -102,7 +102,7 @@ pub enum HueError {
 
 impl HueConfig {
     /// Checks what can be checked before the bridge is asked anything.
-    pub fn validate(&self) -> Result<(), HueError> {
+    pub(crate) fn validate(&self) -> Result<(), HueError> {
         if !(self.bridge.starts_with("http://") || self.bridge.starts_with("https://")) {
             return Err(HueError::BadBridge(self.bridge.clone()));
         }
@@ -126,7 +126,7 @@ impl HueConfig {
     }
 
     /// The URL to PUT a light's state to.
-    pub fn light_url(&self, light: &str) -> String {
+    pub(crate) fn light_url(&self, light: &str) -> String {
         let bridge = self.bridge.trim_end_matches('/');
         match self.api {
             HueApi::V1 => format!("{bridge}/api/{}/lights/{light}/state", self.user),
@@ -135,7 +135,7 @@ impl HueConfig {
     }
 
     /// The URL that lists the bridge's lights, for the check at start.
-    pub fn lights_url(&self) -> String {
+    pub(crate) fn lights_url(&self) -> String {
         let bridge = self.bridge.trim_end_matches('/');
         match self.api {
             HueApi::V1 => format!("{bridge}/api/{}/lights", self.user),
@@ -144,7 +144,7 @@ impl HueConfig {
     }
 
     /// The body that switches a light on or off; brightness and colour only when switching on.
-    pub fn body(&self, on: bool) -> serde_json::Value {
+    pub(crate) fn body(&self, on: bool) -> serde_json::Value {
         use serde_json::json;
         match self.api {
             HueApi::V1 => {
@@ -311,7 +311,7 @@ const RETRY_MAX: Duration = Duration::from_millis(1000);
 
 /// How long the adapter keeps trying to get the last wanted state confirmed once it is told
 /// to end (at shutdown), so that a lamp is not left on by a bridge that was briefly away.
-pub const FINAL_WAIT: Duration = Duration::from_secs(3);
+pub(crate) const FINAL_WAIT: Duration = Duration::from_secs(3);
 
 struct HueAdapter {
     config: HueConfig,

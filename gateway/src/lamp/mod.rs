@@ -5,11 +5,11 @@
 //! topic (the [`mock`] lamp listens there, and so can anything else) and, when a bridge is
 //! configured, the [`hue`] adapter.
 
-pub mod blinker;
-pub mod hue;
-pub mod mock;
+pub(crate) mod blinker;
+pub(crate) mod hue;
+pub(crate) mod mock;
 
-pub use blinker::{spawn_blinker, Blinker};
+pub(crate) use blinker::{spawn_blinker, Blinker};
 pub use hue::{HueApi, HueColor, HueConfig};
 pub use mock::spawn_mock_lamp;
 
@@ -47,18 +47,18 @@ impl Default for LampConfig {
 /// The 2018 `ctrlEvent(TARGET, PAYLOAD)` as JSON on the control topic:
 /// `{"target":"lamp","on":true}`.
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq, Eq)]
-pub struct CtrlEvent {
+pub(crate) struct CtrlEvent {
     /// The actuator the event is for; the blinker sends [`CtrlEvent::LAMP`].
-    pub target: String,
+    pub(crate) target: String,
     /// Whether the lamp is to be on.
-    pub on: bool,
+    pub(crate) on: bool,
 }
 
 impl CtrlEvent {
-    pub const LAMP: &'static str = "lamp";
+    pub(crate) const LAMP: &'static str = "lamp";
 
     /// The event switching the lamp on or off.
-    pub fn lamp(on: bool) -> Self {
+    pub(crate) fn lamp(on: bool) -> Self {
         CtrlEvent {
             target: Self::LAMP.to_owned(),
             on,

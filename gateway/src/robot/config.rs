@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use shared::pose::{Axis, SonarPlace};
 
 /// The shortest turn the link ever sends: the original environment spins forever on a shorter one.
-pub const MIN_TURN_MS: u64 = 50;
+pub(crate) const MIN_TURN_MS: u64 = 50;
 
 /// How the gateway reaches and times the robot.
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
@@ -66,14 +66,14 @@ pub struct RobotConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct GeometryConfig {
     /// The floor's width and depth.
-    pub floor_x: f64,
-    pub floor_y: f64,
+    pub(crate) floor_x: f64,
+    pub(crate) floor_y: f64,
     /// Where the start-point's sonar (sonar1) stands and the axis it measures along.
-    pub sonar_start_at: SonarPlace,
+    pub(crate) sonar_start_at: SonarPlace,
     /// Where the end-point's sonar (sonar2) stands.
-    pub sonar_end_at: SonarPlace,
+    pub(crate) sonar_end_at: SonarPlace,
     /// How far across its axis a sonar sees the robot.
-    pub sonar_band: f64,
+    pub(crate) sonar_band: f64,
 }
 
 impl Default for GeometryConfig {
@@ -120,7 +120,7 @@ impl Default for RobotConfig {
 
 /// A `[robot]` setting that cannot work.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum RobotConfigError {
+pub(crate) enum RobotConfigError {
     /// A setting is out of its range.
     #[error("robot.{field}: {problem}")]
     Invalid {
@@ -136,7 +136,7 @@ impl RobotConfig {
     ///
     /// [`crate::robot::spawn`] copes with a config that fails this (it stretches a short turn,
     /// for one), but a configuration loader should refuse it so the user learns of the mistake.
-    pub fn validate(&self) -> Result<(), RobotConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), RobotConfigError> {
         let invalid = |field, problem| Err(RobotConfigError::Invalid { field, problem });
         if self.tile_ms == 0 {
             return invalid("tile_ms", "must be above 0");

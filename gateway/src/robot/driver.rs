@@ -45,7 +45,7 @@ use tracing::{debug, info, warn};
 
 /// One animation frame of the original at 60 frames per second: a back-up shorter than this
 /// would not move the robot at all, so it is not sent.
-pub const FRAME: Duration = Duration::from_micros(16_667);
+pub(crate) const FRAME: Duration = Duration::from_micros(16_667);
 
 /// A collision heard this soon before a forward move's command, with no move under way, is a
 /// moving obstacle touching the robot (it sends one every frame while in reach, at 25 fps and
@@ -62,7 +62,7 @@ const MAX_GIVE_WAY: Duration = Duration::from_secs(15);
 /// The most commands one action sends: its own, and every touch, recentring, back-up or move
 /// again after giving way. A correction that does not correct stops being tried, so a run sends
 /// a bounded number of commands per action whatever the robot does.
-pub const MAX_COMMANDS_PER_ACTION: u32 = 6;
+pub(crate) const MAX_COMMANDS_PER_ACTION: u32 = 6;
 
 /// How many times a tile may be put in doubt in one run. Once was too few: a tile re-cleaned
 /// while the estimate was still off (the speed not yet learned after the page's rate changed)
@@ -77,24 +77,24 @@ const REACH_PATIENCE: f64 = 3.0;
 /// The least real time waited after an action, whatever the clock's scale. Network and
 /// scheduling delays are real time: at a scale of 50 a 30 ms margin would be 0.6 real
 /// milliseconds, less than it takes a command to reach the robot.
-pub const MIN_SETTLE_REAL: Duration = Duration::from_millis(10);
+pub(crate) const MIN_SETTLE_REAL: Duration = Duration::from_millis(10);
 
 /// How long the link's actions take, in simulated time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Timing {
+pub(crate) struct Timing {
     /// One tile forward.
-    pub tile: Duration,
+    pub(crate) tile: Duration,
     /// One 90° turn; never below [`MIN_TURN_MS`].
-    pub turn: Duration,
+    pub(crate) turn: Duration,
     /// The margin after each action.
-    pub settle: Duration,
+    pub(crate) settle: Duration,
     /// The round trip of a command and its collision report (see `RobotConfig::latency_ms`).
-    pub latency: Duration,
+    pub(crate) latency: Duration,
 }
 
 impl Timing {
     /// The timing `config` asks for, on a clock running `scale` times real time.
-    pub fn new(config: &RobotConfig, scale: f64) -> Self {
+    pub(crate) fn new(config: &RobotConfig, scale: f64) -> Self {
         if config.turn_ms < MIN_TURN_MS {
             warn!(
                 turn_ms = config.turn_ms,
@@ -114,22 +114,22 @@ impl Timing {
 /// What the driver needs to keep the pose estimate: the room, the sonars, the robot's
 /// clearances and how closely to keep it on its tiles.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Locale {
-    pub geometry: Geometry,
+pub(crate) struct Locale {
+    pub(crate) geometry: Geometry,
     /// The start sonar's name and place, then the end sonar's.
-    pub sonars: [(String, SonarPlace); 2],
+    pub(crate) sonars: [(String, SonarPlace); 2],
     /// How far off the tile's centre along the travel counts as drift.
-    pub tolerance: f64,
+    pub(crate) tolerance: f64,
     /// How far an obstacle keeps the robot's centre.
-    pub obstacle_clearance: f64,
+    pub(crate) obstacle_clearance: f64,
     /// One standard deviation of the latency, in simulated time.
-    pub latency_jitter: Duration,
+    pub(crate) latency_jitter: Duration,
 }
 
 impl Locale {
     /// The locale `config` describes for a grid of `tiles`, on a clock `scale` times real
     /// time; `None` when pose correction is off.
-    pub fn new(config: &RobotConfig, tiles: (u16, u16), scale: f64) -> Option<Locale> {
+    pub(crate) fn new(config: &RobotConfig, tiles: (u16, u16), scale: f64) -> Option<Locale> {
         if !config.pose_correction {
             return None;
         }
@@ -154,7 +154,7 @@ impl Locale {
 
 /// What the driver asks the link to do.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Output {
+pub(crate) enum Output {
     /// Write this command to the robot.
     Send(Command),
     /// Tell the application.
@@ -320,7 +320,7 @@ impl Tracker {
 /// The action state machine of one connection. A new connection starts a new one, so an action
 /// pending when the link drops is forgotten.
 #[derive(Debug)]
-pub struct Driver {
+pub(crate) struct Driver {
     timing: Timing,
     running: Option<Running>,
     /// How long the last forward move had moved when it was blocked, kept for the back-up.
@@ -338,7 +338,7 @@ pub struct Driver {
 
 impl Driver {
     /// An idle driver that times its moves only.
-    pub fn new(timing: Timing) -> Self {
+    pub(crate) fn new(timing: Timing) -> Self {
         Driver {
             timing,
             running: None,
@@ -352,7 +352,7 @@ impl Driver {
     }
 
     /// An idle driver that keeps a pose estimate in `locale` once a run begins.
-    pub fn with_locale(timing: Timing, locale: Option<Locale>) -> Self {
+    pub(crate) fn with_locale(timing: Timing, locale: Option<Locale>) -> Self {
         let mut driver = Driver::new(timing);
         driver.tracker = locale.map(|locale| Tracker {
             estimate: PoseEstimator::new(locale.geometry.clone(), Pos::new(0, 0), Heading::North),
@@ -367,19 +367,19 @@ impl Driver {
     }
 
     /// When [`Driver::tick`] must be called next, if an action is under way.
-    pub fn deadline(&self) -> Option<Duration> {
+    pub(crate) fn deadline(&self) -> Option<Duration> {
         self.running.map(|r| r.done_at)
     }
 
     /// Whether a turn is under way, when the robot must not be sent anything.
-    pub fn is_turning(&self) -> bool {
+    pub(crate) fn is_turning(&self) -> bool {
         self.running.is_some_and(|r| {
             matches!(r.action, Action::TurnLeft | Action::TurnRight) && r.step == Step::Action
         })
     }
 
     /// The pose estimate, once a run has begun.
-    pub fn estimate(&self) -> Option<Estimate> {
+    pub(crate) fn estimate(&self) -> Option<Estimate> {
         self.tracker
             .as_ref()
             .filter(|t| t.pose.is_some())
@@ -426,7 +426,7 @@ impl Driver {
     /// One action at a time: an action requested while another runs is a bug in the caller; it
     /// is logged and rejected (not queued), since a queued move would start from a pose the
     /// caller has not seen yet.
-    pub fn request(&mut self, now: Duration, request: RobotRequest, out: &mut Vec<Output>) {
+    pub(crate) fn request(&mut self, now: Duration, request: RobotRequest, out: &mut Vec<Output>) {
         let action = match request {
             RobotRequest::Alarm => return self.alarm(out),
             RobotRequest::Begin(pose) => return self.begin(pose, out),
@@ -680,7 +680,7 @@ impl Driver {
 
     /// The robot reported a collision at `now`. Only one during a forward move means the tile
     /// ahead is blocked; any other is a moving obstacle brushing a robot that is not advancing.
-    pub fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
+    pub(crate) fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
         let wall = object == crate::protocol::FLOOR_BORDER;
         let Some(running) = self.running else {
             if !wall {
@@ -903,7 +903,7 @@ impl Driver {
     }
 
     /// A sonar reported `distance` at `now`.
-    pub fn sonar(&mut self, name: &str, distance: i64, out: &mut Vec<Output>) {
+    pub(crate) fn sonar(&mut self, name: &str, distance: i64, out: &mut Vec<Output>) {
         if self.running.is_some_and(|r| r.translating()) {
             // Heard mid-move: the estimate has not moved yet; the sonar repeats itself.
             return;
@@ -967,7 +967,7 @@ impl Driver {
     }
 
     /// Time has passed: reports the action under way done once its time is up.
-    pub fn tick(&mut self, now: Duration, out: &mut Vec<Output>) {
+    pub(crate) fn tick(&mut self, now: Duration, out: &mut Vec<Output>) {
         let Some(running) = self.running else { return };
         if now < running.done_at {
             return;

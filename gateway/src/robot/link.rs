@@ -26,21 +26,21 @@ use tracing::{debug, info, warn};
 
 /// The longest frame read from the robot: its events are under 200 bytes, so this only bounds
 /// what a broken robot can make the link buffer.
-pub const MAX_FRAME_LEN: usize = 4 * 1024;
+pub(crate) const MAX_FRAME_LEN: usize = 4 * 1024;
 
 /// Real time a connection attempt may take before it counts as failed.
-pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+pub(crate) const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Real time a robot may take to accept a command before the connection counts as lost.
-pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
+pub(crate) const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Told the local address the link is about to connect from, before it connects: how a
 /// built-in room keeps a place for the gateway's own link.
-pub type Announce = std::sync::Arc<dyn Fn(SocketAddr) + Send + Sync>;
+pub(crate) type Announce = std::sync::Arc<dyn Fn(SocketAddr) + Send + Sync>;
 
 /// Runs the link until shutdown or until the application drops its end.
 #[allow(clippy::too_many_arguments)]
-pub async fn run(
+pub(crate) async fn run(
     config: RobotConfig,
     tiles: (u16, u16),
     address: String,

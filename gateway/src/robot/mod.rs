@@ -24,11 +24,11 @@
 //! - Every (re)connection begins with an `alarm`, so a robot left moving by an earlier run
 //!   stops.
 
-pub mod config;
-pub mod driver;
-pub mod link;
+pub(crate) mod config;
+pub(crate) mod driver;
+pub(crate) mod link;
 
-pub use config::{RobotConfig, RobotConfigError};
+pub use config::RobotConfig;
 
 use crate::clock::Clock;
 use crate::supervisor::{RobotEvent, RobotRequest};
@@ -36,11 +36,11 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
 /// Requests waiting for the link; the application sends one action at a time, so a few suffice.
-pub const REQUEST_BACKLOG: usize = 16;
+pub(crate) const REQUEST_BACKLOG: usize = 16;
 
 /// Events waiting for the application. Sonar reports beyond this are dropped (each sonar
 /// repeats itself every 0.8 s); the other events wait for room.
-pub const EVENT_BACKLOG: usize = 64;
+pub(crate) const EVENT_BACKLOG: usize = 64;
 
 /// The application's end of a running link.
 #[derive(Debug)]
@@ -50,7 +50,7 @@ pub struct RobotLink {
     /// Where events come from.
     pub events: mpsc::Receiver<RobotEvent>,
     /// The link's task: it ends after its last alarm at shutdown.
-    pub task: tokio::task::JoinHandle<()>,
+    pub(crate) task: tokio::task::JoinHandle<()>,
 }
 
 /// Starts the link to the robot at `address` (`host:port`) for a grid of `tiles`, timed by

@@ -16,15 +16,15 @@
 use serde::{Deserialize, Deserializer, Serialize};
 
 /// The room shipped with the gateway, used when no other is given.
-pub const DEFAULT_ROOM: &str = include_str!("../../../maps/rooms/default.json");
+pub(crate) const DEFAULT_ROOM: &str = include_str!("../../../maps/rooms/default.json");
 
 /// How many tiles the gateway's default grid has along the floor's shorter side; the robot's
 /// footprint defaults to one such tile.
-pub const DEFAULT_TILES_PER_SIDE: f64 = 8.0;
+pub(crate) const DEFAULT_TILES_PER_SIDE: f64 = 8.0;
 
 /// The side of a moving obstacle when its config gives no size, in floor units: the diameter of
 /// the original's sphere.
-pub const DEFAULT_MOVING_OBSTACLE_SIDE: f64 = 2.0;
+pub(crate) const DEFAULT_MOVING_OBSTACLE_SIDE: f64 = 2.0;
 
 /// A whole room.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,7 +37,7 @@ pub struct RoomConfig {
     pub player: PlayerConfig,
     /// The sonars.
     #[serde(default)]
-    pub sonars: Vec<SonarConfig>,
+    pub(crate) sonars: Vec<SonarConfig>,
     /// Obstacles that never move.
     #[serde(default)]
     pub static_obstacles: Vec<StaticObstacleConfig>,
@@ -78,10 +78,10 @@ pub struct PhysicsConfig {
     pub first_frame_ms: Range,
     /// How far a static obstacle's box reaches beyond its size on every side for the robot's
     /// centre, in floor units (2 in the original).
-    pub obstacle_padding: f64,
+    pub(crate) obstacle_padding: f64,
     /// A moving obstacle collides when the robot's centre is closer than this many times its
     /// radius (about 3 in the original).
-    pub mover_reach: f64,
+    pub(crate) mover_reach: f64,
     /// Seeds the frame rate's and the relay's randomness, so a room replays the same way.
     pub seed: u64,
     /// The frame rate changing mid-run, as a browser's does when other work takes the machine
@@ -186,7 +186,7 @@ pub struct PlayerConfig {
     /// The side of its square footprint in floor units. Not in the original; defaults to one
     /// tile of an 8×8 grid over the floor's shorter side.
     #[serde(default)]
-    pub footprint: Option<f64>,
+    pub(crate) footprint: Option<f64>,
     /// Where it faces at the start. Not in the original; defaults to north (the top wall).
     #[serde(default)]
     pub heading: Heading,
@@ -195,13 +195,13 @@ pub struct PlayerConfig {
 /// A sonar.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "camelCase", deny_unknown_fields)]
-pub struct SonarConfig {
+pub(crate) struct SonarConfig {
     /// The name its reports carry.
-    pub name: String,
+    pub(crate) name: String,
     /// Where it stands, as fractions of the floor.
-    pub position: Vec2,
+    pub(crate) position: Vec2,
     /// Which axes it measures along.
-    pub sense_axis: AxisFlags,
+    pub(crate) sense_axis: AxisFlags,
 }
 
 /// An obstacle that never moves.
@@ -323,7 +323,7 @@ impl RoomConfig {
     }
 
     /// The robot's footprint side in floor units, its default applied.
-    pub fn footprint(&self) -> f64 {
+    pub(crate) fn footprint(&self) -> f64 {
         self.player
             .footprint
             .unwrap_or_else(|| self.floor.size.x.min(self.floor.size.y) / DEFAULT_TILES_PER_SIDE)

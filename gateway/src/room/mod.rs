@@ -14,16 +14,15 @@
 //! gateway when no external robot is configured. Nothing but the TCP protocol drives the robot;
 //! [`RoomHandle::snapshot`] only reads.
 
-pub mod config;
-pub mod original;
-pub mod server;
-pub mod snapshot;
-pub mod truth;
-pub mod world;
+pub(crate) mod config;
+pub(crate) mod original;
+pub(crate) mod server;
+pub(crate) mod snapshot;
+pub(crate) mod truth;
+pub(crate) mod world;
 
-pub use config::{ConfigError, PhysicsModel, RoomConfig};
-pub use original::OriginalWorld;
-pub use server::{spawn, RoomError, RoomHandle, MAX_CLIENTS};
+pub use config::{PhysicsModel, RoomConfig};
+pub use server::{spawn, RoomHandle, MAX_CLIENTS};
 pub use snapshot::RoomSnapshot;
 pub use world::World;
 
@@ -37,18 +36,18 @@ use std::process::ExitCode;
 pub struct Args {
     /// The room to simulate, as JSON; the shipped default room when absent.
     #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Where to listen for clients.
     #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:8999")]
-    pub listen: SocketAddr,
+    pub(crate) listen: SocketAddr,
     /// How much faster than real time the room runs (1 is real time).
     #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
-    pub time_scale: f64,
+    pub(crate) time_scale: f64,
     /// The rules the room runs by, whatever the room file says: `square` (a robot that keeps
     /// to the grid) or `original` (the original environment's point robot; its parameters come
     /// from the file's `physics`).
     #[arg(long, value_enum)]
-    pub physics: Option<PhysicsModel>,
+    pub(crate) physics: Option<PhysicsModel>,
 }
 
 /// Runs `ddr room` until interrupted.

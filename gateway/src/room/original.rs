@@ -54,15 +54,15 @@ use rand::{Rng, SeedableRng};
 use std::collections::VecDeque;
 
 /// A sonar reports at most this often, in simulated milliseconds.
-pub const SONAR_PERIOD_MS: f64 = 800.0;
+pub(crate) const SONAR_PERIOD_MS: f64 = 800.0;
 
 /// The original subtracts this from a turn's `arg` for its tween's duration, and spins for ever
 /// on less.
-pub const TURN_OVERHEAD_MS: f64 = 50.0;
+pub(crate) const TURN_OVERHEAD_MS: f64 = 50.0;
 
 /// The room under the original's physics: the robot, the obstacles, the sonars and the time.
 #[derive(Debug, Clone)]
-pub struct OriginalWorld {
+pub(crate) struct OriginalWorld {
     floor: Size,
     robot: Robot,
     static_obstacles: Vec<StaticObstacle>,
@@ -235,7 +235,7 @@ fn draw(rng: &mut StdRng, range: Range) -> f64 {
 impl OriginalWorld {
     /// Builds the room a config describes, at time zero with the robot idle. The config's
     /// physics parameters apply whatever its model says.
-    pub fn new(config: &RoomConfig) -> Result<Self, ConfigError> {
+    pub(crate) fn new(config: &RoomConfig) -> Result<Self, ConfigError> {
         config.validate()?;
         let physics: PhysicsConfig = config.physics;
         let floor = Size {
@@ -339,38 +339,41 @@ impl OriginalWorld {
     }
 
     /// When the last frame ran, in simulated milliseconds since the start.
-    pub fn time_ms(&self) -> f64 {
+    pub(crate) fn time_ms(&self) -> f64 {
         self.now_ms
     }
 
     /// When the next frame is due.
-    pub fn next_frame_ms(&self) -> f64 {
+    pub(crate) fn next_frame_ms(&self) -> f64 {
         self.next_frame_ms
     }
 
     /// Frames run since the start.
-    pub fn frame(&self) -> u64 {
+    #[cfg(test)]
+    fn frame(&self) -> u64 {
         self.frames
     }
 
     /// The robot's centre, in floor units.
-    pub fn robot_position(&self) -> Point {
+    #[cfg(test)]
+    fn robot_position(&self) -> Point {
         self.robot.center
     }
 
     /// The robot's compass heading in degrees, [0, 360), as of the last frame.
-    pub fn robot_heading_deg(&self) -> f64 {
+    pub(crate) fn robot_heading_deg(&self) -> f64 {
         self.robot.heading_deg(self.now_ms)
     }
 
     /// Whether the robot is neither moving nor turning, and no command is on its way to it.
-    pub fn is_idle(&self) -> bool {
+    #[cfg(test)]
+    fn is_idle(&self) -> bool {
         self.robot.drive.is_none() && self.robot.turn.is_none() && self.relay.is_empty()
     }
 
     /// A command arrived at `at_ms` (not before the last frame); it reaches the page after the
     /// relay's delay.
-    pub fn receive(&mut self, command: Command, at_ms: f64) -> Outcome {
+    pub(crate) fn receive(&mut self, command: Command, at_ms: f64) -> Outcome {
         self.commands += 1;
         if let Command::TurnLeft(ms) | Command::TurnRight(ms) = command {
             if (ms as f64) < TURN_OVERHEAD_MS {
@@ -385,7 +388,8 @@ impl OriginalWorld {
     }
 
     /// Runs every frame due up to `at_ms` and returns what happened.
-    pub fn advance_to(&mut self, at_ms: f64) -> Vec<Event> {
+    #[cfg(test)]
+    fn advance_to(&mut self, at_ms: f64) -> Vec<Event> {
         let mut events = Vec::new();
         while self.next_frame_ms <= at_ms {
             events.extend(self.step());
@@ -394,7 +398,7 @@ impl OriginalWorld {
     }
 
     /// Runs the next frame and returns what happened in it.
-    pub fn step(&mut self) -> Vec<Event> {
+    pub(crate) fn step(&mut self) -> Vec<Event> {
         let at_ms = self.next_frame_ms;
         let mut events = Vec::new();
         // Between frames the page handles what reached it: commands, then the move's timer.
@@ -558,7 +562,7 @@ impl OriginalWorld {
 
     /// A copy of the ground truth: the robot's centre, and the obstacles as they stand (their
     /// boxes without the padding; a moving obstacle as its sphere's square).
-    pub fn snapshot(&self) -> RoomSnapshot {
+    pub(crate) fn snapshot(&self) -> RoomSnapshot {
         RoomSnapshot {
             time_ms: self.now_ms,
             commands: self.commands,

@@ -31,7 +31,7 @@ const EVENT_BACKLOG: usize = 256;
 const COMMAND_BACKLOG: usize = 64;
 
 /// A client whose socket accepts nothing for this long is disconnected.
-pub const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
+pub(crate) const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The kernel's send buffer for each client, fixed so it cannot grow to megabytes for a client
 /// that never reads; a few hundred events.

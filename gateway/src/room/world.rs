@@ -36,7 +36,7 @@ pub const MIN_TURN_MS: f64 = 50.0;
 pub const SONAR_PERIOD_FRAMES: u64 = 48;
 
 /// Half the width of the band in which a sonar sees the robot, in floor units.
-pub const SONAR_BAND: f64 = 1.5;
+pub(crate) const SONAR_BAND: f64 = 1.5;
 
 /// Overlaps thinner than this are rounding, not contact.
 const EPSILON: f64 = 1e-9;
@@ -316,7 +316,7 @@ impl World {
     }
 
     /// Simulated time since the start, in milliseconds.
-    pub fn time_ms(&self) -> f64 {
+    pub(crate) fn time_ms(&self) -> f64 {
         self.frame as f64 * FRAME_MS
     }
 

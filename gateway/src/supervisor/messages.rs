@@ -75,10 +75,10 @@ pub enum RobotEvent {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoseCorrection {
     /// How far, in floor units.
-    pub by: f64,
-    pub axis: Axis,
+    pub(crate) by: f64,
+    pub(crate) axis: Axis,
     /// What told: `sonar` or `wall`.
-    pub cause: &'static str,
+    pub(crate) cause: &'static str,
 }
 
 /// Why an action ended without the driver knowing where the robot is as well as it should.
@@ -159,7 +159,7 @@ pub enum BlinkerCommand {
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct BridgeHealth {
     /// The bridge's address (never with the credential).
-    pub bridge: String,
+    pub(crate) bridge: String,
     /// How many wanted states every light has confirmed so far.
     pub confirmed: u64,
     /// Why the last attempt failed, in words; `None` once one succeeds.

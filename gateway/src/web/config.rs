@@ -26,11 +26,11 @@ pub struct WebConfig {
     /// does not bring them back.
     pub revoked_file: PathBuf,
     /// How long a login token is good for, in seconds.
-    pub token_ttl_secs: u64,
+    pub(crate) token_ttl_secs: u64,
     /// The largest request body accepted, in bytes (larger: 413).
     pub body_limit: usize,
     /// Origins other than the gateway's own that browsers may call the API from. Empty: none.
-    pub cors_origins: Vec<String>,
+    pub(crate) cors_origins: Vec<String>,
     /// A PEM certificate chain; with `tls_key`, the server speaks HTTPS (and WSS) only.
     pub tls_cert: Option<PathBuf>,
     /// The PEM private key of `tls_cert`.
@@ -39,7 +39,7 @@ pub struct WebConfig {
     /// `localhost` and names under `.localhost`: the names the gateway is reached by
     /// (`ddr.home.example`). Any other is refused (421), so a page rebound by DNS to the
     /// gateway's address cannot talk to it.
-    pub allowed_hosts: Vec<String>,
+    pub(crate) allowed_hosts: Vec<String>,
     /// Failed logins allowed per user name and address together within `login_window_secs`.
     pub login_max_failures: usize,
     /// Failed logins allowed per address, whatever the user names, within the window.
@@ -62,9 +62,9 @@ pub struct WebConfig {
     /// WebSocket clients at once; past it the upgrade is answered 503.
     pub max_ws_clients: usize,
     /// Updates queued for one WebSocket client; past this it gets a fresh snapshot instead.
-    pub ws_queue: usize,
+    pub(crate) ws_queue: usize,
     /// How often the server pings a WebSocket client, in seconds; two missed pongs close it.
-    pub ws_ping_secs: u64,
+    pub(crate) ws_ping_secs: u64,
     /// Who may read `GET /metrics`.
     pub metrics: MetricsAccess,
     /// The bearer token `/metrics` asks for when `metrics = "token"` (at least 16 characters;
@@ -119,7 +119,7 @@ impl Default for WebConfig {
 
 impl WebConfig {
     /// Checks what serde cannot.
-    pub fn validate(&self) -> Result<(), String> {
+    pub(crate) fn validate(&self) -> Result<(), String> {
         if self.metrics == MetricsAccess::Token
             && self
                 .metrics_token

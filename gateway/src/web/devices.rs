@@ -17,20 +17,20 @@ use std::fmt::Write as _;
 use std::time::Duration;
 
 /// The cookie's name.
-pub const COOKIE: &str = "ddr_device";
+pub(crate) const COOKIE: &str = "ddr_device";
 
 /// How long a device stays trusted after its last successful login.
-pub const TTL: Duration = Duration::from_secs(90 * 24 * 3600);
+pub(crate) const TTL: Duration = Duration::from_secs(90 * 24 * 3600);
 
 /// Issues and checks device cookies.
-pub struct DeviceCookies {
+pub(crate) struct DeviceCookies {
     key: ring::hmac::Key,
 }
 
 /// A trusted device: the id its attempts are counted under.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Device {
-    pub id: String,
+pub(crate) struct Device {
+    pub(crate) id: String,
 }
 
 fn hex(bytes: &[u8]) -> String {
@@ -54,7 +54,7 @@ fn unhex(text: &str) -> Option<Vec<u8>> {
 impl DeviceCookies {
     /// Keys derived from `secret` (the JWT secret) for this use alone, so a device cookie can
     /// never pass for a token, nor a token for a cookie.
-    pub fn new(secret: &[u8]) -> DeviceCookies {
+    pub(crate) fn new(secret: &[u8]) -> DeviceCookies {
         let master = ring::hmac::Key::new(ring::hmac::HMAC_SHA256, secret);
         let derived = ring::hmac::sign(&master, b"ddr device cookie v1");
         DeviceCookies {
@@ -67,7 +67,7 @@ impl DeviceCookies {
     }
 
     /// A cookie value for `user` on a new device, good until `now_secs` + [`TTL`].
-    pub fn issue(&self, user: &str, now_secs: u64) -> String {
+    pub(crate) fn issue(&self, user: &str, now_secs: u64) -> String {
         let id: [u8; 16] = rand::random();
         let body = format!(
             "v1.{}.{}.{}",
@@ -80,7 +80,7 @@ impl DeviceCookies {
     }
 
     /// The device `value` names, if it is signed by us, unexpired at `now_secs` and `user`'s.
-    pub fn verify(&self, value: &str, user: &str, now_secs: u64) -> Option<Device> {
+    pub(crate) fn verify(&self, value: &str, user: &str, now_secs: u64) -> Option<Device> {
         let (body, signature) = value.rsplit_once('.')?;
         let signature = unhex(signature)?;
         ring::hmac::verify(&self.key, body.as_bytes(), &signature).ok()?;
@@ -101,7 +101,7 @@ impl DeviceCookies {
 }
 
 /// The device cookie a request carries, if any.
-pub fn from_headers(headers: &HeaderMap) -> Option<&str> {
+pub(crate) fn from_headers(headers: &HeaderMap) -> Option<&str> {
     headers
         .get_all(header::COOKIE)
         .iter()
@@ -114,7 +114,7 @@ pub fn from_headers(headers: &HeaderMap) -> Option<&str> {
 
 /// The `Set-Cookie` header for `value`: only for the login route, never readable by scripts,
 /// never sent from another site, and over TLS only when the gateway speaks it.
-pub fn set_cookie(value: &str, secure: bool) -> Option<HeaderValue> {
+pub(crate) fn set_cookie(value: &str, secure: bool) -> Option<HeaderValue> {
     let secure = if secure { "; Secure" } else { "" };
     HeaderValue::from_str(&format!(
         "{COOKIE}={value}; Path=/api/login; Max-Age={}; HttpOnly; SameSite=Strict{secure}",

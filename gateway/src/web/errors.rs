@@ -10,7 +10,7 @@ use shared::state::{Refusal, Refusals};
 use std::time::Duration;
 
 #[derive(Debug, thiserror::Error)]
-pub enum ApiError {
+pub(crate) enum ApiError {
     #[error("{0}")]
     BadRequest(String),
     #[error("{0}")]
@@ -94,7 +94,7 @@ impl IntoResponse for ApiError {
 }
 
 /// A JSON body whose rejections are our JSON errors: 413 over the limit, 400 otherwise.
-pub struct ApiJson<T>(pub T);
+pub(crate) struct ApiJson<T>(pub(crate) T);
 
 impl<S, T> FromRequest<S> for ApiJson<T>
 where
@@ -115,7 +115,7 @@ where
 }
 
 /// Query parameters whose rejections are our JSON 400, saying which parameter is wrong.
-pub struct ApiQuery<T>(pub T);
+pub(crate) struct ApiQuery<T>(pub(crate) T);
 
 impl<S, T> FromRequestParts<S> for ApiQuery<T>
 where
@@ -133,7 +133,7 @@ where
 }
 
 /// Path parameters whose rejections are our JSON 400.
-pub struct ApiPath<T>(pub T);
+pub(crate) struct ApiPath<T>(pub(crate) T);
 
 impl<S, T> FromRequestParts<S> for ApiPath<T>
 where

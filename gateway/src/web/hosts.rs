@@ -18,12 +18,12 @@ use std::sync::Arc;
 
 /// The host names allowed besides addresses and loopback names, lower case.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct Hosts {
+pub(crate) struct Hosts {
     names: Vec<String>,
 }
 
 impl Hosts {
-    pub fn new(config: &WebConfig) -> Hosts {
+    pub(crate) fn new(config: &WebConfig) -> Hosts {
         Hosts {
             names: config
                 .allowed_hosts
@@ -34,7 +34,7 @@ impl Hosts {
     }
 
     /// Whether `authority` (`host`, `host:port`, `[v6]:port`) names the gateway.
-    pub fn allows(&self, authority: &str) -> bool {
+    pub(crate) fn allows(&self, authority: &str) -> bool {
         let host = match authority.strip_prefix('[') {
             // [v6] or [v6]:port
             Some(v6) => match v6.split_once(']') {
@@ -69,7 +69,7 @@ fn authority(request: &Request) -> Option<&str> {
 }
 
 /// Refuses, with 421, a request naming a host that is not the gateway's.
-pub async fn check(hosts: Arc<Hosts>, request: Request, next: Next) -> Response {
+pub(crate) async fn check(hosts: Arc<Hosts>, request: Request, next: Next) -> Response {
     match authority(&request) {
         Some(named) if !hosts.allows(named) => {
             tracing::debug!(host = %named.escape_debug(), "refused a request for another host");

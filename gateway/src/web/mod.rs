@@ -22,27 +22,27 @@
 //! - [`openapi`]: the OpenAPI 3 document, its paths from the route list.
 //! - [`tls`]: serving over rustls when a certificate is configured.
 
-pub mod config;
-pub mod devices;
-pub mod errors;
-pub mod hosts;
-pub mod openapi;
-pub mod routes;
-pub mod secret;
-pub mod server;
-pub mod static_files;
-pub mod throttle;
-pub mod tls;
-pub mod tokens;
-pub mod users;
-pub mod ws;
+pub(crate) mod config;
+pub(crate) mod devices;
+pub(crate) mod errors;
+pub(crate) mod hosts;
+pub(crate) mod openapi;
+pub(crate) mod routes;
+pub(crate) mod secret;
+pub(crate) mod server;
+pub(crate) mod static_files;
+pub(crate) mod throttle;
+pub(crate) mod tls;
+pub(crate) mod tokens;
+pub(crate) mod users;
+pub(crate) mod ws;
 
 use crate::app::AppHandle;
 use crate::config::Config;
 use crate::maps::MapStore;
 use axum::http::{header, HeaderName, HeaderValue, Method};
 use axum::Router;
-pub use config::WebConfig;
+pub(crate) use config::WebConfig;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -79,24 +79,24 @@ pub enum WebError {
 
 /// What every handler shares.
 pub struct Web {
-    pub app: AppHandle,
-    pub config: Config,
+    pub(crate) app: AppHandle,
+    pub(crate) config: Config,
     pub users: Arc<users::LiveUsers>,
     pub tokens: tokens::Tokens,
-    pub throttle: throttle::Throttle,
+    pub(crate) throttle: throttle::Throttle,
     /// Password checks, a few at once: argon2 takes a core and ~19 MiB each.
-    pub checkers: users::Checkers,
+    pub(crate) checkers: users::Checkers,
     /// Places for live views: authenticated WebSocket clients.
-    pub ws_clients: Arc<Semaphore>,
+    pub(crate) ws_clients: Arc<Semaphore>,
     /// Places for WebSockets that have not sent their token yet, few and per address too.
-    pub ws_pending: ws::Pending,
+    pub(crate) ws_pending: ws::Pending,
     /// Device cookies.
-    pub devices: devices::DeviceCookies,
-    pub maps: MapStore,
+    pub(crate) devices: devices::DeviceCookies,
+    pub(crate) maps: MapStore,
     /// Cancelled when the server shuts down; every WebSocket client watches it.
-    pub closing: CancellationToken,
+    pub(crate) closing: CancellationToken,
     /// The updates, encoded once for every WebSocket client.
-    pub updates: ws::Updates,
+    pub(crate) updates: ws::Updates,
 }
 
 /// A running web server.
@@ -119,14 +119,17 @@ impl WebServer {
 }
 
 /// Where the first operator's password is written: beside the users file.
-pub fn first_password_file(users_file: &Path) -> PathBuf {
+pub(crate) fn first_password_file(users_file: &Path) -> PathBuf {
     users_file.with_file_name("admin-password")
 }
 
 /// The shared state for handlers: users, the secret and the throttle, from `config.web`.
 /// Must run inside a tokio runtime: it starts the task that encodes updates for the WebSocket
 /// and the one that watches the users file.
-pub fn prepare(app: AppHandle, config: &Config) -> Result<(Arc<Web>, Option<PathBuf>), WebError> {
+pub(crate) fn prepare(
+    app: AppHandle,
+    config: &Config,
+) -> Result<(Arc<Web>, Option<PathBuf>), WebError> {
     let web = &config.web;
     let _lock = users::EditLock::take(&web.users_file)?;
     let (users, first_password) = users::Users::load_or_create(&web.users_file)?;
@@ -252,7 +255,7 @@ pub fn router(web: Arc<Web>) -> Router {
 /// The CSP: everything from the gateway itself ('self' covers its own ws:/wss: too), and the
 /// API may also be reached at the configured CORS origins. No script can talk to any other
 /// host.
-pub fn content_security_policy(config: &WebConfig) -> HeaderValue {
+pub(crate) fn content_security_policy(config: &WebConfig) -> HeaderValue {
     let mut connect = String::from("'self'");
     for origin in &config.cors_origins {
         if origin

@@ -13,7 +13,7 @@ use utoipa::OpenApi;
 struct ApiDoc;
 
 /// The document without paths, with the bearer scheme; the route list adds the paths.
-pub fn base() -> utoipa::openapi::OpenApi {
+pub(crate) fn base() -> utoipa::openapi::OpenApi {
     let mut doc = ApiDoc::openapi();
     let components = doc.components.get_or_insert_with(Default::default);
     components.add_security_scheme(

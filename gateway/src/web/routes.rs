@@ -29,7 +29,7 @@ use utoipa_axum::routes;
 type Shared = Arc<Web>;
 
 /// The API's router and its OpenAPI document, from the one list of routes.
-pub fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
+pub(crate) fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
     let (router, doc) = OpenApiRouter::with_openapi(super::openapi::base())
         .routes(routes!(health))
         .routes(routes!(metrics))
@@ -60,10 +60,10 @@ async fn no_such_route() -> ApiError {
 /// A caller with a valid, unrevoked token of a user as they are now; the role is the user's
 /// current one.
 #[derive(Clone, Debug)]
-pub struct Caller(pub Claims);
+pub(crate) struct Caller(pub(crate) Claims);
 
 /// The bearer token of a request, if any.
-pub fn bearer(parts: &Parts) -> Option<&str> {
+pub(crate) fn bearer(parts: &Parts) -> Option<&str> {
     parts
         .headers
         .get(header::AUTHORIZATION)?
@@ -87,7 +87,7 @@ impl FromRequestParts<Shared> for Caller {
 }
 
 /// A caller who may START and STOP.
-pub struct Operator(pub Claims);
+pub(crate) struct Operator(pub(crate) Claims);
 
 impl FromRequestParts<Shared> for Operator {
     type Rejection = ApiError;
@@ -103,7 +103,7 @@ impl FromRequestParts<Shared> for Operator {
 
 /// Whether the application is up; needs no token.
 #[utoipa::path(get, path = route::HEALTH, responses((status = 200, description = "`{status, version}`")))]
-pub async fn health() -> Json<Health> {
+pub(crate) async fn health() -> Json<Health> {
     Json(Health {
         status: "ok".into(),
         version: env!("CARGO_PKG_VERSION").into(),
@@ -118,7 +118,7 @@ pub async fn health() -> Json<Health> {
     (status = 403, description = "`metrics = \"loopback\"` and the client is elsewhere"),
     (status = 404, description = "`metrics = \"off\"`"),
 ))]
-pub async fn metrics(
+pub(crate) async fn metrics(
     State(web): State<Shared>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
     parts: Parts,
@@ -164,7 +164,7 @@ pub async fn metrics(
     (status = 429, description = "too many failures; see Retry-After"),
     (status = 503, description = "too many logins at once; see Retry-After"),
 ))]
-pub async fn login(
+pub(crate) async fn login(
     State(web): State<Shared>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
     headers: HeaderMap,
@@ -236,7 +236,7 @@ pub async fn login(
     (status = 204, description = "the token is revoked"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn logout(
+pub(crate) async fn logout(
     State(web): State<Shared>,
     Caller(claims): Caller,
 ) -> Result<StatusCode, ApiError> {
@@ -259,7 +259,7 @@ pub async fn logout(
     (status = 200, description = "`{seq, state}`: the state as of update `seq`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn status(State(web): State<Shared>, _caller: Caller) -> Json<Status> {
+pub(crate) async fn status(State(web): State<Shared>, _caller: Caller) -> Json<Status> {
     let published = web.app.state();
     Json(Status {
         seq: published.seq,
@@ -276,7 +276,7 @@ pub async fn status(State(web): State<Shared>, _caller: Caller) -> Json<Status> 
     (status = 422, description = "refused by a condition; `refusals` lists every reason"),
     (status = 503, description = "shutting down"),
 ))]
-pub async fn clean_start(
+pub(crate) async fn clean_start(
     State(web): State<Shared>,
     Operator(claims): Operator,
 ) -> Result<StatusCode, ApiError> {
@@ -296,7 +296,7 @@ pub async fn clean_start(
     (status = 409, description = "no run is going"),
     (status = 503, description = "shutting down"),
 ))]
-pub async fn clean_stop(
+pub(crate) async fn clean_stop(
     State(web): State<Shared>,
     Operator(claims): Operator,
 ) -> Result<StatusCode, ApiError> {
@@ -312,7 +312,7 @@ pub async fn clean_stop(
     (status = 200, description = "the tile map"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn map(State(web): State<Shared>, _caller: Caller) -> Json<TileMap> {
+pub(crate) async fn map(State(web): State<Shared>, _caller: Caller) -> Json<TileMap> {
     Json(web.app.state().state.map.clone())
 }
 
@@ -322,7 +322,7 @@ pub async fn map(State(web): State<Shared>, _caller: Caller) -> Json<TileMap> {
     (status = 401, description = "missing, expired or bad token"),
     (status = 404, description = "no map saved for this grid"),
 ))]
-pub async fn saved_map(
+pub(crate) async fn saved_map(
     State(web): State<Shared>,
     _caller: Caller,
 ) -> Result<Json<SavedMap>, ApiError> {
@@ -352,7 +352,7 @@ pub async fn saved_map(
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
-pub struct PageQuery {
+pub(crate) struct PageQuery {
     /// Only what is older than this id: the `next_before` of the page before.
     before: Option<i64>,
     /// How many, 1 to 200; 50 when not given.
@@ -408,7 +408,7 @@ async fn read<T: Send + 'static>(
     (status = 400, description = "a bad `before` or `limit`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn events(
+pub(crate) async fn events(
     State(web): State<Shared>,
     _caller: Caller,
     ApiQuery(page): ApiQuery<PageQuery>,
@@ -450,7 +450,7 @@ pub async fn events(
     (status = 401, description = "missing, expired or bad token"),
     (status = 404, description = "the history is off"),
 ))]
-pub async fn runs(
+pub(crate) async fn runs(
     State(web): State<Shared>,
     _caller: Caller,
     ApiQuery(page): ApiQuery<PageQuery>,
@@ -470,7 +470,7 @@ pub async fn runs(
         (status = 401, description = "missing, expired or bad token"),
         (status = 404, description = "no such run, or the history is off"),
     ))]
-pub async fn run(
+pub(crate) async fn run(
     State(web): State<Shared>,
     _caller: Caller,
     ApiPath(id): ApiPath<i64>,
@@ -485,7 +485,7 @@ pub async fn run(
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
-pub struct ExportQuery {
+pub(crate) struct ExportQuery {
     /// `json` (the run, its map, path and events) or `csv` (its path, one pose a line);
     /// `json` when not given.
     #[param(value_type = Option<String>)]
@@ -508,7 +508,7 @@ enum ExportFormat {
         (status = 401, description = "missing, expired or bad token"),
         (status = 404, description = "no such run, or the history is off"),
     ))]
-pub async fn run_export(
+pub(crate) async fn run_export(
     State(web): State<Shared>,
     _caller: Caller,
     ApiPath(id): ApiPath<i64>,
@@ -571,7 +571,7 @@ fn path_csv(run: &RunDetail) -> String {
     (status = 200, description = "`{settings, time_scale, events_kept}`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn config(State(web): State<Shared>, _caller: Caller) -> Json<ConfigView> {
+pub(crate) async fn config(State(web): State<Shared>, _caller: Caller) -> Json<ConfigView> {
     Json(ConfigView {
         settings: web.app.state().state.settings.clone(),
         time_scale: web.config.time_scale,
@@ -581,10 +581,10 @@ pub async fn config(State(web): State<Shared>, _caller: Caller) -> Json<ConfigVi
 
 /// The OpenAPI document as served, encoded once when the router is made.
 #[derive(Clone, Debug)]
-pub struct Document(axum::body::Bytes);
+pub(crate) struct Document(axum::body::Bytes);
 
 impl Document {
-    pub fn new(doc: &utoipa::openapi::OpenApi) -> Document {
+    pub(crate) fn new(doc: &utoipa::openapi::OpenApi) -> Document {
         match serde_json::to_vec(doc) {
             Ok(json) => Document(json.into()),
             Err(e) => {
@@ -600,7 +600,10 @@ impl Document {
     (status = 200, description = "OpenAPI 3"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub async fn openapi(_caller: Caller, axum::Extension(doc): axum::Extension<Document>) -> Response {
+pub(crate) async fn openapi(
+    _caller: Caller,
+    axum::Extension(doc): axum::Extension<Document>,
+) -> Response {
     ([(header::CONTENT_TYPE, "application/json")], doc.0).into_response()
 }
 

@@ -6,12 +6,12 @@ use rand::distributions::{Alphanumeric, DistString};
 use std::path::Path;
 
 /// The shortest secret accepted, in bytes: HS256 wants at least its output size.
-pub const MIN_SECRET: usize = 32;
+pub(crate) const MIN_SECRET: usize = 32;
 /// The fewest different bytes a secret must have: `aaaa…` or `abab…` is long but guessable.
-pub const MIN_DISTINCT: usize = 16;
+pub(crate) const MIN_DISTINCT: usize = 16;
 
 /// Why a secret is refused, if it is.
-pub fn secret_weakness(secret: &[u8]) -> Option<SecretError> {
+pub(crate) fn secret_weakness(secret: &[u8]) -> Option<SecretError> {
     if secret.len() < MIN_SECRET {
         return Some(SecretError::TooShort);
     }
@@ -40,7 +40,7 @@ pub enum SecretError {
 
 /// The secret: the configured one, else the file's, else a new random one written to the file
 /// readable only by its owner.
-pub fn load_or_create_secret(
+pub(crate) fn load_or_create_secret(
     configured: Option<&str>,
     file: &Path,
 ) -> Result<Vec<u8>, SecretError> {

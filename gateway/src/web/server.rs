@@ -29,15 +29,15 @@ use tokio_util::sync::CancellationToken;
 
 /// What one client may hold.
 #[derive(Clone, Copy, Debug)]
-pub struct Bounds {
-    pub header_timeout: Duration,
-    pub idle_timeout: Duration,
-    pub max_connections: usize,
-    pub max_connections_per_address: usize,
+pub(crate) struct Bounds {
+    pub(crate) header_timeout: Duration,
+    pub(crate) idle_timeout: Duration,
+    pub(crate) max_connections: usize,
+    pub(crate) max_connections_per_address: usize,
 }
 
 impl Bounds {
-    pub fn from_config(config: &super::WebConfig) -> Bounds {
+    pub(crate) fn from_config(config: &super::WebConfig) -> Bounds {
         Bounds {
             header_timeout: Duration::from_secs(config.header_timeout_secs),
             idle_timeout: Duration::from_secs(config.idle_timeout_secs),
@@ -52,7 +52,7 @@ impl Bounds {
 /// the address that holds the most (if that address holds more than the newcomer's would), so
 /// a few addresses that fill the cap with silent connections cannot keep everyone else out.
 #[derive(Clone)]
-pub struct Admission {
+pub(crate) struct Admission {
     max_total: usize,
     max_per_address: usize,
     open: Arc<Mutex<Open>>,
@@ -68,7 +68,7 @@ struct Open {
 
 /// Why a connection was not admitted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Refused {
+pub(crate) enum Refused {
     Full,
     AddressFull,
 }
@@ -76,7 +76,7 @@ pub enum Refused {
 /// One admitted connection's place: how busy it is, and how to close it when it must give its
 /// place up.
 #[derive(Debug)]
-pub struct Slot {
+pub(crate) struct Slot {
     id: u64,
     /// Requests under way, plus one for an upgraded (WebSocket) connection: 0 is idle.
     busy: watch::Sender<usize>,
@@ -86,7 +86,7 @@ pub struct Slot {
 
 impl Slot {
     /// Counts a request under way until the guard drops.
-    pub fn busy(self: &Arc<Self>) -> Busy {
+    pub(crate) fn busy(self: &Arc<Self>) -> Busy {
         self.busy.send_modify(|n| *n += 1);
         Busy(self.clone())
     }
@@ -111,7 +111,7 @@ impl Slot {
 }
 
 /// A request under way on a connection (or an upgraded connection, held for its life).
-pub struct Busy(Arc<Slot>);
+pub(crate) struct Busy(Arc<Slot>);
 
 impl Drop for Busy {
     fn drop(&mut self) {
@@ -121,14 +121,14 @@ impl Drop for Busy {
 
 /// One admitted connection; dropping it frees its place.
 #[derive(Debug)]
-pub struct Ticket {
+pub(crate) struct Ticket {
     open: Arc<Mutex<Open>>,
     address: IpAddr,
     slot: Arc<Slot>,
 }
 
 impl Ticket {
-    pub fn slot(&self) -> &Arc<Slot> {
+    pub(crate) fn slot(&self) -> &Arc<Slot> {
         &self.slot
     }
 }
@@ -150,7 +150,7 @@ fn victim(open: &Open, newcomer: IpAddr) -> Option<(IpAddr, u64)> {
 }
 
 impl Admission {
-    pub fn new(max_total: usize, max_per_address: usize) -> Admission {
+    pub(crate) fn new(max_total: usize, max_per_address: usize) -> Admission {
         Admission {
             max_total,
             max_per_address,
@@ -160,7 +160,7 @@ impl Admission {
 
     /// A place for a connection from `address`, if there is one, or one made by closing
     /// another (see [`Admission`]).
-    pub fn admit(&self, address: IpAddr) -> Result<Ticket, Refused> {
+    pub(crate) fn admit(&self, address: IpAddr) -> Result<Ticket, Refused> {
         let Ok(mut open) = self.open.lock() else {
             return Err(Refused::Full);
         };
@@ -200,7 +200,7 @@ impl Admission {
     }
 
     /// Connections open now.
-    pub fn open(&self) -> usize {
+    pub(crate) fn open(&self) -> usize {
         self.open.lock().map_or(0, |open| open.total)
     }
 }
@@ -226,7 +226,7 @@ impl Drop for Ticket {
 
 /// Counts every request as under way on its connection (see [`Slot::busy`]), so the
 /// connection is not idle meanwhile. The connection's [`Ticket`] comes as an extension.
-pub async fn track(
+pub(crate) async fn track(
     request: axum::extract::Request,
     next: axum::middleware::Next,
 ) -> axum::response::Response {
@@ -268,7 +268,7 @@ impl RefusalLog {
 
 /// Serves `router` on `listener`, over TLS when `tls` is given, within `bounds`, until
 /// `shutdown`.
-pub async fn serve(
+pub(crate) async fn serve(
     listener: TcpListener,
     tls: Option<TlsAcceptor>,
     router: Router,

@@ -25,7 +25,7 @@ use tower::ServiceExt;
 use tower_http::services::{ServeDir, ServeFile};
 
 /// The console's files under `root`, as a router to fall back on after the API's routes.
-pub fn service(root: &Path) -> Router {
+pub(crate) fn service(root: &Path) -> Router {
     // Resolved once: a link is judged by where it leads against where the folder really is.
     let real_root = Arc::new(std::fs::canonicalize(root).unwrap_or_else(|_| root.to_owned()));
     let index = ServeFile::new(root.join("index.html")).precompressed_gzip();
@@ -108,14 +108,14 @@ async fn confined(request: Request, next: Next) -> Response {
 const NAME_MAX: usize = 255;
 
 /// Whether every segment of a (confined) path fits in a file name.
-pub fn fits_a_file_name(uri_path: &str) -> bool {
+pub(crate) fn fits_a_file_name(uri_path: &str) -> bool {
     percent_decode_str(uri_path)
         .decode_utf8()
         .is_ok_and(|decoded| decoded.split('/').all(|segment| segment.len() <= NAME_MAX))
 }
 
 /// Whether a request path names something inside the folder and not hidden.
-pub fn is_confined(uri_path: &str) -> bool {
+pub(crate) fn is_confined(uri_path: &str) -> bool {
     let Ok(decoded) = percent_decode_str(uri_path).decode_utf8() else {
         return false;
     };
@@ -153,7 +153,7 @@ async fn cache_headers(request: Request, next: Next) -> Response {
 
 /// Whether a file name carries a content hash (`console-3f9a1c2b7d6e5f40.wasm`, or trunk's
 /// `app-3f9a1c2b.js`), so it never changes and may be cached for good.
-pub fn is_hashed(name: &str) -> bool {
+pub(crate) fn is_hashed(name: &str) -> bool {
     let stem = name.split('.').next().unwrap_or("");
     stem.rsplit_once('-')
         .is_some_and(|(_, hash)| hash.len() >= 8 && hash.bytes().all(|b| b.is_ascii_hexdigit()))

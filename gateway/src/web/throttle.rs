@@ -16,16 +16,16 @@ use std::time::{Duration, Instant};
 
 /// How many attempts are allowed in a window.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Limits {
+pub(crate) struct Limits {
     /// Per user name and address together.
-    pub per_user_address: usize,
+    pub(crate) per_user_address: usize,
     /// Per address, whatever the user names.
-    pub per_address: usize,
-    pub window: Duration,
+    pub(crate) per_address: usize,
+    pub(crate) window: Duration,
 }
 
 /// Attempts per key within the window.
-pub struct Throttle {
+pub(crate) struct Throttle {
     limits: Limits,
     state: Mutex<State>,
 }
@@ -38,7 +38,7 @@ struct State {
 
 /// A reserved attempt. Settle it with [`Attempt::succeeded`] or [`Attempt::not_checked`];
 /// dropped otherwise, it counts as a failure.
-pub struct Attempt<'a> {
+pub(crate) struct Attempt<'a> {
     throttle: &'a Throttle,
     /// The first is cleared by a success.
     keys: Vec<String>,
@@ -54,7 +54,7 @@ fn device_key(device: &str) -> String {
 }
 
 impl Throttle {
-    pub fn new(limits: Limits) -> Throttle {
+    pub(crate) fn new(limits: Limits) -> Throttle {
         Throttle {
             limits: Limits {
                 per_user_address: limits.per_user_address.max(1),
@@ -66,7 +66,7 @@ impl Throttle {
     }
 
     /// Reserves an attempt for `user` from `address`, or says how long to wait.
-    pub fn reserve(
+    pub(crate) fn reserve(
         &self,
         user: &str,
         address: IpAddr,
@@ -80,7 +80,11 @@ impl Throttle {
     /// Reserves an attempt from a trusted device (see `web::devices`): counted against the
     /// device alone, with the limit of a user at one address, so what others do from its
     /// address or under its user's name cannot lock it out.
-    pub fn reserve_device(&self, device: &str, now: Instant) -> Result<Attempt<'_>, Duration> {
+    pub(crate) fn reserve_device(
+        &self,
+        device: &str,
+        now: Instant,
+    ) -> Result<Attempt<'_>, Duration> {
         self.reserve_keys(
             vec![(device_key(device), self.limits.per_user_address)],
             now,
@@ -145,8 +149,9 @@ impl Throttle {
         })
     }
 
-    /// Attempts counted for `user` from `address` and for the address, for tests and reports.
-    pub fn counted(&self, user: &str, address: IpAddr) -> (usize, usize) {
+    /// Attempts counted for `user` from `address` and for the address.
+    #[cfg(test)]
+    fn counted(&self, user: &str, address: IpAddr) -> (usize, usize) {
         let [pair, addr] = keys(user, address);
         let Ok(state) = self.state.lock() else {
             return (0, 0);
@@ -177,17 +182,17 @@ impl Throttle {
 impl Attempt<'_> {
     /// The password was right: the attempt does not count, and the pair starts afresh (the
     /// address keeps its other attempts).
-    pub fn succeeded(self) {
+    pub(crate) fn succeeded(self) {
         self.throttle.give_back(&self.keys, self.at, true);
     }
 
     /// The password was never checked (no slot in time): the attempt does not count.
-    pub fn not_checked(self) {
+    pub(crate) fn not_checked(self) {
         self.throttle.give_back(&self.keys, self.at, false);
     }
 
     /// The password was wrong: the attempt stays counted.
-    pub fn failed(self) {}
+    pub(crate) fn failed(self) {}
 }
 
 #[cfg(test)]

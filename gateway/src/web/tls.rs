@@ -18,7 +18,7 @@ pub enum TlsError {
 }
 
 /// A TLS acceptor from a PEM certificate chain and private key.
-pub fn acceptor(cert: &Path, key: &Path) -> Result<TlsAcceptor, TlsError> {
+pub(crate) fn acceptor(cert: &Path, key: &Path) -> Result<TlsAcceptor, TlsError> {
     let file_err = |path: &Path, e: &dyn std::fmt::Display| TlsError::File {
         path: path.to_owned(),
         problem: e.to_string(),

@@ -23,15 +23,15 @@ use tokio::sync::watch;
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Claims {
     /// The user name.
-    pub sub: String,
-    pub role: Role,
+    pub(crate) sub: String,
+    pub(crate) role: Role,
     /// Issued at and expires at, seconds since the Unix epoch.
-    pub iat: u64,
-    pub exp: u64,
+    pub(crate) iat: u64,
+    pub(crate) exp: u64,
     /// The token's own id, which logout revokes.
-    pub jti: String,
+    pub(crate) jti: String,
     /// The user's [`User::stamp`] when it was issued.
-    pub ver: String,
+    pub(crate) ver: String,
 }
 
 /// Why a token was not accepted.
@@ -94,7 +94,7 @@ impl Tokens {
     }
 
     /// Keeps the revoked ids in `file` (private), starting from those it holds.
-    pub fn persisted(mut self, file: &Path) -> Result<Tokens, RevocationsError> {
+    pub(crate) fn persisted(mut self, file: &Path) -> Result<Tokens, RevocationsError> {
         let err = |problem: String| RevocationsError {
             path: file.to_owned(),
             problem,
@@ -111,7 +111,7 @@ impl Tokens {
     }
 
     /// Told of every revocation.
-    pub fn subscribe(&self) -> watch::Receiver<u64> {
+    pub(crate) fn subscribe(&self) -> watch::Receiver<u64> {
         self.revocations.subscribe()
     }
 
@@ -134,7 +134,7 @@ impl Tokens {
     }
 
     /// The claims of a token that is well signed with HS256 and admitted by [`Tokens::admit`].
-    pub fn verify(&self, token: &str, users: &Users) -> Result<Claims, TokenError> {
+    pub(crate) fn verify(&self, token: &str, users: &Users) -> Result<Claims, TokenError> {
         let data = jsonwebtoken::decode::<Claims>(token, &self.decoding, &self.validation)
             .map_err(|e| match e.kind() {
                 jsonwebtoken::errors::ErrorKind::ExpiredSignature => TokenError::Expired,
@@ -146,7 +146,7 @@ impl Tokens {
     /// Whether well-signed claims are still good: unexpired (strictly before `exp`), not
     /// issued in the future, not longer-lived than this server issues, not revoked, and their
     /// user unchanged since. The claims come back with the user's role as it is now.
-    pub fn admit(&self, claims: &Claims, users: &Users) -> Result<Claims, TokenError> {
+    pub(crate) fn admit(&self, claims: &Claims, users: &Users) -> Result<Claims, TokenError> {
         let now = now_secs();
         if claims.exp <= now {
             return Err(TokenError::Expired);
@@ -168,7 +168,7 @@ impl Tokens {
         })
     }
 
-    pub fn is_revoked(&self, jti: &str) -> bool {
+    pub(crate) fn is_revoked(&self, jti: &str) -> bool {
         self.revoked
             .lock()
             .map(|r| r.contains_key(jti))
@@ -177,7 +177,7 @@ impl Tokens {
 
     /// Logout: the token is refused from now until it would have expired anyway, also after
     /// a restart. Blocks on the file: call it off the async workers.
-    pub fn revoke(&self, claims: &Claims) -> std::io::Result<()> {
+    pub(crate) fn revoke(&self, claims: &Claims) -> std::io::Result<()> {
         let written = match self.revoked.lock() {
             Ok(mut revoked) => {
                 let now = now_secs();

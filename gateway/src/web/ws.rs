@@ -38,28 +38,28 @@ use tokio_util::sync::CancellationToken;
 
 /// How long a client that did not send its token in the header has to send it: the console
 /// sends it as soon as the socket opens.
-pub const AUTH_WAIT: Duration = Duration::from_secs(3);
+pub(crate) const AUTH_WAIT: Duration = Duration::from_secs(3);
 /// Sockets waiting for their token at once, overall and from one address.
-pub const PENDING_MAX: usize = 32;
-pub const PENDING_PER_ADDRESS: usize = 4;
+pub(crate) const PENDING_MAX: usize = 32;
+pub(crate) const PENDING_PER_ADDRESS: usize = 4;
 /// The close code for "no live-view place now, try again later".
-pub const CLOSE_TRY_LATER: u16 = 1013;
+pub(crate) const CLOSE_TRY_LATER: u16 = 1013;
 
 /// Places for sockets that have not sent their token yet, overall and per address.
-pub struct Pending {
+pub(crate) struct Pending {
     max_total: usize,
     max_per_address: usize,
     open: Arc<std::sync::Mutex<(usize, std::collections::HashMap<std::net::IpAddr, usize>)>>,
 }
 
 /// A socket's pending place; dropping it gives it back.
-pub struct PendingPlace {
+pub(crate) struct PendingPlace {
     open: Arc<std::sync::Mutex<(usize, std::collections::HashMap<std::net::IpAddr, usize>)>>,
     address: std::net::IpAddr,
 }
 
 impl Pending {
-    pub fn new(max_total: usize, max_per_address: usize) -> Pending {
+    pub(crate) fn new(max_total: usize, max_per_address: usize) -> Pending {
         Pending {
             max_total,
             max_per_address,
@@ -68,7 +68,7 @@ impl Pending {
     }
 
     /// A place for a socket from `address` to wait for its token, if there is one.
-    pub fn admit(&self, address: std::net::IpAddr) -> Option<PendingPlace> {
+    pub(crate) fn admit(&self, address: std::net::IpAddr) -> Option<PendingPlace> {
         let mut open = self.open.lock().ok()?;
         let (total, per_address) = &mut *open;
         let mine = per_address.entry(address).or_default();
@@ -108,12 +108,12 @@ enum Entry {
     Pending(PendingPlace),
 }
 /// Close codes in the private range: the token is missing or bad, or it expired.
-pub const CLOSE_UNAUTHORIZED: u16 = 4401;
+pub(crate) const CLOSE_UNAUTHORIZED: u16 = 4401;
 pub const CLOSE_EXPIRED: u16 = 4403;
 
 /// One message for a client, already encoded as JSON text.
 #[derive(Clone, Debug)]
-pub struct Frame(pub Utf8Bytes);
+pub struct Frame(pub(crate) Utf8Bytes);
 
 impl Frame {
     fn encode(message: &ServerMessage) -> Option<Frame> {
@@ -264,7 +264,7 @@ fn offered(headers: &HeaderMap) -> (Option<String>, bool) {
     (status = 101, description = "switching to the WebSocket protocol"),
     (status = 401, description = "bad token in Sec-WebSocket-Protocol"),
 ))]
-pub async fn upgrade(
+pub(crate) async fn upgrade(
     State(web): State<Arc<Web>>,
     axum::extract::ConnectInfo(peer): axum::extract::ConnectInfo<std::net::SocketAddr>,
     connection: Option<axum::Extension<Arc<super::server::Ticket>>>,

@@ -8,7 +8,7 @@ use std::sync::Arc;
 /// ~19 MiB per check; on threads of tokio's blocking pool (up to 512 of them) the allocator
 /// keeps such a block per thread, so a login flood would leave hundreds of MiB behind. Here
 /// it keeps at most one per checker.
-pub struct Checkers {
+pub(crate) struct Checkers {
     general: Pool,
     /// One checker kept for logins from trusted devices (`web::devices`), so a flood of
     /// guesses that keeps the others busy cannot keep the people who belong out.
@@ -49,7 +49,7 @@ impl Pool {
 
 impl Checkers {
     /// `count` checker threads (at least one), and one more for trusted devices.
-    pub fn start(count: usize) -> std::io::Result<Checkers> {
+    pub(crate) fn start(count: usize) -> std::io::Result<Checkers> {
         give_big_blocks_back();
         Ok(Checkers {
             general: Pool::start("password-check", count.max(1))?,
@@ -60,7 +60,7 @@ impl Checkers {
     /// Checks `password` for `name` against `users` once a checker is free, if one is within
     /// `wait`; [`NotChecked`] if none was. A login from a `trusted` device waits for the
     /// trusted checker, or a general one, whichever is free first.
-    pub async fn check(
+    pub(crate) async fn check(
         &self,
         users: Arc<Users>,
         name: String,
@@ -108,4 +108,4 @@ fn give_big_blocks_back() {
 
 /// No checker was free in time (or they are gone): the password was not checked.
 #[derive(Debug)]
-pub struct NotChecked;
+pub(crate) struct NotChecked;

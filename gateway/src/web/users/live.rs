@@ -13,7 +13,7 @@ pub struct LiveUsers {
 }
 
 impl LiveUsers {
-    pub fn new(users: Users) -> LiveUsers {
+    pub(crate) fn new(users: Users) -> LiveUsers {
         LiveUsers {
             current: watch::Sender::new(Arc::new(users)),
         }
@@ -25,13 +25,13 @@ impl LiveUsers {
     }
 
     /// Told of every change, to check open WebSockets again.
-    pub fn subscribe(&self) -> watch::Receiver<Arc<Users>> {
+    pub(crate) fn subscribe(&self) -> watch::Receiver<Arc<Users>> {
         self.current.subscribe()
     }
 
     /// Rereads the file. A file that cannot be read or parsed keeps the users as they were
     /// (an edit by hand may be half done) and is reported.
-    pub fn reload(&self) -> Result<(), UsersError> {
+    pub(crate) fn reload(&self) -> Result<(), UsersError> {
         let fresh = self.current().reread()?;
         self.current.send_if_modified(|users| {
             if users.users == fresh.users {
@@ -52,7 +52,7 @@ impl LiveUsers {
 
     /// Rereads the file whenever it changes (watching its folder, since saving renames a new
     /// file over it) and on SIGHUP, until `stop`.
-    pub fn watch(self: Arc<Self>, stop: CancellationToken) {
+    pub(crate) fn watch(self: Arc<Self>, stop: CancellationToken) {
         let path = self.current().path.clone();
         let folder = match path.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_owned(),

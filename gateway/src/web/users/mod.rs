@@ -13,11 +13,11 @@
 //! - [`checkers`]: password checks on threads of their own.
 //! - [`live`]: the users the running gateway holds, reread when the file changes.
 
-pub mod checkers;
-pub mod live;
+pub(crate) mod checkers;
+pub(crate) mod live;
 
-pub use checkers::{Checkers, NotChecked};
-pub use live::LiveUsers;
+pub(crate) use checkers::Checkers;
+pub(crate) use live::LiveUsers;
 
 use crate::files::{write_atomic, Access};
 use argon2::password_hash::rand_core::OsRng;
@@ -32,10 +32,10 @@ use std::path::{Path, PathBuf};
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct User {
-    pub name: String,
-    pub role: Role,
+    pub(crate) name: String,
+    pub(crate) role: Role,
     /// The argon2id PHC string; never the password.
-    pub hash: String,
+    pub(crate) hash: String,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -80,7 +80,7 @@ pub enum UsersError {
 }
 
 /// The shortest password `ddr user add` accepts.
-pub const MIN_PASSWORD: usize = 8;
+pub(crate) const MIN_PASSWORD: usize = 8;
 
 /// The users, as read from their file.
 #[derive(Clone, Debug)]
@@ -109,7 +109,7 @@ impl User {
 }
 
 /// An argon2id hash of `password` with a fresh salt, as a PHC string.
-pub fn hash_password(password: &str) -> Result<String, UsersError> {
+pub(crate) fn hash_password(password: &str) -> Result<String, UsersError> {
     let salt = SaltString::generate(&mut OsRng);
     Argon2::default()
         .hash_password(password.as_bytes(), &salt)
@@ -136,7 +136,7 @@ pub fn random_password() -> String {
 /// A user name as it may go into a log line: control characters and escapes shown escaped
 /// (a newline cannot forge a line, an escape sequence cannot reach a terminal), at most 64
 /// characters.
-pub fn for_log(name: &str) -> String {
+pub(crate) fn for_log(name: &str) -> String {
     const MAX: usize = 64;
     let mut out: String = name
         .chars()
@@ -190,7 +190,7 @@ impl Users {
     }
 
     /// The file as it is now, keeping this one's dummy hash (making one costs a hash).
-    pub fn reread(&self) -> Result<Users, UsersError> {
+    pub(crate) fn reread(&self) -> Result<Users, UsersError> {
         Ok(Users {
             path: self.path.clone(),
             users: read_file(&self.path)?,
@@ -203,7 +203,7 @@ impl Users {
     }
 
     /// Changes a user's role.
-    pub fn set_role(&mut self, name: &str, role: Role) -> Result<(), UsersError> {
+    pub(crate) fn set_role(&mut self, name: &str, role: Role) -> Result<(), UsersError> {
         let user = self
             .users
             .iter_mut()
@@ -214,7 +214,7 @@ impl Users {
     }
 
     /// Changes a user's password.
-    pub fn set_password(&mut self, name: &str, password: &str) -> Result<(), UsersError> {
+    pub(crate) fn set_password(&mut self, name: &str, password: &str) -> Result<(), UsersError> {
         if password.chars().count() < MIN_PASSWORD {
             return Err(UsersError::ShortPassword);
         }
@@ -230,7 +230,7 @@ impl Users {
 
     /// Reads the users file, creating it with one operator `admin` and a random password if
     /// it does not exist. Returns the password when it made one, to be shown once.
-    pub fn load_or_create(path: &Path) -> Result<(Users, Option<String>), UsersError> {
+    pub(crate) fn load_or_create(path: &Path) -> Result<(Users, Option<String>), UsersError> {
         if path.exists() {
             return Ok((Users::load(path)?, None));
         }
@@ -251,7 +251,7 @@ impl Users {
     }
 
     /// The user if the password is right. Same cost and answer for an unknown name.
-    pub fn authenticate(&self, name: &str, password: &str) -> Option<&User> {
+    pub(crate) fn authenticate(&self, name: &str, password: &str) -> Option<&User> {
         match self.find(name) {
             Some(user) => verify_password(password, &user.hash).then_some(user),
             None => {
@@ -277,7 +277,7 @@ impl Users {
         Ok(())
     }
 
-    pub fn remove(&mut self, name: &str) -> Result<(), UsersError> {
+    pub(crate) fn remove(&mut self, name: &str) -> Result<(), UsersError> {
         let before = self.users.len();
         self.users.retain(|u| u.name != name);
         if self.users.len() == before {
@@ -302,13 +302,13 @@ impl Users {
 
 /// Holds the lock on a users file while it is read, changed and written back. The lock is on
 /// a file beside it, since the users file itself is replaced whole (renamed over) on save.
-pub struct EditLock {
+pub(crate) struct EditLock {
     _file: std::fs::File,
 }
 
 impl EditLock {
     /// Waits until no one else edits `path`.
-    pub fn take(path: &Path) -> Result<EditLock, UsersError> {
+    pub(crate) fn take(path: &Path) -> Result<EditLock, UsersError> {
         let mut name = path.as_os_str().to_owned();
         name.push(".lock");
         let lock_path = PathBuf::from(name);
