@@ -114,7 +114,7 @@ async fn main() -> anyhow::Result<()> {
     .await?;
     let room_addr = room.local_addr();
     let relay = Relay::start(room_addr).await?;
-    let first_broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)?;
+    let first_broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).await?;
     let broker_addr = first_broker.local_addr();
     let mut broker: Option<EmbeddedBroker> = Some(first_broker);
     let mut bridge = Bridge::start().await?;
@@ -195,7 +195,7 @@ async fn main() -> anyhow::Result<()> {
                     tokio::task::spawn_blocking(move || b.stop()).await?;
                 }
                 tokio::time::sleep(Duration::from_millis(rng.gen_range(1000..5000))).await;
-                broker = Some(start_embedded_broker(broker_addr, None)?);
+                broker = Some(start_embedded_broker(broker_addr, None).await?);
                 // A short outage is ridden out: STOP it then, as an operator would.
                 match wait_ended_within(sys, Duration::from_secs(10)).await {
                     Some(end) => Some(end),

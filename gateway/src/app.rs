@@ -20,6 +20,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
+use tracing::Instrument;
 
 /// The longest the shutdown waits for a task's last words (alarm, lamp off, state; real
 /// time).
@@ -310,8 +311,14 @@ impl App {
     async fn step(&mut self, input: Input) {
         let mut pending = vec![input];
         while let Some(input) = pending.pop() {
+            let before = self.supervisor.run_id();
             let outputs = self.supervisor.handle(self.clock.now(), input);
-            pending.extend(self.carry_out(outputs).await);
+            // What a run's start or end does is the run's too.
+            let span = match self.supervisor.run_id().or(before) {
+                Some(run) => tracing::info_span!("run", run),
+                None => tracing::Span::none(),
+            };
+            pending.extend(self.carry_out(outputs).instrument(span).await);
         }
     }
 

@@ -5,12 +5,12 @@
 //! `DDR_CLEANING__MAX_TEMPERATURE=28` or `DDR_ROBOT__ADDRESS=10.0.0.5:8999`. `ddr.example.toml`
 //! at the repository's root documents every key.
 
-use crate::history::HistoryConfig;
+use crate::history::config::HistoryConfig;
 use crate::homeassistant::config::HomeAssistantConfig;
-use crate::lamp::LampConfig;
-use crate::mqtt::MqttConfig;
-use crate::robot::RobotConfig;
-use crate::sensors::SensorsConfig;
+use crate::lamp::config::LampConfig;
+use crate::mqtt::config::MqttConfig;
+use crate::robot::config::RobotConfig;
+use crate::sensors::config::SensorsConfig;
 use crate::supervisor::config::CleaningConfig;
 use crate::web::config::WebConfig;
 use figment::providers::{Env, Format, Serialized, Toml};

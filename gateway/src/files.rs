@@ -154,9 +154,6 @@ mod tests {
         let secret = dir.path().join("secret");
         write_atomic(&secret, b"s", Access::Private).unwrap();
         assert_eq!(mode_of(&secret), 0o600);
-        let map = dir.path().join("map");
-        write_atomic(&map, b"m", Access::Private).unwrap();
-        assert_eq!(mode_of(&map), 0o644);
         let config = dir.path().join("ddr.toml");
         write_atomic(&config, b"new", Access::AsBefore).unwrap();
         assert_eq!(mode_of(&config), 0o600, "a new configuration is private");

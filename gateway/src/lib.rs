@@ -29,6 +29,7 @@
 //! integration tests and examples reach into is [`testing`], and nothing else is public, so
 //! the compiler reports what nothing uses.
 
+mod accept;
 mod app;
 mod calibrate;
 mod clock;
@@ -102,9 +103,11 @@ pub mod testing {
         pub use crate::maps::MapStore;
     }
     pub mod mqtt {
+        #[cfg(feature = "embedded-broker")]
+        pub use crate::mqtt::start_embedded_broker;
         pub use crate::mqtt::{
-            start_embedded_broker, BrokerAddress, Credentials, EmbeddedBroker, Message, Mqtt,
-            MqttConfig, MqttError, MqttSession,
+            BrokerAddress, Credentials, EmbeddedBroker, Message, Mqtt, MqttConfig, MqttError,
+            MqttSession,
         };
     }
     pub mod protocol {

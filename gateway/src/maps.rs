@@ -19,6 +19,20 @@ pub struct MapStore {
     height: u16,
 }
 
+/// What [`MapStore::read`] found.
+#[derive(Debug)]
+pub(crate) enum SavedFile {
+    /// No map saved yet.
+    Missing,
+    /// The map, and the file's text as it is.
+    Map { map: TileMap, text: String },
+    /// A file that is not a map of this grid, and why (without its path, which a GET does not
+    /// tell).
+    Unusable(String),
+    /// A file that could not be read (permissions, I/O).
+    Unreadable(String),
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum MapStoreError {
     #[error("cannot write the map to {path}: {source}")]
@@ -41,39 +55,52 @@ impl MapStore {
             .join(format!("map-{}x{}.map", self.width, self.height))
     }
 
-    /// Reads the saved map. Never fails: a missing file is [`Loaded::None`], an unusable one is
-    /// moved aside and reported.
-    pub(crate) fn load(&self) -> Loaded {
+    /// Reads the saved map by the one set of rules there is: text, a map file, of this grid.
+    /// Changes nothing, so a GET may use it.
+    pub(crate) fn read(&self) -> SavedFile {
         let path = self.path();
-        let text = match fs::read(&path) {
+        let bytes = match fs::read(&path) {
             Ok(bytes) => bytes,
-            Err(e) if e.kind() == io::ErrorKind::NotFound => return Loaded::None,
-            Err(e) => {
-                return Loaded::Corrupt {
-                    problem: format!("cannot read {}: {e}", path.display()),
-                    moved_to: None,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => return SavedFile::Missing,
+            Err(e) => return SavedFile::Unreadable(format!("cannot read {}: {e}", path.display())),
+        };
+        let text = match String::from_utf8(bytes) {
+            Ok(text) => text,
+            Err(e) => return SavedFile::Unusable(format!("not text: {e}")),
+        };
+        match mapfile::parse(&text) {
+            Ok(map) if map.width() == self.width && map.height() == self.height => {
+                SavedFile::Map { map, text }
+            }
+            Ok(map) => SavedFile::Unusable(format!(
+                "the map is {}×{}, the grid is {}×{}",
+                map.width(),
+                map.height(),
+                self.width,
+                self.height
+            )),
+            Err(e) => SavedFile::Unusable(e.to_string()),
+        }
+    }
+
+    /// Reads the saved map for a run. Never fails: a missing file is [`Loaded::None`], an
+    /// unusable one is moved aside and reported.
+    pub(crate) fn load(&self) -> Loaded {
+        match self.read() {
+            SavedFile::Missing => Loaded::None,
+            SavedFile::Map { map, .. } => Loaded::Map(map),
+            SavedFile::Unreadable(problem) => Loaded::Corrupt {
+                problem,
+                moved_to: None,
+            },
+            SavedFile::Unusable(problem) => {
+                let path = self.path();
+                Loaded::Corrupt {
+                    problem: format!("{}: {problem}", path.display()),
+                    moved_to: self.move_aside(&path),
                 }
             }
-        };
-        let problem = match std::str::from_utf8(&text) {
-            Err(e) => format!("{}: not text: {e}", path.display()),
-            Ok(text) => match mapfile::parse(text) {
-                Ok(map) if map.width() == self.width && map.height() == self.height => {
-                    return Loaded::Map(map)
-                }
-                Ok(map) => format!(
-                    "{}: the map is {}×{}, the grid is {}×{}",
-                    path.display(),
-                    map.width(),
-                    map.height(),
-                    self.width,
-                    self.height
-                ),
-                Err(e) => format!("{}: {e}", path.display()),
-            },
-        };
-        let moved_to = self.move_aside(&path);
-        Loaded::Corrupt { problem, moved_to }
+        }
     }
 
     /// Renames an unusable file to `NAME.corrupt-N`, the first N free, so nothing is lost.
@@ -108,6 +135,34 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("ddr-maps-{name}-{}", std::process::id()));
         fs::remove_dir_all(&dir).ok();
         dir
+    }
+
+    #[test]
+    fn r_map_reading_follows_the_rules_of_loading_and_changes_nothing() {
+        let dir = temp_dir("read");
+        let store = MapStore::new(&dir, 4, 3);
+        assert!(matches!(store.read(), SavedFile::Missing));
+        fs::create_dir_all(&dir).unwrap();
+        let other_grid = mapfile::render(&TileMap::new(5, 3).unwrap());
+        fs::write(store.path(), &other_grid).unwrap();
+        assert!(
+            matches!(store.read(), SavedFile::Unusable(why) if why.contains("5×3")),
+            "a map of another grid is unusable to both readers"
+        );
+        assert!(store.path().exists(), "reading moved nothing");
+        assert!(matches!(
+            store.load(),
+            Loaded::Corrupt {
+                moved_to: Some(_),
+                ..
+            }
+        ));
+        assert!(!store.path().exists(), "loading for a run moved it aside");
+        let map = TileMap::new(4, 3).unwrap();
+        store.save(&map).unwrap();
+        assert!(
+            matches!(store.read(), SavedFile::Map { map: read, text } if read == map && text == mapfile::render(&map))
+        );
     }
 
     #[test]

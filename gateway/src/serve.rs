@@ -190,7 +190,9 @@ impl System {
         };
         let clock = Clock::scaled(config.time_scale)?;
         let shutdown = CancellationToken::new();
-        let (mqtt, broker) = mqtt::start(&config.mqtt).context("cannot start MQTT")?;
+        let (mqtt, broker) = mqtt::start(&config.mqtt)
+            .await
+            .context("cannot start MQTT")?;
         let broker_address = match &broker {
             Some(b) => format!("embedded broker on {}", b.local_addr()),
             None => config.mqtt.broker.clone().unwrap_or_default(),

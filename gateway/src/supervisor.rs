@@ -204,6 +204,19 @@ impl Supervisor {
     }
 
     /// The published state.
+    /// The id of the run going, for the logs: when it started, in wall-clock milliseconds.
+    pub fn run_id(&self) -> Option<u64> {
+        let run = &self.state.run;
+        if run.phase != Phase::Cleaning {
+            return None;
+        }
+        Some(
+            self.setup
+                .wall
+                .ms_at(Duration::from_millis(run.started_at_ms?)),
+        )
+    }
+
     pub fn state(&self) -> &State {
         &self.state
     }
@@ -425,8 +438,10 @@ impl Supervisor {
         });
         self.log(now, Level::Info, format!("cleaning started by {by}"));
         self.out.push(Output::Blinker(BlinkerCommand::Start));
-        self.out
-            .push(Output::Robot(RobotRequest::Begin(self.cleaner.pose())));
+        self.out.push(Output::Robot(RobotRequest::Begin {
+            pose: self.cleaner.pose(),
+            run: self.run_id().unwrap_or_default(),
+        }));
         self.apply(now, outputs);
         Ok(())
     }

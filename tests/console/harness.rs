@@ -65,10 +65,22 @@ pub fn target_dir() -> PathBuf {
 }
 
 /// The console, built once for every test here.
+///
+/// `DDR_CONSOLE_BUNDLE` names a bundle `cargo xtask console --out DIR` built already (as
+/// `.ci/run` does before the tests, in the target folder the tests build in, so the xtask's
+/// dependencies are built once); without it the test builds its own.
 fn bundle() -> PathBuf {
     static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     BUILT
         .get_or_init(|| {
+            if let Some(built) = std::env::var_os("DDR_CONSOLE_BUNDLE").map(PathBuf::from) {
+                assert!(
+                    built.join("index.html").is_file(),
+                    "DDR_CONSOLE_BUNDLE={} holds no built console",
+                    built.display()
+                );
+                return built;
+            }
             let out = support::temp_dir("console-bundle");
             build_console(&out);
             out
@@ -114,7 +126,14 @@ impl Gateway {
         for user in users {
             let mut add = Command::new(ddr)
                 .current_dir(dir)
-                .args(["user", "add", user.name, "--role", user.role, "--password-stdin"])
+                .args([
+                    "user",
+                    "add",
+                    user.name,
+                    "--role",
+                    user.role,
+                    "--password-stdin",
+                ])
                 .stdin(Stdio::piped())
                 .spawn()
                 .expect("ddr user add runs");

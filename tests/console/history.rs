@@ -25,10 +25,8 @@ impl<'a> HistoryPage<'a> {
     pub async fn newest_run(&self) -> ListedRun {
         let found = self
             .0
-            .js(
-                "const r = document.querySelector('#runs li'); \
-                 return r ? [r.dataset.outcome || '', r.textContent] : ['', '']",
-            )
+            .js("const r = document.querySelector('#runs li'); \
+                 return r ? [r.dataset.outcome || '', r.textContent] : ['', '']")
             .await;
         let [outcome, text]: [String; 2] = serde_json::from_value(found).expect("a run's row");
         ListedRun { outcome, text }

@@ -13,6 +13,11 @@ pub const CONDITIONS: [&str; 4] = ["cond-temperature", "cond-time", "cond-robot"
 pub struct LivePage<'a>(pub &'a Browser);
 
 impl LivePage<'_> {
+    /// Whether the live page is shown (its map is).
+    pub async fn is_shown(&self) -> bool {
+        self.0.count("#map").await > 0
+    }
+
     /// Waits until START can be pressed.
     pub async fn wait_start_possible(&self) {
         self.0
@@ -62,10 +67,7 @@ impl LivePage<'_> {
     /// Waits until the run card shows the run in `phase` (`idle`, `cleaning`, `ended`).
     pub async fn wait_phase(&self, phase: &str) {
         self.0
-            .until(
-                &format!("the run to be {phase}"),
-                &format!("document.getElementById('run-state').dataset.phase === '{phase}'"),
-            )
+            .until(&format!("the run to be {phase}"), &phase_is(phase))
             .await;
     }
 
@@ -225,9 +227,16 @@ impl LivePage<'_> {
         self.0
             .until(
                 "the console to reconnect",
-                "!document.getElementById('offline') \
-                 && document.getElementById('run-state').dataset.phase === 'idle'",
+                &format!(
+                    "!document.getElementById('offline') && {}",
+                    phase_is("idle")
+                ),
             )
             .await;
     }
+}
+
+/// The condition that the run card shows the run in `phase`.
+fn phase_is(phase: &str) -> String {
+    format!("document.getElementById('run-state').dataset.phase === '{phase}'")
 }

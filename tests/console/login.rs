@@ -21,7 +21,9 @@ impl<'a> LoginPage<'a> {
     /// Logs in as `user`: the live page, once its map is there.
     pub async fn log_in(&self, user: User) -> LivePage<'a> {
         self.submit(user.name, user.password).await;
-        self.0.until("the map", "document.getElementById('map')").await;
+        self.0
+            .until("the map", "document.getElementById('map')")
+            .await;
         LivePage(self.0)
     }
 

@@ -42,9 +42,6 @@ impl PreviewPage<'_> {
 
     /// How long painting the path took, in ms, as the page notes it.
     pub async fn paint_ms(&self) -> String {
-        self.0
-            .data("#preview", "paintMs")
-            .await
-            .unwrap_or_default()
+        self.0.data("#preview", "paintMs").await.unwrap_or_default()
     }
 }

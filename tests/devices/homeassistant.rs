@@ -436,8 +436,9 @@ fn check_removal_order(listener: &Listener) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn switching_off_removes_the_entities_in_an_order_home_assistant_takes_quietly() {
     let _turn = my_turn().await;
-    let broker =
-        gateway::testing::mqtt::start_embedded_broker(([127, 0, 0, 1], 0).into(), None).unwrap();
+    let broker = gateway::testing::mqtt::start_embedded_broker(([127, 0, 0, 1], 0).into(), None)
+        .await
+        .unwrap();
     let dir = temp_dir("homeassistant-off");
     let mut config = calm_config(&dir);
     config.mqtt.broker = Some(format!("mqtt://{}", broker.local_addr()));
@@ -610,7 +611,9 @@ async fn commands_turn_off_when_the_broker_starts_taking_anonymous_clients() {
     };
     let port = free_port();
     let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
-    let broker = gateway::testing::mqtt::start_embedded_broker(addr, Some(&credentials)).unwrap();
+    let broker = gateway::testing::mqtt::start_embedded_broker(addr, Some(&credentials))
+        .await
+        .unwrap();
     let dir = temp_dir("homeassistant-reprobe");
     let mut config = calm_config(&dir);
     config.mqtt.broker = Some(format!("mqtt://{addr}"));
@@ -629,7 +632,9 @@ async fn commands_turn_off_when_the_broker_starts_taking_anonymous_clients() {
 
     // The broker restarts taking anyone.
     crate::support::devices::stop_broker(broker).await;
-    let _anonymous = gateway::testing::mqtt::start_embedded_broker(addr, None).unwrap();
+    let _anonymous = gateway::testing::mqtt::start_embedded_broker(addr, None)
+        .await
+        .unwrap();
     listener
         .until("the vacuum without commands", |seen| {
             seen.get(VACUUM)

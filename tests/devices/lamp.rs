@@ -59,7 +59,7 @@ fn assert_blinks(changes: &[(bool, Duration)]) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_blinker_alternates_at_the_period_and_ends_off_and_the_mock_lamp_follows() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();
@@ -164,7 +164,7 @@ async fn the_blinker_alternates_at_the_period_and_ends_off_and_the_mock_lamp_fol
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_mock_lamp_ignores_malformed_and_foreign_events() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let shutdown = CancellationToken::new();
     let mut mock =
@@ -209,7 +209,7 @@ async fn the_mock_lamp_ignores_malformed_and_foreign_events() {
 
 /// Blinks `changes` times with a Hue bridge configured, then stops; returns the blinker's changes.
 async fn blink_with_hue(hue: HueConfig, n: usize) -> Vec<(bool, Duration)> {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();

@@ -26,7 +26,7 @@ fn args(list: &[&str]) -> Vec<String> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ddr_sensor_publishes_a_checked_value_and_exits() {
-    let broker = broker();
+    let broker = broker().await;
     let url = broker.address().to_string();
     let mqtt = mqtt(broker.address());
     let shutdown = CancellationToken::new();
@@ -102,7 +102,7 @@ async fn ddr_sensor_publishes_a_checked_value_and_exits() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ddr_sensor_reads_topics_fields_and_broker_from_the_config_file() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let mut client = TestClient::new(&mqtt, &["home/thermo"]);
     within("subscribed", client.session.subscribed.wait_for(|s| *s))

@@ -11,7 +11,7 @@ const CLOCK: &str = "ddr/sensors/clock";
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn readings_published_by_a_client_arrive_with_their_time() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();
@@ -66,7 +66,7 @@ async fn readings_published_by_a_client_arrive_with_their_time() {
 /// the same value again included, each stamped when it arrived.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn r_temp_ok_and_r_time_ok_every_repeated_reading_arrives_with_its_own_time() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();
@@ -100,7 +100,7 @@ async fn r_temp_ok_and_r_time_ok_every_repeated_reading_arrives_with_its_own_tim
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_payloads_on_each_topic_are_ignored_and_the_next_good_one_arrives() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let shutdown = CancellationToken::new();
     let mut readings = spawn_sensors(&mqtt, SensorsConfig::default(), clock(), shutdown.clone());
@@ -175,7 +175,7 @@ async fn malformed_payloads_on_each_topic_are_ignored_and_the_next_good_one_arri
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_sensors_resubscribe_after_the_broker_restarts() {
-    let mut broker = broker();
+    let mut broker = broker().await;
     let addr = broker.local_addr();
     let mqtt = mqtt(broker.address());
     let shutdown = CancellationToken::new();
@@ -201,7 +201,7 @@ async fn the_sensors_resubscribe_after_the_broker_restarts() {
         )
         .await
         .unwrap();
-        broker = start_embedded_broker(addr, None).unwrap();
+        broker = start_embedded_broker(addr, None).await.unwrap();
         assert_eq!(broker.local_addr(), addr);
         // The restarted broker knows no subscription: a reading arrives only if the sensors
         // task subscribed again.
@@ -223,7 +223,9 @@ async fn the_sensors_resubscribe_after_the_broker_restarts() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_port_in_use_is_refused_and_port_zero_picks_one() {
-    let broker = broker();
+    let broker = broker().await;
     assert_ne!(broker.local_addr().port(), 0);
-    assert!(start_embedded_broker(broker.local_addr(), None).is_err());
+    assert!(start_embedded_broker(broker.local_addr(), None)
+        .await
+        .is_err());
 }

@@ -33,7 +33,7 @@ fn seconds(reading: &SensorReading) -> u32 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_virtual_sensors_publish_every_period_and_the_clock_advances() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();
@@ -80,7 +80,7 @@ async fn the_virtual_sensors_publish_every_period_and_the_clock_advances() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_virtual_thermometer_adopts_a_value_someone_publishes() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();
@@ -131,7 +131,7 @@ async fn the_virtual_thermometer_adopts_a_value_someone_publishes() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_virtual_clock_continues_from_a_time_someone_sets() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();
@@ -181,7 +181,7 @@ async fn the_virtual_clock_continues_from_a_time_someone_sets() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn virtual_sensors_publish_plain_values_without_fields_and_can_be_turned_off() {
-    let broker = broker();
+    let broker = broker().await;
     let mqtt = mqtt(broker.address());
     let clock = clock();
     let shutdown = CancellationToken::new();
@@ -291,12 +291,12 @@ pub async fn a_time_set_again_is_taken(mqtt: &gateway::testing::mqtt::Mqtt) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn r_temp_ok_a_temperature_the_thermometer_read_before_is_taken_again() {
-    let broker = broker();
+    let broker = broker().await;
     a_repeated_temperature_is_taken(&mqtt(broker.address())).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn r_time_ok_a_time_the_clock_was_set_to_before_is_taken_again() {
-    let broker = broker();
+    let broker = broker().await;
     a_time_set_again_is_taken(&mqtt(broker.address())).await;
 }

@@ -20,9 +20,11 @@ pub fn clock() -> Clock {
 }
 
 /// The embedded broker on a free loopback port.
-pub fn broker() -> EmbeddedBroker {
+pub async fn broker() -> EmbeddedBroker {
     show_logs();
-    start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap()
+    start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)
+        .await
+        .unwrap()
 }
 
 /// Stops a broker without blocking the runtime's worker.

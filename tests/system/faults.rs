@@ -68,7 +68,9 @@ async fn fault_the_robot_link_drops_mid_run_and_comes_back() {
 async fn fault_the_broker_restarts_mid_run_and_the_sensors_resubscribe() {
     let _turn = my_turn().await;
     let dir = temp_dir("broker-restart");
-    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap();
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)
+        .await
+        .unwrap();
     let addr = broker.local_addr();
     let mut config = config(&dir);
     config.mqtt.broker = Some(format!("mqtt://{addr}"));
@@ -81,7 +83,7 @@ async fn fault_the_broker_restarts_mid_run_and_the_sensors_resubscribe() {
     tokio::task::spawn_blocking(move || broker.stop())
         .await
         .unwrap();
-    let _broker = start_embedded_broker(addr, None).unwrap();
+    let _broker = start_embedded_broker(addr, None).await.unwrap();
     // Still cleaning, and the sensors hear a value published after the restart.
     let mqtt = Publisher::connect(&system).await;
     let mut published = false;
@@ -374,7 +376,9 @@ async fn sigterm_mid_run_stops_robot_and_lamp() {
         .unwrap();
     // Between the gateway and the robot, to see what the gateway says last.
     let link = Proxy::start(room.local_addr()).await;
-    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap();
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)
+        .await
+        .unwrap();
     let bridge = FakeBridge::start(
         BridgeAnswer::Success,
         gateway::testing::clock::Clock::scaled(SCALE).unwrap(),
@@ -541,7 +545,9 @@ async fn assert_no_backlog(broker: SocketAddr, name: &str) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn state_topic_has_no_backlog_after_outage() {
     let _turn = my_turn().await;
-    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None).unwrap();
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)
+        .await
+        .unwrap();
     assert_no_backlog(broker.local_addr(), "backlog-embedded").await;
     tokio::task::spawn_blocking(move || broker.stop())
         .await

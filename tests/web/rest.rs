@@ -259,9 +259,10 @@ async fn r_start_r_stop_r_no_manual_every_route_and_error_code() {
     );
     assert!(body.message.contains("too hot"), "{}", body.message);
 
-    // The OpenAPI document lists the routes.
+    // The OpenAPI document lists the routes, to a user who has logged in.
+    error_code(web.get("/api/openapi.json", None).await, 401).await;
     let doc: serde_json::Value = web
-        .get("/api/openapi.json", None)
+        .get("/api/openapi.json", Some(&token))
         .await
         .json()
         .await

@@ -729,11 +729,11 @@ async fn anonymous_broker_clients_are_refused() {
         .all(|l| !l.contains(&credentials.password)));
 }
 
-#[test]
-fn an_anonymous_broker_off_loopback_is_refused() {
+#[tokio::test]
+async fn an_anonymous_broker_off_loopback_is_refused() {
     let open = SocketAddr::from(([0, 0, 0, 0], 0));
     assert!(matches!(
-        gateway::testing::mqtt::start_embedded_broker(open, None),
+        gateway::testing::mqtt::start_embedded_broker(open, None).await,
         Err(gateway::testing::mqtt::MqttError::Anonymous(_))
     ));
 }

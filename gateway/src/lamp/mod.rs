@@ -6,11 +6,12 @@
 //! configured, the [`hue`] adapter.
 
 pub(crate) mod blinker;
+pub(crate) mod config;
 pub(crate) mod hue;
 pub(crate) mod mock;
 
 pub(crate) use blinker::{spawn_blinker, Blinker};
-pub use hue::{HueApi, HueColor, HueConfig};
+pub use config::{HueApi, HueColor, HueConfig, LampConfig};
 pub use mock::spawn_mock_lamp;
 
 use crate::clock::Clock;
@@ -18,31 +19,6 @@ use crate::mqtt::Mqtt;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
-
-/// The `[lamp]` table of the configuration.
-#[derive(Deserialize, Serialize, Clone, Debug, PartialEq)]
-#[serde(default, deny_unknown_fields)]
-pub struct LampConfig {
-    /// How long the lamp stays on, then off, while cleaning, in milliseconds of simulated time.
-    pub period_ms: u64,
-    /// The MQTT topic the blinker publishes every change on, as `{"target":"lamp","on":true}`.
-    pub control_topic: String,
-    /// Run the mock lamp: it follows the control topic and logs "lamp on" / "lamp off".
-    pub mock: bool,
-    /// A Philips Hue bridge to blink real lights on; unset: no Hue.
-    pub hue: Option<HueConfig>,
-}
-
-impl Default for LampConfig {
-    fn default() -> Self {
-        LampConfig {
-            period_ms: 1000,
-            control_topic: "ddr/lamp/ctrl".to_owned(),
-            mock: true,
-            hue: None,
-        }
-    }
-}
 
 /// The 2018 `ctrlEvent(TARGET, PAYLOAD)` as JSON on the control topic:
 /// `{"target":"lamp","on":true}`.

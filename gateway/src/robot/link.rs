@@ -84,6 +84,7 @@ pub(crate) async fn run(
                     names: &names,
                     clock,
                     events: &events,
+                    run: tracing::Span::none(),
                 };
                 match session.run(stream, &mut requests, &shutdown).await {
                     End::Lost(reason) => reason,
@@ -217,6 +218,8 @@ struct Session<'a> {
     names: &'a SonarNames,
     clock: Clock,
     events: &'a mpsc::Sender<RobotEvent>,
+    /// The run under way since its `Begin`, whose id every line the driver logs carries.
+    run: tracing::Span,
 }
 
 impl Session<'_> {
@@ -261,12 +264,13 @@ impl Session<'_> {
                     None => return End::Lost("the robot closed the connection".into()),
                 },
                 request = requests.recv() => match request {
-                    Some(request) => self.driver.request(self.clock.now(), request, &mut out),
+                    Some(request) => self.request(request, &mut out),
                     None => return End::Stopped,
                 },
                 _ = until(self.clock, deadline) => {
                     let now = self.clock.now().max(deadline.unwrap_or_default());
-                    self.driver.tick(now, &mut out);
+                    let run = self.run.clone();
+                    run.in_scope(|| self.driver.tick(now, &mut out));
                 }
             }
             for output in out.drain(..) {
@@ -286,8 +290,26 @@ impl Session<'_> {
         }
     }
 
+    /// Hands a request to the driver; a run begins or ends its span.
+    fn request(&mut self, request: RobotRequest, out: &mut Vec<Output>) {
+        if let RobotRequest::Begin { run, .. } = request {
+            self.run = match run {
+                0 => tracing::Span::none(),
+                run => tracing::info_span!("run", run),
+            };
+        }
+        let run = self.run.clone();
+        run.in_scope(|| self.driver.request(self.clock.now(), request, out));
+        // A run ends with its alarm.
+        if request == RobotRequest::Alarm {
+            self.run = tracing::Span::none();
+        }
+    }
+
     /// Handles one event from the robot; `false` if the application has gone.
     fn robot_event(&mut self, at: Duration, event: Event, out: &mut Vec<Output>) -> bool {
+        let run = self.run.clone();
+        let _in_run = run.enter();
         match event {
             Event::Collision(collision) => {
                 self.driver.collision(at, &collision.object_name, out);

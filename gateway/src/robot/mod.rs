@@ -34,6 +34,7 @@ use crate::clock::Clock;
 use crate::supervisor::{RobotEvent, RobotRequest};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
+use tracing::Instrument;
 
 /// Requests waiting for the link; the application sends one action at a time, so a few suffice.
 pub(crate) const REQUEST_BACKLOG: usize = 16;
@@ -68,9 +69,13 @@ pub fn spawn(
 ) -> RobotLink {
     let (requests, request_rx) = mpsc::channel(REQUEST_BACKLOG);
     let (event_tx, events) = mpsc::channel(EVENT_BACKLOG);
-    let task = tokio::spawn(link::run(
-        config, tiles, address, announce, clock, shutdown, request_rx, event_tx,
-    ));
+    let span = tracing::info_span!("robot_link", robot = %address);
+    let task = tokio::spawn(
+        link::run(
+            config, tiles, address, announce, clock, shutdown, request_rx, event_tx,
+        )
+        .instrument(span),
+    );
     RobotLink {
         requests,
         events,

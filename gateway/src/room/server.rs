@@ -333,36 +333,24 @@ struct Shared {
 
 async fn accept(listener: TcpListener, shared: Shared, reserved: Reserved) {
     let slots = Arc::new(Semaphore::new(MAX_CLIENTS));
-    loop {
-        let accepted = tokio::select! {
-            _ = shared.cancel.cancelled() => break,
-            accepted = listener.accept() => accepted,
+    let (tasks, cancel) = (shared.tasks.clone(), shared.cancel.clone());
+    crate::accept::accept_loop("room", listener, tasks, cancel, |stream, client| {
+        let slot = match slots.clone().try_acquire_owned() {
+            Ok(slot) => Some(slot),
+            // The gateway's own link: its place is kept.
+            Err(_) if reserved.is(client) => None,
+            Err(_) => {
+                warn!(max = MAX_CLIENTS, "too many clients, connection refused");
+                return None;
+            }
         };
-        match accepted {
-            Ok((stream, client)) => {
-                let slot = match slots.clone().try_acquire_owned() {
-                    Ok(slot) => Some(slot),
-                    // The gateway's own link: its place is kept.
-                    Err(_) if reserved.is(client) => None,
-                    Err(_) => {
-                        warn!(%client, max = MAX_CLIENTS, "too many clients, connection refused");
-                        continue;
-                    }
-                };
-                let shared_for_client = shared.clone();
-                shared.tasks.spawn(async move {
-                    serve(stream, client, shared_for_client).await;
-                    drop(slot);
-                });
-            }
-            Err(error) => {
-                // Out of file descriptors and the like: wait rather than spin.
-                warn!(%error, "accept failed");
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            }
-        }
-    }
-    debug!("no longer accepting clients");
+        let shared = shared.clone();
+        Some(async move {
+            serve(stream, client, shared).await;
+            drop(slot);
+        })
+    })
+    .await;
 }
 
 /// Serves one client until it leaves, fails, or the room stops.

@@ -12,7 +12,11 @@ use std::time::Duration;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RobotRequest {
     /// A run begins with the robot on this tile pose: keep its pose estimate from here.
-    Begin(Pose),
+    Begin {
+        pose: Pose,
+        /// The run's id in the logs: when it started, in wall-clock milliseconds.
+        run: u64,
+    },
     /// Carry out one cleaner action.
     Act(Action),
     /// From now on a tile forward takes this many milliseconds (a calibration measured it);

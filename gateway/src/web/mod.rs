@@ -49,6 +49,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::set_header::SetResponseHeaderLayer;
 use tower_http::trace::TraceLayer;
@@ -109,12 +110,29 @@ pub struct WebServer {
     pub web: Arc<Web>,
     shutdown: CancellationToken,
     task: tokio::task::JoinHandle<()>,
+    /// Every connection's task.
+    connections: TaskTracker,
 }
 
+/// How long a shutdown waits for the connections to close (each is told to at once).
+const CLOSE_WAIT: Duration = Duration::from_secs(5);
+
 impl WebServer {
+    /// Stops accepting, tells every connection to close, and waits for them (at most
+    /// [`CLOSE_WAIT`]).
     pub async fn shutdown(self) {
         self.shutdown.cancel();
         self.task.await.ok();
+        self.connections.close();
+        if tokio::time::timeout(CLOSE_WAIT, self.connections.wait())
+            .await
+            .is_err()
+        {
+            tracing::warn!(
+                open = self.connections.len(),
+                "web connections still open at shutdown"
+            );
+        }
     }
 }
 
@@ -307,11 +325,13 @@ pub async fn start(app: AppHandle, config: &Config) -> Result<WebServer, WebErro
         _ => None,
     };
     let bounds = server::Bounds::from_config(&config.web);
+    let connections = TaskTracker::new();
     let task = tokio::spawn(server::serve(
         listener,
         acceptor,
         router,
         bounds,
+        connections.clone(),
         shutdown.clone(),
     ));
     tracing::info!(%local_addr, tls = config.web.tls_cert.is_some(), "the web server is listening");
@@ -321,5 +341,6 @@ pub async fn start(app: AppHandle, config: &Config) -> Result<WebServer, WebErro
         web,
         shutdown,
         task,
+        connections,
     })
 }

@@ -9,6 +9,7 @@ use super::users::for_log;
 use super::Web;
 use crate::app::{StartError, StopError};
 use crate::history::{HistoryError, HistoryReader};
+use crate::maps::SavedFile;
 use axum::extract::{ConnectInfo, FromRequestParts, State};
 use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
@@ -326,25 +327,25 @@ pub(crate) async fn saved_map(
     State(web): State<Shared>,
     _caller: Caller,
 ) -> Result<Json<SavedMap>, ApiError> {
-    // Read it directly rather than through MapStore::load, which moves a bad file aside: a
-    // GET must not change anything.
-    let path = web.maps.path();
-    let reading = path.clone();
-    let read = tokio::task::spawn_blocking(move || std::fs::read_to_string(reading))
+    // Through the one reader of the saved map, which changes nothing (loading it for a run
+    // moves a bad file aside; a GET must not).
+    let maps = web.maps.clone();
+    let read = tokio::task::spawn_blocking(move || maps.read())
         .await
         .map_err(|_| ApiError::Internal)?;
-    let text = match read {
-        Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(ApiError::NotFound("no map saved yet".into()))
+    let (map, text) = match read {
+        SavedFile::Map { map, text } => (map, text),
+        SavedFile::Missing => return Err(ApiError::NotFound("no map saved yet".into())),
+        SavedFile::Unusable(problem) => {
+            return Err(ApiError::NotFound(format!(
+                "the saved map is unusable: {problem}"
+            )))
         }
-        Err(e) => {
-            tracing::warn!(path = %path.display(), "cannot read the saved map: {e}");
+        SavedFile::Unreadable(problem) => {
+            tracing::warn!("{problem}");
             return Err(ApiError::Internal);
         }
     };
-    let map = shared::mapfile::parse(&text)
-        .map_err(|e| ApiError::NotFound(format!("the saved map is unusable: {e}")))?;
     Ok(Json(SavedMap { map, text }))
 }
 

@@ -26,6 +26,7 @@ use tokio::sync::watch;
 use tokio_io_timeout::TimeoutStream;
 use tokio_rustls::TlsAcceptor;
 use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
 
 /// What one client may hold.
 #[derive(Clone, Copy, Debug)]
@@ -273,6 +274,7 @@ pub(crate) async fn serve(
     tls: Option<TlsAcceptor>,
     router: Router,
     bounds: Bounds,
+    tasks: TaskTracker,
     shutdown: CancellationToken,
 ) {
     let admission = Admission::new(bounds.max_connections, bounds.max_connections_per_address);
@@ -280,25 +282,13 @@ pub(crate) async fn serve(
         last: None,
         since: 0,
     };
-    loop {
-        let (tcp, peer) = tokio::select! {
-            _ = shutdown.cancelled() => break,
-            accepted = listener.accept() => match accepted {
-                Ok(accepted) => accepted,
-                Err(e) => {
-                    // Out of file descriptors, most likely: wait for some to close.
-                    tracing::warn!("cannot accept a connection: {e}");
-                    tokio::time::sleep(Duration::from_millis(100)).await;
-                    continue;
-                }
-            },
-        };
+    let end = shutdown.clone();
+    crate::accept::accept_loop("web", listener, tasks, shutdown, move |tcp, peer| {
         let ticket = match admission.admit(peer.ip()) {
             Ok(ticket) => ticket,
             Err(why) => {
                 refusals.note(peer, why, admission.open());
-                drop(tcp);
-                continue;
+                return None;
             }
         };
         tcp.set_nodelay(true).ok();
@@ -308,8 +298,8 @@ pub(crate) async fn serve(
             .clone()
             .layer(axum::Extension(ticket.clone()))
             .layer(axum::Extension(ConnectInfo(peer)));
-        let end = shutdown.clone();
-        tokio::spawn(async move {
+        let end = end.clone();
+        Some(async move {
             let slot = ticket.slot.clone();
             // Held by the connection, and by a WebSocket it upgrades to (see `track`).
             let _ticket = ticket;
@@ -328,8 +318,9 @@ pub(crate) async fn serve(
                 }
                 None => connection(io, router, bounds, peer, slot, end).await,
             }
-        });
-    }
+        })
+    })
+    .await;
 }
 
 /// One connection, HTTP/1 or HTTP/2, with upgrades (WebSockets). One with nothing under way
