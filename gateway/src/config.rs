@@ -123,6 +123,10 @@ pub(crate) const DEFAULT_FILE: &str = "ddr.toml";
 /// ignores, so running from the repository leaves nothing else behind.
 pub(crate) const DEFAULT_DATA_DIR: &str = "data";
 
+/// The `DDR_` variables that are not settings: the configuration file's name, the log format,
+/// a prebuilt console for the tests. Read as settings, each would be an unknown key.
+const NOT_SETTINGS: &[&str] = &["config", "log_format", "console_bundle"];
+
 impl Config {
     /// Loads the configuration: defaults, then `file` (or `ddr.toml` if it exists), then the
     /// `DDR_` environment, then `overrides`. A named file that is missing is an error.
@@ -145,7 +149,7 @@ impl Config {
     ) -> Result<Config, ConfigError> {
         let mut config: Config = Figment::from(Serialized::defaults(Config::default()))
             .merge(file)
-            .merge(Env::prefixed("DDR_").split("__"))
+            .merge(Env::prefixed("DDR_").ignore(NOT_SETTINGS).split("__"))
             .merge(Serialized::defaults(overrides))
             .extract()
             .map_err(|e| ConfigError::Load(Box::new(e)))?;
@@ -258,6 +262,20 @@ impl Config {
 mod tests {
     use super::*;
     use shared::TimeOfDay;
+
+    #[test]
+    #[allow(clippy::result_large_err)] // figment's Jail decides the closure's error type
+    fn the_ddr_variables_that_are_not_settings_do_not_break_loading() {
+        figment::Jail::expect_with(|jail| {
+            jail.set_env("DDR_CONFIG", "elsewhere.toml");
+            jail.set_env("DDR_LOG_FORMAT", "json");
+            jail.set_env("DDR_CONSOLE_BUNDLE", "/nowhere");
+            jail.set_env("DDR_TIME_SCALE", "3");
+            let config = Config::load(None, &Overrides::default()).map_err(|e| e.to_string())?;
+            assert_eq!(config.time_scale, 3.0);
+            Ok(())
+        });
+    }
 
     #[test]
     fn defaults_follow_the_2018_design() {

@@ -96,15 +96,17 @@ pub fn free_port() -> u16 {
         .expect("a free port")
 }
 
-/// System tests take turns: each drives a robot in scaled time, where a busy machine's delays
-/// are scaled up too, so two at once would disturb each other's timing.
-static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+/// System tests take turns, two at a time: each drives a robot in scaled time, where a busy
+/// machine's delays are scaled up too. One uses about an eighth of a core (the system tests
+/// took 17 s of CPU in 131 s one at a time), so two at once leave the machine idle enough
+/// that neither's timing suffers; many at once would not.
+static TURNS: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(2);
 
-/// Waits for this test's turn; hold the guard for the whole test. Also shows the gateway's
+/// Waits for this test's turn; hold the permit for the whole test. Also shows the gateway's
 /// logs.
-pub async fn my_turn() -> tokio::sync::MutexGuard<'static, ()> {
+pub async fn my_turn() -> tokio::sync::SemaphorePermit<'static> {
     show_logs();
-    TURN.lock().await
+    TURNS.acquire().await.expect("the turns are never closed")
 }
 
 /// A fresh folder for one test.

@@ -14,51 +14,17 @@ impl Driver {
     pub(crate) fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
         let wall = object == crate::protocol::FLOOR_BORDER;
         let Some(running) = self.running else {
-            if !wall {
-                self.touched_at = Some(now);
-            }
-            return debug!(object, "collision ignored: standing still");
+            return self.brushed(now, object, wall, "standing still");
         };
-        if running.step == Step::Nudge {
-            if running.action == Action::Forward {
-                self.running = None;
-                out.push(Output::Emit(RobotEvent::Nudged { blocked: true }));
-            }
-            return;
-        }
-        // A page that answers is rendering.
         let forward = match running.step {
+            Step::Nudge => return self.nudge_stopped(running, out),
+            Step::GiveWay { since } => return self.still_touched(now, object, since, wall, out),
             Step::Action => running.action == Action::Forward,
             Step::Recentre { distance } => distance > 0.0,
             Step::Touch { .. } | Step::Behind { .. } => true,
-            // Answered above.
-            Step::Nudge => return,
-            Step::GiveWay { since } => {
-                if now.saturating_sub(since) < MAX_GIVE_WAY {
-                    self.touched_at = Some(now);
-                    self.running = Some(Running {
-                        done_at: now + TOUCH_QUIET,
-                        ..running
-                    });
-                    return;
-                }
-                info!(
-                    object,
-                    "a moving obstacle keeps touching the robot: blocked"
-                );
-                self.running = None;
-                self.blocked_after = Some(Duration::ZERO);
-                if self.tracked().is_some() {
-                    self.emit_estimate(None, out);
-                }
-                return self.finish(RobotEvent::Blocked { wall }, out);
-            }
         };
         if !forward {
-            if !wall {
-                self.touched_at = Some(now);
-            }
-            return debug!(object, action = ?running.action, "collision ignored");
+            return self.brushed(now, object, wall, "not moving forward");
         }
         let elapsed = now.saturating_sub(running.started);
         let at_once = elapsed <= 2 * FRAME + self.timing.latency;
@@ -66,18 +32,7 @@ impl Driver {
             .touched_at
             .is_some_and(|t| t + TOUCH_RECENT >= running.started);
         if at_once && touched && !wall && running.step == Step::Action {
-            info!(
-                object,
-                "a moving obstacle is touching the robot: waiting for it to go"
-            );
-            self.touched_at = Some(now);
-            self.running = Some(Running {
-                step: Step::GiveWay { since: now },
-                started: now,
-                done_at: now + TOUCH_QUIET,
-                ..running
-            });
-            return;
+            return self.give_way(now, object, running);
         }
         // A collision heard within two frames and the latency of sending the command is one
         // the robot met at once, before moving: the usual bump into a tile-sized obstacle next
@@ -107,15 +62,77 @@ impl Driver {
         } else {
             None
         };
-        match running.step {
-            Step::Action => self.forward_blocked(now, object, &stop, correction, out),
-            // A robot giving way, or nudged, has returned above.
-            Step::Nudge => {}
-            Step::Recentre { .. }
-            | Step::Touch { .. }
-            | Step::Behind { .. }
-            | Step::GiveWay { .. } => self.correction_stopped(now, object, &stop, correction, out),
+        if running.step == Step::Action {
+            self.forward_blocked(now, object, &stop, correction, out);
+        } else {
+            self.correction_stopped(now, object, &stop, correction, out);
         }
+    }
+
+    /// A collision that blocks nothing the robot is doing: remembered, when not the wall, as a
+    /// moving obstacle that was touching it.
+    fn brushed(&mut self, now: Duration, object: &str, wall: bool, why: &'static str) {
+        if !wall {
+            self.touched_at = Some(now);
+        }
+        debug!(object, why, "collision ignored");
+    }
+
+    /// A measuring nudge met something: forward, that is its answer.
+    fn nudge_stopped(&mut self, running: Running, out: &mut Vec<Output>) {
+        if running.action == Action::Forward {
+            self.running = None;
+            out.push(Output::Emit(RobotEvent::Nudged { blocked: true }));
+        }
+    }
+
+    /// A moving obstacle touched the robot just as it set off: it waits for the obstacle to go
+    /// rather than take it for the tile ahead.
+    fn give_way(&mut self, now: Duration, object: &str, running: Running) {
+        info!(
+            object,
+            "a moving obstacle is touching the robot: waiting for it to go"
+        );
+        self.touched_at = Some(now);
+        self.running = Some(Running {
+            step: Step::GiveWay { since: now },
+            started: now,
+            done_at: now + TOUCH_QUIET,
+            ..running
+        });
+    }
+
+    /// The robot giving way was touched again: it waits on, up to [`MAX_GIVE_WAY`], then
+    /// counts the move as blocked.
+    fn still_touched(
+        &mut self,
+        now: Duration,
+        object: &str,
+        since: Duration,
+        wall: bool,
+        out: &mut Vec<Output>,
+    ) {
+        let Some(running) = self.running else {
+            return;
+        };
+        if now.saturating_sub(since) < MAX_GIVE_WAY {
+            self.touched_at = Some(now);
+            self.running = Some(Running {
+                done_at: now + TOUCH_QUIET,
+                ..running
+            });
+            return;
+        }
+        info!(
+            object,
+            "a moving obstacle keeps touching the robot: blocked"
+        );
+        self.running = None;
+        self.blocked_after = Some(Duration::ZERO);
+        if self.tracked().is_some() {
+            self.emit_estimate(None, out);
+        }
+        self.finish(RobotEvent::Blocked { wall }, out);
     }
 
     /// How far the robot got by the timing alone, in floor units, and the uncertainty of a
