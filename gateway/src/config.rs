@@ -11,6 +11,7 @@ use crate::lamp::config::LampConfig;
 use crate::mqtt::config::MqttConfig;
 use crate::robot::config::RobotConfig;
 use crate::sensors::config::SensorsConfig;
+use crate::site::config::SiteConfig;
 use crate::supervisor::config::CleaningConfig;
 use crate::web::config::WebConfig;
 use figment::providers::{Env, Format, Serialized, Toml};
@@ -41,6 +42,9 @@ pub struct Config {
     pub web: WebConfig,
     pub homeassistant: HomeAssistantConfig,
     pub history: HistoryConfig,
+    /// The site this gateway joins, if any (`[site]`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub site: Option<SiteConfig>,
 }
 
 impl Default for Config {
@@ -58,6 +62,7 @@ impl Default for Config {
             web: WebConfig::default(),
             homeassistant: HomeAssistantConfig::default(),
             history: HistoryConfig::default(),
+            site: None,
         }
     }
 }
@@ -182,6 +187,7 @@ impl Config {
     fn place_data(&mut self) {
         let dir = self.data_dir.clone();
         let history = self.history.file.as_mut();
+        let site_key = self.site.as_mut().map(|site| &mut site.key_file);
         let paths = [
             Some(&mut self.maps_dir),
             Some(&mut self.web.users_file),
@@ -189,6 +195,7 @@ impl Config {
             Some(&mut self.web.revoked_file),
             Some(&mut self.mqtt.credentials_file),
             history,
+            site_key,
         ];
         for path in paths.into_iter().flatten() {
             if path.is_relative() {
@@ -221,6 +228,9 @@ impl Config {
         }
         if c.stale_after_ms == 0 {
             return invalid("cleaning.stale_after_ms", "zero".into());
+        }
+        if let Some(Err(e)) = self.site.as_ref().map(SiteConfig::validate) {
+            return invalid("site", e.to_string());
         }
         if let Err(e) = self.robot.validate() {
             return invalid("robot", e.to_string());

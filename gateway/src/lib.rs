@@ -35,6 +35,7 @@ mod calibrate;
 mod clock;
 mod config;
 mod files;
+mod hex;
 mod history;
 mod homeassistant;
 mod lamp;
@@ -49,6 +50,7 @@ mod sensor_cmd;
 mod sensors;
 mod serve;
 mod simulate;
+mod site;
 mod supervisor;
 mod user_cmd;
 mod web;
@@ -145,6 +147,12 @@ pub mod testing {
     }
     pub mod serve {
         pub use crate::serve::System;
+    }
+    pub mod site {
+        pub use crate::site::command::Signed;
+        pub use crate::site::{
+            load_or_create_key, Order, SiteCommand, SiteConfig, SiteKey, Topics,
+        };
     }
     pub mod supervisor {
         pub use crate::supervisor::{

@@ -284,6 +284,11 @@ impl System {
         // Joined in this order at shutdown: the app's last words go to the link and the
         // blinker, which pass them on before they end; the history writes what the app
         // queued once the app has dropped its end of the queue.
+        let site = match &config.site {
+            Some(site) => crate::site::spawn(site, &mqtt, app.clone(), shutdown.child_token())
+                .context("cannot join the site")?,
+            None => Vec::new(),
+        };
         let mut last_words = vec![
             app_task,
             link.task,
@@ -291,6 +296,7 @@ impl System {
             state_task,
             home_assistant,
         ];
+        last_words.extend(site);
         last_words.extend(history_task);
         Ok(System {
             app,

@@ -47,6 +47,17 @@ pub enum StartError {
     Unavailable,
 }
 
+impl StartError {
+    /// Why, in words said once (no "START refused: " in front): what Home Assistant and the
+    /// site are told.
+    pub fn reason(&self) -> String {
+        match self {
+            StartError::Refused(why) => Refusals(why).to_string(),
+            other => other.to_string(),
+        }
+    }
+}
+
 /// Why STOP was not accepted.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum StopError {

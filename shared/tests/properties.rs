@@ -77,31 +77,48 @@ fn room(w: usize, h: usize, fixed: u32, mobile: u32, seed: u64) -> Room {
     Room::from_cells(w, h, cells).unwrap()
 }
 
+/// Every reachable tile cleaned, nothing else, and the right outcome within the action bound.
+fn cleans_what_it_reaches(room: &Room) -> Result<(), TestCaseError> {
+    let limit = shared::sweep::action_limit(room.width(), room.height());
+    let report = sim::run(room, None, limit, |c, i| c.handle(i))
+        .map_err(|e| TestCaseError::fail(format!("{e}\n{}", room.render())))?;
+    prop_assert_eq!(
+        report.cleaned_tiles,
+        report.reachable_tiles,
+        "\n{}",
+        room.render()
+    );
+    prop_assert_eq!(report.cleaned_unreachable, 0);
+    if report.end_reachable {
+        prop_assert_eq!(report.outcome, Outcome::Completed);
+        prop_assert_eq!(report.end_tile, [room.width() - 1, room.height() - 1]);
+    } else {
+        prop_assert_eq!(report.outcome, Outcome::EndUnreachable);
+    }
+    prop_assert!(report.actions.len() <= limit);
+    // Only fixed obstacles are saved as obstacles; nothing free is claimed blocked.
+    if let Some(saved) = &report.saved {
+        for (pos, tile) in saved.iter() {
+            if tile == Tile::Obstacle {
+                prop_assert_eq!(room.cell(pos), Cell::Fixed, "{:?}", pos);
+            }
+        }
+    }
+    Ok(())
+}
+
+// 300 rooms in all, in two properties of 150, so the two halves run on both cores.
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(300))]
+    #![proptest_config(ProptestConfig::with_cases(150))]
 
     #[test]
     fn r_floor_clean_r_obstacle_every_reachable_tile_and_nothing_else(room in rooms()) {
-        let limit = shared::sweep::action_limit(room.width(), room.height());
-        let report = sim::run(&room, None, limit, |c, i| c.handle(i))
-            .map_err(|e| TestCaseError::fail(format!("{e}\n{}", room.render())))?;
-        prop_assert_eq!(report.cleaned_tiles, report.reachable_tiles, "\n{}", room.render());
-        prop_assert_eq!(report.cleaned_unreachable, 0);
-        if report.end_reachable {
-            prop_assert_eq!(report.outcome, Outcome::Completed);
-            prop_assert_eq!(report.end_tile, [room.width() - 1, room.height() - 1]);
-        } else {
-            prop_assert_eq!(report.outcome, Outcome::EndUnreachable);
-        }
-        prop_assert!(report.actions.len() <= limit);
-        // Only fixed obstacles are saved as obstacles; nothing free is claimed blocked.
-        if let Some(saved) = &report.saved {
-            for (pos, tile) in saved.iter() {
-                if tile == Tile::Obstacle {
-                    prop_assert_eq!(room.cell(pos), Cell::Fixed, "{:?}", pos);
-                }
-            }
-        }
+        cleans_what_it_reaches(&room)?;
+    }
+
+    #[test]
+    fn r_floor_clean_r_obstacle_every_reachable_tile_and_nothing_else_in_150_more_rooms(room in rooms()) {
+        cleans_what_it_reaches(&room)?;
     }
 }
 

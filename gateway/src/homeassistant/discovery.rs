@@ -269,14 +269,6 @@ pub(crate) fn refusal_event(event_type: &str, reason: &str) -> Value {
     json!({ "event_type": event_type, "reason": reason })
 }
 
-/// Why START was refused, in words said once (no "START refused: " in front).
-pub(crate) fn start_refusal(error: &crate::supervisor::StartError) -> String {
-    match error {
-        crate::supervisor::StartError::Refused(why) => shared::state::Refusals(why).to_string(),
-        other => other.to_string(),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -428,7 +420,7 @@ mod tests {
                 sonar: "sonar1".into(),
                 distance: 5,
             }]);
-        let why = start_refusal(&error);
+        let why = error.reason();
         assert!(!why.contains("START refused"), "{why}");
         assert_eq!(
             refusal_event(START_REFUSED, &why),

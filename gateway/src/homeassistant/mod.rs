@@ -34,8 +34,8 @@ pub(crate) mod discovery;
 
 pub use config::HomeAssistantConfig;
 pub(crate) use discovery::{
-    command, discovery, discovery_topics, refusal_event, start_refusal, status, HaCommand, Memory,
-    STARTER, START_REFUSED, STOP_REFUSED,
+    command, discovery, discovery_topics, refusal_event, status, HaCommand, Memory, STARTER,
+    START_REFUSED, STOP_REFUSED,
 };
 
 use crate::app::AppHandle;
@@ -255,7 +255,7 @@ async fn run(config: HomeAssistantConfig, mqtt: Mqtt, app: AppHandle, shutdown: 
                     HaCommand::Start => match app.start(STARTER).await {
                         Ok(()) => tracing::info!("START from Home Assistant"),
                         Err(e) => {
-                            let why = start_refusal(&e);
+                            let why = e.reason();
                             tracing::warn!("START from Home Assistant refused: {why}");
                             let event = refusal_event(START_REFUSED, &why);
                             session.publisher.publish_reliably(&topics.event, event.to_string(), false);

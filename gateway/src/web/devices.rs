@@ -13,7 +13,6 @@
 //! nothing secret, and nothing a client can change without the key.
 
 use axum::http::{header, HeaderMap, HeaderValue};
-use std::fmt::Write as _;
 use std::time::Duration;
 
 /// The cookie's name.
@@ -33,24 +32,6 @@ pub(crate) struct Device {
     pub(crate) id: String,
 }
 
-fn hex(bytes: &[u8]) -> String {
-    let mut out = String::with_capacity(bytes.len() * 2);
-    for b in bytes {
-        let _ = write!(out, "{b:02x}");
-    }
-    out
-}
-
-fn unhex(text: &str) -> Option<Vec<u8>> {
-    if !text.len().is_multiple_of(2) {
-        return None;
-    }
-    (0..text.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(text.get(i..i + 2)?, 16).ok())
-        .collect()
-}
-
 impl DeviceCookies {
     /// Keys derived from `secret` (the JWT secret) for this use alone, so a device cookie can
     /// never pass for a token, nor a token for a cookie.
@@ -63,7 +44,7 @@ impl DeviceCookies {
     }
 
     fn sign(&self, body: &str) -> String {
-        hex(ring::hmac::sign(&self.key, body.as_bytes()).as_ref())
+        crate::hex::encode(ring::hmac::sign(&self.key, body.as_bytes()).as_ref())
     }
 
     /// A cookie value for `user` on a new device, good until `now_secs` + [`TTL`].
@@ -71,8 +52,8 @@ impl DeviceCookies {
         let id: [u8; 16] = rand::random();
         let body = format!(
             "v1.{}.{}.{}",
-            hex(user.as_bytes()),
-            hex(&id),
+            crate::hex::encode(user.as_bytes()),
+            crate::hex::encode(&id),
             now_secs.saturating_add(TTL.as_secs())
         );
         let signature = self.sign(&body);
@@ -82,7 +63,7 @@ impl DeviceCookies {
     /// The device `value` names, if it is signed by us, unexpired at `now_secs` and `user`'s.
     pub(crate) fn verify(&self, value: &str, user: &str, now_secs: u64) -> Option<Device> {
         let (body, signature) = value.rsplit_once('.')?;
-        let signature = unhex(signature)?;
+        let signature = crate::hex::decode(signature)?;
         ring::hmac::verify(&self.key, body.as_bytes(), &signature).ok()?;
         let mut parts = body.split('.');
         let (version, owner, id, expiry) =
@@ -90,7 +71,7 @@ impl DeviceCookies {
         if version != "v1" || parts.next().is_some() {
             return None;
         }
-        if unhex(owner)? != user.as_bytes() {
+        if crate::hex::decode(owner)? != user.as_bytes() {
             return None;
         }
         if expiry.parse::<u64>().ok()? <= now_secs {
