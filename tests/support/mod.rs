@@ -96,11 +96,11 @@ pub fn free_port() -> u16 {
         .expect("a free port")
 }
 
-/// System tests take turns, two at a time: each drives a robot in scaled time, where a busy
+/// System tests take turns, three at a time: each drives a robot in scaled time, where a busy
 /// machine's delays are scaled up too. One uses about an eighth of a core (the system tests
-/// took 17 s of CPU in 131 s one at a time), so two at once leave the machine idle enough
-/// that neither's timing suffers; many at once would not.
-static TURNS: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(2);
+/// took 17 s of CPU in 131 s one at a time), so three at once leave the machine idle enough
+/// that none's timing suffers; many at once would not.
+static TURNS: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(3);
 
 /// Waits for this test's turn; hold the permit for the whole test. Also shows the gateway's
 /// logs.
