@@ -18,7 +18,9 @@ impl Driver {
         };
         let forward = match running.step {
             Step::Nudge => return self.nudge_stopped(running, out),
-            Step::GiveWay { since } => return self.still_touched(now, object, since, wall, out),
+            Step::GiveWay { since } => {
+                return self.still_touched(now, object, running, since, wall, out)
+            }
             Step::Action => running.action == Action::Forward,
             Step::Recentre { distance } => distance > 0.0,
             Step::Touch { .. } | Step::Behind { .. } => true,
@@ -108,13 +110,11 @@ impl Driver {
         &mut self,
         now: Duration,
         object: &str,
+        running: Running,
         since: Duration,
         wall: bool,
         out: &mut Vec<Output>,
     ) {
-        let Some(running) = self.running else {
-            return;
-        };
         if now.saturating_sub(since) < MAX_GIVE_WAY {
             self.touched_at = Some(now);
             self.running = Some(Running {
