@@ -15,6 +15,7 @@ use gateway::testing::serve::System;
 use serde_json::Value;
 use shared::state::{EndReason, Phase};
 use std::collections::BTreeMap;
+use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
 /// The vacuum states Home Assistant knows.
@@ -655,14 +656,26 @@ async fn commands_turn_off_when_the_broker_starts_taking_anonymous_clients() {
         session.connected.wait_for(|c| *c),
     )
     .await;
-    assert!(session.publisher.publish_reliably(COMMAND, "start", false));
-    // Published after the command on the same connection: by the time the gateway has the
-    // new temperature, it would have had the command too.
-    assert!(session
-        .publisher
-        .publish_reliably("ddr/sensors/thermometer", "19.5", false));
-    wait_for(&system, "the new temperature", |s| {
-        s.conditions.temperature == Some(19.5)
+    // Each round publishes the command, then a temperature, on one connection: by the time the
+    // gateway has the temperature, it would have had the command too. The gateway's sensor
+    // session may still be subscribing again after the restart, so the round repeats until
+    // the temperature arrives.
+    let mut watch = system.app.watch();
+    within("the new temperature", async {
+        loop {
+            assert!(session.publisher.publish_reliably(COMMAND, "start", false));
+            assert!(session
+                .publisher
+                .publish_reliably("ddr/sensors/thermometer", "19.5", false));
+            let arrived = tokio::time::timeout(
+                Duration::from_millis(500),
+                watch.wait_for(|p| p.state.conditions.temperature == Some(19.5)),
+            )
+            .await;
+            if arrived.is_ok() {
+                break;
+            }
+        }
     })
     .await;
     assert_eq!(
