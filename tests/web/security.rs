@@ -1102,16 +1102,30 @@ async fn idle_http2_connections_are_closed_like_http1_ones() {
         .write_all(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n\x00\x00\x00\x04\x00\x00\x00\x00\x00")
         .await
         .unwrap();
-    let answer = until_closed(&mut socket).await;
-    // The frames the server sent: a GOAWAY among them says it closed the idle connection
-    // itself, rather than the read timeout cutting it.
-    let mut frames = Vec::new();
-    let mut rest = &answer[..];
-    while rest.len() >= 9 {
-        let len = usize::from(rest[0]) << 16 | usize::from(rest[1]) << 8 | usize::from(rest[2]);
-        frames.push(rest[3]);
-        rest = &rest[(9 + len).min(rest.len())..];
-    }
+    // The frames the server sends, read until a GOAWAY: it says the server closed the idle
+    // connection itself, where the read timeout would cut it without a word (and 29 s later).
     const GOAWAY: u8 = 0x7;
-    assert!(frames.contains(&GOAWAY), "frames {frames:?}");
+    let mut answer = Vec::new();
+    let mut frames = Vec::new();
+    within("a GOAWAY for the idle connection", async {
+        let mut buf = [0u8; 4096];
+        while !frames.contains(&GOAWAY) {
+            match socket.read(&mut buf).await {
+                Ok(0) | Err(_) => panic!("closed without a GOAWAY; frames {frames:?}"),
+                Ok(n) => answer.extend_from_slice(&buf[..n]),
+            }
+            frames.clear();
+            let mut rest = &answer[..];
+            while rest.len() >= 9 {
+                let len =
+                    usize::from(rest[0]) << 16 | usize::from(rest[1]) << 8 | usize::from(rest[2]);
+                if rest.len() < 9 + len {
+                    break;
+                }
+                frames.push(rest[3]);
+                rest = &rest[9 + len..];
+            }
+        }
+    })
+    .await;
 }
