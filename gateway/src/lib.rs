@@ -22,6 +22,8 @@
 //! - [`metrics`]: the counters behind `GET /metrics`.
 //! - [`homeassistant`]: the robot in Home Assistant, over MQTT discovery.
 //! - [`web`]: login, the REST API, the live WebSocket and the console's files.
+//! - [`fleet`]: following every robot of a site and sending them START and STOP, signed.
+//! - [`fleet_cmd`]: `ddr fleet`, the site's console.
 //! - [`user_cmd`]: `ddr user`, managing the console's users.
 //! - [`observers`]: the tasks that watch the published state (run counter, state topic).
 //!
@@ -35,6 +37,8 @@ mod calibrate;
 mod clock;
 mod config;
 mod files;
+mod fleet;
+mod fleet_cmd;
 mod hex;
 mod history;
 mod homeassistant;
@@ -58,6 +62,7 @@ mod web;
 /// The subcommands of `ddr`: their arguments and entry points, all the binary uses.
 pub mod commands {
     pub use crate::calibrate::{run as calibrate, Args as CalibrateArgs};
+    pub use crate::fleet_cmd::{run as fleet, Args as FleetArgs};
     pub use crate::room::{run as room, Args as RoomArgs};
     pub use crate::sensor_cmd::{run as sensor, Args as SensorArgs};
     pub use crate::serve::{run as serve, Args as ServeArgs};
@@ -80,6 +85,9 @@ pub mod testing {
     }
     pub mod config {
         pub use crate::config::Config;
+    }
+    pub mod fleet {
+        pub use crate::fleet_cmd::Fleet;
     }
     pub mod history {
         pub use crate::history::{

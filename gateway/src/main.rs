@@ -32,6 +32,8 @@ enum Command {
     Sensor(gateway::commands::SensorArgs),
     /// Manage the console's users: add, list, remove.
     User(gateway::commands::UserArgs),
+    /// Serve the console of a whole site: every robot whose gateway joined it.
+    Fleet(gateway::commands::FleetArgs),
 }
 
 /// Logs go to stderr, filtered by `RUST_LOG`: plain text, coloured only on a terminal (a file
@@ -68,6 +70,7 @@ fn main() -> ExitCode {
         Command::Calibrate(args) => gateway::commands::calibrate(args),
         Command::Sensor(args) => gateway::commands::sensor(args),
         Command::User(args) => gateway::commands::user(args),
+        Command::Fleet(args) => gateway::commands::fleet(args),
     };
     match result {
         Ok(code) => code,

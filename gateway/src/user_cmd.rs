@@ -41,6 +41,9 @@ pub(crate) enum Action {
         #[arg(long, value_enum)]
         role: RoleArg,
     },
+    /// On a fleet, limit the robots an operator may START and STOP (they view the others);
+    /// with no robot named, every robot again. Their tokens stop working at once.
+    Robots { name: String, robots: Vec<String> },
     /// Change a user's password; their tokens stop working at once.
     Password {
         name: String,
@@ -107,7 +110,7 @@ pub fn run(args: Args) -> anyhow::Result<std::process::ExitCode> {
             name,
             password_stdin,
         } => Some(read_password(name, *password_stdin)?),
-        Action::List | Action::Remove { .. } | Action::Role { .. } => None,
+        Action::List | Action::Remove { .. } | Action::Role { .. } | Action::Robots { .. } => None,
     };
     let _lock = EditLock::take(&path)?;
     let mut users = Users::load(&path)?;
@@ -115,7 +118,17 @@ pub fn run(args: Args) -> anyhow::Result<std::process::ExitCode> {
     match args.action {
         Action::List => {
             for user in users.list() {
-                println!("{}\t{}", user.name, user.role.as_str());
+                match &user.robots {
+                    Some(robots) => {
+                        println!(
+                            "{}\t{}\t{}",
+                            user.name,
+                            user.role.as_str(),
+                            robots.join(",")
+                        )
+                    }
+                    None => println!("{}\t{}", user.name, user.role.as_str()),
+                }
             }
         }
         Action::Remove { name } => {
@@ -127,6 +140,22 @@ pub fn run(args: Args) -> anyhow::Result<std::process::ExitCode> {
             users.set_role(&name, role.into())?;
             users.save()?;
             eprintln!("{name} is now {}", Role::from(role).as_str());
+        }
+        Action::Robots { name, robots } => {
+            for robot in &robots {
+                anyhow::ensure!(
+                    crate::site::config::is_topic_name(robot),
+                    "{robot:?} is not a robot name (1 to 64 letters, digits, `_` or `-`)"
+                );
+            }
+            let every = robots.is_empty();
+            users.set_robots(&name, (!every).then_some(robots))?;
+            users.save()?;
+            if every {
+                eprintln!("{name} has the same role for every robot");
+            } else {
+                eprintln!("{name} operates only the robots named");
+            }
         }
         Action::Password { name, .. } => {
             users.set_password(&name, &password)?;

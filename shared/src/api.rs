@@ -30,6 +30,14 @@ pub mod route {
     pub const OPENAPI: &str = "/api/openapi.json";
     /// The live WebSocket.
     pub const WS: &str = "/ws";
+    /// On a fleet: a card per robot of the site.
+    pub const FLEET_ROBOTS: &str = "/api/fleet/robots";
+    /// On a fleet: one robot's card and its whole state.
+    pub const FLEET_ROBOT: &str = "/api/fleet/robots/{robot}";
+    /// On a fleet: START for one robot, sent to its gateway signed.
+    pub const FLEET_START: &str = "/api/fleet/robots/{robot}/start";
+    /// On a fleet: STOP for one robot.
+    pub const FLEET_STOP: &str = "/api/fleet/robots/{robot}/stop";
 }
 
 /// A WebSocket subprotocol a client may offer; the gateway selects it on upgrade. The console
@@ -130,6 +138,46 @@ pub struct Health {
 pub struct Status {
     pub seq: u64,
     pub state: State,
+}
+
+/// One robot of a site as the fleet's overview shows it, from what its gateway last published.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FleetRobot {
+    /// Its name on the site.
+    pub robot: String,
+    /// Whether its gateway is connected to the site (its last will says when it vanished).
+    pub online: bool,
+    /// The fleet's wall-clock time, in ms since the Unix epoch, when it was last heard.
+    pub seen_ms: u64,
+    /// `None` until its first state arrives.
+    pub phase: Option<crate::state::Phase>,
+    pub reason: Option<crate::state::EndReason>,
+    /// Cleaned tiles, of those known to be reachable so far, of all.
+    pub cleaned: usize,
+    pub reachable: usize,
+    pub tiles: usize,
+    pub temperature: Option<f64>,
+    pub lamp_on: bool,
+    /// What would refuse a START now.
+    pub refusals: Vec<Refusal>,
+    pub started_at_ms: Option<u64>,
+    pub ended_at_ms: Option<u64>,
+}
+
+/// `GET /api/fleet/robots`: every robot of the site, and what the caller may do with each.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FleetOverview {
+    pub site: String,
+    pub robots: Vec<FleetRobot>,
+    /// The robots the caller may START and STOP.
+    pub operates: Vec<String>,
+}
+
+/// `GET /api/fleet/robots/{robot}`: one card and the robot's whole state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FleetRobotDetail {
+    pub card: FleetRobot,
+    pub state: Option<State>,
 }
 
 /// `GET /api/maps/saved`: the map saved by the last completed run.

@@ -584,12 +584,26 @@ pub struct Login {
     pub password: String,
 }
 
-/// The web server of a test: its base URL and an operator and a viewer with fresh passwords.
+/// The web server of a test with an operator and a viewer with fresh passwords; it derefs to
+/// its [`WebClient`].
 pub struct TestWeb {
     pub server: gateway::testing::web::WebServer,
-    pub base: String,
     pub operator: Login,
     pub viewer: Login,
+    pub client: WebClient,
+}
+
+impl std::ops::Deref for TestWeb {
+    type Target = WebClient;
+
+    fn deref(&self) -> &WebClient {
+        &self.client
+    }
+}
+
+/// An HTTP client of one web server (a gateway's or a fleet's).
+pub struct WebClient {
+    pub base: String,
     pub http: reqwest::Client,
 }
 
@@ -629,17 +643,22 @@ pub async fn start_web(system: &System) -> TestWeb {
         .await
         .expect("the web server starts");
     assert!(server.first_password.is_none(), "the users file was there");
-    let base = format!("http://{}", server.local_addr);
     TestWeb {
+        client: WebClient::new(server.local_addr),
         server,
-        base,
         operator,
         viewer,
-        http: reqwest::Client::new(),
     }
 }
 
-impl TestWeb {
+impl WebClient {
+    pub fn new(addr: SocketAddr) -> WebClient {
+        WebClient {
+            base: format!("http://{addr}"),
+            http: reqwest::Client::new(),
+        }
+    }
+
     pub fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
     }

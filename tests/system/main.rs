@@ -5,5 +5,6 @@
 mod support;
 
 mod faults;
+mod fleet;
 mod runs;
 mod site;

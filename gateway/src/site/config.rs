@@ -41,7 +41,7 @@ pub enum SiteConfigError {
 
 /// Whether `name` may be one topic level: no wildcard, no separator, nothing a shell or a log
 /// would mangle.
-fn is_topic_name(name: &str) -> bool {
+pub(crate) fn is_topic_name(name: &str) -> bool {
     !name.is_empty()
         && name.len() <= 64
         && name

@@ -23,10 +23,13 @@ pub use command::{Order, SiteCommand, SiteKey};
 pub use config::SiteConfig;
 
 use crate::app::AppHandle;
+use crate::app::{StartError, StopError};
 use crate::mqtt::Mqtt;
 use command::Verifier;
 use rumqttc::{LastWill, QoS};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use shared::api::ErrorCode;
+use shared::state::Refusal;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -53,14 +56,20 @@ impl Topics {
 }
 
 /// What a gateway answers to a command it obeyed or refused by its own rules.
-#[derive(Serialize, Clone, Debug, PartialEq, Eq)]
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct Answer {
     pub request: String,
     pub order: Order,
     pub accepted: bool,
     /// Why not, in words (every condition that refused a START).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// Why not, as the REST API would say it (`already_running`, `refused`, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<ErrorCode>,
+    /// Every condition that refused a START.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refusals: Vec<Refusal>,
 }
 
 /// Why a site cannot be joined.
@@ -181,15 +190,27 @@ async fn run(
 
 /// Carries out a command that passed the check, by the gateway's own rules.
 async fn obey(app: &AppHandle, command: &SiteCommand) -> Answer {
-    let (accepted, reason) = match command.order {
-        Order::Start => match app.start(&command.user).await {
-            Ok(()) => (true, None),
-            Err(e) => (false, Some(e.reason())),
-        },
-        Order::Stop => match app.stop(&command.user).await {
-            Ok(()) => (true, None),
-            Err(e) => (false, Some(e.to_string())),
-        },
+    let refusal = match command.order {
+        Order::Start => app.start(&command.user).await.err().map(|e| {
+            let (error, refusals) = match &e {
+                StartError::AlreadyRunning => (ErrorCode::AlreadyRunning, Vec::new()),
+                StartError::Refused(why) => (ErrorCode::Refused, why.clone()),
+                StartError::Unavailable => (ErrorCode::Unavailable, Vec::new()),
+            };
+            (e.reason(), error, refusals)
+        }),
+        Order::Stop => app.stop(&command.user).await.err().map(|e| {
+            let error = match e {
+                StopError::NotRunning => ErrorCode::NotRunning,
+                StopError::Unavailable => ErrorCode::Unavailable,
+            };
+            (e.to_string(), error, Vec::new())
+        }),
+    };
+    let accepted = refusal.is_none();
+    let (reason, error, refusals) = match refusal {
+        Some((reason, error, refusals)) => (Some(reason), Some(error), refusals),
+        None => (None, None, Vec::new()),
     };
     tracing::info!(
         request = %command.request,
@@ -203,5 +224,7 @@ async fn obey(app: &AppHandle, command: &SiteCommand) -> Answer {
         order: command.order,
         accepted,
         reason,
+        error,
+        refusals,
     }
 }

@@ -31,6 +31,9 @@ pub(crate) enum ApiError {
     TooManyRequests(Duration),
     #[error("the gateway is shutting down")]
     Unavailable,
+    /// On a fleet: the robot is offline, or its gateway did not answer.
+    #[error("{0}")]
+    RobotUnavailable(String),
     #[error("too many logins at once; try again shortly")]
     Busy(Duration),
     #[error("internal error")]
@@ -53,7 +56,7 @@ impl ApiError {
             ApiError::TooManyRequests(_) => {
                 (StatusCode::TOO_MANY_REQUESTS, ErrorCode::TooManyRequests)
             }
-            ApiError::Unavailable | ApiError::Busy(_) => {
+            ApiError::Unavailable | ApiError::Busy(_) | ApiError::RobotUnavailable(_) => {
                 (StatusCode::SERVICE_UNAVAILABLE, ErrorCode::Unavailable)
             }
             ApiError::Internal => (StatusCode::INTERNAL_SERVER_ERROR, ErrorCode::Internal),

@@ -15,6 +15,7 @@
 //! - [`server`]: the accept loop: timeouts and caps on connections, fair when full.
 //! - [`hosts`]: the `Host` a request names must be the gateway's (no DNS rebinding).
 //! - [`routes`]: the REST API and the one list of its routes (router and OpenAPI paths).
+//! - [`fleet_routes`]: a fleet's REST API: the site's robots, and START and STOP for one.
 //! - [`ws`]: the live WebSocket: a snapshot, then updates, resynced when a client falls behind.
 //! - [`static_files`]: the built console from `static/` (tower-http's `ServeDir`), confined to
 //!   that folder, with cache headers by name.
@@ -25,6 +26,7 @@
 pub(crate) mod config;
 pub(crate) mod devices;
 pub(crate) mod errors;
+pub(crate) mod fleet_routes;
 pub(crate) mod hosts;
 pub(crate) mod openapi;
 pub(crate) mod routes;
@@ -39,6 +41,7 @@ pub(crate) mod ws;
 
 use crate::app::AppHandle;
 use crate::config::Config;
+use crate::fleet::FleetHandle;
 use crate::maps::MapStore;
 use axum::http::{header, HeaderName, HeaderValue, Method};
 use axum::Router;
@@ -78,9 +81,29 @@ pub enum WebError {
     },
 }
 
-/// What every handler shares.
-pub struct Web {
+/// What a web server serves: the gateway's own robot (`ddr serve`) or a site's (`ddr fleet`).
+pub(crate) enum Backend {
+    Robot(AppHandle),
+    Fleet(FleetHandle),
+}
+
+/// The gateway's own robot, as its handlers use it.
+pub(crate) struct OwnRobot {
     pub(crate) app: AppHandle,
+    pub(crate) maps: MapStore,
+    /// The updates, encoded once for every WebSocket client.
+    pub(crate) updates: ws::Updates,
+}
+
+pub(crate) enum Serving {
+    Robot(OwnRobot),
+    Fleet(FleetHandle),
+}
+
+/// What every handler shares: the users, tokens, throttles and caps are one code path for a
+/// gateway and a fleet; only what they serve differs.
+pub struct Web {
+    pub(crate) serving: Serving,
     pub(crate) config: Config,
     pub users: Arc<users::LiveUsers>,
     pub tokens: tokens::Tokens,
@@ -93,11 +116,28 @@ pub struct Web {
     pub(crate) ws_pending: ws::Pending,
     /// Device cookies.
     pub(crate) devices: devices::DeviceCookies,
-    pub(crate) maps: MapStore,
     /// Cancelled when the server shuts down; every WebSocket client watches it.
     pub(crate) closing: CancellationToken,
-    /// The updates, encoded once for every WebSocket client.
-    pub(crate) updates: ws::Updates,
+}
+
+impl Web {
+    /// The gateway's own robot; a fleet has none (its routes for one robot are not routed).
+    pub(crate) fn own(&self) -> Result<&OwnRobot, errors::ApiError> {
+        match &self.serving {
+            Serving::Robot(own) => Ok(own),
+            Serving::Fleet(_) => Err(errors::ApiError::NotFound(
+                "a fleet has no robot of its own".into(),
+            )),
+        }
+    }
+
+    /// The site a fleet follows; a gateway has none.
+    pub(crate) fn fleet(&self) -> Result<&FleetHandle, errors::ApiError> {
+        match &self.serving {
+            Serving::Fleet(fleet) => Ok(fleet),
+            Serving::Robot(_) => Err(errors::ApiError::NotFound("this is not a fleet".into())),
+        }
+    }
 }
 
 /// A running web server.
@@ -145,7 +185,7 @@ pub(crate) fn first_password_file(users_file: &Path) -> PathBuf {
 /// Must run inside a tokio runtime: it starts the task that encodes updates for the WebSocket
 /// and the one that watches the users file.
 pub(crate) fn prepare(
-    app: AppHandle,
+    backend: Backend,
     config: &Config,
 ) -> Result<(Arc<Web>, Option<PathBuf>), WebError> {
     let web = &config.web;
@@ -173,12 +213,20 @@ pub(crate) fn prepare(
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
     };
+    let serving = match backend {
+        Backend::Robot(app) => Serving::Robot(OwnRobot {
+            maps: MapStore::new(
+                &config.maps_dir,
+                config.cleaning.width,
+                config.cleaning.height,
+            ),
+            updates: ws::Updates::spawn(app.clone(), closing.clone()),
+            app,
+        }),
+        Backend::Fleet(fleet) => Serving::Fleet(fleet),
+    };
     let state = Web {
-        maps: MapStore::new(
-            &config.maps_dir,
-            config.cleaning.width,
-            config.cleaning.height,
-        ),
+        serving,
         config: config.clone(),
         users,
         tokens: tokens::Tokens::new(&secret, Duration::from_secs(web.token_ttl_secs))
@@ -192,8 +240,6 @@ pub(crate) fn prepare(
         ws_clients: Arc::new(Semaphore::new(web.max_ws_clients)),
         ws_pending: ws::Pending::new(ws::PENDING_MAX, ws::PENDING_PER_ADDRESS),
         devices: devices::DeviceCookies::new(&secret),
-        updates: ws::Updates::spawn(app.clone(), closing.clone()),
-        app,
         closing,
     };
     Ok((Arc::new(state), first_password))
@@ -202,7 +248,10 @@ pub(crate) fn prepare(
 /// The whole router: the API, the WebSocket, the console, and the headers on every answer.
 pub fn router(web: Arc<Web>) -> Router {
     let config = &web.config.web;
-    let (api, doc) = routes::api();
+    let (api, doc) = match web.serving {
+        Serving::Robot(_) => routes::api(),
+        Serving::Fleet(_) => fleet_routes::api(),
+    };
     let mut router = api
         .layer(axum::Extension(routes::Document::new(&doc)))
         .fallback_service(static_files::service(&config.static_dir))
@@ -312,7 +361,19 @@ fn listen(addr: SocketAddr) -> std::io::Result<tokio::net::TcpListener> {
 
 /// Starts the web server on `config.web.listen`, with TLS when a certificate is configured.
 pub async fn start(app: AppHandle, config: &Config) -> Result<WebServer, WebError> {
-    let (web, first_password) = prepare(app, config)?;
+    start_serving(Backend::Robot(app), config).await
+}
+
+/// Starts the web server of a fleet, as [`start`] does a gateway's.
+pub(crate) async fn start_fleet(
+    fleet: FleetHandle,
+    config: &Config,
+) -> Result<WebServer, WebError> {
+    start_serving(Backend::Fleet(fleet), config).await
+}
+
+async fn start_serving(backend: Backend, config: &Config) -> Result<WebServer, WebError> {
+    let (web, first_password) = prepare(backend, config)?;
     let addr = config.web.listen;
     let listener = listen(addr).map_err(|source| WebError::Listen { addr, source })?;
     let local_addr = listener

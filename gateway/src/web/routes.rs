@@ -260,12 +260,15 @@ pub(crate) async fn logout(
     (status = 200, description = "`{seq, state}`: the state as of update `seq`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub(crate) async fn status(State(web): State<Shared>, _caller: Caller) -> Json<Status> {
-    let published = web.app.state();
-    Json(Status {
+pub(crate) async fn status(
+    State(web): State<Shared>,
+    _caller: Caller,
+) -> Result<Json<Status>, ApiError> {
+    let published = web.own()?.app.state();
+    Ok(Json(Status {
         seq: published.seq,
         state: published.state.clone(),
-    })
+    }))
 }
 
 /// START (R-Start): operators only.
@@ -281,7 +284,7 @@ pub(crate) async fn clean_start(
     State(web): State<Shared>,
     Operator(claims): Operator,
 ) -> Result<StatusCode, ApiError> {
-    match web.app.start(&claims.sub).await {
+    match web.own()?.app.start(&claims.sub).await {
         Ok(()) => Ok(StatusCode::ACCEPTED),
         Err(StartError::AlreadyRunning) => Err(ApiError::AlreadyRunning),
         Err(StartError::Refused(why)) => Err(ApiError::Refused(why)),
@@ -301,7 +304,7 @@ pub(crate) async fn clean_stop(
     State(web): State<Shared>,
     Operator(claims): Operator,
 ) -> Result<StatusCode, ApiError> {
-    match web.app.stop(&claims.sub).await {
+    match web.own()?.app.stop(&claims.sub).await {
         Ok(()) => Ok(StatusCode::ACCEPTED),
         Err(StopError::NotRunning) => Err(ApiError::NotRunning),
         Err(StopError::Unavailable) => Err(ApiError::Unavailable),
@@ -313,8 +316,11 @@ pub(crate) async fn clean_stop(
     (status = 200, description = "the tile map"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub(crate) async fn map(State(web): State<Shared>, _caller: Caller) -> Json<TileMap> {
-    Json(web.app.state().state.map.clone())
+pub(crate) async fn map(
+    State(web): State<Shared>,
+    _caller: Caller,
+) -> Result<Json<TileMap>, ApiError> {
+    Ok(Json(web.own()?.app.state().state.map.clone()))
 }
 
 /// The map the last completed run saved (R-Map).
@@ -329,7 +335,7 @@ pub(crate) async fn saved_map(
 ) -> Result<Json<SavedMap>, ApiError> {
     // Through the one reader of the saved map, which changes nothing (loading it for a run
     // moves a bad file aside; a GET must not).
-    let maps = web.maps.clone();
+    let maps = web.own()?.maps.clone();
     let read = tokio::task::spawn_blocking(move || maps.read())
         .await
         .map_err(|_| ApiError::Internal)?;
@@ -382,7 +388,8 @@ impl PageQuery {
 
 /// The history, or 404 when it is switched off.
 fn history(web: &Web) -> Result<Arc<dyn HistoryReader>, ApiError> {
-    web.app
+    web.own()?
+        .app
         .history()
         .cloned()
         .ok_or_else(|| ApiError::NotFound("the history is off ([history] enabled = false)".into()))
@@ -415,13 +422,13 @@ pub(crate) async fn events(
     ApiQuery(page): ApiQuery<PageQuery>,
 ) -> Result<Json<EventsPage>, ApiError> {
     let (before, limit) = page.checked()?;
-    if let Some(history) = web.app.history().cloned() {
+    if let Some(history) = web.own()?.app.history().cloned() {
         return read(history, move |h| h.events(before, limit))
             .await
             .map(Json);
     }
     // In memory: the ids count from the oldest event kept, and last until a restart.
-    let kept = web.app.state().state.events.clone();
+    let kept = web.own()?.app.state().state.events.clone();
     let below = before.map_or(kept.len(), |b| (b.max(1) as usize - 1).min(kept.len()));
     let mut events: Vec<HistoryEvent> = kept[..below]
         .iter()
@@ -572,12 +579,15 @@ fn path_csv(run: &RunDetail) -> String {
     (status = 200, description = "`{settings, time_scale, events_kept}`"),
     (status = 401, description = "missing, expired or bad token"),
 ))]
-pub(crate) async fn config(State(web): State<Shared>, _caller: Caller) -> Json<ConfigView> {
-    Json(ConfigView {
-        settings: web.app.state().state.settings.clone(),
+pub(crate) async fn config(
+    State(web): State<Shared>,
+    _caller: Caller,
+) -> Result<Json<ConfigView>, ApiError> {
+    Ok(Json(ConfigView {
+        settings: web.own()?.app.state().state.settings.clone(),
         time_scale: web.config.time_scale,
         events_kept: web.config.cleaning.events_kept,
-    })
+    }))
 }
 
 /// The OpenAPI document as served, encoded once when the router is made.

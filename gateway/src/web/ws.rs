@@ -419,7 +419,9 @@ async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry) {
     let stop = web.closing.child_token();
     let (queue, mut queued) = mpsc::channel::<Frame>(config.ws_queue);
     let (control, mut controls) = mpsc::channel::<Message>(8);
-    tokio::spawn(feed(web.updates.clone(), queue, stop.clone()));
+    // Only a gateway routes its live view; a fleet has no robot of its own to feed.
+    let Ok(own) = web.own() else { return };
+    tokio::spawn(feed(own.updates.clone(), queue, stop.clone()));
     let writer_stop = stop.clone();
     let mut writer = tokio::spawn(async move {
         loop {

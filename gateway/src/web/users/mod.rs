@@ -36,6 +36,10 @@ pub struct User {
     pub(crate) role: Role,
     /// The argon2id PHC string; never the password.
     pub(crate) hash: String,
+    /// On a fleet: the robots an operator may START and STOP; unset, every robot. They view
+    /// the rest. A gateway serving its own robot ignores it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) robots: Option<Vec<String>>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -92,6 +96,15 @@ pub struct Users {
 }
 
 impl User {
+    /// Whether this user may START and STOP `robot` of a fleet.
+    pub(crate) fn operates(&self, robot: &str) -> bool {
+        self.role == Role::Operator
+            && self
+                .robots
+                .as_ref()
+                .is_none_or(|robots| robots.iter().any(|r| r == robot))
+    }
+
     /// A fingerprint of the user's role and password hash, put in every token issued to them:
     /// a new password (a new salt and hash) or a new role changes it, and so ends their
     /// tokens. A digest, so a token says nothing about the hash (not even its salt).
@@ -100,6 +113,12 @@ impl User {
         context.update(self.role.as_str().as_bytes());
         context.update(b"\0");
         context.update(self.hash.as_bytes());
+        if let Some(robots) = &self.robots {
+            for robot in robots {
+                context.update(b"\0");
+                context.update(robot.as_bytes());
+            }
+        }
         let digest = context.finish();
         digest.as_ref()[..12]
             .iter()
@@ -214,6 +233,21 @@ impl Users {
     }
 
     /// Changes a user's password.
+    /// Limits what `name` operates on a fleet to `robots` (`None`: every robot).
+    pub fn set_robots(
+        &mut self,
+        name: &str,
+        robots: Option<Vec<String>>,
+    ) -> Result<(), UsersError> {
+        let user = self
+            .users
+            .iter_mut()
+            .find(|u| u.name == name)
+            .ok_or_else(|| UsersError::Unknown(name.to_owned()))?;
+        user.robots = robots;
+        Ok(())
+    }
+
     pub(crate) fn set_password(&mut self, name: &str, password: &str) -> Result<(), UsersError> {
         if password.chars().count() < MIN_PASSWORD {
             return Err(UsersError::ShortPassword);
@@ -273,6 +307,7 @@ impl Users {
             name: name.to_owned(),
             role,
             hash: hash_password(password)?,
+            robots: None,
         });
         Ok(())
     }

@@ -1,0 +1,199 @@
+//! A fleet: two gateways join a site, `ddr fleet` lists both, and START and STOP through the
+//! fleet reach the robot named and only it, by the user's role for that robot; a refused
+//! START comes back with the robot's own reasons, and a robot that leaves shows offline.
+
+use crate::support::*;
+use gateway::testing::fleet::Fleet;
+use gateway::testing::mqtt::start_embedded_broker;
+use gateway::testing::serve::System;
+use gateway::testing::site::SiteConfig;
+use gateway::testing::web::users::{random_password, Role, Users};
+use shared::api::{route, ErrorCode, FleetOverview};
+use shared::state::{Phase, Refusal};
+use std::net::SocketAddr;
+use std::path::Path;
+
+fn site(dir: &Path, robot: &str) -> SiteConfig {
+    SiteConfig {
+        name: "home".into(),
+        robot: Some(robot.into()),
+        key_file: dir.join("site-key"),
+        command_window_ms: 5_000,
+    }
+}
+
+/// The fleet's overview as `token` sees it, once `done` holds.
+async fn overview_until(
+    web: &WebClient,
+    token: &str,
+    what: &str,
+    done: impl Fn(&FleetOverview) -> bool,
+) -> FleetOverview {
+    within(what, async {
+        loop {
+            let response = web.get("/api/fleet/robots", Some(token)).await;
+            assert_eq!(response.status(), 200);
+            let overview: FleetOverview = response.json().await.unwrap();
+            if done(&overview) {
+                return overview;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+    })
+    .await
+}
+
+fn online(overview: &FleetOverview, robot: &str) -> Option<bool> {
+    overview
+        .robots
+        .iter()
+        .find(|r| r.robot == robot)
+        .map(|r| r.online)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("fleet");
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)
+        .await
+        .unwrap();
+    let gateway = |robot: &str| {
+        let own = dir.join(robot);
+        std::fs::create_dir_all(&own).unwrap();
+        let mut config = calm_config(&own);
+        config.mqtt.broker = Some(broker.address().to_string());
+        config.site = Some(site(&dir, robot));
+        config
+    };
+    let kitchen = System::start(gateway("kitchen")).await.unwrap();
+    // The hall's thermometer reads more than its limit: its gateway refuses START.
+    let mut hall_config = gateway("hall");
+    hall_config.cleaning.max_temperature = -40.0;
+    let hall = System::start(hall_config).await.unwrap();
+
+    let fleet_dir = dir.join("fleet");
+    std::fs::create_dir_all(&fleet_dir).unwrap();
+    let mut config = web_config(calm_config(&fleet_dir), &fleet_dir);
+    config.mqtt.broker = Some(broker.address().to_string());
+    config.site = Some(site(&dir, "fleet"));
+    let operator = Login {
+        name: "olga",
+        password: random_password(),
+    };
+    let viewer = Login {
+        name: "vic",
+        password: random_password(),
+    };
+    let kitchen_only = Login {
+        name: "kai",
+        password: random_password(),
+    };
+    let mut users = Users::load(&config.web.users_file).unwrap();
+    for (login, role) in [
+        (&operator, Role::Operator),
+        (&viewer, Role::Viewer),
+        (&kitchen_only, Role::Operator),
+    ] {
+        users.add(login.name, role, &login.password).unwrap();
+    }
+    users
+        .set_robots(kitchen_only.name, Some(vec!["kitchen".into()]))
+        .unwrap();
+    users.save().unwrap();
+    let fleet = Fleet::start(config).await.expect("the fleet starts");
+    let web = WebClient::new(fleet.web.local_addr);
+    let olga = web.token(&operator).await;
+    let vic = web.token(&viewer).await;
+    let kai = web.token(&kitchen_only).await;
+
+    // Both robots appear by themselves, online.
+    let seen = overview_until(&web, &olga, "both robots online", |o| {
+        online(o, "kitchen") == Some(true) && online(o, "hall") == Some(true)
+    })
+    .await;
+    assert_eq!(seen.site, "home");
+    assert_eq!(seen.operates, ["hall", "kitchen"]);
+    let seen = overview_until(&web, &kai, "the robots, for kai", |o| o.robots.len() == 2).await;
+    assert_eq!(seen.operates, ["kitchen"], "kai operates the kitchen only");
+    wait_ready(&kitchen).await;
+
+    // R-NoManual on the fleet too: its only commands are START and STOP of one robot.
+    let response = web.get("/api/openapi.json", Some(&vic)).await;
+    let doc: serde_json::Value = response.json().await.unwrap();
+    let mut commands: Vec<&str> = Vec::new();
+    for (path, item) in doc["paths"].as_object().expect("paths") {
+        for method in item.as_object().expect("methods").keys() {
+            if method != "get" && path != route::LOGIN && path != route::LOGOUT {
+                commands.push(path);
+            }
+        }
+    }
+    commands.sort();
+    assert_eq!(commands, [route::FLEET_START, route::FLEET_STOP]);
+    let manual = web.post("/api/clean/start", Some(&olga)).await;
+    assert_eq!(manual.status(), 404, "a fleet has no robot of its own");
+
+    // A viewer cannot START; an operator of the kitchen only cannot START the hall.
+    let refused = web
+        .post("/api/fleet/robots/kitchen/start", Some(&vic))
+        .await;
+    assert_eq!(error_code(refused, 403).await.error, ErrorCode::Forbidden);
+    let refused = web.post("/api/fleet/robots/hall/start", Some(&kai)).await;
+    assert_eq!(error_code(refused, 403).await.error, ErrorCode::Forbidden);
+    let unknown = web.post("/api/fleet/robots/attic/start", Some(&olga)).await;
+    assert_eq!(error_code(unknown, 404).await.error, ErrorCode::NotFound);
+
+    // The hall's gateway refuses by its own rules, and says why.
+    let refused = web.post("/api/fleet/robots/hall/start", Some(&olga)).await;
+    let body = error_code(refused, 422).await;
+    assert!(
+        body.refusals
+            .iter()
+            .any(|r| matches!(r, Refusal::TooHot { .. })),
+        "{body:?}"
+    );
+
+    // START through the fleet reaches the kitchen, and only it.
+    let started = web
+        .post("/api/fleet/robots/kitchen/start", Some(&kai))
+        .await;
+    assert_eq!(started.status(), 202);
+    let state = wait_for(&kitchen, "the kitchen cleaning", |s| {
+        s.run.phase == Phase::Cleaning
+    })
+    .await;
+    assert_eq!(state.run.started_by.as_deref(), Some("kai"));
+    assert_eq!(hall.app.state().state.run.phase, Phase::Idle);
+    overview_until(&web, &vic, "the kitchen cleaning, on the fleet", |o| {
+        o.robots
+            .iter()
+            .any(|r| r.robot == "kitchen" && r.phase == Some(Phase::Cleaning))
+    })
+    .await;
+    let again = web
+        .post("/api/fleet/robots/kitchen/start", Some(&olga))
+        .await;
+    assert_eq!(
+        error_code(again, 409).await.error,
+        ErrorCode::AlreadyRunning
+    );
+    let stopped = web
+        .post("/api/fleet/robots/kitchen/stop", Some(&olga))
+        .await;
+    assert_eq!(stopped.status(), 202);
+    wait_ended(&kitchen).await;
+
+    // A robot whose gateway stops shows offline.
+    hall.shutdown().await;
+    overview_until(&web, &vic, "the hall offline", |o| {
+        online(o, "hall") == Some(false)
+    })
+    .await;
+    let offline = web.post("/api/fleet/robots/hall/start", Some(&olga)).await;
+    assert_eq!(error_code(offline, 503).await.error, ErrorCode::Unavailable);
+
+    drop(web);
+    fleet.shutdown().await;
+    kitchen.shutdown().await;
+}
