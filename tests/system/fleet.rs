@@ -197,3 +197,63 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
     fleet.shutdown().await;
     kitchen.shutdown().await;
 }
+
+/// A gateway killed with SIGKILL says nothing more: the broker publishes its last will when its
+/// keep-alive (5 s) runs out half again, and the fleet shows it offline.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_a_robot_killed_shows_offline_by_its_last_will() {
+    let _turn = my_turn().await;
+    let dir = temp_dir("fleet-will");
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)
+        .await
+        .unwrap();
+    let attic = dir.join("attic");
+    std::fs::create_dir_all(&attic).unwrap();
+    let mut gateway = std::process::Command::new(env!("CARGO_BIN_EXE_ddr"))
+        .current_dir(&attic)
+        .args(["serve", "--listen", "127.0.0.1:0"])
+        .args(["--broker", &broker.address().to_string()])
+        .env("DDR_SITE__NAME", "home")
+        .env("DDR_SITE__ROBOT", "attic")
+        .env("DDR_SITE__KEY_FILE", dir.join("site-key"))
+        .env("NO_COLOR", "1")
+        .env("RUST_LOG", "info")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("ddr serve runs");
+    let stderr = gateway.stderr.take().expect("stderr");
+    follow_serve_log(stderr, |_| {})
+        .recv_timeout(PATIENCE)
+        .expect("ddr serve reports its address");
+
+    let fleet_dir = dir.join("fleet");
+    std::fs::create_dir_all(&fleet_dir).unwrap();
+    let mut config = web_config(calm_config(&fleet_dir), &fleet_dir);
+    config.mqtt.broker = Some(broker.address().to_string());
+    config.site = Some(site(&dir, "fleet"));
+    let viewer = Login {
+        name: "vic",
+        password: random_password(),
+    };
+    let mut users = Users::load(&config.web.users_file).unwrap();
+    users
+        .add(viewer.name, Role::Viewer, &viewer.password)
+        .unwrap();
+    users.save().unwrap();
+    let fleet = Fleet::start(config).await.expect("the fleet starts");
+    let web = WebClient::new(fleet.web.local_addr);
+    let vic = web.token(&viewer).await;
+    overview_until(&web, &vic, "the attic online", |o| {
+        online(o, "attic") == Some(true)
+    })
+    .await;
+
+    gateway.kill().expect("SIGKILL");
+    gateway.wait().ok();
+    overview_until(&web, &vic, "the attic offline by its last will", |o| {
+        online(o, "attic") == Some(false)
+    })
+    .await;
+    fleet.shutdown().await;
+}
