@@ -173,8 +173,10 @@ async fn run(
                         let ours = pending
                             .get(&answer.request)
                             .is_some_and(|(to, _)| *to == robot);
-                        if let Some((_, reply)) = ours.then(|| pending.remove(&answer.request)).flatten() {
-                            reply.send(Ok(answer)).ok();
+                        if ours {
+                            if let Some((_, reply)) = pending.remove(&answer.request) {
+                                reply.send(Ok(answer)).ok();
+                            }
                         }
                     }
                     _ => {}

@@ -153,14 +153,15 @@ impl Roster {
 
 fn card(name: &str, entry: &Entry) -> FleetRobot {
     let state = entry.state.as_ref();
+    let (cleaned, reachable) = state.map_or((0, 0), State::progress);
     FleetRobot {
         robot: name.to_owned(),
         online: entry.online,
         seen_ms: entry.seen_ms,
         phase: state.map(|s| s.run.phase),
         reason: state.and_then(|s| s.run.reason.clone()),
-        cleaned: state.map_or(0, |s| s.progress().0),
-        reachable: state.map_or(0, |s| s.progress().1),
+        cleaned,
+        reachable,
         tiles: state.map_or(0, |s| s.map.len()),
         temperature: state.and_then(|s| s.conditions.temperature),
         lamp_on: state.is_some_and(|s| s.lamp_on),

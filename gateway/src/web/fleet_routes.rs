@@ -32,7 +32,7 @@ pub(crate) fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
         .split_for_parts();
     let router = router.route(
         "/api/{*rest}",
-        axum::routing::any(|| async { ApiError::NotFound("no such route".into()) }),
+        axum::routing::any(super::routes::no_such_route),
     );
     (router, doc)
 }

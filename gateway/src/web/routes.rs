@@ -54,7 +54,7 @@ pub(crate) fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
 }
 
 /// Unknown API paths answer JSON 404 rather than the console's index.html.
-async fn no_such_route() -> ApiError {
+pub(crate) async fn no_such_route() -> ApiError {
     ApiError::NotFound("no such route".into())
 }
 
