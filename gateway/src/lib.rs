@@ -159,7 +159,7 @@ pub mod testing {
     pub mod site {
         pub use crate::site::command::Signed;
         pub use crate::site::{
-            load_or_create_key, Order, SiteCommand, SiteConfig, SiteKey, Topics,
+            load_or_create_key, Order, SignedAnswer, SiteCommand, SiteConfig, SiteKey, Topics,
         };
     }
     pub mod supervisor {

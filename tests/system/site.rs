@@ -5,7 +5,9 @@
 
 use crate::support::*;
 use gateway::testing::mqtt::{start_embedded_broker, Message, Mqtt, MqttConfig, MqttSession};
-use gateway::testing::site::{load_or_create_key, Order, SiteCommand, SiteConfig, SiteKey, Topics};
+use gateway::testing::site::{
+    load_or_create_key, Order, SignedAnswer, SiteCommand, SiteConfig, SiteKey, Topics,
+};
 use shared::state::Phase;
 use std::net::SocketAddr;
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -41,8 +43,11 @@ async fn next_on(session: &mut MqttSession, topic: &str) -> Message {
     .await
 }
 
-fn answer_of(message: &Message) -> serde_json::Value {
-    serde_json::from_slice(&message.payload).expect("an answer in JSON")
+/// The answer in `message`, which must carry the kitchen's signature.
+fn answer_of(message: &Message, key: &SiteKey) -> serde_json::Value {
+    let signed: SignedAnswer = serde_json::from_slice(&message.payload).expect("an answer");
+    let answer = signed.open("kitchen", key).expect("signed by the kitchen");
+    serde_json::to_value(answer).unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -96,7 +101,7 @@ async fn attack_r_start_r_stop_over_the_site_only_with_its_signature_on_time_and
     // Then the real START: the first answer is its.
     let start = order(Order::Start, "r1", now_ms()).sign(&key);
     send(&start);
-    let answer = answer_of(&next_on(&mut listener, &topics.answer).await);
+    let answer = answer_of(&next_on(&mut listener, &topics.answer).await, &key);
     assert_eq!(answer["request"], "r1", "{answer}");
     assert_eq!(answer["accepted"], true, "{answer}");
     let state = wait_for(&system, "cleaning for olga", |s| {
@@ -108,14 +113,14 @@ async fn attack_r_start_r_stop_over_the_site_only_with_its_signature_on_time_and
     // A replay of that START gets nothing (obeyed, it would be refused as "already going").
     send(&start);
     send(&order(Order::Stop, "r2", now_ms()).sign(&key));
-    let answer = answer_of(&next_on(&mut listener, &topics.answer).await);
+    let answer = answer_of(&next_on(&mut listener, &topics.answer).await, &key);
     assert_eq!(answer["request"], "r2", "the replay was answered: {answer}");
     assert_eq!(answer["accepted"], true, "{answer}");
     wait_ended(&system).await;
 
     // A command the gateway's own rules refuse (STOP with no run going) is answered with why.
     send(&order(Order::Stop, "r3", now_ms()).sign(&key));
-    let answer = answer_of(&next_on(&mut listener, &topics.answer).await);
+    let answer = answer_of(&next_on(&mut listener, &topics.answer).await, &key);
     assert_eq!(answer["request"], "r3");
     assert_eq!(answer["accepted"], false);
     assert!(

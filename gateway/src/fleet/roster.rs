@@ -6,7 +6,7 @@
 //! roster holds at most [`MAX_ROBOTS`] robots (a flood of made-up names is dropped, not kept).
 //! What a robot publishes is shown, never obeyed: commands go the other way, signed.
 
-use crate::site::Answer;
+use crate::site::SignedAnswer;
 use shared::api::FleetRobot;
 use shared::state::State;
 use std::collections::BTreeMap;
@@ -17,9 +17,19 @@ pub(crate) const MAX_ROBOTS: usize = 1_000;
 /// One message from a robot's subtree `ddr/<site>/<robot>/...`.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum SiteMessage {
-    Presence { robot: String, online: bool },
-    State { robot: String, state: Box<State> },
-    Answer { robot: String, answer: Answer },
+    Presence {
+        robot: String,
+        online: bool,
+    },
+    State {
+        robot: String,
+        state: Box<State>,
+    },
+    /// Still to be checked against the site's key.
+    Answer {
+        robot: String,
+        answer: SignedAnswer,
+    },
 }
 
 /// Why a message on the site's topics was not taken.
@@ -70,7 +80,7 @@ pub(crate) fn parse(site: &str, topic: &str, payload: &[u8]) -> Result<SiteMessa
                 why: e.to_string(),
             }),
         },
-        "answer" => match serde_json::from_slice::<Answer>(payload) {
+        "answer" => match serde_json::from_slice::<SignedAnswer>(payload) {
             Ok(answer) => Ok(SiteMessage::Answer { robot, answer }),
             Err(e) => Err(Ignored::Answer {
                 robot,

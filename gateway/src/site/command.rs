@@ -9,6 +9,8 @@
 
 use ring::hmac;
 use serde::{Deserialize, Serialize};
+use shared::api::ErrorCode;
+use shared::state::Refusal;
 use std::collections::{HashSet, VecDeque};
 
 /// The two commands there are (R-NoManual).
@@ -70,6 +72,61 @@ impl SiteCommand {
             signature: crate::hex::encode(tag.as_ref()),
             command: self,
         }
+    }
+}
+
+/// What a gateway answers to a command it obeyed or refused by its own rules.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct Answer {
+    pub request: String,
+    pub order: Order,
+    pub accepted: bool,
+    /// Why not, in words (every condition that refused a START).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// Why not, as the REST API would say it (`already_running`, `refused`, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<ErrorCode>,
+    /// Every condition that refused a START.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refusals: Vec<Refusal>,
+}
+
+/// An answer as it travels: the answer's JSON as the gateway wrote it, and an HMAC-SHA256 of the
+/// robot's name and that text with the site's key. The fleet shows a user only what the robot
+/// said: an answer made up by whoever may publish on the broker fails the check. The text is
+/// signed as sent, so no reader has to write it back byte for byte to check it.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Eq)]
+#[serde(deny_unknown_fields)]
+pub struct SignedAnswer {
+    pub answer: String,
+    pub signature: String,
+}
+
+impl Answer {
+    fn signed_text(robot: &str, json: &str) -> String {
+        format!("ddr-site-answer v1\n{robot}\n{json}")
+    }
+
+    /// The answer of `robot`, signed with `key`.
+    pub fn sign(&self, robot: &str, key: &SiteKey) -> SignedAnswer {
+        // An answer is plain data: it always encodes.
+        let answer = serde_json::to_string(self).unwrap_or_default();
+        let tag = hmac::sign(&key.0, Self::signed_text(robot, &answer).as_bytes());
+        SignedAnswer {
+            answer,
+            signature: crate::hex::encode(tag.as_ref()),
+        }
+    }
+}
+
+impl SignedAnswer {
+    /// The answer inside, if `robot` signed it with the site's `key`.
+    pub fn open(&self, robot: &str, key: &SiteKey) -> Result<Answer, Rejected> {
+        let tag = crate::hex::decode(&self.signature).ok_or(Rejected::BadSignature)?;
+        let text = Answer::signed_text(robot, &self.answer);
+        hmac::verify(&key.0, text.as_bytes(), &tag).map_err(|_| Rejected::BadSignature)?;
+        serde_json::from_str(&self.answer).map_err(|e| Rejected::Malformed(e.to_string()))
     }
 }
 
@@ -265,6 +322,38 @@ mod tests {
         // Refusals take nothing: the same ids, right, are obeyed.
         let good = command("kitchen", "r1", NOW).sign(&key);
         assert!(v.verify(&payload(&good), NOW).is_ok());
+    }
+
+    #[test]
+    fn attack_an_answer_not_signed_by_its_robot_is_refused() {
+        let key = SiteKey::new(KEY).unwrap();
+        let answer = Answer {
+            request: "r1".into(),
+            order: Order::Start,
+            accepted: false,
+            reason: Some("too hot".into()),
+            error: Some(ErrorCode::Refused),
+            refusals: vec![Refusal::TooHot {
+                celsius: 31.5,
+                max: 30.0,
+                virtual_thermometer: false,
+            }],
+        };
+        let signed = answer.sign("kitchen", &key);
+        assert_eq!(signed.open("kitchen", &key), Ok(answer.clone()));
+        // Another robot's, or altered, or signed with another key: refused.
+        assert_eq!(signed.open("hall", &key), Err(Rejected::BadSignature));
+        let mut altered = signed.clone();
+        altered.answer = altered.answer.replace("false", "true");
+        assert_eq!(altered.open("kitchen", &key), Err(Rejected::BadSignature));
+        let other = SiteKey::new(b"another key of at least thirty-two bytes").unwrap();
+        assert_eq!(
+            answer.sign("kitchen", &other).open("kitchen", &key),
+            Err(Rejected::BadSignature)
+        );
+        let mut bare = signed;
+        bare.signature = "zz".into();
+        assert_eq!(bare.open("kitchen", &key), Err(Rejected::BadSignature));
     }
 
     #[test]

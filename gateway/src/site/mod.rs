@@ -19,7 +19,7 @@
 pub(crate) mod command;
 pub(crate) mod config;
 
-pub use command::{Order, SiteCommand, SiteKey};
+pub use command::{Answer, Order, SignedAnswer, SiteCommand, SiteKey};
 pub use config::SiteConfig;
 
 use crate::app::AppHandle;
@@ -27,9 +27,7 @@ use crate::app::{StartError, StopError};
 use crate::mqtt::Mqtt;
 use command::Verifier;
 use rumqttc::{LastWill, QoS};
-use serde::{Deserialize, Serialize};
 use shared::api::ErrorCode;
-use shared::state::Refusal;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -53,23 +51,6 @@ impl Topics {
             answer: format!("{base}/answer"),
         }
     }
-}
-
-/// What a gateway answers to a command it obeyed or refused by its own rules.
-#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
-pub struct Answer {
-    pub request: String,
-    pub order: Order,
-    pub accepted: bool,
-    /// Why not, in words (every condition that refused a START).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reason: Option<String>,
-    /// Why not, as the REST API would say it (`already_running`, `refused`, ...).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub error: Option<ErrorCode>,
-    /// Every condition that refused a START.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub refusals: Vec<Refusal>,
 }
 
 /// Why a site cannot be joined.
@@ -124,12 +105,24 @@ pub(crate) fn spawn(
         shutdown.clone(),
     );
     let verifier = Verifier::new(key, &robot, config.command_window_ms);
-    let presence = tokio::spawn(run(topics, verifier, mqtt.clone(), app, shutdown));
+    // The answers' key: the verifier keeps its own copy.
+    let key = load_or_create_key(&config.key_file)?;
+    let presence = tokio::spawn(run(
+        topics,
+        robot,
+        key,
+        verifier,
+        mqtt.clone(),
+        app,
+        shutdown,
+    ));
     Ok(vec![state, presence])
 }
 
 async fn run(
     topics: Topics,
+    robot: String,
+    key: SiteKey,
     mut verifier: Verifier,
     mqtt: Mqtt,
     app: AppHandle,
@@ -167,7 +160,7 @@ async fn run(
                     }
                 };
                 let answer = obey(&app, &command).await;
-                match serde_json::to_vec(&answer) {
+                match serde_json::to_vec(&answer.sign(&robot, &key)) {
                     Ok(json) => {
                         session.publisher.publish_reliably(&topics.answer, json, false);
                     }
