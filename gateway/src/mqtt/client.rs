@@ -26,10 +26,12 @@ const REQUEST_CAPACITY: usize = 64;
 const BACKOFF_MIN: Duration = Duration::from_millis(50);
 const BACKOFF_MAX: Duration = Duration::from_secs(2);
 
-/// Makes clients for one broker. Cheap to clone; the TLS setup is done once, in [`Mqtt::new`].
+/// Makes clients for one broker, or one cluster of broker nodes tried in turn. Cheap to clone;
+/// the TLS setup is done once, in [`Mqtt::new`].
 #[derive(Clone)]
 pub struct Mqtt {
-    broker: BrokerAddress,
+    /// Never empty: the first node, then the failover nodes.
+    brokers: Arc<[BrokerAddress]>,
     client_prefix: String,
     credentials: Option<(String, String)>,
     tls: Option<Arc<rustls::ClientConfig>>,
@@ -38,7 +40,7 @@ pub struct Mqtt {
 impl fmt::Debug for Mqtt {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Mqtt")
-            .field("broker", &self.broker)
+            .field("brokers", &self.brokers)
             .field("client_prefix", &self.client_prefix)
             .field("tls", &self.tls.is_some())
             .finish_non_exhaustive()
@@ -52,7 +54,19 @@ impl Mqtt {
     /// A connector for `broker` with the credentials and TLS settings of `config` (its `broker`
     /// field is not read: `broker` is where to go).
     pub fn new(config: &MqttConfig, broker: BrokerAddress) -> Result<Self, MqttError> {
-        let tls = if broker.tls {
+        Self::with_failover(config, broker, Vec::new())
+    }
+
+    /// A connector for the nodes of one broker cluster: every connection starts on `first` and
+    /// moves to the next node when the one it is on goes away.
+    pub fn with_failover(
+        config: &MqttConfig,
+        first: BrokerAddress,
+        failover: Vec<BrokerAddress>,
+    ) -> Result<Self, MqttError> {
+        let mut nodes = vec![first];
+        nodes.extend(failover);
+        let tls = if nodes.iter().any(|node| node.tls) {
             Some(Arc::new(tls_config(config.ca_file.as_ref())?))
         } else {
             None
@@ -62,7 +76,7 @@ impl Mqtt {
             .as_ref()
             .map(|user| (user.clone(), config.password.clone().unwrap_or_default()));
         Ok(Mqtt {
-            broker,
+            brokers: nodes.into(),
             client_prefix: config.client_prefix.clone(),
             credentials,
             tls,
@@ -75,33 +89,43 @@ impl Mqtt {
         self
     }
 
-    /// The client options for one connection, named `{prefix}-{suffix}-{pid}-{serial}`: unique, so
-    /// two gateways (or two tasks) never kick each other off a shared broker.
+    /// The client options for one connection to the first node, named
+    /// `{prefix}-{suffix}-{pid}-{serial}`: unique, so two gateways (or two tasks) never kick each
+    /// other off a shared broker.
     pub(crate) fn options(&self, client_id_suffix: &str) -> MqttOptions {
-        let mut options = self.anonymous_options(client_id_suffix);
+        self.options_at(&self.client_id(client_id_suffix), 0)
+    }
+
+    fn client_id(&self, client_id_suffix: &str) -> String {
+        let serial = CLIENT_SERIAL.fetch_add(1, Ordering::Relaxed);
+        format!(
+            "{}-{}-{}-{}",
+            self.client_prefix,
+            client_id_suffix,
+            std::process::id(),
+            serial
+        )
+    }
+
+    /// The options of client `id` on node `node` (round the list), with the login.
+    fn options_at(&self, id: &str, node: usize) -> MqttOptions {
+        let mut options = self.anonymous_options_at(id, node);
         if let Some((user, password)) = &self.credentials {
             options.set_credentials(user.clone(), password.clone());
         }
         options
     }
 
-    /// [`Mqtt::options`] without the login.
-    fn anonymous_options(&self, client_id_suffix: &str) -> MqttOptions {
-        let serial = CLIENT_SERIAL.fetch_add(1, Ordering::Relaxed);
-        let id = format!(
-            "{}-{}-{}-{}",
-            self.client_prefix,
-            client_id_suffix,
-            std::process::id(),
-            serial
-        );
-        let mut options = MqttOptions::new(id, self.broker.host.clone(), self.broker.port);
+    /// [`Mqtt::options_at`] without the login.
+    fn anonymous_options_at(&self, id: &str, node: usize) -> MqttOptions {
+        let broker = &self.brokers[node % self.brokers.len()];
+        let mut options = MqttOptions::new(id, broker.host.clone(), broker.port);
         options
             .set_keep_alive(Duration::from_secs(5))
             .set_clean_session(true)
             .set_max_packet_size(MAX_PACKET_SIZE, MAX_PACKET_SIZE)
             .set_request_channel_capacity(REQUEST_CAPACITY);
-        if let Some(tls) = &self.tls {
+        if let (true, Some(tls)) = (broker.tls, &self.tls) {
             options.set_transport(Transport::tls_with_config(TlsConfiguration::Rustls(
                 tls.clone(),
             )));
@@ -130,8 +154,9 @@ impl Mqtt {
         will: Option<LastWill>,
         shutdown: CancellationToken,
     ) -> MqttSession {
-        let mut options = self.options(client_id_suffix);
-        if let Some(will) = will {
+        let id = self.client_id(client_id_suffix);
+        let mut options = self.options_at(&id, 0);
+        if let Some(will) = will.clone() {
             options.set_last_will(will);
         }
         let (client, eventloop) = AsyncClient::new(options, REQUEST_CAPACITY);
@@ -140,10 +165,12 @@ impl Mqtt {
         let (subscribed_tx, subscribed_rx) = watch::channel(false);
         let (acknowledged_tx, acknowledged_rx) = watch::channel(0);
         let name = client_id_suffix.to_owned();
-        let broker = self.broker.clone();
         tokio::spawn(run_session(Session {
             name,
-            broker,
+            mqtt: self.clone(),
+            id,
+            will,
+            node: 0,
             client: client.clone(),
             eventloop,
             topics,
@@ -170,9 +197,22 @@ impl Mqtt {
     /// Whether the broker turns away a client that does not log in: connects once without
     /// credentials and reads the answer. Whoever can publish without a login on a broker that
     /// takes anonymous clients could otherwise give the gateway commands.
+    /// With failover nodes, the first that answers says.
     pub(crate) async fn refuses_anonymous(&self) -> Result<bool, MqttError> {
+        let id = self.client_id("probe");
+        let mut last = None;
+        for node in 0..self.brokers.len() {
+            match self.node_refuses_anonymous(&id, node).await {
+                Ok(refused) => return Ok(refused),
+                Err(e) => last = Some(e),
+            }
+        }
+        Err(last.unwrap_or_else(|| MqttError::NoAnswer("no broker".into())))
+    }
+
+    async fn node_refuses_anonymous(&self, id: &str, node: usize) -> Result<bool, MqttError> {
         let (client, mut eventloop) =
-            AsyncClient::new(self.anonymous_options("probe"), REQUEST_CAPACITY);
+            AsyncClient::new(self.anonymous_options_at(id, node), REQUEST_CAPACITY);
         let answer = tokio::time::timeout(Duration::from_secs(5), eventloop.poll()).await;
         let refused = match answer {
             Err(_) => return Err(MqttError::NoAnswer("no CONNACK within 5 s".into())),
@@ -351,7 +391,12 @@ impl Publisher {
 
 struct Session {
     name: String,
-    broker: BrokerAddress,
+    /// The connector: where the next node is, when the one in use goes away.
+    mqtt: Mqtt,
+    id: String,
+    will: Option<LastWill>,
+    /// The node in use, as an index into the connector's list.
+    node: usize,
     client: AsyncClient,
     eventloop: EventLoop,
     topics: Vec<String>,
@@ -362,10 +407,35 @@ struct Session {
     shutdown: CancellationToken,
 }
 
+impl Session {
+    fn broker(&self) -> &BrokerAddress {
+        &self.mqtt.brokers[self.node % self.mqtt.brokers.len()]
+    }
+
+    /// Points the next connection attempt at the next node; whether every node has been tried
+    /// since `first`, the node of the last good connection.
+    fn next_node(&mut self, first: usize) -> bool {
+        let nodes = self.mqtt.brokers.len();
+        if nodes == 1 {
+            return true;
+        }
+        self.node = (self.node + 1) % nodes;
+        let mut options = self.mqtt.options_at(&self.id, self.node);
+        if let Some(will) = self.will.clone() {
+            options.set_last_will(will);
+        }
+        self.eventloop.mqtt_options = options;
+        self.node == first
+    }
+}
+
 async fn run_session(mut s: Session) {
     let mut backoff = shared::Backoff::new(BACKOFF_MIN, BACKOFF_MAX);
     // Warn once per outage, not at every attempt.
     let mut outage_reported = false;
+    // The node the round of attempts began on: only once every node has failed does the
+    // session wait before the next round.
+    let mut round_from = s.node;
     loop {
         let event = tokio::select! {
             _ = s.shutdown.cancelled() => break,
@@ -375,12 +445,13 @@ async fn run_session(mut s: Session) {
         match event {
             Ok(Event::Incoming(Packet::ConnAck(_))) => {
                 backoff.reset();
+                round_from = s.node;
                 if outage_reported {
-                    tracing::info!(session = %s.name, broker = %s.broker, "reconnected to the MQTT broker");
+                    tracing::info!(session = %s.name, broker = %s.broker(), "reconnected to the MQTT broker");
                     metrics::counter!(crate::metrics::MQTT_RECONNECTS, "session" => s.name.clone())
                         .increment(1);
                 } else {
-                    tracing::debug!(session = %s.name, broker = %s.broker, "connected to the MQTT broker");
+                    tracing::debug!(session = %s.name, broker = %s.broker(), "connected to the MQTT broker");
                 }
                 outage_reported = false;
                 s.connected.send_replace(true);
@@ -433,10 +504,13 @@ async fn run_session(mut s: Session) {
                 s.connected.send_replace(false);
                 s.subscribed.send_replace(false);
                 if outage_reported {
-                    tracing::debug!(session = %s.name, broker = %s.broker, %err, "MQTT broker still unreachable");
+                    tracing::debug!(session = %s.name, broker = %s.broker(), %err, "MQTT broker still unreachable");
                 } else {
-                    tracing::warn!(session = %s.name, broker = %s.broker, %err, "MQTT connection lost or refused; retrying");
+                    tracing::warn!(session = %s.name, broker = %s.broker(), %err, "MQTT connection lost or refused; retrying");
                     outage_reported = true;
+                }
+                if !s.next_node(round_from) {
+                    continue; // another node of the cluster, at once
                 }
                 tokio::select! {
                     _ = s.shutdown.cancelled() => break,

@@ -13,6 +13,10 @@ pub struct MqttConfig {
     /// An external broker, `mqtt://host:port` or `mqtts://host:port` (TLS). Unset: the gateway
     /// starts its own broker on `embedded_listen`.
     pub broker: Option<String>,
+    /// More nodes of the same broker cluster (`mqtt://host:port` each): when the node in use
+    /// goes away, every connection moves on to the next, round the list, without waiting.
+    /// Only with `broker`, which is tried first.
+    pub failover: Vec<String>,
     /// Where the embedded broker listens (MQTT 3.1.1, plain TCP: the password travels in the
     /// clear, so keep it on loopback unless the network is trusted).
     pub embedded_listen: SocketAddr,
@@ -36,6 +40,7 @@ impl Default for MqttConfig {
     fn default() -> Self {
         MqttConfig {
             broker: None,
+            failover: Vec::new(),
             embedded_listen: SocketAddr::from(([127, 0, 0, 1], 1883)),
             username: None,
             password: None,
@@ -144,6 +149,8 @@ pub enum MqttError {
     NoAnswer(String),
     #[error("this gateway was built without the embedded broker: set `[mqtt] broker`")]
     NoEmbeddedBroker,
+    #[error("`[mqtt] failover` lists more nodes of the broker named by `[mqtt] broker`, which is not set")]
+    FailoverWithoutBroker,
 }
 
 /// Where clients reach a broker.

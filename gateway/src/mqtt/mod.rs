@@ -36,7 +36,16 @@ pub(crate) async fn start(
     config: &MqttConfig,
 ) -> Result<(Mqtt, Option<EmbeddedBroker>), MqttError> {
     match &config.broker {
-        Some(url) => Ok((Mqtt::new(config, BrokerAddress::parse(url)?)?, None)),
+        Some(url) => {
+            let failover = config
+                .failover
+                .iter()
+                .map(|url| BrokerAddress::parse(url))
+                .collect::<Result<_, _>>()?;
+            let first = BrokerAddress::parse(url)?;
+            Ok((Mqtt::with_failover(config, first, failover)?, None))
+        }
+        None if !config.failover.is_empty() => Err(MqttError::FailoverWithoutBroker),
         None => start_embedded(config).await,
     }
 }
