@@ -91,7 +91,10 @@ impl Live {
                 self.note_gateway_time(latest, now_ms);
                 Effect::Redraw
             }
-            ServerMessage::Pong { .. } => Effect::Nothing,
+            // A fleet's overview: not what a robot's console follows.
+            ServerMessage::Pong { .. }
+            | ServerMessage::Fleet { .. }
+            | ServerMessage::Robots { .. } => Effect::Nothing,
             // The gateway closes the socket after either: a refused token means logging in
             // again; anything else (it is shutting down) means connecting again.
             ServerMessage::Error { error, message } => match error {

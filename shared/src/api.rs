@@ -279,6 +279,15 @@ pub enum ServerMessage {
     Snapshot { seq: u64, state: Box<State> },
     /// One change, to apply when `seq` is above the last one applied.
     Update { seq: u64, update: Update },
+    /// A fleet's whole overview as of change `seq`: first, and again whenever the client fell
+    /// behind. A fleet sends these and [`ServerMessage::Robots`] instead of a robot's state.
+    Fleet {
+        seq: u64,
+        site: String,
+        robots: Vec<FleetRobot>,
+    },
+    /// The cards that changed in a fleet's change `seq`, to apply when `seq` is the next one.
+    Robots { seq: u64, robots: Vec<FleetRobot> },
     /// The answer to a [`ClientMessage::Ping`].
     Pong { nonce: u64 },
     /// Sent before the gateway closes the socket: `unauthorized` (a bad, expired or revoked

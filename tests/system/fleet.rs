@@ -8,7 +8,9 @@ use gateway::testing::mqtt::start_embedded_broker;
 use gateway::testing::serve::System;
 use gateway::testing::site::SiteConfig;
 use gateway::testing::web::users::{random_password, Role, Users};
-use shared::api::{route, ErrorCode, FleetOverview};
+use shared::api::{
+    route, ErrorCode, FleetOverview, FleetRobot, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX,
+};
 use shared::state::{Phase, Refusal};
 use std::net::SocketAddr;
 use std::path::Path;
@@ -41,6 +43,61 @@ async fn overview_until(
         }
     })
     .await
+}
+
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// The fleet's live overview, as `token` sees it: its first message.
+async fn live_view(web: &WebClient, token: &str) -> (Socket, ServerMessage) {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut request = web
+        .url(route::WS)
+        .replace("http://", "ws://")
+        .into_client_request()
+        .unwrap();
+    request.headers_mut().insert(
+        "sec-websocket-protocol",
+        format!("{WS_PROTOCOL}, {WS_TOKEN_PREFIX}{token}")
+            .parse()
+            .unwrap(),
+    );
+    let (mut socket, _) = within(
+        "the fleet's WebSocket opens",
+        tokio_tungstenite::connect_async(request),
+    )
+    .await
+    .unwrap();
+    let first = next_frame(&mut socket).await;
+    (socket, first)
+}
+
+async fn next_frame(socket: &mut Socket) -> ServerMessage {
+    use futures_util::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    within("a frame from the fleet", async {
+        loop {
+            match socket.next().await {
+                Some(Ok(Message::Text(text))) => return serde_json::from_str(&text).unwrap(),
+                Some(Ok(_)) => {}
+                other => panic!("the fleet's WebSocket ended: {other:?}"),
+            }
+        }
+    })
+    .await
+}
+
+/// Reads the live overview until `robot`'s card satisfies `done`.
+async fn card_until(socket: &mut Socket, robot: &str, done: impl Fn(&FleetRobot) -> bool) {
+    loop {
+        let robots = match next_frame(socket).await {
+            ServerMessage::Robots { robots, .. } | ServerMessage::Fleet { robots, .. } => robots,
+            _ => continue,
+        };
+        if robots.iter().any(|card| card.robot == robot && done(card)) {
+            return;
+        }
+    }
 }
 
 fn online(overview: &FleetOverview, robot: &str) -> Option<bool> {
@@ -117,6 +174,16 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
     let seen = overview_until(&web, &kai, "the robots, for kai", |o| o.robots.len() == 2).await;
     assert_eq!(seen.operates, ["kitchen"], "kai operates the kitchen only");
     wait_ready(&kitchen).await;
+    // A viewer follows the site live: the whole overview first, then what changes.
+    let (mut live, first) = live_view(&web, &vic).await;
+    match first {
+        ServerMessage::Fleet { site, robots, .. } => {
+            assert_eq!(site, "home");
+            let names: Vec<&str> = robots.iter().map(|r| r.robot.as_str()).collect();
+            assert_eq!(names, ["hall", "kitchen"]);
+        }
+        other => panic!("the first frame is the overview: {other:?}"),
+    }
 
     // R-NoManual on the fleet too: its only commands are START and STOP of one robot.
     let response = web.get("/api/openapi.json", Some(&vic)).await;
@@ -165,6 +232,13 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
     .await;
     assert_eq!(state.run.started_by.as_deref(), Some("kai"));
     assert_eq!(hall.app.state().state.run.phase, Phase::Idle);
+    within(
+        "the kitchen cleaning, live on the fleet",
+        card_until(&mut live, "kitchen", |card| {
+            card.phase == Some(Phase::Cleaning)
+        }),
+    )
+    .await;
     overview_until(&web, &vic, "the kitchen cleaning, on the fleet", |o| {
         o.robots
             .iter()

@@ -8,19 +8,27 @@ use crate::support::*;
 use axum::body::Body;
 use axum::extract::ConnectInfo;
 use axum::http::{header, Method, Request, StatusCode};
+use gateway::testing::fleet::Fleet;
 use gateway::testing::serve::System;
+use gateway::testing::site::SiteConfig;
 use shared::api::route;
 use std::net::SocketAddr;
 use tower::ServiceExt;
 
-/// The router of a running system's web server, and a token of each role.
+/// The router of a running web server, a gateway's or a fleet's, and a token of each role.
 struct Probe {
     router: axum::Router,
     host: String,
     operator: String,
     viewer: String,
-    _web: TestWeb,
-    _system: System,
+    _serving: Serving,
+}
+
+/// What the router serves, kept running while it is probed.
+#[allow(dead_code)] // held, never read
+enum Serving {
+    Robot(Box<(TestWeb, System)>),
+    Fleet(Box<Fleet>),
 }
 
 impl Probe {
@@ -32,16 +40,52 @@ impl Probe {
         let web = start_web(&system).await;
         let operator = web.token(&web.operator).await;
         let viewer = web.token(&web.viewer).await;
-        let peer = SocketAddr::from(([127, 0, 0, 1], 40000));
-        let router = gateway::testing::web::router(web.server.web.clone())
-            .layer(axum::Extension(ConnectInfo(peer)));
+        let router = in_process(&web.server);
         Probe {
             router,
             host: web.server.local_addr.to_string(),
             operator,
             viewer,
-            _web: web,
-            _system: system,
+            _serving: Serving::Robot(Box::new((web, system))),
+        }
+    }
+
+    /// A fleet of a site no gateway has joined yet, on a broker of its own.
+    async fn fleet(name: &str) -> Probe {
+        use gateway::testing::web::users::{random_password, Role, Users};
+        let dir = temp_dir(name);
+        let mut config = web_config(config(&dir), &dir);
+        config.site = Some(SiteConfig {
+            name: "home".into(),
+            robot: Some("fleet".into()),
+            key_file: dir.join("site-key"),
+            command_window_ms: 5_000,
+        });
+        let (olga, vic) = (random_password(), random_password());
+        let mut users = Users::load(&config.web.users_file).unwrap();
+        users.add("olga", Role::Operator, &olga).unwrap();
+        users.add("vic", Role::Viewer, &vic).unwrap();
+        users.save().unwrap();
+        let fleet = Fleet::start(config).await.expect("the fleet starts");
+        let client = WebClient::new(fleet.web.local_addr);
+        let operator = client
+            .token(&Login {
+                name: "olga",
+                password: olga,
+            })
+            .await;
+        let viewer = client
+            .token(&Login {
+                name: "vic",
+                password: vic,
+            })
+            .await;
+        Probe {
+            router: in_process(&fleet.web),
+            host: fleet.web.local_addr.to_string(),
+            operator,
+            viewer,
+            _serving: Serving::Fleet(Box::new(fleet)),
         }
     }
 
@@ -87,6 +131,12 @@ impl Probe {
     }
 }
 
+/// The real router of `server`, to call in process, as if from a loopback peer.
+fn in_process(server: &gateway::testing::web::WebServer) -> axum::Router {
+    let peer = SocketAddr::from(([127, 0, 0, 1], 40000));
+    gateway::testing::web::router(server.web.clone()).layer(axum::Extension(ConnectInfo(peer)))
+}
+
 const METHODS: [Method; 5] = [
     Method::GET,
     Method::POST,
@@ -124,20 +174,51 @@ fn manual_paths() -> Vec<String> {
 
 /// A document path with its parameters filled in.
 fn concrete(path: &str) -> String {
-    path.replace("{id}", "1")
+    path.replace("{id}", "1").replace("{robot}", "kitchen")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn r_no_manual_the_router_answers_no_command_but_start_and_stop() {
     let _turn = my_turn().await;
     let probe = Probe::start("router-no-manual").await;
+    only_start_and_stop(&probe, [route::CLEAN_START, route::CLEAN_STOP]).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_no_manual_the_fleet_router_answers_no_command_but_start_and_stop_of_a_robot() {
+    let _turn = my_turn().await;
+    let probe = Probe::fleet("router-fleet-no-manual").await;
+    only_start_and_stop(&probe, [route::FLEET_START, route::FLEET_STOP]).await;
+    // Nor does it route one robot's commands of a gateway's API, or robot commands by another
+    // name under a robot.
+    for path in [route::CLEAN_START, route::CLEAN_STOP] {
+        let (status, _) = probe.call(Method::POST, path, Some(&probe.operator)).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{path}");
+    }
+    for verb in ["forward", "left", "move", "drive", "manual"] {
+        let path = format!("/api/fleet/robots/kitchen/{verb}");
+        for method in METHODS {
+            let (status, body) = probe
+                .call(method.clone(), &path, Some(&probe.operator))
+                .await;
+            assert!(
+                status == StatusCode::NOT_FOUND || status == StatusCode::METHOD_NOT_ALLOWED,
+                "{method} {path} is routed ({status}: {body})"
+            );
+        }
+    }
+}
+
+/// Asserts that the router's documented commands are `allowed` and that nothing else a manual
+/// control could be called, by any method, is routed.
+async fn only_start_and_stop(probe: &Probe, allowed: [&str; 2]) {
     let documented = probe.documented().await;
     let commands: Vec<&str> = documented
         .iter()
         .filter(|(m, p)| *m != Method::GET && p != route::LOGIN && p != route::LOGOUT)
         .map(|(_, p)| p.as_str())
         .collect();
-    assert_eq!(commands, [route::CLEAN_START, route::CLEAN_STOP]);
+    assert_eq!(commands, allowed);
 
     let mut paths: Vec<String> = documented.iter().map(|(_, p)| concrete(p)).collect();
     paths.extend(manual_paths());
@@ -171,6 +252,25 @@ async fn r_no_manual_the_router_answers_no_command_but_start_and_stop() {
 async fn r_auth_every_route_but_health_and_login_wants_a_current_token() {
     let _turn = my_turn().await;
     let probe = Probe::start("router-auth").await;
+    every_route_wants_a_token(&probe).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_auth_every_fleet_route_but_health_and_login_wants_a_current_token() {
+    let _turn = my_turn().await;
+    let probe = Probe::fleet("router-fleet-auth").await;
+    every_route_wants_a_token(&probe).await;
+    // A viewer reads the site and commands nothing.
+    let (status, _) = probe
+        .call(Method::GET, route::FLEET_ROBOTS, Some(&probe.viewer))
+        .await;
+    assert_eq!(status, StatusCode::OK);
+    let start = concrete(route::FLEET_START);
+    let (status, body) = probe.call(Method::POST, &start, Some(&probe.viewer)).await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+}
+
+async fn every_route_wants_a_token(probe: &Probe) {
     // Metrics answer by `[web] metrics` (loopback here); the WebSocket takes its token in the
     // upgrade or in its first message, which the WebSocket tests cover.
     let open = [route::HEALTH, route::LOGIN, route::METRICS, route::WS];

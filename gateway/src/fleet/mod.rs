@@ -62,6 +62,11 @@ impl FleetHandle {
         &self.site
     }
 
+    /// The roster as it changes.
+    pub(crate) fn roster(&self) -> watch::Receiver<Roster> {
+        self.roster.clone()
+    }
+
     /// A card per robot heard of.
     pub(crate) fn cards(&self) -> Vec<FleetRobot> {
         self.roster.borrow().cards()
@@ -169,6 +174,13 @@ async fn run(
                         tracing::warn!(max = roster::MAX_ROBOTS, "a robot past the site's limit ignored");
                     }
                     (Applied::Answer, roster::SiteMessage::Answer { robot, answer }) => {
+                        let answer = match answer.open(&robot, &key) {
+                            Ok(answer) => answer,
+                            Err(why) => {
+                                tracing::warn!(%robot, %why, "an answer ignored");
+                                continue;
+                            }
+                        };
                         // Only the robot the command went to answers it.
                         let ours = pending
                             .get(&answer.request)

@@ -95,9 +95,16 @@ pub(crate) struct OwnRobot {
     pub(crate) updates: ws::Updates,
 }
 
+/// A fleet's site, as its handlers use it.
+pub(crate) struct OwnFleet {
+    pub(crate) fleet: FleetHandle,
+    /// The overview's changes, encoded once for every WebSocket client.
+    pub(crate) updates: ws::Updates,
+}
+
 pub(crate) enum Serving {
     Robot(OwnRobot),
-    Fleet(FleetHandle),
+    Fleet(OwnFleet),
 }
 
 /// What every handler shares: the users, tokens, throttles and caps are one code path for a
@@ -134,8 +141,16 @@ impl Web {
     /// The site a fleet follows; a gateway has none.
     pub(crate) fn fleet(&self) -> Result<&FleetHandle, errors::ApiError> {
         match &self.serving {
-            Serving::Fleet(fleet) => Ok(fleet),
+            Serving::Fleet(own) => Ok(&own.fleet),
             Serving::Robot(_) => Err(errors::ApiError::NotFound("this is not a fleet".into())),
+        }
+    }
+
+    /// What the live WebSocket sends: the robot's state, or the fleet's overview.
+    pub(crate) fn updates(&self) -> &ws::Updates {
+        match &self.serving {
+            Serving::Robot(own) => &own.updates,
+            Serving::Fleet(own) => &own.updates,
         }
     }
 }
@@ -223,7 +238,10 @@ pub(crate) fn prepare(
             updates: ws::Updates::spawn(app.clone(), closing.clone()),
             app,
         }),
-        Backend::Fleet(fleet) => Serving::Fleet(fleet),
+        Backend::Fleet(fleet) => Serving::Fleet(OwnFleet {
+            updates: ws::Updates::spawn_fleet(fleet.clone(), closing.clone()),
+            fleet,
+        }),
     };
     let state = Web {
         serving,

@@ -22,17 +22,21 @@
 use super::tokens::Claims;
 use super::Web;
 use crate::app::{AppHandle, Published};
+use crate::fleet::FleetHandle;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
 use axum::http::{header, HeaderMap};
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
-use shared::api::{route, ClientMessage, ErrorCode, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
+use shared::api::{
+    route, ClientMessage, ErrorCode, FleetRobot, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX,
+};
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
-use tokio::sync::broadcast;
 use tokio::sync::broadcast::error::RecvError;
 use tokio::sync::mpsc::{self, error::TrySendError};
+use tokio::sync::{broadcast, watch};
 use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
@@ -135,13 +139,30 @@ fn snapshot(published: &Published) -> Option<Frame> {
     })
 }
 
-/// The application's updates, each encoded once for every client: with a thousand clients,
-/// encoding per client would cost a thousand times as much.
+/// The updates of what this server serves, each encoded once for every client: with a
+/// thousand clients, encoding per client would cost a thousand times as much.
 #[derive(Clone, Debug)]
 pub struct Updates {
-    app: AppHandle,
+    latest: Latest,
     encoded: broadcast::Sender<Arc<(u64, Frame)>>,
 }
+
+/// The encoded updates, each with its sequence number.
+type Encoded = broadcast::Receiver<Arc<(u64, Frame)>>;
+
+/// Where a client's first message comes from.
+#[derive(Clone, Debug)]
+enum Latest {
+    /// A gateway's own robot: its state, encoded when a client comes.
+    Robot(AppHandle),
+    /// A fleet's overview, encoded at every change (it is small).
+    Fleet(watch::Receiver<Arc<(u64, Frame)>>),
+}
+
+/// The shortest time between two frames of a fleet's overview: every change of every robot in
+/// that time goes out in one frame, so a site of fifty robots costs each viewer at most a few
+/// frames a second, not one per state each robot publishes.
+pub(crate) const FLEET_FRAME_EVERY: Duration = Duration::from_millis(100);
 
 impl Updates {
     /// Starts the encoder; it ends with `stop` or the application.
@@ -174,13 +195,93 @@ impl Updates {
                 }
             }
         });
-        Updates { app, encoded }
+        Updates {
+            latest: Latest::Robot(app),
+            encoded,
+        }
     }
 
-    /// Encoded updates from now on and the state they start from (as [`AppHandle::subscribe`]).
-    fn subscribe(&self) -> (broadcast::Receiver<Arc<(u64, Frame)>>, Arc<Published>) {
+    /// Starts the encoder of a fleet's overview: a [`ServerMessage::Fleet`] for a client that
+    /// comes, then a [`ServerMessage::Robots`] with the cards that changed, at most one every
+    /// [`FLEET_FRAME_EVERY`]. It ends with `stop` or the fleet.
+    pub(crate) fn spawn_fleet(fleet: FleetHandle, stop: CancellationToken) -> Updates {
+        let (encoded, _) = broadcast::channel(crate::app::UPDATE_BACKLOG);
+        let site = fleet.site().to_owned();
+        let overview = move |seq: u64, robots: Vec<FleetRobot>| {
+            Frame::encode(&ServerMessage::Fleet {
+                seq,
+                site: site.clone(),
+                robots,
+            })
+        };
+        let mut roster = fleet.roster();
+        let cards = roster.borrow_and_update().cards();
+        let mut last: BTreeMap<String, FleetRobot> = cards
+            .iter()
+            .map(|card| (card.robot.clone(), card.clone()))
+            .collect();
+        let first = overview(0, cards).unwrap_or(Frame(Utf8Bytes::from_static("{}")));
+        let (latest_tx, latest) = watch::channel(Arc::new((0, first)));
+        let sender = encoded.clone();
+        tokio::spawn(async move {
+            let mut seq = 0;
+            // A change after a quiet spell goes out as it comes; a burst after it waits its turn.
+            let mut next_at = Instant::now();
+            loop {
+                tokio::select! {
+                    _ = stop.cancelled() => break,
+                    changed = roster.changed() => if changed.is_err() { break },
+                }
+                tokio::select! {
+                    _ = stop.cancelled() => break,
+                    _ = tokio::time::sleep_until(next_at) => {}
+                }
+                let cards = roster.borrow_and_update().cards();
+                let changed: Vec<FleetRobot> = cards
+                    .iter()
+                    .filter(|card| last.get(&card.robot) != Some(*card))
+                    .cloned()
+                    .collect();
+                if changed.is_empty() {
+                    continue;
+                }
+                seq += 1;
+                next_at = Instant::now() + FLEET_FRAME_EVERY;
+                for card in &changed {
+                    last.insert(card.robot.clone(), card.clone());
+                }
+                if let Some(frame) = overview(seq, cards) {
+                    latest_tx.send_replace(Arc::new((seq, frame)));
+                }
+                let update = ServerMessage::Robots {
+                    seq,
+                    robots: changed,
+                };
+                if let Some(frame) = Frame::encode(&update) {
+                    sender.send(Arc::new((seq, frame))).ok();
+                }
+            }
+        });
+        Updates {
+            latest: Latest::Fleet(latest),
+            encoded,
+        }
+    }
+
+    /// Encoded updates from now on, and the first message: what they start from, with its
+    /// sequence number.
+    fn subscribe(&self) -> Option<(Encoded, u64, Frame)> {
         let receiver = self.encoded.subscribe();
-        (receiver, self.app.state())
+        match &self.latest {
+            Latest::Robot(app) => {
+                let published = app.state();
+                Some((receiver, published.seq, snapshot(&published)?))
+            }
+            Latest::Fleet(latest) => {
+                let latest = latest.borrow().clone();
+                Some((receiver, latest.0, latest.1.clone()))
+            }
+        }
     }
 }
 
@@ -188,9 +289,7 @@ impl Updates {
 /// the broadcast has left this client behind, the missed updates are dropped and a fresh
 /// snapshot goes in as soon as there is room. Ends when the queue's receiver goes or `stop`.
 pub async fn feed(updates: Updates, queue: mpsc::Sender<Frame>, stop: CancellationToken) {
-    let (mut receiver, first) = updates.subscribe();
-    let mut last = first.seq;
-    let Some(frame) = snapshot(&first) else {
+    let Some((mut receiver, mut last, frame)) = updates.subscribe() else {
         return;
     };
     if queue.send(frame).await.is_err() {
@@ -206,12 +305,11 @@ pub async fn feed(updates: Updates, queue: mpsc::Sender<Frame>, stop: Cancellati
                     Err(_) => return,
                 },
             };
-            let (fresh, published) = updates.subscribe();
-            let Some(frame) = snapshot(&published) else {
+            let Some((fresh, seq, frame)) = updates.subscribe() else {
                 return;
             };
             receiver = fresh;
-            last = published.seq;
+            last = seq;
             permit.send(frame);
             behind = false;
             continue;
@@ -419,9 +517,7 @@ async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry) {
     let stop = web.closing.child_token();
     let (queue, mut queued) = mpsc::channel::<Frame>(config.ws_queue);
     let (control, mut controls) = mpsc::channel::<Message>(8);
-    // Only a gateway routes its live view; a fleet has no robot of its own to feed.
-    let Ok(own) = web.own() else { return };
-    tokio::spawn(feed(own.updates.clone(), queue, stop.clone()));
+    tokio::spawn(feed(web.updates().clone(), queue, stop.clone()));
     let writer_stop = stop.clone();
     let mut writer = tokio::spawn(async move {
         loop {
