@@ -160,7 +160,7 @@ impl Config {
             .map_err(|e| ConfigError::Load(Box::new(e)))?;
         config.validate()?;
         config.place_data();
-        Ok(config)
+        Ok(config.on_site())
     }
 
     /// The files a gateway from before `data_dir` kept in the current folder that are still
@@ -202,6 +202,44 @@ impl Config {
                 *path = dir.join(&*path);
             }
         }
+    }
+
+    /// On a site, the device topics left at their defaults become the robot's own, under
+    /// `ddr/<site>/<robot>/` (`sensors/thermometer`, `sensors/clock`, `lamp/ctrl`, `state`):
+    /// gateways sharing the site's broker would otherwise read each other's thermometers and
+    /// clocks, blink each other's mock lamps and overwrite each other's retained state. A topic
+    /// set by hand stays as set.
+    pub(crate) fn on_site(mut self) -> Config {
+        let Some(site) = &self.site else {
+            return self;
+        };
+        let base = site.topic_base();
+        let own = |topic: &mut String, default: String, leaf: &str| {
+            if *topic == default {
+                *topic = format!("{base}/{leaf}");
+            }
+        };
+        own(
+            &mut self.sensors.temperature_topic,
+            SensorsConfig::default().temperature_topic,
+            "sensors/thermometer",
+        );
+        own(
+            &mut self.sensors.clock_topic,
+            SensorsConfig::default().clock_topic,
+            "sensors/clock",
+        );
+        own(
+            &mut self.lamp.control_topic,
+            LampConfig::default().control_topic,
+            "lamp/ctrl",
+        );
+        own(
+            &mut self.cleaning.state_topic,
+            CleaningConfig::default().state_topic,
+            "state",
+        );
+        self
     }
 
     /// Checks what serde cannot.
@@ -270,6 +308,31 @@ impl Config {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn on_a_site_the_default_device_topics_become_the_robots_own() {
+        let mut config = Config::default();
+        config.sensors.clock_topic = "house/clock".into();
+        assert_eq!(config.clone().on_site(), config, "no site: nothing moves");
+        config.site = Some(SiteConfig {
+            name: "home".into(),
+            robot: Some("kitchen".into()),
+            key_file: "site-key".into(),
+            command_window_ms: 5_000,
+        });
+        let scoped = config.on_site();
+        assert_eq!(
+            scoped.sensors.temperature_topic,
+            "ddr/home/kitchen/sensors/thermometer"
+        );
+        assert_eq!(
+            scoped.sensors.clock_topic, "house/clock",
+            "set by hand: kept"
+        );
+        assert_eq!(scoped.lamp.control_topic, "ddr/home/kitchen/lamp/ctrl");
+        assert_eq!(scoped.cleaning.state_topic, "ddr/home/kitchen/state");
+        assert_eq!(scoped.clone().on_site(), scoped, "once is enough");
+    }
+
     use super::*;
     use shared::TimeOfDay;
 

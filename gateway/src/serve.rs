@@ -178,6 +178,7 @@ pub struct System {
 impl System {
     /// Starts every part the configuration asks for. Must run inside a tokio runtime.
     pub async fn start(config: Config) -> anyhow::Result<System> {
+        let config = config.on_site();
         config.validate()?;
         // First: a history that cannot be opened stops the start before anything runs.
         let history = if config.history.enabled {
@@ -285,8 +286,14 @@ impl System {
         // blinker, which pass them on before they end; the history writes what the app
         // queued once the app has dropped its end of the queue.
         let site = match &config.site {
-            Some(site) => crate::site::spawn(site, &mqtt, app.clone(), shutdown.child_token())
-                .context("cannot join the site")?,
+            Some(site) => crate::site::spawn(
+                site,
+                &config.cleaning.state_topic,
+                &mqtt,
+                app.clone(),
+                shutdown.child_token(),
+            )
+            .context("cannot join the site")?,
             None => Vec::new(),
         };
         let mut last_words = vec![

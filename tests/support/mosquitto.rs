@@ -42,15 +42,22 @@ pub struct Mosquitto {
 }
 
 impl Mosquitto {
-    /// Starts mosquitto and waits until it says it is running (its log line, not a delay).
+    /// Starts mosquitto, taking anyone, and waits until it says it is running (its log line,
+    /// not a delay).
     pub fn start(binary: &Path, port: u16) -> Self {
+        Self::start_with(binary, port, |_| "allow_anonymous true\n".to_owned())
+    }
+
+    /// Starts mosquitto with the settings `settings` writes for its folder (logins, ACLs).
+    pub fn start_with(binary: &Path, port: u16, settings: impl FnOnce(&Path) -> String) -> Self {
         let dir = std::env::temp_dir().join(format!("ddr-mosquitto-{}-{port}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let config = dir.join("mosquitto.conf");
+        let settings = settings(&dir);
         std::fs::write(
             &config,
             format!(
-                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nlog_dest stderr\nlog_type error\nlog_type warning\nlog_type notice\nlog_type information\n"
+                "listener {port} 127.0.0.1\n{settings}persistence false\nlog_dest stderr\nlog_type error\nlog_type warning\nlog_type notice\nlog_type information\n"
             ),
         )
         .unwrap();
@@ -79,6 +86,29 @@ impl Mosquitto {
             .recv_timeout(GUARD)
             .expect("mosquitto did not report running");
         Mosquitto { child, dir, port }
+    }
+
+    /// Writes a password file at `path` for `users` (name, password), with mosquitto's own
+    /// `mosquitto_passwd`, which hashes them as the broker expects.
+    pub fn password_file(path: &Path, users: &[(&str, &str)]) {
+        let tool = ["/usr/bin/mosquitto_passwd", "/usr/sbin/mosquitto_passwd"]
+            .into_iter()
+            .map(PathBuf::from)
+            .find(|p| p.is_file())
+            .unwrap_or_else(|| PathBuf::from("mosquitto_passwd"));
+        for (i, (user, password)) in users.iter().enumerate() {
+            let mut command = Command::new(&tool);
+            if i == 0 {
+                command.arg("-c");
+            }
+            let status = command
+                .arg("-b")
+                .arg(path)
+                .args([user, password])
+                .status()
+                .expect("mosquitto_passwd runs");
+            assert!(status.success(), "mosquitto_passwd {user}");
+        }
     }
 
     pub fn address(&self) -> BrokerAddress {

@@ -331,3 +331,227 @@ async fn fleet_a_robot_killed_shows_offline_by_its_last_will() {
     .await;
     fleet.shutdown().await;
 }
+
+/// Who may do what on a site's mosquitto: each gateway (its user named after its robot) writes
+/// its own subtree but its command topic, and reads its command, sensor and lamp topics; the
+/// fleet reads the site and writes commands. `%u` is the user's name.
+const SITE_ACL: &str = "\
+user fleet
+topic deny ddr/home/fleet/#
+topic read ddr/home/#
+topic write ddr/home/+/command
+
+user kitchen
+topic read ddr/home/kitchen/command
+
+user hall
+topic read ddr/home/hall/command
+
+pattern deny ddr/home/%u/command/#
+pattern read ddr/home/%u/sensors/#
+pattern read ddr/home/%u/lamp/#
+pattern write ddr/home/%u/#
+";
+
+/// A session on `broker` logged in as `user`, subscribed to `topics`.
+fn session_as(
+    broker: &gateway::testing::mqtt::BrokerAddress,
+    user: &str,
+    password: &str,
+    topics: &[&str],
+    end: &tokio_util::sync::CancellationToken,
+) -> gateway::testing::mqtt::MqttSession {
+    use gateway::testing::mqtt::{Mqtt, MqttConfig};
+    let mut config = MqttConfig::default();
+    config.username = Some(user.into());
+    config.password = Some(password.into());
+    let mqtt = Mqtt::new(&config, broker.clone()).unwrap();
+    mqtt.session(
+        user,
+        topics.iter().map(|t| t.to_string()).collect(),
+        end.clone(),
+    )
+}
+
+/// The messages a session gets until one on `marker`: what was delivered before it.
+async fn until_marker(
+    session: &mut gateway::testing::mqtt::MqttSession,
+    marker: &str,
+) -> Vec<gateway::testing::mqtt::Message> {
+    within(&format!("the marker on {marker}"), async {
+        let mut before = Vec::new();
+        loop {
+            let message = session.messages.recv().await.expect("the session runs");
+            if message.topic == marker {
+                return before;
+            }
+            before.push(message);
+        }
+    })
+    .await
+}
+
+/// A site on a real mosquitto with a password file and an ACL file, as a careful site's would
+/// be: START and STOP through the fleet reach the right robot, and a gateway that is broken into
+/// cannot pass for another (its state, its presence, its commands) nor read another's commands.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_on_mosquitto_with_acls_a_gateway_writes_only_its_own_subtree() {
+    let Some(binary) = mosquitto_or_skip("the fleet on mosquitto with ACLs") else {
+        return;
+    };
+    let _turn = my_turn().await;
+    let dir = temp_dir("fleet-acl");
+    let passwords: Vec<(&str, String)> = ["fleet", "kitchen", "hall"]
+        .into_iter()
+        .map(|user| (user, random_password()))
+        .collect();
+    let password = |user: &str| {
+        passwords
+            .iter()
+            .find(|(u, _)| *u == user)
+            .map(|(_, p)| p.clone())
+            .unwrap()
+    };
+    let mosquitto = Mosquitto::start_with(&binary, free_port(), |folder| {
+        let users: Vec<(&str, &str)> = passwords.iter().map(|(u, p)| (*u, p.as_str())).collect();
+        Mosquitto::password_file(&folder.join("passwd"), &users);
+        std::fs::write(folder.join("acl"), SITE_ACL).unwrap();
+        format!(
+            "allow_anonymous false\npassword_file {}\nacl_file {}\n",
+            folder.join("passwd").display(),
+            folder.join("acl").display()
+        )
+    });
+    let broker = mosquitto.address();
+    let joined = |robot: &str, own: &Path| {
+        let mut config = calm_config(own);
+        config.mqtt.broker = Some(broker.to_string());
+        config.mqtt.username = Some(robot.into());
+        config.mqtt.password = Some(password(robot));
+        config.site = Some(site(&dir, robot));
+        config
+    };
+    let mut gateways = Vec::new();
+    for robot in ["kitchen", "hall"] {
+        let own = dir.join(robot);
+        std::fs::create_dir_all(&own).unwrap();
+        gateways.push(System::start(joined(robot, &own)).await.unwrap());
+    }
+    let (kitchen, hall) = (&gateways[0], &gateways[1]);
+
+    let fleet_dir = dir.join("fleet");
+    std::fs::create_dir_all(&fleet_dir).unwrap();
+    let mut config = web_config(calm_config(&fleet_dir), &fleet_dir);
+    config.mqtt.broker = Some(broker.to_string());
+    config.mqtt.username = Some("fleet".into());
+    config.mqtt.password = Some(password("fleet"));
+    config.site = Some(site(&dir, "fleet"));
+    let operator = Login {
+        name: "olga",
+        password: random_password(),
+    };
+    let mut users = Users::load(&config.web.users_file).unwrap();
+    users
+        .add(operator.name, Role::Operator, &operator.password)
+        .unwrap();
+    users.save().unwrap();
+    let fleet = Fleet::start(config).await.expect("the fleet starts");
+    let web = WebClient::new(fleet.web.local_addr);
+    let olga = web.token(&operator).await;
+    overview_until(&web, &olga, "both robots online through the ACLs", |o| {
+        online(o, "kitchen") == Some(true) && online(o, "hall") == Some(true)
+    })
+    .await;
+    wait_ready(kitchen).await;
+    wait_ready(hall).await;
+
+    // Someone with the kitchen's login tries to pass for the hall, and to listen to it.
+    let end = tokio_util::sync::CancellationToken::new();
+    let mut watcher = session_as(&broker, "fleet", &password("fleet"), &["ddr/home/#"], &end);
+    let mut spy = session_as(
+        &broker,
+        "kitchen",
+        &password("kitchen"),
+        &["ddr/home/hall/command", "ddr/home/kitchen/command"],
+        &end,
+    );
+    let forger = session_as(&broker, "kitchen", &password("kitchen"), &[], &end);
+    for session in [&watcher, &spy] {
+        let mut subscribed = session.subscribed.clone();
+        within("subscribed", subscribed.wait_for(|s| *s))
+            .await
+            .unwrap();
+    }
+    let mut connected = forger.connected.clone();
+    within("the forger connected", connected.wait_for(|c| *c))
+        .await
+        .unwrap();
+    let mut forged_state = serde_json::to_value(&hall.app.state().state).unwrap();
+    forged_state["run"]["phase"] = "cleaning".into();
+    forged_state["run"]["started_by"] = "mallory".into();
+    let forged_state = serde_json::to_vec(&forged_state).unwrap();
+    for (topic, payload, retain) in [
+        ("ddr/home/hall/state", forged_state.clone(), true),
+        ("ddr/home/hall/presence", b"offline".to_vec(), true),
+        ("ddr/home/hall/command", b"{\"mallory\":1}".to_vec(), false),
+        (
+            "ddr/home/kitchen/command",
+            b"{\"mallory\":2}".to_vec(),
+            false,
+        ),
+    ] {
+        assert!(forger.publisher.publish_reliably(topic, payload, retain));
+    }
+    // Its own subtree it may write: the marker after the forgeries, in the same order.
+    assert!(forger
+        .publisher
+        .publish_reliably("ddr/home/kitchen/marker", "m", false));
+    let seen = until_marker(&mut watcher, "ddr/home/kitchen/marker").await;
+    for message in &seen {
+        let text = String::from_utf8_lossy(&message.payload);
+        assert!(
+            !text.contains("mallory") && (!message.topic.contains("hall") || text != "offline"),
+            "a forgery passed the ACL: {} {text}",
+            message.topic
+        );
+    }
+    let overview = overview_until(&web, &olga, "the hall as it is", |o| {
+        online(o, "hall") == Some(true)
+    })
+    .await;
+    let card = overview.robots.iter().find(|r| r.robot == "hall").unwrap();
+    assert_eq!(card.phase, Some(Phase::Idle), "the hall's card is its own");
+
+    // START for the hall reaches the hall, and the kitchen's login cannot read it; the kitchen's
+    // own command, sent after, marks the end of what the spy could have seen.
+    let started = web.post("/api/fleet/robots/hall/start", Some(&olga)).await;
+    assert_eq!(started.status(), 202);
+    wait_for(hall, "the hall cleaning", |s| {
+        s.run.phase == Phase::Cleaning
+    })
+    .await;
+    assert_eq!(kitchen.app.state().state.run.phase, Phase::Idle);
+    let stopped = web
+        .post("/api/fleet/robots/kitchen/stop", Some(&olga))
+        .await;
+    assert_eq!(
+        error_code(stopped, 409).await.error,
+        ErrorCode::NotRunning,
+        "the kitchen answers through the ACLs too"
+    );
+    let seen = until_marker(&mut spy, "ddr/home/kitchen/command").await;
+    assert!(
+        seen.iter().all(|m| m.topic != "ddr/home/hall/command"),
+        "the kitchen's login read the hall's command"
+    );
+    let stopped = web.post("/api/fleet/robots/hall/stop", Some(&olga)).await;
+    assert_eq!(stopped.status(), 202);
+    wait_ended(hall).await;
+
+    end.cancel();
+    drop(web);
+    fleet.shutdown().await;
+    for gateway in gateways {
+        gateway.shutdown().await;
+    }
+}

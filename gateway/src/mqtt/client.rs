@@ -89,14 +89,9 @@ impl Mqtt {
         self
     }
 
-    /// The client options for one connection to the first node, named
-    /// `{prefix}-{suffix}-{pid}-{serial}`: unique, so two gateways (or two tasks) never kick each
-    /// other off a shared broker.
-    pub(crate) fn options(&self, client_id_suffix: &str) -> MqttOptions {
-        self.options_at(&self.client_id(client_id_suffix), 0)
-    }
-
-    fn client_id(&self, client_id_suffix: &str) -> String {
+    /// A client id `{prefix}-{suffix}-{pid}-{serial}`: unique, so two gateways (or two tasks)
+    /// never kick each other off a shared broker.
+    pub(crate) fn client_id(&self, client_id_suffix: &str) -> String {
         let serial = CLIENT_SERIAL.fetch_add(1, Ordering::Relaxed);
         format!(
             "{}-{}-{}-{}",
@@ -247,7 +242,10 @@ impl Mqtt {
     /// does not race its registration (which rumqttd would log as an error). The embedded
     /// broker's readiness probe.
     pub(crate) async fn answers(&self) -> Result<(), MqttError> {
-        let (client, mut eventloop) = AsyncClient::new(self.options("ready"), REQUEST_CAPACITY);
+        let (client, mut eventloop) = AsyncClient::new(
+            self.options_at(&self.client_id("ready"), 0),
+            REQUEST_CAPACITY,
+        );
         let no_answer = |what: String| MqttError::NoAnswer(what);
         let mut subscribed = false;
         loop {

@@ -164,8 +164,8 @@ mod tests {
             BrokerAddress::parse("mqtt://h:1").unwrap(),
         )
         .unwrap();
-        let a = mqtt.options("sensors").client_id();
-        let b = mqtt.options("sensors").client_id();
+        let a = mqtt.client_id("sensors");
+        let b = mqtt.client_id("sensors");
         assert!(a.starts_with("ddr-sensors-"), "{a}");
         assert_ne!(a, b);
     }

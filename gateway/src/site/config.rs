@@ -67,6 +67,11 @@ impl SiteConfig {
     }
 
     /// This robot's name: the configured one, else the host's (made a topic level), else `ddr`.
+    /// Where this robot's topics live: `ddr/<site>/<robot>`.
+    pub(crate) fn topic_base(&self) -> String {
+        topic_base(&self.name, &self.robot_name())
+    }
+
     pub(crate) fn robot_name(&self) -> String {
         if let Some(robot) = &self.robot {
             return robot.clone();
@@ -93,6 +98,11 @@ impl SiteConfig {
             name
         }
     }
+}
+
+/// The subtree of `robot` on `site`.
+pub(crate) fn topic_base(site: &str, robot: &str) -> String {
+    format!("ddr/{site}/{robot}")
 }
 
 #[cfg(test)]

@@ -43,7 +43,7 @@ pub struct Topics {
 
 impl Topics {
     pub fn new(site: &str, robot: &str) -> Topics {
-        let base = format!("ddr/{site}/{robot}");
+        let base = config::topic_base(site, robot);
         Topics {
             presence: format!("{base}/presence"),
             state: format!("{base}/state"),
@@ -90,6 +90,7 @@ const LAST_WAIT: Duration = Duration::from_secs(2);
 /// Both end at `shutdown`, the presence saying `offline` first.
 pub(crate) fn spawn(
     config: &SiteConfig,
+    state_topic: &str,
     mqtt: &Mqtt,
     app: AppHandle,
     shutdown: CancellationToken,
@@ -98,12 +99,16 @@ pub(crate) fn spawn(
     let robot = config.robot_name();
     let topics = Topics::new(&config.name, &robot);
     tracing::info!(site = %config.name, %robot, "joining the site");
-    let state = crate::observers::spawn_state_topic(
-        mqtt,
-        topics.state.clone(),
-        app.clone(),
-        shutdown.clone(),
-    );
+    let mut tasks = Vec::new();
+    // The gateway's own state topic is the site's unless it was set elsewhere by hand.
+    if state_topic != topics.state {
+        tasks.push(crate::observers::spawn_state_topic(
+            mqtt,
+            topics.state.clone(),
+            app.clone(),
+            shutdown.clone(),
+        ));
+    }
     let verifier = Verifier::new(key, &robot, config.command_window_ms);
     // The answers' key: the verifier keeps its own copy.
     let key = load_or_create_key(&config.key_file)?;
@@ -116,7 +121,8 @@ pub(crate) fn spawn(
         app,
         shutdown,
     ));
-    Ok(vec![state, presence])
+    tasks.push(presence);
+    Ok(tasks)
 }
 
 async fn run(
