@@ -2,6 +2,7 @@
 //! fleet reach the robot named and only it, by the user's role for that robot; a refused
 //! START comes back with the robot's own reasons, and a robot that leaves shows offline.
 
+use crate::support::nats::{nats_or_skip, NatsCluster};
 use crate::support::*;
 use gateway::testing::fleet::Fleet;
 use gateway::testing::mqtt::start_embedded_broker;
@@ -554,4 +555,182 @@ async fn fleet_on_mosquitto_with_acls_a_gateway_writes_only_its_own_subtree() {
     for gateway in gateways {
         gateway.shutdown().await;
     }
+}
+
+/// A site on a three-node NATS cluster (MQTT with JetStream, streams on all three nodes): two
+/// gateways and the fleet on the first node; the node is killed with SIGKILL; every connection
+/// moves to the next node by itself, START and STOP still reach the right robot, and what was
+/// retained on the dead node is still read from the others.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
+    let Some(binary) = nats_or_skip("the fleet on a NATS cluster") else {
+        return;
+    };
+    let _turn = my_turn().await;
+    let dir = temp_dir("fleet-nats");
+    let mut cluster = NatsCluster::start(&binary, &dir.join("nats")).await;
+    let (first, failover) = cluster.starting_at(0);
+    let on_cluster = |mut config: gateway::testing::config::Config| {
+        config.mqtt.broker = Some(first.clone());
+        config.mqtt.failover = failover.clone();
+        config
+    };
+    let mut gateways = Vec::new();
+    for robot in ["kitchen", "hall"] {
+        let own = dir.join(robot);
+        std::fs::create_dir_all(&own).unwrap();
+        let mut config = on_cluster(calm_config(&own));
+        config.site = Some(site(&dir, robot));
+        gateways.push(System::start(config).await.unwrap());
+    }
+    let (kitchen, hall) = (&gateways[0], &gateways[1]);
+    let fleet_dir = dir.join("fleet");
+    std::fs::create_dir_all(&fleet_dir).unwrap();
+    let mut config = on_cluster(web_config(calm_config(&fleet_dir), &fleet_dir));
+    config.site = Some(site(&dir, "fleet"));
+    let operator = Login {
+        name: "olga",
+        password: random_password(),
+    };
+    let mut users = Users::load(&config.web.users_file).unwrap();
+    users
+        .add(operator.name, Role::Operator, &operator.password)
+        .unwrap();
+    users.save().unwrap();
+    let fleet = Fleet::start(config).await.expect("the fleet starts");
+    let web = WebClient::new(fleet.web.local_addr);
+    let olga = web.token(&operator).await;
+    overview_until(&web, &olga, "both robots online on the cluster", |o| {
+        online(o, "kitchen") == Some(true) && online(o, "hall") == Some(true)
+    })
+    .await;
+    wait_ready(kitchen).await;
+    let started = web
+        .post("/api/fleet/robots/kitchen/start", Some(&olga))
+        .await;
+    assert_eq!(started.status(), 202);
+    wait_for(kitchen, "the kitchen cleaning", |s| {
+        s.run.phase == Phase::Cleaning
+    })
+    .await;
+
+    // A robot that is gone for good, retained on the first node only as it dies.
+    let end = tokio_util::sync::CancellationToken::new();
+    let retained = gateway::testing::mqtt::Mqtt::new(
+        &gateway::testing::mqtt::MqttConfig::default(),
+        cluster.address(0),
+    )
+    .unwrap()
+    .session("attic", Vec::new(), end.clone());
+    let mut acked = retained;
+    let mut connected = acked.connected.clone();
+    within("connected to the first node", connected.wait_for(|c| *c))
+        .await
+        .unwrap();
+    assert!(acked
+        .publisher
+        .publish_reliably("ddr/home/attic/presence", "online", true));
+    assert!(acked.acknowledged_by(1, PATIENCE).await);
+    end.cancel();
+
+    let killed_at = wall_ms();
+    cluster.kill(0);
+    // Every connection was on the dead node: the gateways' and the fleet's. Heard from again
+    // after the kill means both ends are on another node.
+    let heard = overview_until(&web, &olga, "both robots heard again after the kill", |o| {
+        o.robots
+            .iter()
+            .filter(|r| r.robot != "attic" && r.seen_ms > killed_at && r.online)
+            .count()
+            == 2
+    })
+    .await;
+    let back = heard
+        .robots
+        .iter()
+        .map(|r| r.seen_ms.saturating_sub(killed_at))
+        .max()
+        .unwrap_or(0);
+    eprintln!("both gateways heard through the cluster {back} ms after the node died");
+    // The nodes left elect new leaders for the streams, and may drop clients meanwhile; the
+    // clients come back by themselves.
+    cluster.settled().await;
+    eprintln!(
+        "the cluster settled {} ms after the node died",
+        wall_ms() - killed_at
+    );
+    overview_until(
+        &web,
+        &olga,
+        "both robots online after the cluster settled",
+        |o| online(o, "kitchen") == Some(true) && online(o, "hall") == Some(true),
+    )
+    .await;
+    assert_eq!(hall.app.state().state.run.phase, Phase::Idle);
+    // The kitchen's run may have ended by itself while its thermometer could not reach it (a
+    // sensor that goes quiet stops a run); then START it again: either way, both commands go
+    // through the nodes that are left.
+    if kitchen.app.state().state.run.phase == Phase::Cleaning {
+        let stopped = web
+            .post("/api/fleet/robots/kitchen/stop", Some(&olga))
+            .await;
+        assert_eq!(
+            stopped.status(),
+            202,
+            "STOP through the nodes that are left"
+        );
+    }
+    wait_ended(kitchen).await;
+    wait_ready(kitchen).await;
+    let started = web
+        .post("/api/fleet/robots/kitchen/start", Some(&olga))
+        .await;
+    assert_eq!(
+        started.status(),
+        202,
+        "START through the nodes that are left"
+    );
+    let stopped = web
+        .post("/api/fleet/robots/kitchen/stop", Some(&olga))
+        .await;
+    assert_eq!(
+        stopped.status(),
+        202,
+        "STOP through the nodes that are left"
+    );
+    wait_ended(kitchen).await;
+
+    // What the dead node took in is still retained on the others.
+    let end = tokio_util::sync::CancellationToken::new();
+    let mut reader = gateway::testing::mqtt::Mqtt::new(
+        &gateway::testing::mqtt::MqttConfig::default(),
+        cluster.address(2),
+    )
+    .unwrap()
+    .session(
+        "reader",
+        vec!["ddr/home/attic/presence".into()],
+        end.clone(),
+    );
+    let message = within(
+        "the attic's retained presence from the third node",
+        reader.messages.recv(),
+    )
+    .await
+    .expect("a message");
+    assert_eq!(&message.payload[..], b"online");
+    end.cancel();
+
+    drop(web);
+    fleet.shutdown().await;
+    for gateway in gateways {
+        gateway.shutdown().await;
+    }
+}
+
+fn wall_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_millis() as u64
 }

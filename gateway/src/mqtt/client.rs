@@ -329,7 +329,7 @@ pub struct MqttSession {
 impl MqttSession {
     /// Waits, for at most `patience`, until the broker has acknowledged `count` QoS 1
     /// publications on this session; whether it has.
-    pub(crate) async fn acknowledged_by(&mut self, count: u64, patience: Duration) -> bool {
+    pub async fn acknowledged_by(&mut self, count: u64, patience: Duration) -> bool {
         let reached = self.acknowledged.wait_for(|n| *n >= count);
         matches!(tokio::time::timeout(patience, reached).await, Ok(Ok(_)))
     }
