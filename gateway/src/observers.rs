@@ -40,8 +40,9 @@ pub(crate) fn spawn_run_counter(
     })
 }
 
-/// How often the state topic may carry a new state.
-const STATE_INTERVAL: Duration = Duration::from_millis(250);
+/// How often the state topic may carry a new state: what a fleet's viewers wait at most for a
+/// change, beside the fleet's own frame interval, while a robot is busy.
+const STATE_INTERVAL: Duration = Duration::from_millis(100);
 
 /// How long the state topic's last publication, at shutdown, may wait for the broker.
 const LAST_STATE_WAIT: Duration = Duration::from_secs(2);

@@ -28,6 +28,18 @@ pub fn nats_or_skip(what: &str) -> Option<PathBuf> {
     binary
 }
 
+/// How long the nodes may take to agree on their streams' leaders, at start or after a node
+/// died.
+const SETTLE_WITHIN: Duration = Duration::from_secs(60);
+
+/// A free port on loopback, for a node's listener.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
 /// Three nodes on loopback; dropped, it kills what is left of them.
 pub struct NatsCluster {
     nodes: Vec<Option<Child>>,
@@ -40,7 +52,7 @@ impl NatsCluster {
     /// first is read on every node: JetStream has its leaders, MQTT works everywhere.
     pub async fn start(binary: &Path, dir: &Path) -> NatsCluster {
         let ports: Vec<[u16; 3]> = (0..3)
-            .map(|_| [super::free_port(), super::free_port(), super::free_port()])
+            .map(|_| [free_port(), free_port(), free_port()])
             .collect();
         let routes: Vec<String> = ports
             .iter()
@@ -85,12 +97,14 @@ impl NatsCluster {
     /// every node that is up: after a node died, the others have elected new JetStream leaders
     /// (a few seconds, in which they may drop MQTT clients).
     pub async fn settled(&self) {
-        super::within("the NATS cluster to serve MQTT on every node up", async {
+        let settle = async {
             while !self.round_trips().await {
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
-        })
-        .await;
+        };
+        tokio::time::timeout(SETTLE_WITHIN, settle)
+            .await
+            .expect("the NATS cluster serves MQTT on every node that is up");
     }
 
     /// The MQTT address of node `i`.
@@ -106,6 +120,11 @@ impl NatsCluster {
             .map(|k| self.address((i + k) % n).to_string())
             .collect();
         (first, rest)
+    }
+
+    /// The nodes' processes that are up.
+    pub fn pids(&self) -> Vec<u32> {
+        self.nodes.iter().flatten().map(Child::id).collect()
     }
 
     /// Kills node `i` with SIGKILL, as a crash would.

@@ -83,6 +83,14 @@ pub fn load_or_create_key(path: &Path) -> Result<SiteKey, SiteError> {
     SiteKey::new(trimmed).ok_or_else(|| err(format!("at least {} bytes", command::MIN_KEY)))
 }
 
+/// How soon after a connection `online` is said once more: a clustered broker whose node has
+/// just died may acknowledge a retained message it could not store (NATS does, while its
+/// streams elect new leaders), and the retained presence would stay `offline`.
+const PRESENCE_RECHECK: Duration = Duration::from_secs(5);
+
+/// How often `online` is said again while connected, for the same reason, later.
+const PRESENCE_EVERY: Duration = Duration::from_secs(60);
+
 /// How long the last presence may wait for the broker at the end.
 const LAST_WAIT: Duration = Duration::from_secs(2);
 
@@ -143,7 +151,15 @@ async fn run(
         end.clone(),
     );
     let _end = end.drop_guard();
+    // When to say `online` again while connected (never, while not).
+    let mut again: Option<tokio::time::Instant> = None;
     loop {
+        let say_again = async {
+            match again {
+                Some(at) => tokio::time::sleep_until(at).await,
+                None => std::future::pending().await,
+            }
+        };
         tokio::select! {
             _ = shutdown.cancelled() => break,
             ready = session.subscribed.changed() => {
@@ -154,7 +170,14 @@ async fn run(
                 // lost what was retained.
                 if *session.subscribed.borrow_and_update() {
                     session.publisher.publish_reliably(&topics.presence, "online", true);
+                    again = Some(tokio::time::Instant::now() + PRESENCE_RECHECK);
+                } else {
+                    again = None;
                 }
+            }
+            _ = say_again => {
+                session.publisher.publish_reliably(&topics.presence, "online", true);
+                again = Some(tokio::time::Instant::now() + PRESENCE_EVERY);
             }
             message = session.messages.recv() => {
                 let Some(message) = message else { break };

@@ -160,9 +160,9 @@ enum Latest {
 }
 
 /// The shortest time between two frames of a fleet's overview: every change of every robot in
-/// that time goes out in one frame, so a site of fifty robots costs each viewer at most a few
+/// that time goes out in one frame, so a site of fifty robots costs each viewer at most twenty
 /// frames a second, not one per state each robot publishes.
-pub(crate) const FLEET_FRAME_EVERY: Duration = Duration::from_millis(100);
+pub(crate) const FLEET_FRAME_EVERY: Duration = Duration::from_millis(50);
 
 impl Updates {
     /// Starts the encoder; it ends with `stop` or the application.

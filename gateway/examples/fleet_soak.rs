@@ -1,0 +1,703 @@
+//! A site under load: N gateways (each a process of its own with the built-in room, in scaled
+//! time), the site's broker, and `ddr fleet` (a process too) with V WebSocket viewers on its
+//! live overview. Every robot is started at once through the fleet; the soak ends when every
+//! run has ended, with one line:
+//!
+//! `robots N completed C view_p50 A ms view_p99 B ms viewers V fleet_mb F gateway_mb G`
+//!
+//! View latency: from the moment a gateway's state changes (its cleaned-tile count, stamped by
+//! the gateway's process as its application publishes it) until a viewer has a frame with it,
+//! over every change and every viewer. `fleet_mb` is the fleet's resident memory at the end,
+//! `gateway_mb` the median of the gateways'. The broker's CPU time and, with
+//! `--kill-broker-node`, how long each gateway took to be heard again go to stderr.
+//!
+//! The broker is a mosquitto of the soak's own, or with `--kill-broker-node` a three-node NATS
+//! cluster (MQTT with JetStream) whose first node, the one every gateway starts on, is killed
+//! with SIGKILL once a third of the tiles are clean.
+//!
+//! `cargo run --release -p gateway --example fleet_soak -- --robots 50 --viewers 1000`
+//! Not part of CI.
+
+use futures_util::StreamExt;
+use gateway::testing::config::Config;
+use gateway::testing::site::SiteConfig;
+use shared::api::{FleetOverview, FleetRobot, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX};
+use shared::state::{EndReason, Phase};
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader, Write};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::Message;
+
+// The test suite's cluster of nats-server processes.
+#[allow(dead_code)] // what the tests use beside it
+#[path = "../../tests/support/nats.rs"]
+mod nats;
+
+/// A site of N gateways and a fleet with V viewers.
+#[derive(clap::Parser)]
+struct Options {
+    #[command(subcommand)]
+    part: Option<Part>,
+    /// How many gateways (robots).
+    #[arg(long, default_value_t = 10)]
+    robots: usize,
+    /// How many WebSocket viewers on the fleet.
+    #[arg(long, default_value_t = 100)]
+    viewers: usize,
+    /// Kill a node of a three-node NATS cluster mid-soak (default: one mosquitto).
+    #[arg(long)]
+    kill_broker_node: bool,
+    /// How much faster than real time the rooms run.
+    #[arg(long, default_value_t = 10.0)]
+    scale: f64,
+    /// Give up after this many seconds.
+    #[arg(long, default_value_t = 900)]
+    secs: u64,
+}
+
+/// The processes the soak starts of itself.
+#[derive(clap::Subcommand)]
+enum Part {
+    /// One gateway: prints `change <cleaned> <wall ms>` as its state changes.
+    Gateway {
+        #[arg(long)]
+        robot: String,
+        #[arg(long)]
+        dir: PathBuf,
+        #[arg(long)]
+        broker: String,
+        #[arg(long)]
+        failover: Vec<String>,
+        #[arg(long)]
+        scale: f64,
+    },
+    /// The fleet: prints `fleet <address>` once it serves.
+    Fleet {
+        #[arg(long)]
+        dir: PathBuf,
+        #[arg(long)]
+        broker: String,
+        #[arg(long)]
+        failover: Vec<String>,
+        #[arg(long)]
+        viewers: usize,
+    },
+}
+
+const SITE: &str = "soak";
+
+fn wall_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+fn rss_mb(pid: u32) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// CPU seconds a process has used (user and system).
+fn cpu_secs(pid: u32) -> f64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return f64::NAN;
+    };
+    let after = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+fn site(dir: &Path, robot: &str) -> SiteConfig {
+    SiteConfig {
+        name: SITE.into(),
+        robot: Some(robot.into()),
+        key_file: dir.join("site-key"),
+        command_window_ms: 5_000,
+    }
+}
+
+fn base_config(dir: &Path, broker: &str, failover: &[String]) -> Config {
+    let mut config = Config {
+        maps_dir: dir.to_path_buf(),
+        ..Config::default()
+    };
+    config.mqtt.broker = Some(broker.to_owned());
+    config.mqtt.failover = failover.to_vec();
+    config.mqtt.credentials_file = dir.join("mqtt-credentials.toml");
+    config
+}
+
+/// A gateway process: its system, and a line for every change of its cleaned-tile count.
+async fn gateway_part(
+    robot: String,
+    dir: PathBuf,
+    broker: String,
+    failover: Vec<String>,
+    scale: f64,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&dir)?;
+    let mut config = base_config(&dir, &broker, &failover);
+    config.time_scale = scale;
+    config.site = Some(site(dir.parent().unwrap_or(&dir), &robot));
+    let system = gateway::testing::serve::System::start(config).await?;
+    let mut watch = system.app.watch();
+    let mut last = None;
+    let stdout = std::io::stdout();
+    let end = tokio::signal::ctrl_c();
+    tokio::pin!(end);
+    loop {
+        tokio::select! {
+            _ = &mut end => break,
+            changed = watch.changed() => if changed.is_err() { break },
+        }
+        let (cleaned, _) = watch.borrow_and_update().state.progress();
+        if last != Some(cleaned) {
+            last = Some(cleaned);
+            writeln!(stdout.lock(), "change {cleaned} {}", wall_ms())?;
+        }
+    }
+    system.shutdown().await;
+    Ok(())
+}
+
+/// The fleet process.
+async fn fleet_part(
+    dir: PathBuf,
+    broker: String,
+    failover: Vec<String>,
+    viewers: usize,
+) -> anyhow::Result<()> {
+    use rand::distributions::{Alphanumeric, DistString};
+    let mut config = base_config(&dir, &broker, &failover);
+    config.site = Some(site(dir.parent().unwrap_or(&dir), "fleet"));
+    config.web.listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    config.web.users_file = dir.join("users.toml");
+    config.web.secret_file = dir.join("jwt-secret");
+    config.web.revoked_file = dir.join("revoked-tokens.json");
+    config.web.jwt_secret = Some(Alphanumeric.sample_string(&mut rand::rngs::OsRng, 64));
+    // Every viewer comes from loopback: make room for them all.
+    config.web.max_ws_clients = viewers + 16;
+    config.web.max_connections = viewers + 64;
+    config.web.max_connections_per_address = viewers + 64;
+    let fleet = gateway::testing::fleet::Fleet::start(config).await?;
+    println!("fleet {}", fleet.web.local_addr);
+    tokio::signal::ctrl_c().await.ok();
+    fleet.shutdown().await;
+    Ok(())
+}
+
+/// A child process of the soak, stopped (SIGINT, as Ctrl-C) when dropped.
+struct Process {
+    child: Child,
+}
+
+impl Process {
+    fn spawn(args: &[String]) -> anyhow::Result<(Process, std::process::ChildStdout)> {
+        let mut child = Command::new(std::env::current_exe()?)
+            .args(args)
+            .env("RUST_LOG", "error")
+            .env("NO_COLOR", "1")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()?;
+        let stdout = child
+            .stdout
+            .take()
+            .ok_or_else(|| anyhow::anyhow!("no stdout"))?;
+        Ok((Process { child }, stdout))
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        // SIGINT: the part shuts down as it would at Ctrl-C; killed if it has not within 10 s.
+        let pid = self.child.id().to_string();
+        Command::new("kill").args(["-INT", &pid]).status().ok();
+        let started = Instant::now();
+        while started.elapsed() < Duration::from_secs(10) {
+            if matches!(self.child.try_wait(), Ok(Some(_))) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.child.kill().ok();
+        self.child.wait().ok();
+    }
+}
+
+/// When each robot's cleaned-tile count reached each value, as its gateway stamped it.
+type Changes = Arc<Mutex<HashMap<(String, usize), u64>>>;
+
+/// What one viewer saw: the arrival (wall ms) of each frame, by sequence number.
+type Arrivals = Vec<(u64, u64)>;
+
+/// One viewer: reads only each frame's head, as cheaply as a socket can be read.
+async fn viewer(
+    addr: SocketAddr,
+    token: String,
+    end: tokio_util::sync::CancellationToken,
+) -> anyhow::Result<Arrivals> {
+    let mut request = format!("ws://{addr}/ws").into_client_request()?;
+    request.headers_mut().insert(
+        "sec-websocket-protocol",
+        format!("{WS_PROTOCOL}, {WS_TOKEN_PREFIX}{token}").parse()?,
+    );
+    let mut config = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default();
+    config.read_buffer_size = 16 * 1024;
+    config.write_buffer_size = 1024;
+    let (mut socket, _) =
+        tokio_tungstenite::connect_async_with_config(request, Some(config), false).await?;
+    let mut arrivals = Vec::new();
+    loop {
+        let message = tokio::select! {
+            _ = end.cancelled() => break,
+            message = socket.next() => message,
+        };
+        let Some(Ok(message)) = message else { break };
+        if let Message::Text(text) = message {
+            if let Some(seq) = robots_seq(&text) {
+                arrivals.push((seq, wall_ms()));
+            }
+        }
+    }
+    Ok(arrivals)
+}
+
+/// The `seq` of a `robots` frame, read from its head: `{"type":"robots","seq":N,...`.
+fn robots_seq(text: &str) -> Option<u64> {
+    let rest = text.strip_prefix(r#"{"type":"robots","seq":"#)?;
+    let digits: &str = &rest[..rest.find(|c: char| !c.is_ascii_digit())?];
+    digits.parse().ok()
+}
+
+/// The probe: decodes every frame, and says which gateway changes (robot, cleaned) each
+/// frame delivered first.
+async fn probe(
+    addr: SocketAddr,
+    token: String,
+    end: tokio_util::sync::CancellationToken,
+) -> anyhow::Result<HashMap<u64, Vec<(String, usize)>>> {
+    let mut request = format!("ws://{addr}/ws").into_client_request()?;
+    request.headers_mut().insert(
+        "sec-websocket-protocol",
+        format!("{WS_PROTOCOL}, {WS_TOKEN_PREFIX}{token}").parse()?,
+    );
+    let (mut socket, _) = tokio_tungstenite::connect_async(request).await?;
+    let mut delivered: HashMap<u64, Vec<(String, usize)>> = HashMap::new();
+    // Each robot's cleaned count as the probe last had it.
+    let mut last: HashMap<String, usize> = HashMap::new();
+    loop {
+        let message = tokio::select! {
+            _ = end.cancelled() => break,
+            message = socket.next() => message,
+        };
+        let Some(Ok(message)) = message else { break };
+        let Message::Text(text) = message else {
+            continue;
+        };
+        match serde_json::from_str::<ServerMessage>(&text) {
+            Ok(ServerMessage::Robots { seq, robots }) => {
+                for card in robots {
+                    let before = last.get(&card.robot).copied().unwrap_or(0);
+                    for cleaned in before + 1..=card.cleaned {
+                        delivered
+                            .entry(seq)
+                            .or_default()
+                            .push((card.robot.clone(), cleaned));
+                    }
+                    last.insert(card.robot, card.cleaned.max(before));
+                }
+            }
+            // The overview first (or after falling behind): what it shows counts from here.
+            Ok(ServerMessage::Fleet { robots, .. }) => {
+                for card in robots {
+                    let before = last.get(&card.robot).copied().unwrap_or(0);
+                    last.insert(card.robot, card.cleaned.max(before));
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(delivered)
+}
+
+fn percentile(sorted: &[u64], p: f64) -> u64 {
+    if sorted.is_empty() {
+        return 0;
+    }
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// The broker: a mosquitto, or a NATS cluster.
+enum Broker {
+    Mosquitto(Child),
+    Nats(nats::NatsCluster),
+}
+
+impl Broker {
+    fn pids(&self) -> Vec<u32> {
+        match self {
+            Broker::Mosquitto(child) => vec![child.id()],
+            Broker::Nats(cluster) => cluster.pids(),
+        }
+    }
+}
+
+impl Drop for Broker {
+    fn drop(&mut self) {
+        if let Broker::Mosquitto(child) = self {
+            child.kill().ok();
+            child.wait().ok();
+        }
+    }
+}
+
+fn start_mosquitto(dir: &Path) -> anyhow::Result<(Broker, String, Vec<String>)> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let config = dir.join("mosquitto.conf");
+    std::fs::write(
+        &config,
+        format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 10000\n"),
+    )?;
+    let binary = ["/usr/sbin/mosquitto", "/usr/bin/mosquitto"]
+        .into_iter()
+        .find(|p| Path::new(p).is_file())
+        .ok_or_else(|| anyhow::anyhow!("mosquitto is not installed"))?;
+    let child = Command::new(binary)
+        .arg("-c")
+        .arg(&config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()?;
+    // Ready when it takes a connection.
+    let started = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        anyhow::ensure!(
+            started.elapsed() < Duration::from_secs(20),
+            "mosquitto did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let broker = format!("mqtt://127.0.0.1:{port}");
+    Ok((Broker::Mosquitto(child), broker, Vec::new()))
+}
+
+async fn soak(o: Options) -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let root = dir.path().to_path_buf();
+    let (mut broker, first, failover) = if o.kill_broker_node {
+        let binary = ["/usr/sbin/nats-server", "/usr/bin/nats-server"]
+            .into_iter()
+            .find(|p| Path::new(p).is_file())
+            .ok_or_else(|| anyhow::anyhow!("nats-server is not installed"))?;
+        let cluster = nats::NatsCluster::start(Path::new(binary), &root.join("nats")).await;
+        let (first, failover) = cluster.starting_at(0);
+        (Broker::Nats(cluster), first, failover)
+    } else {
+        start_mosquitto(&root)?
+    };
+    let broker_cpu_before: f64 = broker.pids().iter().map(|&p| cpu_secs(p)).sum();
+
+    // The fleet, on the second node when there are several: the first one dies.
+    let fleet_dir = root.join("fleet");
+    std::fs::create_dir_all(&fleet_dir)?;
+    let operator = gateway::testing::web::users::random_password();
+    {
+        use gateway::testing::web::users::{Role, Users};
+        let mut users = Users::load(&fleet_dir.join("users.toml"))?;
+        users.add("soak", Role::Operator, &operator)?;
+        users.save()?;
+    }
+    let (fleet_first, fleet_failover) = match &broker {
+        Broker::Nats(cluster) => cluster.starting_at(1),
+        Broker::Mosquitto(_) => (first.clone(), Vec::new()),
+    };
+    let mut args = vec![
+        "fleet".to_owned(),
+        "--dir".into(),
+        fleet_dir.display().to_string(),
+        "--broker".into(),
+        fleet_first,
+        "--viewers".into(),
+        o.viewers.to_string(),
+    ];
+    for node in &fleet_failover {
+        args.extend(["--failover".into(), node.clone()]);
+    }
+    let (fleet, fleet_out) = Process::spawn(&args)?;
+    let mut lines = BufReader::new(fleet_out).lines();
+    let addr: SocketAddr = loop {
+        let line = lines
+            .next()
+            .ok_or_else(|| anyhow::anyhow!("the fleet ended"))??;
+        if let Some(addr) = line.strip_prefix("fleet ") {
+            break addr.parse()?;
+        }
+    };
+    eprintln!("fleet on {addr}");
+
+    // The gateways, each telling its changes.
+    let changes: Changes = Arc::default();
+    let mut gateways = Vec::new();
+    for i in 0..o.robots {
+        let robot = format!("r{i:03}");
+        let mut args = vec![
+            "gateway".to_owned(),
+            "--robot".into(),
+            robot.clone(),
+            "--dir".into(),
+            root.join(&robot).display().to_string(),
+            "--broker".into(),
+            first.clone(),
+            "--scale".into(),
+            o.scale.to_string(),
+        ];
+        for node in &failover {
+            args.extend(["--failover".into(), node.clone()]);
+        }
+        let (part, out) = Process::spawn(&args)?;
+        let changes = changes.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines() {
+                let Ok(line) = line else { break };
+                let mut words = line.split_whitespace();
+                if let (Some("change"), Some(cleaned), Some(at)) =
+                    (words.next(), words.next(), words.next())
+                {
+                    if let (Ok(cleaned), Ok(at)) = (cleaned.parse(), at.parse()) {
+                        if let Ok(mut c) = changes.lock() {
+                            c.entry((robot.clone(), cleaned)).or_insert(at);
+                        }
+                    }
+                }
+            }
+        });
+        gateways.push(part);
+    }
+
+    let http = reqwest::Client::new();
+    let base = format!("http://{addr}");
+    let login: shared::api::LoginResponse = http
+        .post(format!("{base}/api/login"))
+        .json(&serde_json::json!({"username": "soak", "password": operator}))
+        .send()
+        .await?
+        .error_for_status()?
+        .json()
+        .await?;
+    let token = login.token;
+    let overview = || async {
+        let response = http
+            .get(format!("{base}/api/fleet/robots"))
+            .bearer_auth(&token)
+            .send()
+            .await?;
+        anyhow::Ok(response.json::<FleetOverview>().await?)
+    };
+    let deadline = Instant::now() + Duration::from_secs(o.secs);
+    loop {
+        let seen = overview().await?;
+        let online = seen.robots.iter().filter(|r| r.online).count();
+        if online == o.robots {
+            break;
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "only {online} robots came online"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    eprintln!("{} robots online", o.robots);
+
+    // The viewers, and the probe that knows what each frame delivered.
+    let end = tokio_util::sync::CancellationToken::new();
+    let probe_task = tokio::spawn(probe(addr, token.clone(), end.clone()));
+    let mut viewers = Vec::new();
+    for _ in 0..o.viewers {
+        viewers.push(tokio::spawn(viewer(addr, token.clone(), end.clone())));
+        // A thousand handshakes at once would be a test of the accept queue, not of views.
+        tokio::task::yield_now().await;
+    }
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    eprintln!("{} viewers connected", o.viewers);
+
+    // Every robot at once.
+    let started = Instant::now();
+    let mut starts = Vec::new();
+    for i in 0..o.robots {
+        let (http, base, token) = (http.clone(), base.clone(), token.clone());
+        starts.push(tokio::spawn(async move {
+            let robot = format!("r{i:03}");
+            loop {
+                let response = http
+                    .post(format!("{base}/api/fleet/robots/{robot}/start"))
+                    .bearer_auth(&token)
+                    .send()
+                    .await?;
+                match response.status().as_u16() {
+                    202 => return anyhow::Ok(()),
+                    // Not ready yet (its sensors' first readings), or busy: again soon.
+                    409 | 422 | 503 => tokio::time::sleep(Duration::from_millis(300)).await,
+                    other => anyhow::bail!("START {robot}: {other}"),
+                }
+            }
+        }));
+    }
+    for start in starts {
+        start.await??;
+    }
+    eprintln!("all started in {} ms", started.elapsed().as_millis());
+
+    let mut killed_at = None;
+    let outcome = loop {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let seen = overview().await?;
+        let ended: Vec<&FleetRobot> = seen
+            .robots
+            .iter()
+            .filter(|r| r.phase == Some(Phase::Ended))
+            .collect();
+        if ended.len() == o.robots {
+            break seen;
+        }
+        let (cleaned, tiles): (usize, usize) = seen
+            .robots
+            .iter()
+            .fold((0, 0), |(c, t), r| (c + r.cleaned, t + r.tiles));
+        if let Broker::Nats(cluster) = &mut broker {
+            if killed_at.is_none() && cleaned * 3 >= tiles {
+                cluster.kill(0);
+                killed_at = Some(wall_ms());
+                eprintln!("killed the first broker node at {cleaned} of {tiles} tiles");
+            }
+        }
+        if Instant::now() > deadline {
+            eprintln!("gave up: {} of {} runs ended", ended.len(), o.robots);
+            break seen;
+        }
+    };
+    if let Some(at) = killed_at {
+        // Heard from after the kill: the fleet's cards say when each robot last was.
+        let back: Vec<u64> = outcome
+            .robots
+            .iter()
+            .map(|r| r.seen_ms.saturating_sub(at))
+            .collect();
+        eprintln!(
+            "after the kill, every robot heard again; the last card's news came {} ms after it",
+            back.iter().max().copied().unwrap_or(0)
+        );
+    }
+    let fleet_mb = rss_mb(fleet.pid());
+    let mut gateway_mb: Vec<f64> = gateways.iter().map(|g| rss_mb(g.pid())).collect();
+    gateway_mb.sort_by(f64::total_cmp);
+    let broker_cpu: f64 =
+        broker.pids().iter().map(|&p| cpu_secs(p)).sum::<f64>() - broker_cpu_before;
+    let soak_secs = started.elapsed().as_secs_f64();
+    end.cancel();
+
+    let delivered = probe_task.await??;
+    let changes = changes
+        .lock()
+        .map_err(|_| anyhow::anyhow!("poisoned"))?
+        .clone();
+    let mut latencies = Vec::new();
+    let mut late = 0usize;
+    for task in viewers {
+        let arrivals = match task.await? {
+            Ok(arrivals) => arrivals,
+            Err(e) => {
+                eprintln!("a viewer failed: {e}");
+                continue;
+            }
+        };
+        for (seq, at) in arrivals {
+            for change in delivered.get(&seq).into_iter().flatten() {
+                match changes.get(change) {
+                    Some(&changed) => latencies.push(at.saturating_sub(changed)),
+                    None => late += 1,
+                }
+            }
+        }
+    }
+    latencies.sort_unstable();
+    let completed = outcome
+        .robots
+        .iter()
+        .filter(|r| r.reason == Some(EndReason::Completed))
+        .count();
+    let mut reasons: HashMap<String, usize> = HashMap::new();
+    for r in &outcome.robots {
+        *reasons
+            .entry(r.reason.as_ref().map_or("none".into(), |w| w.to_string()))
+            .or_default() += 1;
+    }
+    eprintln!("ends: {reasons:?}");
+    eprintln!(
+        "broker: {broker_cpu:.1} CPU s over {soak_secs:.0} s ({:.0}% of a core); {} view samples, {late} without a stamp",
+        100.0 * broker_cpu / soak_secs,
+        latencies.len()
+    );
+    println!(
+        "robots {} completed {} view_p50 {} ms view_p99 {} ms viewers {} fleet_mb {:.0} gateway_mb {:.0}",
+        o.robots,
+        completed,
+        percentile(&latencies, 0.5),
+        percentile(&latencies, 0.99),
+        o.viewers,
+        fleet_mb,
+        gateway_mb.get(gateway_mb.len() / 2).copied().unwrap_or(f64::NAN),
+    );
+    drop(gateways);
+    drop(fleet);
+    drop(broker);
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    let o = <Options as clap::Parser>::parse();
+    let runtime = tokio::runtime::Runtime::new()?;
+    match o.part {
+        Some(Part::Gateway {
+            robot,
+            dir,
+            broker,
+            failover,
+            scale,
+        }) => runtime.block_on(gateway_part(robot, dir, broker, failover, scale)),
+        Some(Part::Fleet {
+            dir,
+            broker,
+            failover,
+            viewers,
+        }) => runtime.block_on(fleet_part(dir, broker, failover, viewers)),
+        None => runtime.block_on(soak(o)),
+    }
+}
