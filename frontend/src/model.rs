@@ -3,7 +3,7 @@
 //! Pure: the WebSocket and the timers live in the UI, which feeds what they report into
 //! [`Live::receive`] and acts on the [`Effect`] it returns. Tested natively.
 
-use shared::api::{ErrorCode, ServerMessage};
+use shared::api::{ErrorCode, FleetRobot, ServerMessage};
 use shared::state::{EndReason, Phase, Run, State};
 use shared::Backoff;
 use std::time::Duration;
@@ -24,6 +24,18 @@ pub struct Live {
     /// How many events the gateway keeps (its `events_kept`), so the console keeps as many;
     /// `None` until its configuration has been read, and then nothing is dropped.
     pub events_kept: Option<usize>,
+    /// A fleet's site, when the console is a fleet's: its robots instead of one state.
+    pub site: Option<Site>,
+}
+
+/// A fleet's robots as the console knows them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Site {
+    pub name: String,
+    /// The sequence number of the last change applied.
+    pub seq: u64,
+    /// A card per robot, by name.
+    pub robots: Vec<FleetRobot>,
 }
 
 impl Default for Live {
@@ -35,6 +47,7 @@ impl Default for Live {
             backoff: Backoff::new(Duration::from_millis(500), Duration::from_secs(15)),
             gateway_ms: None,
             events_kept: None,
+            site: None,
         }
     }
 }
@@ -91,10 +104,39 @@ impl Live {
                 self.note_gateway_time(latest, now_ms);
                 Effect::Redraw
             }
-            // A fleet's overview: not what a robot's console follows.
-            ServerMessage::Pong { .. }
-            | ServerMessage::Fleet { .. }
-            | ServerMessage::Robots { .. } => Effect::Nothing,
+            ServerMessage::Fleet { seq, site, robots } => {
+                self.link = Link::Live;
+                self.backoff.reset();
+                self.site = Some(Site {
+                    name: site,
+                    seq,
+                    robots,
+                });
+                Effect::Redraw
+            }
+            ServerMessage::Robots { seq, robots } => {
+                let Some(site) = self.site.as_mut() else {
+                    return Effect::Resync;
+                };
+                if seq <= site.seq {
+                    return Effect::Nothing;
+                }
+                if seq != site.seq + 1 {
+                    return Effect::Resync;
+                }
+                site.seq = seq;
+                for card in robots {
+                    match site.robots.iter_mut().find(|r| r.robot == card.robot) {
+                        Some(known) => *known = card,
+                        None => {
+                            let at = site.robots.partition_point(|r| r.robot < card.robot);
+                            site.robots.insert(at, card);
+                        }
+                    }
+                }
+                Effect::Redraw
+            }
+            ServerMessage::Pong { .. } => Effect::Nothing,
             // The gateway closes the socket after either: a refused token means logging in
             // again; anything else (it is shutting down) means connecting again.
             ServerMessage::Error { error, message } => match error {
@@ -200,6 +242,62 @@ pub fn ended_well(run: &Run) -> bool {
 
 #[cfg(test)]
 mod tests {
+    fn card(robot: &str, cleaned: usize) -> FleetRobot {
+        FleetRobot {
+            robot: robot.into(),
+            online: true,
+            seen_ms: 0,
+            phase: Some(Phase::Idle),
+            reason: None,
+            cleaned,
+            reachable: 64,
+            tiles: 64,
+            temperature: Some(21.0),
+            lamp_on: false,
+            refusals: Vec::new(),
+            started_at_ms: None,
+            ended_at_ms: None,
+        }
+    }
+
+    #[test]
+    fn a_fleets_overview_then_its_changes_in_order_and_a_gap_resyncs() {
+        let mut live = Live::default();
+        let first = ServerMessage::Fleet {
+            seq: 4,
+            site: "home".into(),
+            robots: vec![card("hall", 0), card("kitchen", 0)],
+        };
+        assert_eq!(live.receive(first, 0.0), Effect::Redraw);
+        assert_eq!(live.link, Link::Live);
+        let change = ServerMessage::Robots {
+            seq: 5,
+            robots: vec![card("kitchen", 3), card("attic", 0)],
+        };
+        assert_eq!(live.receive(change.clone(), 0.0), Effect::Redraw);
+        let site = live.site.clone().unwrap();
+        let names: Vec<&str> = site.robots.iter().map(|r| r.robot.as_str()).collect();
+        assert_eq!(names, ["attic", "hall", "kitchen"], "kept in name order");
+        assert_eq!(site.robots[2].cleaned, 3);
+        assert_eq!(live.receive(change, 0.0), Effect::Nothing, "seen already");
+        let gap = ServerMessage::Robots {
+            seq: 7,
+            robots: vec![card("hall", 9)],
+        };
+        assert_eq!(live.receive(gap, 0.0), Effect::Resync);
+        assert_eq!(
+            Live::default().receive(
+                ServerMessage::Robots {
+                    seq: 1,
+                    robots: Vec::new()
+                },
+                0.0
+            ),
+            Effect::Resync,
+            "changes before any overview"
+        );
+    }
+
     use super::*;
     use shared::state::{Settings, Update};
     use shared::{Pos, Tile, TileMap};

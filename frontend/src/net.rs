@@ -87,6 +87,20 @@ pub async fn command(token: &str, start: bool) -> Result<(), CallError> {
     } else {
         route::CLEAN_STOP
     };
+    post(token, path).await
+}
+
+/// START (`true`) or STOP for one robot of a fleet's site.
+pub async fn fleet_command(token: &str, robot: &str, start: bool) -> Result<(), CallError> {
+    let route = if start {
+        route::FLEET_START
+    } else {
+        route::FLEET_STOP
+    };
+    post(token, &route.replace("{robot}", robot)).await
+}
+
+async fn post(token: &str, path: &str) -> Result<(), CallError> {
     let response = Request::post(path)
         .header("authorization", &format!("Bearer {token}"))
         .send()

@@ -69,7 +69,7 @@ pub fn target_dir() -> PathBuf {
 /// `DDR_CONSOLE_BUNDLE` names a bundle `cargo xtask console --out DIR` built already (as
 /// `.ci/run` does before the tests, in the target folder the tests build in, so the xtask's
 /// dependencies are built once); without it the test builds its own.
-fn bundle() -> PathBuf {
+pub fn bundle() -> PathBuf {
     static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     BUILT
         .get_or_init(|| {

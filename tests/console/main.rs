@@ -15,7 +15,7 @@
 //! The tests speak in user steps on page objects, one a page of the console as its `view`
 //! has them: [`login::LoginPage`], [`shell::Shell`] (the top bar, the banner, the session),
 //! [`live::LivePage`], [`preview::PreviewPage`], [`history::HistoryPage`] and
-//! [`replay::ReplayPage`]. Each wraps the [`browser::Browser`], where waiting, scripts,
+//! [`replay::ReplayPage`], and a fleet's [`site::SitePage`]. Each wraps the [`browser::Browser`], where waiting, scripts,
 //! clicks and reading are written once; `harness` starts the processes, `proxy` is trunk's
 //! kind of proxy.
 
@@ -31,6 +31,7 @@ mod preview;
 mod proxy;
 mod replay;
 mod shell;
+mod site;
 
 use browser::{Browser, Screen};
 use harness::{chromium_here, start_chromedriver, Gateway, Killed, OLGA, VIC};
@@ -423,4 +424,110 @@ async fn r_start_the_live_state_arrives_through_a_proxy_that_does_not_echo_the_s
     live.press_stop().await;
     live.wait_phase("ended").await;
     desk.close().await;
+}
+
+/// A fleet's console (R-Start, R-Stop, R-NoManual across a site): two gateways join a site;
+/// the fleet's console shows a card each, START and STOP on one card reach that robot only, an
+/// operator of the kitchen alone is refused the hall with the fleet's reason, and a viewer on a
+/// phone sees both cards, fitting the screen, with no START or STOP.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
+    use gateway::testing::fleet::Fleet;
+    use gateway::testing::serve::System;
+    use gateway::testing::site::SiteConfig;
+    use gateway::testing::web::users::{Role, Users};
+    use site::SitePage;
+    if !chromium_here() {
+        return;
+    }
+    let _turn = support::my_turn().await;
+    let dir = support::temp_dir("console-fleet");
+    let broker = gateway::testing::mqtt::start_embedded_broker(
+        std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+        None,
+    )
+    .await
+    .unwrap();
+    let site = |robot: &str| SiteConfig {
+        name: "home".into(),
+        robot: Some(robot.into()),
+        key_file: dir.join("site-key"),
+        command_window_ms: 5_000,
+    };
+    let mut gateways = Vec::new();
+    for robot in ["kitchen", "hall"] {
+        let own = dir.join(robot);
+        std::fs::create_dir_all(&own).unwrap();
+        let mut config = support::calm_config(&own);
+        config.mqtt.broker = Some(broker.address().to_string());
+        config.site = Some(site(robot));
+        gateways.push(System::start(config).await.unwrap());
+    }
+    let fleet_dir = dir.join("fleet");
+    std::fs::create_dir_all(&fleet_dir).unwrap();
+    let mut config = support::web_config(support::calm_config(&fleet_dir), &fleet_dir);
+    config.mqtt.broker = Some(broker.address().to_string());
+    config.site = Some(site("fleet"));
+    config.web.static_dir = harness::bundle();
+    const KAI: harness::User = harness::User {
+        name: "kai",
+        role: "operator",
+        password: "kai-secret-1",
+    };
+    let mut users = Users::load(&config.web.users_file).unwrap();
+    users.add(OLGA.name, Role::Operator, OLGA.password).unwrap();
+    users.add(VIC.name, Role::Viewer, VIC.password).unwrap();
+    users.add(KAI.name, Role::Operator, KAI.password).unwrap();
+    users
+        .set_robots(KAI.name, Some(vec!["kitchen".into()]))
+        .unwrap();
+    users.save().unwrap();
+    let fleet = Fleet::start(config).await.expect("the fleet starts");
+    let url = format!("http://{}", fleet.web.local_addr);
+    let (_driver, driver) = start_chromedriver();
+
+    // ---- Desktop, as an operator of every robot.
+    let desk = Browser::open(&driver, Screen::Desktop, &url).await;
+    let site = SitePage::log_in(&desk, OLGA, 2).await;
+    assert_eq!(site.robots().await, ["hall", "kitchen"]);
+    assert!(
+        site.has_no_robot_tabs().await,
+        "a fleet has no robot of its own"
+    );
+    site.wait_start_possible("kitchen").await;
+    desk.screenshot("site").await;
+    site.press_start("kitchen").await;
+    site.wait_phase("kitchen", "cleaning").await;
+    assert_eq!(site.phase("hall").await.as_deref(), Some("idle"));
+    assert_eq!(
+        gateways[1].app.state().state.run.phase,
+        shared::state::Phase::Idle,
+        "the hall was not started"
+    );
+    desk.screenshot("site-cleaning").await;
+    site.press_stop("kitchen").await;
+    site.wait_phase("kitchen", "ended").await;
+    Shell(&desk).log_out().await;
+
+    // ---- An operator of the kitchen only: the hall refuses, and the card says so.
+    SitePage::log_in(&desk, KAI, 2).await;
+    site.wait_start_possible("hall").await;
+    site.press_start("hall").await;
+    let refused = site.error("hall").await;
+    assert!(!refused.is_empty(), "the refusal is said");
+    assert_eq!(site.phase("hall").await.as_deref(), Some("idle"));
+    desk.close().await;
+
+    // ---- A viewer on a phone: both robots, no START or STOP, nothing wider than the phone.
+    let phone = Browser::open(&driver, Screen::Phone, &url).await;
+    let site = SitePage::log_in(&phone, VIC, 2).await;
+    assert_eq!(site.commands().await, 0, "a viewer commands nothing");
+    assert_eq!(phone.widths().await, [360, 360], "the site fits the phone");
+    phone.screenshot("site").await;
+    phone.close().await;
+
+    fleet.shutdown().await;
+    for gateway in gateways {
+        gateway.shutdown().await;
+    }
 }

@@ -668,37 +668,35 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
     .await;
     assert_eq!(hall.app.state().state.run.phase, Phase::Idle);
     // The kitchen's run may have ended by itself while its thermometer could not reach it (a
-    // sensor that goes quiet stops a run); then START it again: either way, both commands go
-    // through the nodes that are left.
-    if kitchen.app.state().state.run.phase == Phase::Cleaning {
-        let stopped = web
-            .post("/api/fleet/robots/kitchen/stop", Some(&olga))
-            .await;
-        assert_eq!(
-            stopped.status(),
-            202,
-            "STOP through the nodes that are left"
-        );
+    // sensor that goes quiet stops a run): STOP is then answered `not running`, an answer all
+    // the same. START and STOP of the hall, which stayed at its start-point, go through too.
+    let stopped = web
+        .post("/api/fleet/robots/kitchen/stop", Some(&olga))
+        .await;
+    match stopped.status().as_u16() {
+        202 => {}
+        409 => assert_ne!(kitchen.app.state().state.run.phase, Phase::Cleaning),
+        other => panic!("STOP through the nodes that are left: {other}"),
     }
     wait_ended(kitchen).await;
-    wait_ready(kitchen).await;
-    let started = web
-        .post("/api/fleet/robots/kitchen/start", Some(&olga))
-        .await;
+    wait_ready(hall).await;
+    let started = web.post("/api/fleet/robots/hall/start", Some(&olga)).await;
     assert_eq!(
         started.status(),
         202,
         "START through the nodes that are left"
     );
-    let stopped = web
-        .post("/api/fleet/robots/kitchen/stop", Some(&olga))
-        .await;
+    wait_for(hall, "the hall cleaning", |s| {
+        s.run.phase == Phase::Cleaning
+    })
+    .await;
+    let stopped = web.post("/api/fleet/robots/hall/stop", Some(&olga)).await;
     assert_eq!(
         stopped.status(),
         202,
         "STOP through the nodes that are left"
     );
-    wait_ended(kitchen).await;
+    wait_ended(hall).await;
 
     // What the dead node took in is still retained on the others.
     let end = tokio_util::sync::CancellationToken::new();

@@ -13,6 +13,7 @@ mod login;
 mod page;
 mod preview;
 mod replay;
+mod site;
 mod socket;
 
 use crate::net;
@@ -34,6 +35,7 @@ pub(crate) enum Msg {
     Live(live::Msg),
     Preview(preview::Msg),
     History(history::Msg),
+    Site(site::Msg),
     Logout,
     Tick,
     Resized,
@@ -49,6 +51,7 @@ pub(crate) struct App {
     live: live::Page,
     preview: preview::Page,
     history: history::Page,
+    site: site::Page,
     _tick: Interval,
     /// Seconds ticked, so what counts time (the banner, the elapsed time) is drawn again.
     ticks: u32,
@@ -79,6 +82,7 @@ impl Component for App {
             live: live::Page::default(),
             preview: preview::Page::default(),
             history: history::Page::default(),
+            site: site::Page::default(),
             _tick: tick,
             ticks: 0,
             resized: 0,
@@ -114,6 +118,10 @@ impl Component for App {
             Msg::History(msg) => {
                 let env = env(session, ctx);
                 let update = self.history.update(msg, &env, self.tab == Tab::History);
+                self.settle(update)
+            }
+            Msg::Site(msg) => {
+                let update = self.site.update(msg, &env(session, ctx));
                 self.settle(update)
             }
             Msg::Logout => {
@@ -157,7 +165,10 @@ impl Component for App {
         let Some(session) = &self.session else {
             return self.login.view(link);
         };
+        // A fleet's console: its site, and no tab of one robot.
+        let fleet = self.socket.site().is_some();
         let body = match self.tab {
+            _ if fleet => self.site.view(self.socket.site(), session.role, link),
             Tab::Live => self.live.view(
                 self.socket.state(),
                 self.socket.elapsed_ms(),
@@ -172,6 +183,7 @@ impl Component for App {
             <>
             { top_bar(&top_bar::Props {
                 tab: self.tab,
+                fleet,
                 username: AttrValue::from(session.username.clone()),
                 role: session.role,
                 on_show: link.callback(Msg::Show),
@@ -209,6 +221,7 @@ route! {
     live::Msg => Msg::Live,
     preview::Msg => Msg::Preview,
     history::Msg => Msg::History,
+    site::Msg => Msg::Site,
     // A run's page is a part of the History tab.
     replay::Msg => |msg| Msg::History(history::Msg::Run(msg)),
 }
@@ -237,6 +250,7 @@ impl App {
         self.socket.close();
         self.tab = Tab::Live;
         self.live.session_ended();
+        self.site.session_ended();
         self.preview = preview::Page::default();
         self.history = history::Page::default();
         self.login.session_ended(why);

@@ -46,6 +46,11 @@ impl Socket {
         self.live.state.as_ref()
     }
 
+    /// A fleet's site, when the console is a fleet's (`None` for a gateway's).
+    pub(super) fn site(&self) -> Option<&crate::model::Site> {
+        self.live.site.as_ref()
+    }
+
     /// How the socket is: live, connecting, or down until the next try.
     pub(super) fn link(&self) -> Link {
         self.live.link

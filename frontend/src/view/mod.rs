@@ -15,6 +15,7 @@ pub mod login;
 pub mod preview;
 pub mod replay;
 pub mod run_card;
+pub mod site;
 pub mod top_bar;
 
 /// The views of a logged-in console.

@@ -7,6 +7,8 @@ use yew::prelude::*;
 /// What it shows and where what the user does goes.
 pub struct Props {
     pub tab: Tab,
+    /// A fleet's console: one page, the site, and no tab of one robot.
+    pub fleet: bool,
     pub username: AttrValue,
     pub role: Role,
     pub on_show: Callback<Tab>,
@@ -27,11 +29,15 @@ pub fn top_bar(props: &Props) -> Html {
     html! {
         <header class="bar">
             <span class="brand">{ "ddr" }</span>
-            <nav>
-                { tab(Tab::Live, "Live", "tab-live") }
-                { tab(Tab::Preview, "Map preview", "tab-preview") }
-                { tab(Tab::History, "History", "tab-history") }
-            </nav>
+            if props.fleet {
+                <nav><span class="tab active" id="tab-site">{ "Site" }</span></nav>
+            } else {
+                <nav>
+                    { tab(Tab::Live, "Live", "tab-live") }
+                    { tab(Tab::Preview, "Map preview", "tab-preview") }
+                    { tab(Tab::History, "History", "tab-history") }
+                </nav>
+            }
             <span class="who" id="who">{ format!("{} · {}", props.username, props.role.as_str()) }</span>
             <button id="logout" class="quiet" onclick={move |_| on_logout.emit(())}>{ "Log out" }</button>
         </header>
