@@ -464,14 +464,16 @@ async fn sigterm_mid_run_stops_robot_and_lamp() {
     // The lamp went off, confirmed by the bridge.
     let last = bridge.switches().pop().expect("the lamp was switched");
     assert!(!last.on(), "the lamp ends off: {last:?}");
-    // The last state says why the run ended.
-    let end = states.until(|s| s.run.phase == Phase::Ended).await;
+    // The last state says why the run ended, with the lamp off (a state between the two, the
+    // run ended and the lamp not yet off, may come first).
+    let end = states
+        .until(|s| s.run.phase == Phase::Ended && !s.lamp_on)
+        .await;
     assert_eq!(end.run.reason, Some(EndReason::Shutdown));
     assert_eq!(
         end.run.reason.as_ref().map(|r| r.to_string()).as_deref(),
         Some("gateway shutting down")
     );
-    assert!(!end.lamp_on);
     // No credential in the log or the events.
     let logged = std::fs::read_to_string(dir.join("ddr.log")).unwrap();
     assert!(logged.contains("SIGTERM"), "{logged}");

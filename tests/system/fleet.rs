@@ -333,6 +333,32 @@ async fn fleet_a_robot_killed_shows_offline_by_its_last_will() {
     fleet.shutdown().await;
 }
 
+/// The fleet of the site `home`, its files in `dir`/fleet, its broker as `broker` sets it, with
+/// an operator `olga`: the fleet, a client of its API, and olga's token.
+async fn fleet_with_an_operator(
+    dir: &Path,
+    broker: impl FnOnce(&mut gateway::testing::mqtt::MqttConfig),
+) -> (Fleet, WebClient, String) {
+    let fleet_dir = dir.join("fleet");
+    std::fs::create_dir_all(&fleet_dir).unwrap();
+    let mut config = web_config(calm_config(&fleet_dir), &fleet_dir);
+    broker(&mut config.mqtt);
+    config.site = Some(site(dir, "fleet"));
+    let operator = Login {
+        name: "olga",
+        password: random_password(),
+    };
+    let mut users = Users::load(&config.web.users_file).unwrap();
+    users
+        .add(operator.name, Role::Operator, &operator.password)
+        .unwrap();
+    users.save().unwrap();
+    let fleet = Fleet::start(config).await.expect("the fleet starts");
+    let web = WebClient::new(fleet.web.local_addr);
+    let token = web.token(&operator).await;
+    (fleet, web, token)
+}
+
 /// Who may do what on a site's mosquitto: each gateway (its user named after its robot) writes
 /// its own subtree but its command topic, and reads its command, sensor and lamp topics; the
 /// fleet reads the site and writes commands. `%u` is the user's name.
@@ -440,25 +466,12 @@ async fn fleet_on_mosquitto_with_acls_a_gateway_writes_only_its_own_subtree() {
     }
     let (kitchen, hall) = (&gateways[0], &gateways[1]);
 
-    let fleet_dir = dir.join("fleet");
-    std::fs::create_dir_all(&fleet_dir).unwrap();
-    let mut config = web_config(calm_config(&fleet_dir), &fleet_dir);
-    config.mqtt.broker = Some(broker.to_string());
-    config.mqtt.username = Some("fleet".into());
-    config.mqtt.password = Some(password("fleet"));
-    config.site = Some(site(&dir, "fleet"));
-    let operator = Login {
-        name: "olga",
-        password: random_password(),
-    };
-    let mut users = Users::load(&config.web.users_file).unwrap();
-    users
-        .add(operator.name, Role::Operator, &operator.password)
-        .unwrap();
-    users.save().unwrap();
-    let fleet = Fleet::start(config).await.expect("the fleet starts");
-    let web = WebClient::new(fleet.web.local_addr);
-    let olga = web.token(&operator).await;
+    let (fleet, web, olga) = fleet_with_an_operator(&dir, |mqtt| {
+        mqtt.broker = Some(broker.to_string());
+        mqtt.username = Some("fleet".into());
+        mqtt.password = Some(password("fleet"));
+    })
+    .await;
     overview_until(&web, &olga, "both robots online through the ACLs", |o| {
         online(o, "kitchen") == Some(true) && online(o, "hall") == Some(true)
     })
@@ -584,22 +597,11 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
         gateways.push(System::start(config).await.unwrap());
     }
     let (kitchen, hall) = (&gateways[0], &gateways[1]);
-    let fleet_dir = dir.join("fleet");
-    std::fs::create_dir_all(&fleet_dir).unwrap();
-    let mut config = on_cluster(web_config(calm_config(&fleet_dir), &fleet_dir));
-    config.site = Some(site(&dir, "fleet"));
-    let operator = Login {
-        name: "olga",
-        password: random_password(),
-    };
-    let mut users = Users::load(&config.web.users_file).unwrap();
-    users
-        .add(operator.name, Role::Operator, &operator.password)
-        .unwrap();
-    users.save().unwrap();
-    let fleet = Fleet::start(config).await.expect("the fleet starts");
-    let web = WebClient::new(fleet.web.local_addr);
-    let olga = web.token(&operator).await;
+    let (fleet, web, olga) = fleet_with_an_operator(&dir, |mqtt| {
+        mqtt.broker = Some(first.clone());
+        mqtt.failover = failover.clone();
+    })
+    .await;
     overview_until(&web, &olga, "both robots online on the cluster", |o| {
         online(o, "kitchen") == Some(true) && online(o, "hall") == Some(true)
     })

@@ -5,7 +5,7 @@ use super::page::{unless_refused, Env, Update};
 use super::App;
 use crate::model::Site;
 use crate::net::{self, CallError};
-use crate::view::site::{self, site};
+use crate::view::site;
 use shared::api::Role;
 use std::collections::{BTreeMap, BTreeSet};
 use yew::html::Scope;
