@@ -9,14 +9,14 @@
 //! the gateway's process as its application publishes it) until a viewer has a frame with it,
 //! over every change and every viewer. `fleet_mb` is the fleet's resident memory at the end,
 //! `gateway_mb` the median of the gateways'. The broker's CPU time and, with
-//! `--kill-broker-node`, how long each gateway took to be heard again go to stderr.
+//! `--kill-broker-node`, how many robots were heard from after the kill go to stderr.
 //!
 //! The broker is a mosquitto of the soak's own, or with `--kill-broker-node` a three-node NATS
 //! cluster (MQTT with JetStream) whose first node, the one every gateway starts on, is killed
 //! with SIGKILL once a third of the tiles are clean.
 //!
-//! `cargo run --release -p gateway --example fleet_soak -- --robots 50 --viewers 1000`
-//! Not part of CI.
+//! `cargo run --release -p gateway --example fleet_soak -- --robots 50 --viewers 1000 --calm`
+//! (`--calm`: the default room without its cat; `--scale`: 10 by default). Not part of CI.
 
 use futures_util::StreamExt;
 use gateway::testing::config::Config;
@@ -44,8 +44,8 @@ struct Options {
     #[command(subcommand)]
     part: Option<Part>,
     /// How many gateways (robots).
-    #[arg(long, default_value_t = 10)]
-    robots: usize,
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=MAX_ROBOTS as u64))]
+    robots: u64,
     /// How many WebSocket viewers on the fleet.
     #[arg(long, default_value_t = 100)]
     viewers: usize,
@@ -58,6 +58,10 @@ struct Options {
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 900)]
     secs: u64,
+    /// The default room without its cat: every bump is into something that stays put, so the
+    /// runs test the site, not the cleaner's luck with a moving obstacle.
+    #[arg(long)]
+    calm: bool,
 }
 
 /// The processes the soak starts of itself.
@@ -75,6 +79,8 @@ enum Part {
         failover: Vec<String>,
         #[arg(long)]
         scale: f64,
+        #[arg(long)]
+        calm: bool,
     },
     /// The fleet: prints `fleet <address>` once it serves.
     Fleet {
@@ -90,6 +96,9 @@ enum Part {
 }
 
 const SITE: &str = "soak";
+
+/// The most gateways a soak starts (`--robots`).
+const MAX_ROBOTS: usize = 1_000;
 
 fn wall_ms() -> u64 {
     SystemTime::now()
@@ -153,10 +162,19 @@ async fn gateway_part(
     broker: String,
     failover: Vec<String>,
     scale: f64,
+    calm: bool,
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(&dir)?;
     let mut config = base_config(&dir, &broker, &failover);
     config.time_scale = scale;
+    if calm {
+        let mut room: serde_json::Value =
+            serde_json::from_str(include_str!("../../maps/rooms/default.json"))?;
+        room["movingObstacles"] = serde_json::json!([]);
+        let path = dir.join("room.json");
+        std::fs::write(&path, serde_json::to_string(&room)?)?;
+        config.room.config = Some(path);
+    }
     config.site = Some(site(dir.parent().unwrap_or(&dir), &robot));
     let system = gateway::testing::serve::System::start(config).await?;
     let mut watch = system.app.watch();
@@ -194,10 +212,10 @@ async fn fleet_part(
     config.web.secret_file = dir.join("jwt-secret");
     config.web.revoked_file = dir.join("revoked-tokens.json");
     config.web.jwt_secret = Some(Alphanumeric.sample_string(&mut rand::rngs::OsRng, 64));
-    // Every viewer comes from loopback: make room for them all.
+    // Every viewer comes from loopback, and every START at once: make room for them all.
     config.web.max_ws_clients = viewers + 16;
-    config.web.max_connections = viewers + 64;
-    config.web.max_connections_per_address = viewers + 64;
+    config.web.max_connections = viewers + MAX_ROBOTS + 64;
+    config.web.max_connections_per_address = viewers + MAX_ROBOTS + 64;
     let fleet = gateway::testing::fleet::Fleet::start(config).await?;
     println!("fleet {}", fleet.web.local_addr);
     tokio::signal::ctrl_c().await.ok();
@@ -410,6 +428,7 @@ fn start_mosquitto(dir: &Path) -> anyhow::Result<(Broker, String, Vec<String>)> 
 }
 
 async fn soak(o: Options) -> anyhow::Result<()> {
+    let robots = o.robots as usize;
     let dir = tempfile::tempdir()?;
     let root = dir.path().to_path_buf();
     let (mut broker, first, failover) = if o.kill_broker_node {
@@ -466,7 +485,7 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     // The gateways, each telling its changes.
     let changes: Changes = Arc::default();
     let mut gateways = Vec::new();
-    for i in 0..o.robots {
+    for i in 0..robots {
         let robot = format!("r{i:03}");
         let mut args = vec![
             "gateway".to_owned(),
@@ -479,6 +498,9 @@ async fn soak(o: Options) -> anyhow::Result<()> {
             "--scale".into(),
             o.scale.to_string(),
         ];
+        if o.calm {
+            args.push("--calm".into());
+        }
         for node in &failover {
             args.extend(["--failover".into(), node.clone()]);
         }
@@ -525,7 +547,7 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     loop {
         let seen = overview().await?;
         let online = seen.robots.iter().filter(|r| r.online).count();
-        if online == o.robots {
+        if online == robots {
             break;
         }
         anyhow::ensure!(
@@ -534,7 +556,7 @@ async fn soak(o: Options) -> anyhow::Result<()> {
         );
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    eprintln!("{} robots online", o.robots);
+    eprintln!("{robots} robots online");
 
     // The viewers, and the probe that knows what each frame delivered.
     let end = tokio_util::sync::CancellationToken::new();
@@ -551,7 +573,7 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     // Every robot at once.
     let started = Instant::now();
     let mut starts = Vec::new();
-    for i in 0..o.robots {
+    for i in 0..robots {
         let (http, base, token) = (http.clone(), base.clone(), token.clone());
         starts.push(tokio::spawn(async move {
             let robot = format!("r{i:03}");
@@ -584,7 +606,7 @@ async fn soak(o: Options) -> anyhow::Result<()> {
             .iter()
             .filter(|r| r.phase == Some(Phase::Ended))
             .collect();
-        if ended.len() == o.robots {
+        if ended.len() == robots {
             break seen;
         }
         let (cleaned, tiles): (usize, usize) = seen
@@ -599,21 +621,14 @@ async fn soak(o: Options) -> anyhow::Result<()> {
             }
         }
         if Instant::now() > deadline {
-            eprintln!("gave up: {} of {} runs ended", ended.len(), o.robots);
+            eprintln!("gave up: {} of {robots} runs ended", ended.len());
             break seen;
         }
     };
     if let Some(at) = killed_at {
-        // Heard from after the kill: the fleet's cards say when each robot last was.
-        let back: Vec<u64> = outcome
-            .robots
-            .iter()
-            .map(|r| r.seen_ms.saturating_sub(at))
-            .collect();
-        eprintln!(
-            "after the kill, every robot heard again; the last card's news came {} ms after it",
-            back.iter().max().copied().unwrap_or(0)
-        );
+        // Heard from after the kill: every card's news is newer than the node's death.
+        let heard = outcome.robots.iter().filter(|r| r.seen_ms > at).count();
+        eprintln!("after the kill, {heard} of {robots} robots were heard from again");
     }
     let fleet_mb = rss_mb(fleet.pid());
     let mut gateway_mb: Vec<f64> = gateways.iter().map(|g| rss_mb(g.pid())).collect();
@@ -691,7 +706,8 @@ fn main() -> anyhow::Result<()> {
             broker,
             failover,
             scale,
-        }) => runtime.block_on(gateway_part(robot, dir, broker, failover, scale)),
+            calm,
+        }) => runtime.block_on(gateway_part(robot, dir, broker, failover, scale, calm)),
         Some(Part::Fleet {
             dir,
             broker,

@@ -1,7 +1,8 @@
 //! The fleet: one process with no robot of its own that follows every robot of a site on the
 //! site's broker and sends them START and STOP, signed with the site's key.
 //!
-//! It subscribes to `ddr/<site>/+/presence`, `state` and `answer`, keeps the [`Roster`], and
+//! It subscribes to `ddr/<site>/+/presence` and `state`, and on a connection of its own to
+//! `answer` (where its commands go too), keeps the [`Roster`], and
 //! turns a user's START or STOP into a [`crate::site::SiteCommand`] for one robot; the robot's
 //! gateway checks it, applies its own rules and answers, and the answer (or its absence) is
 //! what the user is told. Who may send what is decided by the web layer before a command is
@@ -120,14 +121,22 @@ pub(crate) fn spawn(
 ) -> (FleetHandle, tokio::task::JoinHandle<()>) {
     let (roster_tx, roster) = watch::channel(Roster::default());
     let (commands, requests) = mpsc::channel(MAX_PENDING);
-    let topics = ["presence", "state", "answer"]
+    let topics = ["presence", "state"]
         .map(|leaf| format!("ddr/{site}/+/{leaf}"))
         .to_vec();
     let session = mqtt.session("fleet", topics, shutdown.child_token());
+    // Answers on a connection of their own, which also carries the commands: a flood of states
+    // that the roster is slow to take must never crowd out the answer a user waits for.
+    let answers = mqtt.session(
+        "fleet-commands",
+        vec![format!("ddr/{site}/+/answer")],
+        shutdown.child_token(),
+    );
     let task = tokio::spawn(run(
         site.to_owned(),
         key,
         session,
+        answers,
         roster_tx,
         requests,
         shutdown,
@@ -144,6 +153,7 @@ async fn run(
     site: String,
     key: SiteKey,
     mut session: crate::mqtt::MqttSession,
+    mut answers: crate::mqtt::MqttSession,
     roster: watch::Sender<Roster>,
     mut requests: mpsc::Receiver<Outgoing>,
     shutdown: CancellationToken,
@@ -153,27 +163,10 @@ async fn run(
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => break,
-            message = session.messages.recv() => {
+            message = answers.messages.recv() => {
                 let Some(message) = message else { break };
-                let parsed = roster::parse(&site, &message.topic, &message.payload);
-                let message = match parsed {
-                    Ok(message) => message,
-                    Err(why) => {
-                        tracing::debug!(%why, "a site message ignored");
-                        continue;
-                    }
-                };
-                let now = crate::clock::wall_now_ms();
-                let mut applied = Applied::Answer;
-                roster.send_if_modified(|r| {
-                    applied = r.apply(&message, now);
-                    applied == Applied::Changed
-                });
-                match (applied, message) {
-                    (Applied::Full, _) => {
-                        tracing::warn!(max = roster::MAX_ROBOTS, "a robot past the site's limit ignored");
-                    }
-                    (Applied::Answer, roster::SiteMessage::Answer { robot, answer }) => {
+                match roster::parse(&site, &message.topic, &message.payload) {
+                    Ok(roster::SiteMessage::Answer { robot, answer }) => {
                         let answer = match answer.open(&robot, &key) {
                             Ok(answer) => answer,
                             Err(why) => {
@@ -191,7 +184,28 @@ async fn run(
                             }
                         }
                     }
-                    _ => {}
+                    Ok(_) => {}
+                    Err(why) => tracing::debug!(%why, "a site message ignored"),
+                }
+            }
+            message = session.messages.recv() => {
+                let Some(message) = message else { break };
+                let parsed = roster::parse(&site, &message.topic, &message.payload);
+                let message = match parsed {
+                    Ok(message) => message,
+                    Err(why) => {
+                        tracing::debug!(%why, "a site message ignored");
+                        continue;
+                    }
+                };
+                let now = crate::clock::wall_now_ms();
+                let mut applied = Applied::Answer;
+                roster.send_if_modified(|r| {
+                    applied = r.apply(&message, now);
+                    applied == Applied::Changed
+                });
+                if applied == Applied::Full {
+                    tracing::warn!(max = roster::MAX_ROBOTS, "a robot past the site's limit ignored");
                 }
             }
             request = requests.recv() => {
@@ -212,7 +226,7 @@ async fn run(
                 let topic = Topics::new(&site, &request.robot).command;
                 let signed = command.sign(&key);
                 let sent = serde_json::to_vec(&signed)
-                    .map(|json| session.publisher.publish_reliably(&topic, json, false))
+                    .map(|json| answers.publisher.publish_reliably(&topic, json, false))
                     .unwrap_or(false);
                 if sent {
                     pending.insert(id, (request.robot, request.reply));

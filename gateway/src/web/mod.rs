@@ -228,6 +228,7 @@ pub(crate) fn prepare(
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
     };
+    let ws_clients = Arc::new(Semaphore::new(web.max_ws_clients));
     let serving = match backend {
         Backend::Robot(app) => Serving::Robot(OwnRobot {
             maps: MapStore::new(
@@ -239,7 +240,11 @@ pub(crate) fn prepare(
             app,
         }),
         Backend::Fleet(fleet) => Serving::Fleet(OwnFleet {
-            updates: ws::Updates::spawn_fleet(fleet.clone(), closing.clone()),
+            updates: ws::Updates::spawn_fleet(
+                fleet.clone(),
+                ws::Viewers::new(ws_clients.clone(), web.max_ws_clients),
+                closing.clone(),
+            ),
             fleet,
         }),
     };
@@ -255,7 +260,7 @@ pub(crate) fn prepare(
             window: Duration::from_secs(web.login_window_secs),
         }),
         checkers: users::Checkers::start(verifications).map_err(WebError::Checkers)?,
-        ws_clients: Arc::new(Semaphore::new(web.max_ws_clients)),
+        ws_clients,
         ws_pending: ws::Pending::new(ws::PENDING_MAX, ws::PENDING_PER_ADDRESS),
         devices: devices::DeviceCookies::new(&secret),
         closing,

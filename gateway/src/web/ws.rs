@@ -164,6 +164,37 @@ enum Latest {
 /// frames a second, not one per state each robot publishes.
 pub(crate) const FLEET_FRAME_EVERY: Duration = Duration::from_millis(50);
 
+/// Viewers a fleet sends frames to at the shortest interval; with more, the interval grows with
+/// them (up to [`FLEET_FRAME_MOST`]), so the frames sent a second stay about the same however
+/// many watch: twenty a second to ten thousand viewers would be 200,000 messages a second.
+pub(crate) const FLEET_VIEWERS_AT_FULL_RATE: usize = 1_000;
+
+/// The longest time between two frames of a fleet's overview, however many watch.
+pub(crate) const FLEET_FRAME_MOST: Duration = Duration::from_millis(250);
+
+/// How many viewers are connected, read from the places they hold.
+#[derive(Clone, Debug)]
+pub(crate) struct Viewers {
+    places: Arc<tokio::sync::Semaphore>,
+    max: usize,
+}
+
+impl Viewers {
+    pub(crate) fn new(places: Arc<tokio::sync::Semaphore>, max: usize) -> Viewers {
+        Viewers { places, max }
+    }
+
+    fn connected(&self) -> usize {
+        self.max.saturating_sub(self.places.available_permits())
+    }
+}
+
+/// The time between two frames of a fleet's overview with `viewers` connected.
+pub(crate) fn fleet_frame_every(viewers: usize) -> Duration {
+    let factor = viewers.div_ceil(FLEET_VIEWERS_AT_FULL_RATE).max(1) as u32;
+    (FLEET_FRAME_EVERY * factor).min(FLEET_FRAME_MOST)
+}
+
 impl Updates {
     /// Starts the encoder; it ends with `stop` or the application.
     pub fn spawn(app: AppHandle, stop: CancellationToken) -> Updates {
@@ -203,8 +234,12 @@ impl Updates {
 
     /// Starts the encoder of a fleet's overview: a [`ServerMessage::Fleet`] for a client that
     /// comes, then a [`ServerMessage::Robots`] with the cards that changed, at most one every
-    /// [`FLEET_FRAME_EVERY`]. It ends with `stop` or the fleet.
-    pub(crate) fn spawn_fleet(fleet: FleetHandle, stop: CancellationToken) -> Updates {
+    /// [`fleet_frame_every`] the `viewers` connected. It ends with `stop` or the fleet.
+    pub(crate) fn spawn_fleet(
+        fleet: FleetHandle,
+        viewers: Viewers,
+        stop: CancellationToken,
+    ) -> Updates {
         let (encoded, _) = broadcast::channel(crate::app::UPDATE_BACKLOG);
         let site = fleet.site().to_owned();
         let overview = move |seq: u64, robots: Vec<FleetRobot>| {
@@ -246,7 +281,7 @@ impl Updates {
                     continue;
                 }
                 seq += 1;
-                next_at = Instant::now() + FLEET_FRAME_EVERY;
+                next_at = Instant::now() + fleet_frame_every(viewers.connected());
                 for card in &changed {
                     last.insert(card.robot.clone(), card.clone());
                 }
@@ -616,4 +651,17 @@ async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry) {
         writer.abort();
     }
     tracing::debug!(user = %claims.sub, "WebSocket client gone");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fleets_frames_come_less_often_as_more_watch() {
+        assert_eq!(fleet_frame_every(0), FLEET_FRAME_EVERY);
+        assert_eq!(fleet_frame_every(1_000), FLEET_FRAME_EVERY);
+        assert_eq!(fleet_frame_every(2_000), FLEET_FRAME_EVERY * 2);
+        assert_eq!(fleet_frame_every(10_000), FLEET_FRAME_MOST);
+    }
 }
