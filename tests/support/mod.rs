@@ -579,6 +579,42 @@ pub mod room;
 #[allow(unused_imports)] // not every test binary starts a mosquitto
 pub use mosquitto::{mosquitto_or_skip, Mosquitto};
 
+/// A live WebSocket of a test.
+pub type LiveSocket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// Opens the live WebSocket of the server at `addr` (a gateway's or a fleet's) with `token` in
+/// the subprotocol header, as the console does; nothing read yet. The server's answer comes
+/// with it, for the tests that look at its headers.
+pub async fn open_live_socket(
+    addr: SocketAddr,
+    token: &str,
+) -> (
+    LiveSocket,
+    tokio_tungstenite::tungstenite::handshake::client::Response,
+) {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut request = format!("ws://{addr}{}", shared::api::route::WS)
+        .into_client_request()
+        .unwrap();
+    request.headers_mut().insert(
+        "sec-websocket-protocol",
+        format!(
+            "{}, {}{token}",
+            shared::api::WS_PROTOCOL,
+            shared::api::WS_TOKEN_PREFIX
+        )
+        .parse()
+        .unwrap(),
+    );
+    within(
+        "the WebSocket opens",
+        tokio_tungstenite::connect_async(request),
+    )
+    .await
+    .unwrap()
+}
+
 /// A user name and password of the web tests.
 pub struct Login {
     pub name: &'static str,

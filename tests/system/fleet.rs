@@ -9,9 +9,7 @@ use gateway::testing::mqtt::start_embedded_broker;
 use gateway::testing::serve::System;
 use gateway::testing::site::SiteConfig;
 use gateway::testing::web::users::{random_password, Role, Users};
-use shared::api::{
-    route, ErrorCode, FleetOverview, FleetRobot, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX,
-};
+use shared::api::{route, ErrorCode, FleetOverview, FleetRobot, ServerMessage};
 use shared::state::{Phase, Refusal};
 use std::net::SocketAddr;
 use std::path::Path;
@@ -46,29 +44,12 @@ async fn overview_until(
     .await
 }
 
-type Socket =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+type Socket = LiveSocket;
 
 /// The fleet's live overview, as `token` sees it: its first message.
 async fn live_view(web: &WebClient, token: &str) -> (Socket, ServerMessage) {
-    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-    let mut request = web
-        .url(route::WS)
-        .replace("http://", "ws://")
-        .into_client_request()
-        .unwrap();
-    request.headers_mut().insert(
-        "sec-websocket-protocol",
-        format!("{WS_PROTOCOL}, {WS_TOKEN_PREFIX}{token}")
-            .parse()
-            .unwrap(),
-    );
-    let (mut socket, _) = within(
-        "the fleet's WebSocket opens",
-        tokio_tungstenite::connect_async(request),
-    )
-    .await
-    .unwrap();
+    let addr = web.base.trim_start_matches("http://").parse().unwrap();
+    let (mut socket, _) = open_live_socket(addr, token).await;
     let first = next_frame(&mut socket).await;
     (socket, first)
 }

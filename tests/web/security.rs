@@ -2,7 +2,7 @@
 //! the attack it stops. The gateway is the real binary, started in a folder of the test's own;
 //! a second loopback address (127.0.0.2, …) stands in for another machine.
 
-use crate::support::{follow_serve_log, within, PATIENCE};
+use crate::support::{follow_serve_log, open_live_socket, within, LiveSocket, PATIENCE};
 use futures_util::StreamExt;
 use std::io::Write;
 use std::net::{IpAddr, SocketAddr};
@@ -174,25 +174,11 @@ async fn status(gateway: &Gateway, token: &str) -> u16 {
         .as_u16()
 }
 
-pub(super) type Socket =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+pub(super) type Socket = LiveSocket;
 
 /// A WebSocket with `token` in the header, nothing read yet.
 pub(super) async fn open_socket(gateway: &Gateway, token: &str) -> Socket {
-    let mut request = format!("ws://{}/ws", gateway.addr)
-        .into_client_request()
-        .unwrap();
-    request.headers_mut().insert(
-        "sec-websocket-protocol",
-        format!("ddr.v1, bearer.{token}").parse().unwrap(),
-    );
-    let (socket, _) = within(
-        "the WebSocket opens",
-        tokio_tungstenite::connect_async(request),
-    )
-    .await
-    .unwrap();
-    socket
+    open_live_socket(gateway.addr, token).await.0
 }
 
 /// A WebSocket with `token` in the header; its snapshot read.

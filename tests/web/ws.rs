@@ -11,8 +11,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 
-type Socket =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+type Socket = LiveSocket;
 
 async fn start(config: gateway::testing::config::Config) -> System {
     System::start(config).await.expect("the system starts")
@@ -20,16 +19,7 @@ async fn start(config: gateway::testing::config::Config) -> System {
 
 /// Connects with the token in the subprotocol header.
 async fn connect(web: &TestWeb, token: &str) -> Socket {
-    let mut request = format!("ws://{}/ws", web.server.local_addr)
-        .into_client_request()
-        .unwrap();
-    request.headers_mut().insert(
-        "sec-websocket-protocol",
-        format!("{WS_PROTOCOL}, {WS_TOKEN_PREFIX}{token}")
-            .parse()
-            .unwrap(),
-    );
-    let (socket, response) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let (socket, response) = open_live_socket(web.server.local_addr, token).await;
     assert_eq!(
         response.headers()["sec-websocket-protocol"],
         WS_PROTOCOL,
