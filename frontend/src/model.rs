@@ -257,6 +257,8 @@ mod tests {
             refusals: Vec::new(),
             started_at_ms: None,
             ended_at_ms: None,
+            map: None,
+            pose: None,
         }
     }
 

@@ -5,8 +5,8 @@ use gloo::net::http::{Request, Response};
 use gloo::net::websocket::{futures::WebSocket, Message};
 use serde::de::DeserializeOwned;
 use shared::api::{
-    route, ClientMessage, ConfigView, ErrorBody, ErrorCode, LoginRequest, LoginResponse, RunDetail,
-    RunsPage, SavedMap, ServerMessage,
+    route, ClientMessage, ConfigView, ErrorBody, ErrorCode, FleetOverview, LoginRequest,
+    LoginResponse, RunDetail, RunsPage, SavedMap, ServerMessage,
 };
 use shared::state::{Refusal, Refusals};
 use shared::TileMap;
@@ -122,6 +122,18 @@ async fn get(token: &str, path: &str) -> Result<Response, CallError> {
     Ok(response)
 }
 
+/// `GET /api/fleet/robots`: a fleet's robots, and which of them the user may START and STOP.
+pub async fn fleet_robots(token: &str) -> Result<FleetOverview, CallError> {
+    let response = get(token, route::FLEET_ROBOTS).await?;
+    if !response.ok() {
+        return Err(error_of(response).await);
+    }
+    response
+        .json()
+        .await
+        .map_err(|e| CallError::Failed(e.to_string()))
+}
+
 /// `GET /api/config`: the time scale, for the elapsed time between updates, and how many
 /// events the gateway keeps, so the console keeps as many.
 pub async fn config(token: &str) -> Result<ConfigView, CallError> {
@@ -184,27 +196,32 @@ pub enum SocketEvent {
     Closed,
 }
 
-/// The WebSocket URL of the page's own gateway.
-fn ws_url() -> Option<String> {
+/// The URL of the WebSocket at `path` of the page's own gateway or fleet.
+fn ws_url(path: &str) -> Option<String> {
     let location = web_sys::window()?.location();
     let scheme = if location.protocol().ok()? == "https:" {
         "wss"
     } else {
         "ws"
     };
-    Some(format!("{scheme}://{}{}", location.host().ok()?, route::WS))
+    Some(format!("{scheme}://{}{path}", location.host().ok()?))
 }
 
-/// Opens the live socket, authenticates with the first message and reports what it hears until
+/// Opens the live socket at `path` ([`route::WS`], or a fleet robot's), authenticates with the first message and reports what it hears until
 /// it closes or `generation` moves on (the console dropped it), then drops it. Frames that do
 /// not decode are logged and skipped.
 ///
 /// The socket offers no subprotocol: a proxy that upgrades without echoing one (trunk's does)
 /// makes the browser refuse the handshake. So the token goes in a first `auth` message, never
 /// in the URL, where it would end up in logs and history.
-pub fn open_socket(token: &str, generation: Rc<Cell<u64>>, report: impl Fn(SocketEvent) + 'static) {
+pub fn open_socket(
+    token: &str,
+    path: &str,
+    generation: Rc<Cell<u64>>,
+    report: impl Fn(SocketEvent) + 'static,
+) {
     let mine = generation.get();
-    let socket = ws_url().and_then(|url| WebSocket::open(&url).ok());
+    let socket = ws_url(path).and_then(|url| WebSocket::open(&url).ok());
     let auth = serde_json::to_string(&ClientMessage::Auth {
         token: token.to_owned(),
     })

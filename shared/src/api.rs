@@ -38,6 +38,14 @@ pub mod route {
     pub const FLEET_START: &str = "/api/fleet/robots/{robot}/start";
     /// On a fleet: STOP for one robot.
     pub const FLEET_STOP: &str = "/api/fleet/robots/{robot}/stop";
+    /// On a fleet: one robot's live view, a [`super::ServerMessage::Snapshot`] of its whole
+    /// state each time it changes.
+    pub const FLEET_ROBOT_WS: &str = "/ws/robots/{robot}";
+
+    /// A fleet robot's live view, for `robot`.
+    pub fn fleet_robot_ws(robot: &str) -> String {
+        FLEET_ROBOT_WS.replace("{robot}", robot)
+    }
 }
 
 /// A WebSocket subprotocol a client may offer; the gateway selects it on upgrade. The console
@@ -162,6 +170,12 @@ pub struct FleetRobot {
     pub refusals: Vec<Refusal>,
     pub started_at_ms: Option<u64>,
     pub ended_at_ms: Option<u64>,
+    /// The map it is learning and where it stands, for the card's small live map; `None` until
+    /// its first state arrives.
+    #[serde(default)]
+    pub map: Option<TileMap>,
+    #[serde(default)]
+    pub pose: Option<Pose>,
 }
 
 /// `GET /api/fleet/robots`: every robot of the site, and what the caller may do with each.

@@ -494,6 +494,8 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
         site.has_no_robot_tabs().await,
         "a fleet has no robot of its own"
     );
+    site.wait_card_map("hall").await;
+    site.wait_card_map("kitchen").await;
     site.wait_start_possible("kitchen").await;
     desk.screenshot("site").await;
     site.press_start("kitchen").await;
@@ -505,25 +507,56 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
         "the hall was not started"
     );
     desk.screenshot("site-cleaning").await;
-    site.press_stop("kitchen").await;
+    // Choosing the kitchen opens its live view through the fleet: the run, its map, its
+    // conditions and events; STOP there stops it.
+    let kitchen = site.open("kitchen").await;
+    kitchen.wait_phase("cleaning").await;
+    assert!(kitchen.has_start().await && kitchen.has_stop().await);
+    assert!(
+        !kitchen.events().await.is_empty(),
+        "its events come with it"
+    );
+    desk.screenshot("site-robot").await;
+    kitchen.press_stop().await;
+    kitchen.wait_phase("ended").await;
+    site.back().await;
     site.wait_phase("kitchen", "ended").await;
+    // The kitchen's own rules refuse START away from the start-point, and its card says why.
+    let why = site.why_not("kitchen").await;
+    assert!(why.contains("start-point"), "{why}");
     Shell(&desk).log_out().await;
 
-    // ---- An operator of the kitchen only: the hall refuses, and the card says so.
-    SitePage::log_in(&desk, KAI, 2).await;
-    site.wait_start_possible("hall").await;
-    site.press_start("hall").await;
-    let refused = site.error("hall").await;
-    assert!(!refused.is_empty(), "the refusal is said");
-    assert_eq!(site.phase("hall").await.as_deref(), Some("idle"));
+    // ---- An operator of the kitchen only: no START or STOP for the hall, on its card or in
+    // its live view.
+    let site = SitePage::log_in(&desk, KAI, 2).await;
+    site.wait_commands("kitchen").await;
+    assert_eq!(
+        site.commands_of("hall").await,
+        0,
+        "kai does not operate the hall"
+    );
+    let hall = site.open("hall").await;
+    assert!(!hall.has_start().await && !hall.has_stop().await);
+    assert_eq!(hall.viewer_notes().await, 1);
+    site.back().await;
     desk.close().await;
 
-    // ---- A viewer on a phone: both robots, no START or STOP, nothing wider than the phone.
+    // ---- A viewer on a phone: both robots, no START or STOP, nothing wider than the phone,
+    // also in a robot's live view.
     let phone = Browser::open(&driver, Screen::Phone, &url).await;
     let site = SitePage::log_in(&phone, VIC, 2).await;
     assert_eq!(site.commands().await, 0, "a viewer commands nothing");
+    site.wait_card_map("kitchen").await;
     assert_eq!(phone.widths().await, [360, 360], "the site fits the phone");
     phone.screenshot("site").await;
+    let kitchen = site.open("kitchen").await;
+    assert!(!kitchen.has_start().await);
+    assert_eq!(
+        phone.widths().await,
+        [360, 360],
+        "a robot's view fits the phone"
+    );
+    phone.screenshot("site-robot").await;
     phone.close().await;
 
     fleet.shutdown().await;

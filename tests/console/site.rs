@@ -1,7 +1,9 @@
-//! A fleet's console: the site page, a card per robot with START and STOP for operators.
+//! A fleet's console: the site page, a card per robot with a small live map and START and STOP
+//! for the robots the user operates, and each robot's live view.
 
 use crate::browser::Browser;
 use crate::harness::User;
+use crate::live::LivePage;
 
 #[derive(Clone, Copy)]
 pub struct SitePage<'a>(pub &'a Browser);
@@ -60,25 +62,74 @@ impl<'a> SitePage<'a> {
         self.0.click(&format!("#robot-{robot} .start")).await;
     }
 
-    pub async fn press_stop(&self, robot: &str) {
-        self.0.click(&format!("#robot-{robot} .stop")).await;
-    }
-
     /// How many START and STOP buttons the page has, for every robot.
     pub async fn commands(&self) -> usize {
         self.0.count(".robot .start, .robot .stop").await
     }
 
-    /// Waits for an error on `robot`'s card: its words.
-    pub async fn error(&self, robot: &str) -> String {
-        let css = format!("#robot-{robot} .command-error");
+    /// Waits until `robot`'s card says why START is not possible now: its words.
+    pub async fn why_not(&self, robot: &str) -> String {
+        let css = format!("#robot-{robot} .why-not");
         self.0
             .until(
-                &format!("an error on {robot}"),
+                &format!("why START is not possible for {robot}"),
                 &format!("document.querySelector('{css}')"),
             )
             .await;
         self.0.text(&css).await
+    }
+
+    /// How many START and STOP buttons `robot`'s card has.
+    pub async fn commands_of(&self, robot: &str) -> usize {
+        self.0
+            .count(&format!("#robot-{robot} .start, #robot-{robot} .stop"))
+            .await
+    }
+
+    /// Waits until `robot`'s card has its START and STOP (the fleet has said the user
+    /// operates it).
+    pub async fn wait_commands(&self, robot: &str) {
+        self.0
+            .until(
+                &format!("START and STOP for {robot}"),
+                &format!("document.querySelectorAll('#robot-{robot} .start, #robot-{robot} .stop').length === 2"),
+            )
+            .await;
+    }
+
+    /// Waits until `robot`'s card has painted its small map.
+    pub async fn wait_card_map(&self, robot: &str) {
+        self.0
+            .until(
+                &format!("{robot}'s small map"),
+                &format!("document.querySelector('#card-map-{robot}')?.dataset.paintMs"),
+            )
+            .await;
+    }
+
+    /// Chooses `robot`: its live view, once its map is painted.
+    pub async fn open(&self, robot: &str) -> LivePage<'a> {
+        self.0.click(&format!("#robot-{robot} .open")).await;
+        self.0
+            .until(
+                &format!("{robot}'s live view"),
+                &format!("document.querySelector('#robot-view')?.dataset.robot === '{robot}'"),
+            )
+            .await;
+        let live = LivePage(self.0);
+        live.wait_map_painted().await;
+        live
+    }
+
+    /// From a robot's live view back to the site.
+    pub async fn back(&self) {
+        self.0.click("#back-to-site").await;
+        self.0
+            .until(
+                "the site again",
+                "document.querySelectorAll('.robot').length > 0",
+            )
+            .await;
     }
 
     /// Whether the tabs of one robot (Live, Map preview, History) are absent.

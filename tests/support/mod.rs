@@ -593,10 +593,20 @@ pub async fn open_live_socket(
     LiveSocket,
     tokio_tungstenite::tungstenite::handshake::client::Response,
 ) {
+    open_live_socket_at(addr, shared::api::route::WS, token).await
+}
+
+/// As [`open_live_socket`], at `path` (a fleet robot's live view).
+pub async fn open_live_socket_at(
+    addr: SocketAddr,
+    path: &str,
+    token: &str,
+) -> (
+    LiveSocket,
+    tokio_tungstenite::tungstenite::handshake::client::Response,
+) {
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-    let mut request = format!("ws://{addr}{}", shared::api::route::WS)
-        .into_client_request()
-        .unwrap();
+    let mut request = format!("ws://{addr}{path}").into_client_request().unwrap();
     request.headers_mut().insert(
         "sec-websocket-protocol",
         format!(

@@ -227,6 +227,42 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
             .any(|r| r.robot == "kitchen" && r.phase == Some(Phase::Cleaning))
     })
     .await;
+    // A viewer follows the kitchen's whole live view through the fleet: its map, run,
+    // conditions and events, as the kitchen's own console would show them.
+    let addr = web.base.trim_start_matches("http://").parse().unwrap();
+    let (mut robot_view, _) =
+        open_live_socket_at(addr, &route::fleet_robot_ws("kitchen"), &vic).await;
+    let (seq, first) = match next_frame(&mut robot_view).await {
+        ServerMessage::Snapshot { seq, state } => (seq, state),
+        other => panic!("a robot's view starts with its state: {other:?}"),
+    };
+    assert_eq!(first.run.phase, Phase::Cleaning);
+    assert_eq!(first.map.len(), kitchen.app.state().state.map.len());
+    assert!(!first.events.is_empty(), "its events come with it");
+    within(
+        "the kitchen's run going on, live through the fleet",
+        async {
+            loop {
+                match next_frame(&mut robot_view).await {
+                    ServerMessage::Snapshot { seq: later, state }
+                        if state.run.actions > first.run.actions =>
+                    {
+                        assert!(later > seq, "newer states come with higher numbers");
+                        break;
+                    }
+                    ServerMessage::Snapshot { .. } => {}
+                    other => panic!("a robot's view sends its states: {other:?}"),
+                }
+            }
+        },
+    )
+    .await;
+    // A robot the site does not know: said after the token, then closed.
+    let (mut nobody, _) = open_live_socket_at(addr, &route::fleet_robot_ws("attic"), &vic).await;
+    match next_frame(&mut nobody).await {
+        ServerMessage::Error { error, .. } => assert_eq!(error, ErrorCode::NotFound),
+        other => panic!("an unknown robot is refused: {other:?}"),
+    }
     let again = web
         .post("/api/fleet/robots/kitchen/start", Some(&olga))
         .await;

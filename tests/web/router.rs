@@ -273,7 +273,13 @@ async fn r_auth_every_fleet_route_but_health_and_login_wants_a_current_token() {
 async fn every_route_wants_a_token(probe: &Probe) {
     // Metrics answer by `[web] metrics` (loopback here); the WebSocket takes its token in the
     // upgrade or in its first message, which the WebSocket tests cover.
-    let open = [route::HEALTH, route::LOGIN, route::METRICS, route::WS];
+    let open = [
+        route::HEALTH,
+        route::LOGIN,
+        route::METRICS,
+        route::WS,
+        route::FLEET_ROBOT_WS,
+    ];
     for (method, path) in probe.documented().await {
         if open.contains(&path.as_str()) {
             continue;

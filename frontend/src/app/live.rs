@@ -26,12 +26,19 @@ pub(super) struct Page {
 }
 
 impl Page {
-    pub(super) fn update(&mut self, msg: Msg, env: &Env<'_>) -> Update {
+    /// `robot` is the fleet robot shown, whose START and STOP go through the fleet; `None` on
+    /// a gateway's own console.
+    pub(super) fn update(&mut self, msg: Msg, env: &Env<'_>, robot: Option<&str>) -> Update {
         match msg {
             Msg::Command(start) => {
-                if !env.call(
-                    |token| async move { Msg::CommandDone(net::command(&token, start).await) },
-                ) {
+                let robot = robot.map(str::to_owned);
+                if !env.call(|token| async move {
+                    let result = match robot {
+                        Some(robot) => net::fleet_command(&token, &robot, start).await,
+                        None => net::command(&token, start).await,
+                    };
+                    Msg::CommandDone(result)
+                }) {
                     return Ok(false);
                 }
                 self.busy = true;

@@ -36,6 +36,10 @@ pub(crate) enum Msg {
     Preview(preview::Msg),
     History(history::Msg),
     Site(site::Msg),
+    /// What the socket of the fleet robot shown reported.
+    RobotSocket(socket::Msg),
+    /// On a fleet's console, show one robot's live view, or (`None`) the site again.
+    Choose(Option<String>),
     Logout,
     Tick,
     Resized,
@@ -52,6 +56,8 @@ pub(crate) struct App {
     preview: preview::Page,
     history: history::Page,
     site: site::Page,
+    /// On a fleet's console, the robot whose live view is shown, and its socket.
+    chosen: Option<(String, Socket)>,
     _tick: Interval,
     /// Seconds ticked, so what counts time (the banner, the elapsed time) is drawn again.
     ticks: u32,
@@ -83,6 +89,7 @@ impl Component for App {
             preview: preview::Page::default(),
             history: history::Page::default(),
             site: site::Page::default(),
+            chosen: None,
             _tick: tick,
             ticks: 0,
             resized: 0,
@@ -103,11 +110,34 @@ impl Component for App {
                 true
             }
             Msg::Socket(msg) => {
-                let update = self.socket.update(msg, &env(session, ctx));
+                let env = env(session, ctx);
+                let update = self.socket.update(msg, &env);
+                if let Some(site) = self.socket.site() {
+                    self.site.follow(site, &env);
+                }
                 self.settle(update)
             }
+            Msg::RobotSocket(msg) => {
+                let Some((_, socket)) = self.chosen.as_mut() else {
+                    return false;
+                };
+                let update = socket.update(msg, &env(session, ctx));
+                self.settle(update)
+            }
+            Msg::Choose(robot) => {
+                if let Some((_, mut socket)) = self.chosen.take() {
+                    socket.close();
+                }
+                if let Some(robot) = robot {
+                    let mut socket = Socket::robot(&robot, Msg::RobotSocket);
+                    socket.connect(&env(session, ctx));
+                    self.chosen = Some((robot, socket));
+                }
+                true
+            }
             Msg::Live(msg) => {
-                let update = self.live.update(msg, &env(session, ctx));
+                let robot = self.chosen.as_ref().map(|(robot, _)| robot.as_str());
+                let update = self.live.update(msg, &env(session, ctx), robot);
                 self.settle(update)
             }
             Msg::Preview(msg) => {
@@ -167,17 +197,23 @@ impl Component for App {
         };
         // A fleet's console: its site, and no tab of one robot.
         let fleet = self.socket.site().is_some();
-        let body = match self.tab {
-            _ if fleet => self.site.view(self.socket.site(), session.role, link),
-            Tab::Live => self.live.view(
+        let body = match (&self.chosen, self.tab) {
+            (Some((robot, socket)), _) if fleet => {
+                self.site
+                    .robot_view(robot, &self.live, socket, session.role, self.resized, link)
+            }
+            _ if fleet => self
+                .site
+                .view(self.socket.site(), session.role, self.resized, link),
+            (_, Tab::Live) => self.live.view(
                 self.socket.state(),
                 self.socket.elapsed_ms(),
                 session.role,
                 self.resized,
                 link,
             ),
-            Tab::Preview => self.preview.view(self.resized),
-            Tab::History => self.history.view(self.resized, link),
+            (_, Tab::Preview) => self.preview.view(self.resized),
+            (_, Tab::History) => self.history.view(self.resized, link),
         };
         html! {
             <>
@@ -187,6 +223,7 @@ impl Component for App {
                 username: AttrValue::from(session.username.clone()),
                 role: session.role,
                 on_show: link.callback(Msg::Show),
+                on_site: link.callback(|()| Msg::Choose(None)),
                 on_logout: link.callback(|()| Msg::Logout),
             }) }
             { banner(self.socket.link()) }
@@ -248,6 +285,9 @@ impl App {
         Session::forget();
         self.session = None;
         self.socket.close();
+        if let Some((_, mut socket)) = self.chosen.take() {
+            socket.close();
+        }
         self.tab = Tab::Live;
         self.live.session_ended();
         self.site.session_ended();

@@ -1,14 +1,15 @@
 //! The live socket, shared by every page: it keeps the console's copy of the state current
 //! (the live page draws it, the banner says how the link is, the preview takes the room's size
 //! from it), connects again when the socket drops or misses an update, and reads the gateway's
-//! configuration alongside.
+//! configuration alongside. A fleet's console has a second one, for the robot chosen: the same
+//! socket at that robot's path, its messages routed back to it by the root.
 
 use super::page::{unless_refused, Ended, Env, Update};
 use crate::browser::now_ms;
 use crate::model::{self, Effect, Link, Live};
 use crate::net::{self, CallError, SocketEvent};
 use gloo::timers::callback::Timeout;
-use shared::api::ConfigView;
+use shared::api::{route, ConfigView};
 use shared::state::State;
 use std::cell::Cell;
 use std::rc::Rc;
@@ -21,6 +22,10 @@ pub(crate) enum Msg {
 }
 
 pub(super) struct Socket {
+    /// Where it connects: [`route::WS`], or a fleet robot's live view.
+    path: String,
+    /// How its messages reach it through the root.
+    wrap: fn(Msg) -> super::Msg,
     live: Live,
     /// Bumped for every socket, so a dropped one's late reports are ignored.
     generation: Rc<Cell<u64>>,
@@ -32,6 +37,8 @@ pub(super) struct Socket {
 impl Default for Socket {
     fn default() -> Self {
         Socket {
+            path: route::WS.to_owned(),
+            wrap: super::Msg::Socket,
             live: Live::default(),
             generation: Rc::new(Cell::new(0)),
             retry: None,
@@ -41,6 +48,21 @@ impl Default for Socket {
 }
 
 impl Socket {
+    /// The live view of one robot of a fleet, its messages wrapped by `wrap`. A fleet has no
+    /// configuration of its robots' to read: their times are shown unscaled.
+    pub(super) fn robot(robot: &str, wrap: fn(Msg) -> super::Msg) -> Socket {
+        Socket {
+            path: route::fleet_robot_ws(robot),
+            wrap,
+            ..Socket::default()
+        }
+    }
+
+    /// Whether this is the page's own socket, which reads the configuration.
+    fn own(&self) -> bool {
+        self.path == route::WS
+    }
+
     /// `None` until the gateway's first snapshot.
     pub(super) fn state(&self) -> Option<&State> {
         self.live.state.as_ref()
@@ -73,10 +95,13 @@ impl Socket {
         let generation = self.next_generation();
         self.live.link = Link::Connecting;
         let link = env.link.clone();
-        net::open_socket(token, self.generation.clone(), move |event| {
-            link.send_message(Msg::Event(generation, event))
+        let wrap = self.wrap;
+        net::open_socket(token, &self.path, self.generation.clone(), move |event| {
+            link.send_message(wrap(Msg::Event(generation, event)))
         });
-        env.call(|token| async move { Msg::Config(net::config(&token).await) });
+        if self.own() {
+            env.call(|token| async move { wrap(Msg::Config(net::config(&token).await)) });
+        }
     }
 
     /// Drops the socket and forgets the state: the session ended.
@@ -136,8 +161,9 @@ impl Socket {
                 self.next_generation();
                 let delay = self.live.closed(now_ms(), js_sys::Math::random());
                 let link = env.link.clone();
+                let wrap = self.wrap;
                 self.retry = Some(Timeout::new(delay as u32, move || {
-                    link.send_message(Msg::Reconnect)
+                    link.send_message(wrap(Msg::Reconnect))
                 }));
                 Ok(true)
             }

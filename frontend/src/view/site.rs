@@ -1,9 +1,11 @@
 //! A fleet's site: a card per robot (online or not, its run, progress, temperature, lamp, how
-//! its last run ended, and what would refuse a START), with START and STOP on each for
-//! operators (R-Start, R-Stop; nothing else drives a robot, R-NoManual).
+//! its last run ended, what would refuse a START, and a small live map), with START and STOP
+//! on each robot the user operates (R-Start, R-Stop; nothing else drives a robot, R-NoManual),
+//! and a way into each robot's live view.
 
+use crate::canvas::{Drawing, MapCanvas};
 use crate::model::{self, Site};
-use shared::api::{FleetRobot, Role};
+use shared::api::FleetRobot;
 use shared::state::{Phase, Refusals};
 use std::collections::{BTreeMap, BTreeSet};
 use yew::prelude::*;
@@ -12,13 +14,18 @@ use yew::prelude::*;
 pub struct Props<'a> {
     /// `None` until the fleet's first overview.
     pub site: Option<&'a Site>,
-    pub role: Role,
+    /// The robots the user may START and STOP.
+    pub operated: &'a BTreeSet<String>,
     /// The robots a START or STOP is on its way to.
     pub busy: &'a BTreeSet<String>,
     /// Why the last START or STOP of a robot failed.
     pub errors: &'a BTreeMap<String, String>,
+    /// Changes when the window is resized, so the small maps are fitted again.
+    pub resized: u32,
     /// (robot, `true` for START).
     pub on_command: Callback<(String, bool)>,
+    /// A robot was chosen: its live view.
+    pub on_open: Callback<String>,
 }
 
 pub fn site(props: &Props<'_>) -> Html {
@@ -63,7 +70,7 @@ fn card(robot: &FleetRobot, props: &Props<'_>) -> Html {
         (true, None, _) => "Connecting…".to_owned(),
     };
     let can_start = robot.online && !cleaning && robot.refusals.is_empty() && !busy;
-    let controls = if props.role == Role::Operator {
+    let controls = if props.operated.contains(&name) {
         let (start, stop) = (props.on_command.clone(), props.on_command.clone());
         let (a, b) = (name.clone(), name.clone());
         html! {
@@ -90,11 +97,24 @@ fn card(robot: &FleetRobot, props: &Props<'_>) -> Html {
     } else {
         ended_class
     };
+    let picture = match (&robot.map, robot.pose) {
+        (Some(map), Some(pose)) => html! {
+            <div class="card-map">
+                <MapCanvas id={format!("card-map-{name}")} generation={props.resized}
+                    label={format!("{name}'s map: {} of {} tiles clean", robot.cleaned, robot.tiles)}
+                    drawing={Drawing::Live { map: map.clone(), pose, estimate: None, planned: Vec::new() }} />
+            </div>
+        },
+        _ => Html::default(),
+    };
+    let on_open = props.on_open.clone();
+    let open = name.clone();
     html! {
         <section class="card robot" id={format!("robot-{name}")} data-robot={name.clone()}
             data-phase={phase} data-online={robot.online.to_string()}>
             <h3>{ &name }</h3>
             <p class={status_class}>{ summary }</p>
+            { picture }
             <div class="progress" role="progressbar" aria-label={format!("{name}: cleaned of reachable")}
                 aria-valuemin="0" aria-valuemax={robot.reachable.to_string()}
                 aria-valuenow={robot.cleaned.to_string()}>
@@ -106,6 +126,9 @@ fn card(robot: &FleetRobot, props: &Props<'_>) -> Html {
                 { if robot.lamp_on { " lamp on" } else { " lamp off" } }
             </p>
             { controls }
+            <button class="open" onclick={move |_| on_open.emit(open.clone())}>
+                { format!("Live view of {name}") }
+            </button>
             if robot.online && !cleaning && !robot.refusals.is_empty() {
                 <p class="muted why-not">
                     { format!("START is not possible now: {}.", Refusals(&robot.refusals)) }

@@ -12,6 +12,8 @@ pub struct Props {
     pub username: AttrValue,
     pub role: Role,
     pub on_show: Callback<Tab>,
+    /// On a fleet's console, back to the site from a robot's live view.
+    pub on_site: Callback<()>,
     pub on_logout: Callback<()>,
 }
 
@@ -26,11 +28,16 @@ pub fn top_bar(props: &Props) -> Html {
         }
     };
     let on_logout = props.on_logout.clone();
+    let on_site = props.on_site.clone();
     html! {
         <header class="bar">
             <span class="brand">{ "ddr" }</span>
             if props.fleet {
-                <nav><span class="tab active" id="tab-site">{ "Site" }</span></nav>
+                <nav>
+                    <button id="tab-site" class="tab active" onclick={move |_| on_site.emit(())}>
+                        { "Site" }
+                    </button>
+                </nav>
             } else {
                 <nav>
                     { tab(Tab::Live, "Live", "tab-live") }

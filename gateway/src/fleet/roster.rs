@@ -97,6 +97,8 @@ struct Entry {
     state: Option<State>,
     /// Fleet wall-clock time of the last message from the robot.
     seen_ms: u64,
+    /// Counts the states taken, so a live view of the robot knows when there is a new one.
+    version: u64,
 }
 
 /// Every robot heard of on the site.
@@ -130,7 +132,10 @@ impl Roster {
         entry.seen_ms = now_ms;
         match message {
             SiteMessage::Presence { online, .. } => entry.online = *online,
-            SiteMessage::State { state, .. } => entry.state = Some((**state).clone()),
+            SiteMessage::State { state, .. } => {
+                entry.state = Some((**state).clone());
+                entry.version += 1;
+            }
             SiteMessage::Answer { .. } => {}
         }
         Applied::Changed
@@ -159,6 +164,13 @@ impl Roster {
         let entry = self.robots.get(robot)?;
         Some((card(robot, entry), entry.state.clone()))
     }
+
+    /// The last state of `robot` and how many it has published before it (counting from 1),
+    /// `None` until its first.
+    pub(crate) fn state_of(&self, robot: &str) -> Option<(u64, &State)> {
+        let entry = self.robots.get(robot)?;
+        entry.state.as_ref().map(|state| (entry.version, state))
+    }
 }
 
 fn card(name: &str, entry: &Entry) -> FleetRobot {
@@ -178,6 +190,8 @@ fn card(name: &str, entry: &Entry) -> FleetRobot {
         refusals: state.map_or_else(Vec::new, |s| s.conditions.refusals(&s.settings)),
         started_at_ms: state.and_then(|s| s.run.started_at_ms),
         ended_at_ms: state.and_then(|s| s.run.ended_at_ms),
+        map: state.map(|s| s.map.clone()),
+        pose: state.map(|s| s.pose),
     }
 }
 
@@ -252,6 +266,14 @@ mod tests {
         assert_eq!(cards.len(), 1);
         assert_eq!(cards[0].tiles, 6);
         assert_eq!(cards[0].seen_ms, 20);
+        assert_eq!(
+            cards[0].map.as_ref().map(|m| m.len()),
+            Some(6),
+            "the card's small map"
+        );
+        assert_eq!(roster.state_of("hall").map(|(version, _)| version), Some(1));
+        roster.apply(&state, 25);
+        assert_eq!(roster.state_of("hall").map(|(version, _)| version), Some(2));
         let will = SiteMessage::Presence {
             robot: "hall".into(),
             online: false,

@@ -29,6 +29,7 @@ pub(crate) fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
         .routes(routes!(robot_start))
         .routes(routes!(robot_stop))
         .routes(routes!(super::ws::upgrade))
+        .routes(routes!(super::ws::robot_upgrade))
         .routes(routes!(super::routes::openapi))
         .split_for_parts();
     let router = router.route(

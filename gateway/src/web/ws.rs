@@ -113,6 +113,8 @@ enum Entry {
 }
 /// Close codes in the private range: the token is missing or bad, or it expired.
 pub(crate) const CLOSE_UNAUTHORIZED: u16 = 4401;
+/// The close code for a fleet robot's live view of a robot the site does not know.
+pub const CLOSE_NOT_FOUND: u16 = 4404;
 pub const CLOSE_EXPIRED: u16 = 4403;
 
 /// One message for a client, already encoded as JSON text.
@@ -404,7 +406,58 @@ pub(crate) async fn upgrade(
     headers: HeaderMap,
     upgrade: WebSocketUpgrade,
 ) -> Response {
-    let (token, ours) = offered(&headers);
+    accept(web, peer, connection, &headers, upgrade, Watched::Served)
+}
+
+/// On a fleet, one robot's live view: a `snapshot` of its whole state each time its gateway
+/// publishes one (at most one every [`FLEET_FRAME_EVERY`]), the live page of a gateway's own
+/// console, for this robot. The token as for `/ws`; a robot the site does not know is answered
+/// with an `error` (`not_found`) and the close code [`CLOSE_NOT_FOUND`].
+#[utoipa::path(get, path = route::FLEET_ROBOT_WS,
+    params(("robot" = String, Path, description = "the robot's name on the site")),
+    responses(
+        (status = 101, description = "switching to the WebSocket protocol"),
+        (status = 401, description = "bad token in Sec-WebSocket-Protocol"),
+    ))]
+pub(crate) async fn robot_upgrade(
+    State(web): State<Arc<Web>>,
+    axum::extract::ConnectInfo(peer): axum::extract::ConnectInfo<std::net::SocketAddr>,
+    connection: Option<axum::Extension<Arc<super::server::Ticket>>>,
+    super::errors::ApiPath(robot): super::errors::ApiPath<String>,
+    headers: HeaderMap,
+    upgrade: WebSocketUpgrade,
+) -> Response {
+    // Whether the robot is on the site is said only to a caller with a token, after it.
+    if let Err(e) = web.fleet() {
+        return e.into_response();
+    }
+    accept(
+        web,
+        peer,
+        connection,
+        &headers,
+        upgrade,
+        Watched::Robot(robot),
+    )
+}
+
+/// What a socket shows: what this server serves (a gateway's robot or a fleet's overview), or
+/// one robot of a fleet.
+enum Watched {
+    Served,
+    Robot(String),
+}
+
+/// Checks a token offered in the upgrade, takes a place for the socket and upgrades it.
+fn accept(
+    web: Arc<Web>,
+    peer: std::net::SocketAddr,
+    connection: Option<axum::Extension<Arc<super::server::Ticket>>>,
+    headers: &HeaderMap,
+    upgrade: WebSocketUpgrade,
+    watched: Watched,
+) -> Response {
+    let (token, ours) = offered(headers);
     let entry = match token {
         Some(token) => {
             let claims = match web.tokens.verify(&token, &web.users.current()) {
@@ -443,8 +496,58 @@ pub(crate) async fn upgrade(
                 let busy = ticket.slot().busy();
                 (ticket, busy)
             });
-            client(web, socket, entry).await
+            client(web, socket, entry, watched).await
         })
+}
+
+/// Feeds one client's `queue` with `robot`'s state, as its fleet last heard it: a snapshot of
+/// the whole state whenever there is a newer one and room in the queue, so a slow client skips
+/// states rather than falling behind. A robot's state is a few kilobytes and comes at most
+/// every tenth of a second; a snapshot each time keeps the fleet free of any per-client memory
+/// of what was sent. Ends when the queue's receiver goes or `stop`.
+async fn robot_feed(
+    fleet: FleetHandle,
+    robot: String,
+    queue: mpsc::Sender<Frame>,
+    stop: CancellationToken,
+) {
+    let mut roster = fleet.roster();
+    let mut sent = 0;
+    let mut next_at = Instant::now();
+    loop {
+        let permit = tokio::select! {
+            _ = stop.cancelled() => return,
+            permit = queue.reserve() => match permit {
+                Ok(permit) => permit,
+                Err(_) => return,
+            },
+        };
+        let frame = {
+            let roster = roster.borrow_and_update();
+            match roster.state_of(&robot) {
+                Some((version, state)) if version != sent => {
+                    sent = version;
+                    Frame::encode(&ServerMessage::Snapshot {
+                        seq: version,
+                        state: Box::new(state.clone()),
+                    })
+                }
+                _ => None,
+            }
+        };
+        if let Some(frame) = frame {
+            permit.send(frame);
+            next_at = Instant::now() + FLEET_FRAME_EVERY;
+        }
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            changed = roster.changed() => if changed.is_err() { return },
+        }
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = tokio::time::sleep_until(next_at) => {}
+        }
+    }
 }
 
 /// One client in the `ddr_ws_clients` gauge while it lives.
@@ -504,7 +607,7 @@ fn until(exp: u64) -> Duration {
     Duration::from_secs(exp).saturating_sub(now)
 }
 
-async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry) {
+async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry, watched: Watched) {
     let (mut sink, mut stream) = socket.split();
     let (claims, _place) = match entry {
         Entry::Live(claims, place) => (claims, place),
@@ -544,6 +647,21 @@ async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry) {
             }
         }
     };
+    if let (Watched::Robot(robot), Ok(fleet)) = (&watched, web.fleet()) {
+        if !fleet.roster().borrow().knows(robot) {
+            let error = ServerMessage::Error {
+                error: ErrorCode::NotFound,
+                message: format!("no robot {robot:?} on this site"),
+            };
+            if let Some(message) = encode(&error) {
+                sink.send(message).await.ok();
+            }
+            sink.send(close(CLOSE_NOT_FOUND, "no such robot"))
+                .await
+                .ok();
+            return;
+        }
+    }
     let _counted = ClientCount::new();
     tracing::debug!(user = %claims.sub, "WebSocket client connected");
     let mut users = web.users.subscribe();
@@ -552,7 +670,14 @@ async fn client(web: Arc<Web>, socket: WebSocket, entry: Entry) {
     let stop = web.closing.child_token();
     let (queue, mut queued) = mpsc::channel::<Frame>(config.ws_queue);
     let (control, mut controls) = mpsc::channel::<Message>(8);
-    tokio::spawn(feed(web.updates().clone(), queue, stop.clone()));
+    match (watched, web.fleet()) {
+        (Watched::Robot(robot), Ok(fleet)) => {
+            tokio::spawn(robot_feed(fleet.clone(), robot, queue, stop.clone()));
+        }
+        _ => {
+            tokio::spawn(feed(web.updates().clone(), queue, stop.clone()));
+        }
+    }
     let writer_stop = stop.clone();
     let mut writer = tokio::spawn(async move {
         loop {
