@@ -114,7 +114,7 @@ impl Live {
                 });
                 Effect::Redraw
             }
-            ServerMessage::Robots { seq, robots } => {
+            ServerMessage::Robots { seq, changes } => {
                 let Some(site) = self.site.as_mut() else {
                     return Effect::Resync;
                 };
@@ -125,13 +125,17 @@ impl Live {
                     return Effect::Resync;
                 }
                 site.seq = seq;
-                for card in robots {
-                    match site.robots.iter_mut().find(|r| r.robot == card.robot) {
-                        Some(known) => *known = card,
-                        None => {
-                            let at = site.robots.partition_point(|r| r.robot < card.robot);
-                            site.robots.insert(at, card);
-                        }
+                for change in changes {
+                    let at = site.robots.partition_point(|r| r.robot < change.robot);
+                    let known = site.robots.get(at).filter(|r| r.robot == change.robot);
+                    // A change that makes no card: start again from a whole overview.
+                    let Ok(card) = change.apply(known) else {
+                        return Effect::Resync;
+                    };
+                    if known.is_some() {
+                        site.robots[at] = card;
+                    } else {
+                        site.robots.insert(at, card);
                     }
                 }
                 Effect::Redraw
@@ -242,6 +246,8 @@ pub fn ended_well(run: &Run) -> bool {
 
 #[cfg(test)]
 mod tests {
+    use shared::api::CardChange;
+
     fn card(robot: &str, cleaned: usize) -> FleetRobot {
         FleetRobot {
             robot: robot.into(),
@@ -272,26 +278,37 @@ mod tests {
         };
         assert_eq!(live.receive(first, 0.0), Effect::Redraw);
         assert_eq!(live.link, Link::Live);
+        let kitchen = card("kitchen", 0);
         let change = ServerMessage::Robots {
             seq: 5,
-            robots: vec![card("kitchen", 3), card("attic", 0)],
+            changes: vec![
+                CardChange::between(Some(&kitchen), &card("kitchen", 3)),
+                CardChange::between(None, &card("attic", 0)),
+            ],
         };
         assert_eq!(live.receive(change.clone(), 0.0), Effect::Redraw);
         let site = live.site.clone().unwrap();
         let names: Vec<&str> = site.robots.iter().map(|r| r.robot.as_str()).collect();
         assert_eq!(names, ["attic", "hall", "kitchen"], "kept in name order");
-        assert_eq!(site.robots[2].cleaned, 3);
+        assert_eq!(site.robots[2], card("kitchen", 3));
+        assert_eq!(site.robots[0], card("attic", 0));
         assert_eq!(live.receive(change, 0.0), Effect::Nothing, "seen already");
         let gap = ServerMessage::Robots {
             seq: 7,
-            robots: vec![card("hall", 9)],
+            changes: vec![CardChange::between(None, &card("hall", 9))],
         };
         assert_eq!(live.receive(gap, 0.0), Effect::Resync);
+        // A change that makes no card (a robot not known, and only part of a card).
+        let partial = ServerMessage::Robots {
+            seq: 6,
+            changes: vec![CardChange::between(Some(&kitchen), &card("cellar", 1))],
+        };
+        assert_eq!(live.receive(partial, 0.0), Effect::Resync);
         assert_eq!(
             Live::default().receive(
                 ServerMessage::Robots {
                     seq: 1,
-                    robots: Vec::new()
+                    changes: Vec::new()
                 },
                 0.0
             ),

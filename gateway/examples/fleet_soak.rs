@@ -338,16 +338,19 @@ async fn probe(
             continue;
         };
         match serde_json::from_str::<ServerMessage>(&text) {
-            Ok(ServerMessage::Robots { seq, robots }) => {
-                for card in robots {
-                    let before = last.get(&card.robot).copied().unwrap_or(0);
-                    for cleaned in before + 1..=card.cleaned {
+            Ok(ServerMessage::Robots { seq, changes }) => {
+                for change in changes {
+                    let Some(cleaned) = change.cleaned else {
+                        continue;
+                    };
+                    let before = last.get(&change.robot).copied().unwrap_or(0);
+                    for count in before + 1..=cleaned {
                         delivered
                             .entry(seq)
                             .or_default()
-                            .push((card.robot.clone(), cleaned));
+                            .push((change.robot.clone(), count));
                     }
-                    last.insert(card.robot, card.cleaned.max(before));
+                    last.insert(change.robot, cleaned.max(before));
                 }
             }
             // The overview first (or after falling behind): what it shows counts from here.
@@ -598,9 +601,22 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     eprintln!("all started in {} ms", started.elapsed().as_millis());
 
     let mut killed_at = None;
+    // After the kill, when each robot was first heard from again (fleet wall ms).
+    let mut heard_again: HashMap<String, u64> = HashMap::new();
     let outcome = loop {
-        tokio::time::sleep(Duration::from_millis(500)).await;
+        // Every tenth of a second while robots are still to be heard from after the kill.
+        let every = if killed_at.is_some() && heard_again.len() < robots {
+            100
+        } else {
+            500
+        };
+        tokio::time::sleep(Duration::from_millis(every)).await;
         let seen = overview().await?;
+        if let Some(at) = killed_at {
+            for r in seen.robots.iter().filter(|r| r.seen_ms > at) {
+                heard_again.entry(r.robot.clone()).or_insert(r.seen_ms);
+            }
+        }
         let ended: Vec<&FleetRobot> = seen
             .robots
             .iter()
@@ -626,9 +642,20 @@ async fn soak(o: Options) -> anyhow::Result<()> {
         }
     };
     if let Some(at) = killed_at {
-        // Heard from after the kill: every card's news is newer than the node's death.
-        let heard = outcome.robots.iter().filter(|r| r.seen_ms > at).count();
-        eprintln!("after the kill, {heard} of {robots} robots were heard from again");
+        // Heard from after the kill: a state of the robot's, newer than the node's death, has
+        // reached the fleet, so its gateway and the fleet are both connected again.
+        let mut again: Vec<u64> = heard_again
+            .values()
+            .map(|&t| t.saturating_sub(at))
+            .collect();
+        again.sort_unstable();
+        let within = again.iter().filter(|&&ms| ms <= 5_000).count();
+        eprintln!(
+            "after the kill, {} of {robots} robots were heard from again, {within} within 5 s; p50 {} ms, max {} ms",
+            again.len(),
+            percentile(&again, 0.5),
+            again.last().copied().unwrap_or(0),
+        );
     }
     let fleet_mb = rss_mb(fleet.pid());
     let mut gateway_mb: Vec<f64> = gateways.iter().map(|g| rss_mb(g.pid())).collect();

@@ -4,7 +4,7 @@
 //! Serde types only: nothing here does I/O.
 
 use crate::state::{LogEntry, Refusal, Settings, State, Update};
-use crate::{Pose, TileMap};
+use crate::{Pos, Pose, Tile, TileMap};
 use serde::{Deserialize, Serialize};
 
 /// Every path the gateway serves, for the gateway's router and the console's calls alike.
@@ -178,6 +178,170 @@ pub struct FleetRobot {
     pub pose: Option<Pose>,
 }
 
+/// What changed on one robot's card since the frame before, for a fleet's overview: its name and
+/// each field that changed (absent: unchanged; `null`: now none), and of its map only the tiles
+/// that changed, so a card whose robot moved one tile costs its progress, pose and that tile,
+/// not the whole card. With thousands of viewers, these bytes are what the fleet's frames cost.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CardChange {
+    pub robot: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub online: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seen_ms: Option<u64>,
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub phase: Option<Option<crate::state::Phase>>,
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub reason: Option<Option<crate::state::EndReason>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cleaned: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reachable: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tiles: Option<usize>,
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub temperature: Option<Option<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lamp_on: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refusals: Option<Vec<Refusal>>,
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub started_at_ms: Option<Option<u64>>,
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub ended_at_ms: Option<Option<u64>>,
+    /// The whole map, when it came, went or changed size.
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub map: Option<Option<TileMap>>,
+    /// The tiles that changed on a map of the same size.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub map_tiles: Vec<(Pos, Tile)>,
+    #[serde(
+        default,
+        deserialize_with = "present",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub pose: Option<Option<Pose>>,
+}
+
+/// A field that is there, even as `null`: `Some(None)`, where a missing one is `None`.
+fn present<'de, D, T>(deserializer: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    T::deserialize(deserializer).map(Some)
+}
+
+/// Why a [`CardChange`] could not be applied.
+#[derive(Debug, PartialEq, Eq, thiserror::Error)]
+pub enum CardChangeError {
+    #[error("robot {0}: a change to a card not known, without the whole card")]
+    Unknown(String),
+    #[error("robot {0}: a tile changed off its map")]
+    Tile(String),
+}
+
+/// The new value when it differs from the old (or there was no old).
+fn changed<T: PartialEq + Clone>(old: Option<&T>, new: &T) -> Option<T> {
+    (old != Some(new)).then(|| new.clone())
+}
+
+impl CardChange {
+    /// The change from `old` (`None` for a robot new to the overview: the whole card) to `new`.
+    pub fn between(old: Option<&FleetRobot>, new: &FleetRobot) -> CardChange {
+        let old_map = old.and_then(|o| o.map.as_ref());
+        let (map, map_tiles) = match (old_map, &new.map) {
+            (Some(before), Some(after))
+                if before.width() == after.width() && before.height() == after.height() =>
+            {
+                let tiles = after
+                    .iter()
+                    .filter(|&(pos, tile)| before.get(pos) != Some(tile))
+                    .collect();
+                (None, tiles)
+            }
+            _ => (changed(old.map(|o| &o.map), &new.map), Vec::new()),
+        };
+        CardChange {
+            robot: new.robot.clone(),
+            online: changed(old.map(|o| &o.online), &new.online),
+            seen_ms: changed(old.map(|o| &o.seen_ms), &new.seen_ms),
+            phase: changed(old.map(|o| &o.phase), &new.phase),
+            reason: changed(old.map(|o| &o.reason), &new.reason),
+            cleaned: changed(old.map(|o| &o.cleaned), &new.cleaned),
+            reachable: changed(old.map(|o| &o.reachable), &new.reachable),
+            tiles: changed(old.map(|o| &o.tiles), &new.tiles),
+            temperature: changed(old.map(|o| &o.temperature), &new.temperature),
+            lamp_on: changed(old.map(|o| &o.lamp_on), &new.lamp_on),
+            refusals: changed(old.map(|o| &o.refusals), &new.refusals),
+            started_at_ms: changed(old.map(|o| &o.started_at_ms), &new.started_at_ms),
+            ended_at_ms: changed(old.map(|o| &o.ended_at_ms), &new.ended_at_ms),
+            map,
+            map_tiles,
+            pose: changed(old.map(|o| &o.pose), &new.pose),
+        }
+    }
+
+    /// `old` (`None` for a robot not known yet) with this change made.
+    pub fn apply(&self, old: Option<&FleetRobot>) -> Result<FleetRobot, CardChangeError> {
+        let unknown = || CardChangeError::Unknown(self.robot.clone());
+        // A field changed, or as it was; a card not known must come whole.
+        fn take<T: Clone>(change: &Option<T>, old: Option<&T>) -> Option<T> {
+            change.clone().or_else(|| old.cloned())
+        }
+        let mut map = take(&self.map, old.map(|o| &o.map)).flatten();
+        if !self.map_tiles.is_empty() {
+            let tiles = map.as_mut().ok_or_else(unknown)?;
+            for &(pos, tile) in &self.map_tiles {
+                tiles
+                    .set(pos, tile)
+                    .ok_or_else(|| CardChangeError::Tile(self.robot.clone()))?;
+            }
+        }
+        Ok(FleetRobot {
+            robot: self.robot.clone(),
+            online: take(&self.online, old.map(|o| &o.online)).ok_or_else(unknown)?,
+            seen_ms: take(&self.seen_ms, old.map(|o| &o.seen_ms)).ok_or_else(unknown)?,
+            phase: take(&self.phase, old.map(|o| &o.phase)).flatten(),
+            reason: take(&self.reason, old.map(|o| &o.reason)).flatten(),
+            cleaned: take(&self.cleaned, old.map(|o| &o.cleaned)).ok_or_else(unknown)?,
+            reachable: take(&self.reachable, old.map(|o| &o.reachable)).ok_or_else(unknown)?,
+            tiles: take(&self.tiles, old.map(|o| &o.tiles)).ok_or_else(unknown)?,
+            temperature: take(&self.temperature, old.map(|o| &o.temperature)).flatten(),
+            lamp_on: take(&self.lamp_on, old.map(|o| &o.lamp_on)).ok_or_else(unknown)?,
+            refusals: take(&self.refusals, old.map(|o| &o.refusals)).ok_or_else(unknown)?,
+            started_at_ms: take(&self.started_at_ms, old.map(|o| &o.started_at_ms)).flatten(),
+            ended_at_ms: take(&self.ended_at_ms, old.map(|o| &o.ended_at_ms)).flatten(),
+            map,
+            pose: take(&self.pose, old.map(|o| &o.pose)).flatten(),
+        })
+    }
+}
+
 /// `GET /api/fleet/robots`: every robot of the site, and what the caller may do with each.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FleetOverview {
@@ -300,8 +464,9 @@ pub enum ServerMessage {
         site: String,
         robots: Vec<FleetRobot>,
     },
-    /// The cards that changed in a fleet's change `seq`, to apply when `seq` is the next one.
-    Robots { seq: u64, robots: Vec<FleetRobot> },
+    /// What changed on each card that changed in a fleet's change `seq`, to apply when `seq` is
+    /// the next one.
+    Robots { seq: u64, changes: Vec<CardChange> },
     /// The answer to a [`ClientMessage::Ping`].
     Pong { nonce: u64 },
     /// Sent before the gateway closes the socket: `unauthorized` (a bad, expired or revoked
@@ -323,6 +488,66 @@ pub enum ClientMessage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn card(cleaned: usize) -> FleetRobot {
+        let mut map = TileMap::new(3, 2).expect("a 3×2 map");
+        for x in 0..cleaned as u16 {
+            map.set(Pos::new(x, 0), Tile::Cleaned);
+        }
+        FleetRobot {
+            robot: "kitchen".into(),
+            online: true,
+            seen_ms: 10 + cleaned as u64,
+            phase: Some(crate::state::Phase::Cleaning),
+            reason: None,
+            cleaned,
+            reachable: 6,
+            tiles: 6,
+            temperature: Some(21.5),
+            lamp_on: cleaned % 2 == 1,
+            refusals: Vec::new(),
+            started_at_ms: Some(5),
+            ended_at_ms: None,
+            map: Some(map),
+            pose: Some(Pose::new(cleaned as u16, 0, crate::Heading::East)),
+        }
+    }
+
+    #[test]
+    fn a_card_change_carries_only_what_changed_and_makes_the_new_card() {
+        let (before, after) = (card(1), card(2));
+        let change = CardChange::between(Some(&before), &after);
+        assert_eq!(change.map, None, "a map of the same size goes tile by tile");
+        assert_eq!(change.map_tiles, [(Pos::new(1, 0), Tile::Cleaned)]);
+        assert_eq!(change.temperature, None, "unchanged");
+        let json = serde_json::to_string(&change).unwrap();
+        assert!(
+            !json.contains("temperature") && !json.contains("rows"),
+            "{json}"
+        );
+        let read: CardChange = serde_json::from_str(&json).unwrap();
+        assert_eq!(read.apply(Some(&before)), Ok(after.clone()));
+        // A field that became none travels as null, and is none when applied.
+        let mut ended = after.clone();
+        ended.started_at_ms = None;
+        let json = serde_json::to_string(&CardChange::between(Some(&after), &ended)).unwrap();
+        assert!(json.contains(r#""started_at_ms":null"#), "{json}");
+        let read: CardChange = serde_json::from_str(&json).unwrap();
+        assert_eq!(read.apply(Some(&after)), Ok(ended));
+        // A robot new to the overview comes whole; part of a card for one not known is refused.
+        let whole = CardChange::between(None, &after);
+        assert_eq!(whole.apply(None), Ok(after.clone()));
+        assert_eq!(
+            change.apply(None),
+            Err(CardChangeError::Unknown("kitchen".into()))
+        );
+        let mut off_map = change.clone();
+        off_map.map_tiles = vec![(Pos::new(9, 9), Tile::Cleaned)];
+        assert_eq!(
+            off_map.apply(Some(&before)),
+            Err(CardChangeError::Tile("kitchen".into()))
+        );
+    }
 
     #[test]
     fn messages_have_stable_json() {

@@ -461,6 +461,10 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
         let mut config = support::calm_config(&own);
         config.mqtt.broker = Some(broker.address().to_string());
         config.site = Some(site(robot));
+        if robot == "hall" {
+            // Its thermometer reads more than its limit: its gateway refuses START.
+            config.cleaning.max_temperature = -40.0;
+        }
         gateways.push(System::start(config).await.unwrap());
     }
     let fleet_dir = dir.join("fleet");
@@ -496,6 +500,9 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
     );
     site.wait_card_map("hall").await;
     site.wait_card_map("kitchen").await;
+    // The hall's own rules refuse START, and its card says why.
+    let why = site.why_not("hall").await;
+    assert!(why.contains("°C"), "{why}");
     site.wait_start_possible("kitchen").await;
     desk.screenshot("site").await;
     site.press_start("kitchen").await;
@@ -521,9 +528,6 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
     kitchen.wait_phase("ended").await;
     site.back().await;
     site.wait_phase("kitchen", "ended").await;
-    // The kitchen's own rules refuse START away from the start-point, and its card says why.
-    let why = site.why_not("kitchen").await;
-    assert!(why.contains("start-point"), "{why}");
     Shell(&desk).log_out().await;
 
     // ---- An operator of the kitchen only: no START or STOP for the hall, on its card or in

@@ -46,6 +46,22 @@ async fn overview_until(
 
 type Socket = LiveSocket;
 
+/// POSTs `path` until the robot answers: while a cluster's nodes elect new leaders they may
+/// drop a client again for a moment, and a command sent then is answered 503 (offline, or no
+/// answer in time), as a user would see and try again.
+async fn post_until_answered(web: &WebClient, path: &str, token: &str) -> reqwest::Response {
+    within(&format!("an answer to {path}"), async {
+        loop {
+            let response = web.post(path, Some(token)).await;
+            if response.status() != 503 {
+                return response;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        }
+    })
+    .await
+}
+
 /// The fleet's live overview, as `token` sees it: its first message.
 async fn live_view(web: &WebClient, token: &str) -> (Socket, ServerMessage) {
     let addr = web.base.trim_start_matches("http://").parse().unwrap();
@@ -69,14 +85,32 @@ async fn next_frame(socket: &mut Socket) -> ServerMessage {
     .await
 }
 
-/// Reads the live overview until `robot`'s card satisfies `done`.
-async fn card_until(socket: &mut Socket, robot: &str, done: impl Fn(&FleetRobot) -> bool) {
+/// Reads the live overview, keeping `cards` (as of the overview first read) current with what
+/// changes, until `robot`'s card satisfies `done`.
+async fn card_until(
+    socket: &mut Socket,
+    cards: &mut Vec<FleetRobot>,
+    robot: &str,
+    done: impl Fn(&FleetRobot) -> bool,
+) {
     loop {
-        let robots = match next_frame(socket).await {
-            ServerMessage::Robots { robots, .. } | ServerMessage::Fleet { robots, .. } => robots,
+        match next_frame(socket).await {
+            ServerMessage::Fleet { robots, .. } => *cards = robots,
+            ServerMessage::Robots { changes, .. } => {
+                for change in changes {
+                    let known = cards.iter().position(|c| c.robot == change.robot);
+                    let card = change
+                        .apply(known.map(|i| &cards[i]))
+                        .expect("a change makes a card");
+                    match known {
+                        Some(i) => cards[i] = card,
+                        None => cards.push(card),
+                    }
+                }
+            }
             _ => continue,
-        };
-        if robots.iter().any(|card| card.robot == robot && done(card)) {
+        }
+        if cards.iter().any(|card| card.robot == robot && done(card)) {
             return;
         }
     }
@@ -158,14 +192,15 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
     wait_ready(&kitchen).await;
     // A viewer follows the site live: the whole overview first, then what changes.
     let (mut live, first) = live_view(&web, &vic).await;
-    match first {
+    let mut cards = match first {
         ServerMessage::Fleet { site, robots, .. } => {
             assert_eq!(site, "home");
             let names: Vec<&str> = robots.iter().map(|r| r.robot.as_str()).collect();
             assert_eq!(names, ["hall", "kitchen"]);
+            robots
         }
         other => panic!("the first frame is the overview: {other:?}"),
-    }
+    };
 
     // R-NoManual on the fleet too: its only commands are START and STOP of one robot.
     let response = web.get("/api/openapi.json", Some(&vic)).await;
@@ -216,7 +251,7 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
     assert_eq!(hall.app.state().state.run.phase, Phase::Idle);
     within(
         "the kitchen cleaning, live on the fleet",
-        card_until(&mut live, "kitchen", |card| {
+        card_until(&mut live, &mut cards, "kitchen", |card| {
             card.phase == Some(Phase::Cleaning)
         }),
     )
@@ -689,9 +724,7 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
     // The kitchen's run may have ended by itself while its thermometer could not reach it (a
     // sensor that goes quiet stops a run): STOP is then answered `not running`, an answer all
     // the same. START and STOP of the hall, which stayed at its start-point, go through too.
-    let stopped = web
-        .post("/api/fleet/robots/kitchen/stop", Some(&olga))
-        .await;
+    let stopped = post_until_answered(&web, "/api/fleet/robots/kitchen/stop", &olga).await;
     match stopped.status().as_u16() {
         202 => {}
         409 => assert_ne!(kitchen.app.state().state.run.phase, Phase::Cleaning),
@@ -699,7 +732,7 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
     }
     wait_ended(kitchen).await;
     wait_ready(hall).await;
-    let started = web.post("/api/fleet/robots/hall/start", Some(&olga)).await;
+    let started = post_until_answered(&web, "/api/fleet/robots/hall/start", &olga).await;
     assert_eq!(
         started.status(),
         202,
@@ -709,7 +742,7 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
         s.run.phase == Phase::Cleaning
     })
     .await;
-    let stopped = web.post("/api/fleet/robots/hall/stop", Some(&olga)).await;
+    let stopped = post_until_answered(&web, "/api/fleet/robots/hall/stop", &olga).await;
     assert_eq!(
         stopped.status(),
         202,

@@ -29,7 +29,8 @@ use axum::http::{header, HeaderMap};
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
 use shared::api::{
-    route, ClientMessage, ErrorCode, FleetRobot, ServerMessage, WS_PROTOCOL, WS_TOKEN_PREFIX,
+    route, CardChange, ClientMessage, ErrorCode, FleetRobot, ServerMessage, WS_PROTOCOL,
+    WS_TOKEN_PREFIX,
 };
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -235,7 +236,7 @@ impl Updates {
     }
 
     /// Starts the encoder of a fleet's overview: a [`ServerMessage::Fleet`] for a client that
-    /// comes, then a [`ServerMessage::Robots`] with the cards that changed, at most one every
+    /// comes, then a [`ServerMessage::Robots`] with what changed on each card, at most one every
     /// [`fleet_frame_every`] the `viewers` connected. It ends with `stop` or the fleet.
     pub(crate) fn spawn_fleet(
         fleet: FleetHandle,
@@ -274,26 +275,25 @@ impl Updates {
                     _ = tokio::time::sleep_until(next_at) => {}
                 }
                 let cards = roster.borrow_and_update().cards();
-                let changed: Vec<FleetRobot> = cards
+                let changes: Vec<CardChange> = cards
                     .iter()
                     .filter(|card| last.get(&card.robot) != Some(*card))
-                    .cloned()
+                    .map(|card| CardChange::between(last.get(&card.robot), card))
                     .collect();
-                if changed.is_empty() {
+                if changes.is_empty() {
                     continue;
                 }
                 seq += 1;
                 next_at = Instant::now() + fleet_frame_every(viewers.connected());
-                for card in &changed {
-                    last.insert(card.robot.clone(), card.clone());
+                for card in &cards {
+                    if last.get(&card.robot) != Some(card) {
+                        last.insert(card.robot.clone(), card.clone());
+                    }
                 }
                 if let Some(frame) = overview(seq, cards) {
                     latest_tx.send_replace(Arc::new((seq, frame)));
                 }
-                let update = ServerMessage::Robots {
-                    seq,
-                    robots: changed,
-                };
+                let update = ServerMessage::Robots { seq, changes };
                 if let Some(frame) = Frame::encode(&update) {
                     sender.send(Arc::new((seq, frame))).ok();
                 }
