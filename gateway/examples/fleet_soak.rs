@@ -581,11 +581,25 @@ async fn soak(o: Options) -> anyhow::Result<()> {
         starts.push(tokio::spawn(async move {
             let robot = format!("r{i:03}");
             loop {
-                let response = http
+                anyhow::ensure!(
+                    Instant::now() < deadline,
+                    "START {robot}: no answer in time"
+                );
+                let sent = http
                     .post(format!("{base}/api/fleet/robots/{robot}/start"))
                     .bearer_auth(&token)
                     .send()
-                    .await?;
+                    .await;
+                // With thousands of viewers on two cores a request can time out: again.
+                let response = match sent {
+                    Ok(response) => response,
+                    Err(e) if e.is_timeout() || e.is_connect() || e.is_request() => {
+                        eprintln!("START {robot}: {e}; again");
+                        tokio::time::sleep(Duration::from_millis(300)).await;
+                        continue;
+                    }
+                    Err(e) => return Err(e.into()),
+                };
                 match response.status().as_u16() {
                     202 => return anyhow::Ok(()),
                     // Not ready yet (its sensors' first readings), or busy: again soon.
