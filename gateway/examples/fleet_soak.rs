@@ -312,13 +312,22 @@ fn robots_seq(text: &str) -> Option<u64> {
     digits.parse().ok()
 }
 
+/// How many `robots` frames the probe had, and their bytes.
+#[derive(Default)]
+struct FrameSizes {
+    frames: usize,
+    bytes: usize,
+    /// What the same frames would have been with whole cards.
+    whole_bytes: usize,
+}
+
 /// The probe: decodes every frame, and says which gateway changes (robot, cleaned) each
 /// frame delivered first.
 async fn probe(
     addr: SocketAddr,
     token: String,
     end: tokio_util::sync::CancellationToken,
-) -> anyhow::Result<HashMap<u64, Vec<(String, usize)>>> {
+) -> anyhow::Result<(HashMap<u64, Vec<(String, usize)>>, FrameSizes)> {
     let mut request = format!("ws://{addr}/ws").into_client_request()?;
     request.headers_mut().insert(
         "sec-websocket-protocol",
@@ -326,6 +335,8 @@ async fn probe(
     );
     let (mut socket, _) = tokio_tungstenite::connect_async(request).await?;
     let mut delivered: HashMap<u64, Vec<(String, usize)>> = HashMap::new();
+    let mut sizes = FrameSizes::default();
+    let mut cards: HashMap<String, FleetRobot> = HashMap::new();
     // Each robot's cleaned count as the probe last had it.
     let mut last: HashMap<String, usize> = HashMap::new();
     loop {
@@ -339,7 +350,14 @@ async fn probe(
         };
         match serde_json::from_str::<ServerMessage>(&text) {
             Ok(ServerMessage::Robots { seq, changes }) => {
+                sizes.frames += 1;
+                sizes.bytes += text.len();
+                let mut whole = Vec::new();
                 for change in changes {
+                    if let Ok(card) = change.apply(cards.get(&change.robot)) {
+                        whole.push(card.clone());
+                        cards.insert(change.robot.clone(), card);
+                    }
                     let Some(cleaned) = change.cleaned else {
                         continue;
                     };
@@ -352,18 +370,21 @@ async fn probe(
                     }
                     last.insert(change.robot, cleaned.max(before));
                 }
+                // The same frame with the whole cards that changed, for comparison.
+                sizes.whole_bytes += serde_json::to_string(&whole).map_or(0, |t| t.len()) + 30;
             }
             // The overview first (or after falling behind): what it shows counts from here.
             Ok(ServerMessage::Fleet { robots, .. }) => {
                 for card in robots {
                     let before = last.get(&card.robot).copied().unwrap_or(0);
-                    last.insert(card.robot, card.cleaned.max(before));
+                    last.insert(card.robot.clone(), card.cleaned.max(before));
+                    cards.insert(card.robot.clone(), card);
                 }
             }
             _ => {}
         }
     }
-    Ok(delivered)
+    Ok((delivered, sizes))
 }
 
 fn percentile(sorted: &[u64], p: f64) -> u64 {
@@ -679,7 +700,16 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     let soak_secs = started.elapsed().as_secs_f64();
     end.cancel();
 
-    let delivered = probe_task.await??;
+    let (delivered, sizes) = probe_task.await??;
+    if sizes.frames > 0 {
+        eprintln!(
+            "frames: {} a viewer, {} bytes each on average ({} as whole cards), {:.1} MB/s to all viewers",
+            sizes.frames,
+            sizes.bytes / sizes.frames,
+            sizes.whole_bytes / sizes.frames,
+            (sizes.bytes * o.viewers) as f64 / soak_secs / 1e6,
+        );
+    }
     let changes = changes
         .lock()
         .map_err(|_| anyhow::anyhow!("poisoned"))?
