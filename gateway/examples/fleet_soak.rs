@@ -614,7 +614,8 @@ async fn soak(o: Options) -> anyhow::Result<()> {
                 // With thousands of viewers on two cores a request can time out: again.
                 let response = match sent {
                     Ok(response) => response,
-                    Err(e) if e.is_timeout() || e.is_connect() || e.is_request() => {
+                    // A kept-alive connection the fleet closed meanwhile, too.
+                    Err(e) if e.is_timeout() || e.is_connect() || e.is_request() || e.is_body() => {
                         eprintln!("START {robot}: {e}; again");
                         tokio::time::sleep(Duration::from_millis(300)).await;
                         continue;
@@ -622,9 +623,10 @@ async fn soak(o: Options) -> anyhow::Result<()> {
                     Err(e) => return Err(e.into()),
                 };
                 match response.status().as_u16() {
-                    202 => return anyhow::Ok(()),
+                    // 409: running already (a START sent again after its answer was lost).
+                    202 | 409 => return anyhow::Ok(()),
                     // Not ready yet (its sensors' first readings), or busy: again soon.
-                    409 | 422 | 503 => tokio::time::sleep(Duration::from_millis(300)).await,
+                    422 | 503 => tokio::time::sleep(Duration::from_millis(300)).await,
                     other => anyhow::bail!("START {robot}: {other}"),
                 }
             }
