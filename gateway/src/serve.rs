@@ -183,7 +183,7 @@ impl System {
         // First: a history that cannot be opened stops the start before anything runs.
         let history = if config.history.enabled {
             Some(
-                crate::history::open(&config.history, &config.maps_dir)
+                crate::history::open(&config.history, &config.maps_dir, config.site.is_some())
                     .context("cannot open the history")?,
             )
         } else {
@@ -249,9 +249,15 @@ impl System {
             config.cleaning.height,
         );
         let app_shutdown = shutdown.child_token();
-        let (history_parts, history_task) = match history {
-            Some(h) => (Some((h.writer, h.reader)), Some(h.task)),
-            None => (None, None),
+        let (history_parts, history_task, history_file) = match history {
+            Some(h) => {
+                let file = crate::site::outbox::HistoryFile {
+                    path: config.history.path(&config.maps_dir),
+                    committed: h.committed,
+                };
+                (Some((h.writer, h.reader)), Some(h.task), Some(file))
+            }
+            None => (None, None, None),
         };
         let (app, app_task) = app::spawn(
             config.cleaning.clone(),
@@ -291,6 +297,7 @@ impl System {
                 &config.cleaning.state_topic,
                 &mqtt,
                 app.clone(),
+                history_file,
                 shutdown.child_token(),
             )
             .context("cannot join the site")?,

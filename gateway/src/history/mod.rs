@@ -20,8 +20,10 @@
 //! - [`recorder`]: published updates into records, pure.
 //! - [`writer`]: the task that owns the database and its queue.
 //! - [`sqlite`]: the database there is.
+//! - [`outbox`]: on a site, the records the fleet has not acknowledged yet, in the same file.
 
 pub(crate) mod config;
+pub(crate) mod outbox;
 pub(crate) mod recorder;
 pub(crate) mod sqlite;
 pub(crate) mod store;

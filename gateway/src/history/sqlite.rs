@@ -52,7 +52,22 @@ const MIGRATIONS: &[&str] = &[
     );
     CREATE INDEX events_wall ON events (wall_ms);
     CREATE INDEX events_run ON events (run_id) WHERE run_id IS NOT NULL;",
+    // 2: the outbox of a gateway on a site (the records its fleet has not acknowledged), and
+    // the file's origin, a random name that keeps its ids apart from those of a file made
+    // anew.
+    "CREATE TABLE outbox (
+        kind INTEGER NOT NULL,
+        id INTEGER NOT NULL,
+        PRIMARY KEY (kind, id)
+    ) WITHOUT ROWID;
+    CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+    INSERT INTO meta (key, value) VALUES ('origin', lower(hex(randomblob(8))));",
 ];
+
+/// The outbox's `kind` of a run.
+pub(crate) const KIND_RUN: i64 = 0;
+/// The outbox's `kind` of an event.
+pub(crate) const KIND_EVENT: i64 = 1;
 
 /// The schema version this gateway writes.
 pub(crate) const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
@@ -68,6 +83,8 @@ pub struct SqliteStore {
     conn: Connection,
     /// The run going: the events written meanwhile are its.
     open_run: Option<i64>,
+    /// Whether each event, and each run as it ends, goes into the outbox for the fleet.
+    outbox: bool,
 }
 
 impl SqliteStore {
@@ -75,6 +92,12 @@ impl SqliteStore {
     /// [`SCHEMA_VERSION`]. Runs that never ended (the gateway was killed) are closed as
     /// [`INTERRUPTED`].
     pub fn open(path: &Path) -> Result<SqliteStore, HistoryError> {
+        Self::open_with(path, false)
+    }
+
+    /// [`SqliteStore::open`] for a gateway on a site when `outbox`: every event written, and
+    /// every run as it ends, is also put in the outbox until the fleet has it.
+    pub fn open_with(path: &Path, outbox: bool) -> Result<SqliteStore, HistoryError> {
         inspect(path)?;
         // Created 0600 in a 0700 folder before SQLite opens it: SQLite gives the -wal and -shm
         // files the database's own permissions. An older file is made 0600 too.
@@ -99,6 +122,13 @@ impl SqliteStore {
             .map_err(corrupt)?;
         conn.pragma_update(None, "synchronous", "NORMAL")?;
         migrate(&mut conn, path)?;
+        if outbox {
+            conn.execute(
+                "INSERT OR IGNORE INTO outbox (kind, id)
+                 SELECT ?1, id FROM runs WHERE ended_ms IS NULL",
+                [KIND_RUN],
+            )?;
+        }
         let interrupted = conn.execute(
             "UPDATE runs SET outcome = ?1, reason = 'the gateway stopped during the run',
                 ended_ms = COALESCE(
@@ -115,6 +145,7 @@ impl SqliteStore {
         Ok(SqliteStore {
             conn,
             open_run: None,
+            outbox,
         })
     }
 }
@@ -191,6 +222,9 @@ impl HistoryStore for SqliteStore {
                              WHERE id = ?1 AND ended_ms IS NULL",
                         )?
                         .execute(params![id, INTERRUPTED])?;
+                        if self.outbox {
+                            to_outbox(&tx, KIND_RUN, id)?;
+                        }
                     }
                     tx.prepare_cached(
                         "INSERT INTO runs (started_by, started_ms, started_offset)
@@ -217,6 +251,9 @@ impl HistoryStore for SqliteStore {
                         entry.text,
                         open_run
                     ])?;
+                    if self.outbox {
+                        to_outbox(&tx, KIND_EVENT, tx.last_insert_rowid())?;
+                    }
                 }
                 Record::RunMoved { poses } => {
                     if let Some(id) = open_run {
@@ -230,7 +267,10 @@ impl HistoryStore for SqliteStore {
                 }
                 Record::RunEnded(run) => {
                     let id = open_run.take();
-                    write_end(&tx, id, run)?;
+                    let id = write_end(&tx, id, run)?;
+                    if self.outbox {
+                        to_outbox(&tx, KIND_RUN, id)?;
+                    }
                 }
             }
         }
@@ -241,6 +281,17 @@ impl HistoryStore for SqliteStore {
 
     fn prune(&mut self, before_ms: u64) -> Result<Pruned, HistoryError> {
         let tx = self.conn.transaction()?;
+        // What is deleted will never be sent: its place in the outbox goes with it.
+        tx.execute(
+            "DELETE FROM outbox WHERE kind = ?1
+                AND id IN (SELECT id FROM events WHERE wall_ms < ?2)",
+            params![KIND_EVENT, int(before_ms)],
+        )?;
+        tx.execute(
+            "DELETE FROM outbox WHERE kind = ?1
+                AND id IN (SELECT id FROM runs WHERE started_ms < ?2 AND id IS NOT ?3)",
+            params![KIND_RUN, int(before_ms), self.open_run],
+        )?;
         let events = tx.execute("DELETE FROM events WHERE wall_ms < ?1", [int(before_ms)])?;
         let runs = tx.execute(
             "DELETE FROM runs WHERE started_ms < ?1 AND id IS NOT ?2",
@@ -251,12 +302,20 @@ impl HistoryStore for SqliteStore {
     }
 }
 
+/// Puts record `id` of `kind` in the outbox (once: a second time changes nothing).
+fn to_outbox(tx: &rusqlite::Transaction<'_>, kind: i64, id: i64) -> Result<(), HistoryError> {
+    tx.prepare_cached("INSERT OR IGNORE INTO outbox (kind, id) VALUES (?1, ?2)")?
+        .execute(params![kind, id])?;
+    Ok(())
+}
+
 /// Writes a run's end: onto its row when its start was written (`id`), else the whole run.
+/// The run's id.
 fn write_end(
     tx: &rusqlite::Transaction<'_>,
     id: Option<i64>,
     run: &FinishedRun,
-) -> Result<(), HistoryError> {
+) -> Result<i64, HistoryError> {
     let (outcome, reason) = (outcome(&run.reason), run.reason.to_string());
     let (map, path) = (shared::mapfile::render(&run.map), encode_path(&run.path));
     let (started, ended) = (int(run.started_ms), int(run.ended_ms));
@@ -299,8 +358,9 @@ fn write_end(
              VALUES (NULL, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
         )?
         .execute(values)?;
+        return Ok(tx.last_insert_rowid());
     }
-    Ok(())
+    Ok(id.unwrap_or_default())
 }
 
 /// The `kind` of an end reason, as the state's JSON says it (`completed`, `too_hot`, …).

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, Notify};
 
 /// The app's end of the queue. Never waits: a full queue or a database that is gone drops the
 /// record and counts it; [`Writer::outage`] says why, for the app to tell its users once.
@@ -75,6 +75,8 @@ impl Health {
 pub struct History {
     pub writer: Writer,
     pub(crate) reader: Arc<dyn HistoryReader>,
+    /// Told after every commit: the outbox, if any, has something new to send.
+    pub(crate) committed: Arc<Notify>,
     /// Ends once every [`Writer`] is dropped and what they queued is written.
     pub task: tokio::task::JoinHandle<()>,
 }
@@ -85,12 +87,17 @@ const PRUNE_EVERY: Duration = Duration::from_secs(24 * 3600);
 /// The most records one transaction takes.
 const BATCH: usize = 512;
 
-/// Opens (creating and migrating) the SQLite history `config` names and starts its writer.
+/// Opens (creating and migrating) the SQLite history `config` names and starts its writer;
+/// with `outbox` (a gateway on a site), every record also goes into the outbox for the fleet.
 /// A database newer than this gateway, or one that cannot be read, is refused and left as it
 /// is. Must run inside a tokio runtime.
-pub(crate) fn open(config: &HistoryConfig, maps_dir: &Path) -> Result<History, HistoryError> {
+pub(crate) fn open(
+    config: &HistoryConfig,
+    maps_dir: &Path,
+    outbox: bool,
+) -> Result<History, HistoryError> {
     let path = config.path(maps_dir);
-    let store = super::sqlite::SqliteStore::open(&path)?;
+    let store = super::sqlite::SqliteStore::open_with(&path, outbox)?;
     let reader = super::sqlite::SqliteReader::open(&path)?;
     Ok(spawn(
         Box::new(store),
@@ -109,10 +116,18 @@ pub fn spawn(
 ) -> History {
     let (tx, rx) = mpsc::channel(queue.max(1));
     let health = Arc::new(Health::default());
-    let task = tokio::spawn(write(store, rx, health.clone(), keep_days));
+    let committed = Arc::new(Notify::new());
+    let task = tokio::spawn(write(
+        store,
+        rx,
+        health.clone(),
+        committed.clone(),
+        keep_days,
+    ));
     History {
         writer: Writer { queue: tx, health },
         reader,
+        committed,
         task,
     }
 }
@@ -123,6 +138,7 @@ async fn write(
     mut store: Box<dyn HistoryStore>,
     mut queue: mpsc::Receiver<Record>,
     health: Arc<Health>,
+    committed: Arc<Notify>,
     keep_days: u32,
 ) {
     let keep = Duration::from_secs(u64::from(keep_days) * 24 * 3600);
@@ -161,6 +177,7 @@ async fn write(
         match (work, result) {
             (Work::Append(records), Ok(_)) => {
                 health.recovered();
+                committed.notify_one();
                 batch = records;
                 batch.clear();
             }

@@ -103,19 +103,17 @@ pub struct SignedAnswer {
     pub signature: String,
 }
 
-impl Answer {
-    fn signed_text(robot: &str, json: &str) -> String {
-        format!("ddr-site-answer v1\n{robot}\n{json}")
-    }
+/// The domain of an answer's signature.
+const ANSWER: &str = "ddr-site-answer v1";
 
+impl Answer {
     /// The answer of `robot`, signed with `key`.
     pub fn sign(&self, robot: &str, key: &SiteKey) -> SignedAnswer {
         // An answer is plain data: it always encodes.
         let answer = serde_json::to_string(self).unwrap_or_default();
-        let tag = hmac::sign(&key.0, Self::signed_text(robot, &answer).as_bytes());
         SignedAnswer {
+            signature: seal(key, ANSWER, robot, &answer),
             answer,
-            signature: crate::hex::encode(tag.as_ref()),
         }
     }
 }
@@ -123,11 +121,29 @@ impl Answer {
 impl SignedAnswer {
     /// The answer inside, if `robot` signed it with the site's `key`.
     pub fn open(&self, robot: &str, key: &SiteKey) -> Result<Answer, Rejected> {
-        let tag = crate::hex::decode(&self.signature).ok_or(Rejected::BadSignature)?;
-        let text = Answer::signed_text(robot, &self.answer);
-        hmac::verify(&key.0, text.as_bytes(), &tag).map_err(|_| Rejected::BadSignature)?;
-        serde_json::from_str(&self.answer).map_err(|e| Rejected::Malformed(e.to_string()))
+        unseal(key, ANSWER, robot, &self.answer, &self.signature)
     }
+}
+
+/// The signature, in hex, of `json` about `robot` under `domain` (what kind of message it is, so
+/// that no signed message passes for another kind) with the site's key.
+pub(crate) fn seal(key: &SiteKey, domain: &str, robot: &str, json: &str) -> String {
+    let text = format!("{domain}\n{robot}\n{json}");
+    crate::hex::encode(hmac::sign(&key.0, text.as_bytes()).as_ref())
+}
+
+/// What `json` says, if `signature` is [`seal`]'s for it.
+pub(crate) fn unseal<T: serde::de::DeserializeOwned>(
+    key: &SiteKey,
+    domain: &str,
+    robot: &str,
+    json: &str,
+    signature: &str,
+) -> Result<T, Rejected> {
+    let tag = crate::hex::decode(signature).ok_or(Rejected::BadSignature)?;
+    let text = format!("{domain}\n{robot}\n{json}");
+    hmac::verify(&key.0, text.as_bytes(), &tag).map_err(|_| Rejected::BadSignature)?;
+    serde_json::from_str(json).map_err(|e| Rejected::Malformed(e.to_string()))
 }
 
 /// The site's key.

@@ -9,15 +9,23 @@
 //! whether it was accepted, and why not. Commands that fail the check get no answer: whoever
 //! sent them has no business being told.
 //!
+//! With its history on, the gateway also sends every run (once ended) and every event to the
+//! fleet on `history`, until the fleet acknowledges them on `history-ack` ([`outbox`]).
+//!
 //! Without `[site]` none of this runs, and a gateway keeps to itself as before.
 //!
 //! # Layout
 //! - [`config`]: the `[site]` table (a leaf: the configuration imports it).
 //! - [`command`]: the signed commands and their verifier, pure.
+//! - [`history`]: the signed batches of runs and events, their acknowledgements and the
+//!   outbox's decisions, pure.
+//! - [`outbox`]: the task that sends the history file's outbox to the fleet.
 //! - this file: the key's file and the task.
 
 pub(crate) mod command;
 pub(crate) mod config;
+pub(crate) mod history;
+pub(crate) mod outbox;
 
 pub use command::{Answer, Order, SignedAnswer, SiteCommand, SiteKey};
 pub use config::SiteConfig;
@@ -39,6 +47,10 @@ pub struct Topics {
     pub state: String,
     pub command: String,
     pub answer: String,
+    /// The gateway's signed batches of runs and events, for the fleet.
+    pub history: String,
+    /// The fleet's signed acknowledgements of them.
+    pub history_ack: String,
 }
 
 impl Topics {
@@ -49,6 +61,8 @@ impl Topics {
             state: format!("{base}/state"),
             command: format!("{base}/command"),
             answer: format!("{base}/answer"),
+            history: format!("{base}/history"),
+            history_ack: format!("{base}/history-ack"),
         }
     }
 }
@@ -58,6 +72,8 @@ impl Topics {
 pub enum SiteError {
     #[error("the site key {path}: {problem}")]
     Key { path: PathBuf, problem: String },
+    #[error("the history's outbox: {0}")]
+    Outbox(#[from] crate::history::HistoryError),
 }
 
 /// The site's key from `path`: made (64 random letters and digits, 0600) when there is no file,
@@ -94,13 +110,15 @@ const PRESENCE_EVERY: Duration = Duration::from_secs(60);
 /// How long the last presence may wait for the broker at the end.
 const LAST_WAIT: Duration = Duration::from_secs(2);
 
-/// Joins the site `config` names on `mqtt`: the state topic and the presence-and-commands task.
-/// Both end at `shutdown`, the presence saying `offline` first.
+/// Joins the site `config` names on `mqtt`: the state topic, the presence-and-commands task,
+/// and with a `history` file the outbox. All end at `shutdown`, the presence saying `offline`
+/// first.
 pub(crate) fn spawn(
     config: &SiteConfig,
     state_topic: &str,
     mqtt: &Mqtt,
     app: AppHandle,
+    history: Option<outbox::HistoryFile>,
     shutdown: CancellationToken,
 ) -> Result<Vec<tokio::task::JoinHandle<()>>, SiteError> {
     let key = load_or_create_key(&config.key_file)?;
@@ -116,6 +134,16 @@ pub(crate) fn spawn(
             app.clone(),
             shutdown.clone(),
         ));
+    }
+    if let Some(history) = history {
+        tasks.push(outbox::spawn(
+            history,
+            topics.clone(),
+            robot.clone(),
+            load_or_create_key(&config.key_file)?,
+            mqtt,
+            shutdown.clone(),
+        )?);
     }
     let verifier = Verifier::new(key, &robot, config.command_window_ms);
     // The answers' key: the verifier keeps its own copy.
