@@ -5,6 +5,7 @@
 //! `DDR_CLEANING__MAX_TEMPERATURE=28` or `DDR_ROBOT__ADDRESS=10.0.0.5:8999`. `ddr.example.toml`
 //! at the repository's root documents every key.
 
+use crate::fleet::config::FleetConfig;
 use crate::history::config::HistoryConfig;
 use crate::homeassistant::config::HomeAssistantConfig;
 use crate::lamp::config::LampConfig;
@@ -45,6 +46,9 @@ pub struct Config {
     /// The site this gateway joins, if any (`[site]`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub site: Option<SiteConfig>,
+    /// What `ddr fleet` keeps (`[fleet]`): the site's history.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fleet: Option<FleetConfig>,
 }
 
 impl Default for Config {
@@ -63,6 +67,7 @@ impl Default for Config {
             homeassistant: HomeAssistantConfig::default(),
             history: HistoryConfig::default(),
             site: None,
+            fleet: None,
         }
     }
 }
@@ -269,6 +274,9 @@ impl Config {
         }
         if let Some(Err(e)) = self.site.as_ref().map(SiteConfig::validate) {
             return invalid("site", e.to_string());
+        }
+        if let Some(Err(problem)) = self.fleet.as_ref().map(FleetConfig::validate) {
+            return invalid("fleet", problem);
         }
         if let Err(e) = self.robot.validate() {
             return invalid("robot", e.to_string());

@@ -3,6 +3,7 @@
 //! the console and the API with the same users, tokens and throttles as `ddr serve`.
 
 use crate::config::{Config, MqttOverride, Overrides, WebOverride};
+use crate::fleet::postgres::{DatabaseError, SiteDatabase};
 use anyhow::Context;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -34,6 +35,7 @@ pub struct Fleet {
     broker: Option<crate::mqtt::EmbeddedBroker>,
     shutdown: CancellationToken,
     task: tokio::task::JoinHandle<()>,
+    history: Option<tokio::task::JoinHandle<()>>,
 }
 
 impl Fleet {
@@ -53,6 +55,30 @@ impl Fleet {
             None => config.mqtt.broker.clone().unwrap_or_default(),
         };
         let shutdown = CancellationToken::new();
+        let history = match &config.fleet {
+            Some(fleet) => {
+                // A newer schema stops the start; a database that is away only waits.
+                let database = match SiteDatabase::connect(&fleet.database).await {
+                    Ok(db) => Some(db),
+                    Err(e @ DatabaseError::TooNew { .. }) => return Err(e.into()),
+                    Err(e) => {
+                        tracing::warn!("the site's history waits for its database: {e}");
+                        None
+                    }
+                };
+                let key = crate::site::load_or_create_key(&site.key_file)?;
+                Some(crate::fleet::history::spawn(
+                    &site.name,
+                    key,
+                    fleet.database.clone(),
+                    config.history.keep_days,
+                    database,
+                    &mqtt,
+                    shutdown.child_token(),
+                ))
+            }
+            None => None,
+        };
         let (fleet, task) = crate::fleet::spawn(&site.name, key, &mqtt, shutdown.child_token());
         let web = crate::web::start_fleet(fleet, &config)
             .await
@@ -63,6 +89,7 @@ impl Fleet {
             broker,
             shutdown,
             task,
+            history,
         })
     }
 
@@ -71,6 +98,9 @@ impl Fleet {
         self.web.shutdown().await;
         self.shutdown.cancel();
         self.task.await.ok();
+        if let Some(history) = self.history {
+            history.await.ok();
+        }
         if let Some(broker) = self.broker {
             tokio::task::spawn_blocking(move || broker.stop())
                 .await

@@ -8,10 +8,19 @@
 //! what the user is told. Who may send what is decided by the web layer before a command is
 //! made; the gateway trusts the signature, not the broker.
 //!
+//! With `[fleet] database`, it also keeps the site's history: every robot's runs and events,
+//! sent by their gateways' outboxes, in PostgreSQL ([`history`]).
+//!
 //! # Layout
+//! - [`config`]: the `[fleet]` table (a leaf: the configuration imports it).
 //! - [`roster`]: the robots as last heard, pure.
+//! - [`postgres`]: the site's history database: migrations, inserts kept once, pruning.
+//! - [`history`]: the task that keeps each gateway's batches and acknowledges them.
 //! - this file: the task that keeps the roster and carries commands and answers.
 
+pub(crate) mod config;
+pub(crate) mod history;
+pub(crate) mod postgres;
 pub(crate) mod roster;
 
 use crate::mqtt::Mqtt;
