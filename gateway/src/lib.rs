@@ -87,6 +87,7 @@ pub mod testing {
         pub use crate::config::Config;
     }
     pub mod fleet {
+        pub use crate::fleet::config::FleetConfig;
         pub use crate::fleet_cmd::Fleet;
     }
     pub mod history {
@@ -158,6 +159,7 @@ pub mod testing {
     }
     pub mod site {
         pub use crate::site::command::Signed;
+        pub use crate::site::history::{open_batch, Ack, Batch};
         pub use crate::site::{
             load_or_create_key, Order, SignedAnswer, SiteCommand, SiteConfig, SiteKey, Topics,
         };

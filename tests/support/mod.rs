@@ -575,6 +575,7 @@ async fn pump(
 pub mod devices;
 pub mod mosquitto;
 pub mod nats;
+pub mod postgres;
 pub mod room;
 #[allow(unused_imports)] // not every test binary starts a mosquitto
 pub use mosquitto::{mosquitto_or_skip, Mosquitto};

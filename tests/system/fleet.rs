@@ -2,9 +2,11 @@
 //! fleet reach the robot named and only it, by the user's role for that robot; a refused
 //! START comes back with the robot's own reasons, and a robot that leaves shows offline.
 
+use crate::history::until_the_fleet_has_it_all;
 use crate::support::nats::{nats_or_skip, NatsCluster};
+use crate::support::postgres::{postgres_or_skip, Postgres};
 use crate::support::*;
-use gateway::testing::fleet::Fleet;
+use gateway::testing::fleet::{Fleet, FleetConfig};
 use gateway::testing::mqtt::start_embedded_broker;
 use gateway::testing::serve::System;
 use gateway::testing::site::SiteConfig;
@@ -14,7 +16,7 @@ use shared::state::{Phase, Refusal};
 use std::net::SocketAddr;
 use std::path::Path;
 
-fn site(dir: &Path, robot: &str) -> SiteConfig {
+pub(crate) fn site(dir: &Path, robot: &str) -> SiteConfig {
     SiteConfig {
         name: "home".into(),
         robot: Some(robot.into()),
@@ -314,16 +316,16 @@ async fn fleet_a_robot_killed_shows_offline_by_its_last_will() {
     fleet.shutdown().await;
 }
 
-/// The fleet of the site `home`, its files in `dir`/fleet, its broker as `broker` sets it, with
+/// The fleet of the site `home`, its files in `dir`/fleet, its broker (and more) as `configure` sets it, with
 /// an operator `olga`: the fleet, a client of its API, and olga's token.
 async fn fleet_with_an_operator(
     dir: &Path,
-    broker: impl FnOnce(&mut gateway::testing::mqtt::MqttConfig),
+    configure: impl FnOnce(&mut gateway::testing::config::Config),
 ) -> (Fleet, WebClient, String) {
     let fleet_dir = dir.join("fleet");
     std::fs::create_dir_all(&fleet_dir).unwrap();
     let mut config = web_config(calm_config(&fleet_dir), &fleet_dir);
-    broker(&mut config.mqtt);
+    configure(&mut config);
     config.site = Some(site(dir, "fleet"));
     let operator = Login {
         name: "olga",
@@ -341,21 +343,26 @@ async fn fleet_with_an_operator(
 }
 
 /// Who may do what on a site's mosquitto: each gateway (its user named after its robot) writes
-/// its own subtree but its command topic, and reads its command, sensor and lamp topics; the
-/// fleet reads the site and writes commands. `%u` is the user's name.
+/// its own subtree but its command and history-ack topics, and reads its command, history-ack,
+/// sensor and lamp topics; the fleet reads the site and writes commands and history
+/// acknowledgements. `%u` is the user's name.
 const SITE_ACL: &str = "\
 user fleet
 topic deny ddr/home/fleet/#
 topic read ddr/home/#
 topic write ddr/home/+/command
+topic write ddr/home/+/history-ack
 
 user kitchen
 topic read ddr/home/kitchen/command
+topic read ddr/home/kitchen/history-ack
 
 user hall
 topic read ddr/home/hall/command
+topic read ddr/home/hall/history-ack
 
 pattern deny ddr/home/%u/command/#
+pattern deny ddr/home/%u/history-ack/#
 pattern read ddr/home/%u/sensors/#
 pattern read ddr/home/%u/lamp/#
 pattern write ddr/home/%u/#
@@ -447,10 +454,18 @@ async fn fleet_on_mosquitto_with_acls_a_gateway_writes_only_its_own_subtree() {
     }
     let (kitchen, hall) = (&gateways[0], &gateways[1]);
 
-    let (fleet, web, olga) = fleet_with_an_operator(&dir, |mqtt| {
-        mqtt.broker = Some(broker.to_string());
-        mqtt.username = Some("fleet".into());
-        mqtt.password = Some(password("fleet"));
+    // With PostgreSQL, the site's history goes through the ACLs too.
+    let postgres = match postgres_or_skip("the site's history on mosquitto with ACLs") {
+        Some(bin) => Some(Postgres::start(&bin).await),
+        None => None,
+    };
+    let (fleet, web, olga) = fleet_with_an_operator(&dir, |config| {
+        config.mqtt.broker = Some(broker.to_string());
+        config.mqtt.username = Some("fleet".into());
+        config.mqtt.password = Some(password("fleet"));
+        config.fleet = postgres.as_ref().map(|postgres| FleetConfig {
+            database: postgres.url(),
+        });
     })
     .await;
     overview_until(&web, &olga, "both robots online through the ACLs", |o| {
@@ -467,7 +482,12 @@ async fn fleet_on_mosquitto_with_acls_a_gateway_writes_only_its_own_subtree() {
         &broker,
         "kitchen",
         &password("kitchen"),
-        &["ddr/home/hall/command", "ddr/home/kitchen/command"],
+        &[
+            "ddr/home/hall/command",
+            "ddr/home/hall/history",
+            "ddr/home/hall/history-ack",
+            "ddr/home/kitchen/command",
+        ],
         &end,
     );
     let forger = session_as(&broker, "kitchen", &password("kitchen"), &[], &end);
@@ -492,6 +512,16 @@ async fn fleet_on_mosquitto_with_acls_a_gateway_writes_only_its_own_subtree() {
         (
             "ddr/home/kitchen/command",
             b"{\"mallory\":2}".to_vec(),
+            false,
+        ),
+        (
+            "ddr/home/hall/history-ack",
+            b"{\"mallory\":3}".to_vec(),
+            false,
+        ),
+        (
+            "ddr/home/kitchen/history-ack",
+            b"{\"mallory\":4}".to_vec(),
             false,
         ),
     ] {
@@ -536,12 +566,20 @@ async fn fleet_on_mosquitto_with_acls_a_gateway_writes_only_its_own_subtree() {
     );
     let seen = until_marker(&mut spy, "ddr/home/kitchen/command").await;
     assert!(
-        seen.iter().all(|m| m.topic != "ddr/home/hall/command"),
-        "the kitchen's login read the hall's command"
+        seen.iter().all(|m| !m.topic.starts_with("ddr/home/hall/")),
+        "the kitchen's login read the hall's command or history"
     );
     let stopped = web.post("/api/fleet/robots/hall/stop", Some(&olga)).await;
     assert_eq!(stopped.status(), 202);
     wait_ended(hall).await;
+    // Each gateway's batches reach the fleet and its acknowledgements come back.
+    if let Some(postgres) = &postgres {
+        for robot in ["kitchen", "hall"] {
+            let file = dir.join(robot).join(gateway::testing::history::FILE_NAME);
+            let held = until_the_fleet_has_it_all(postgres, robot, &file).await;
+            assert!(!held.events.is_empty(), "{robot}: {held:?}");
+        }
+    }
 
     end.cancel();
     drop(web);
@@ -578,9 +616,9 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
         gateways.push(System::start(config).await.unwrap());
     }
     let (kitchen, hall) = (&gateways[0], &gateways[1]);
-    let (fleet, web, olga) = fleet_with_an_operator(&dir, |mqtt| {
-        mqtt.broker = Some(first.clone());
-        mqtt.failover = failover.clone();
+    let (fleet, web, olga) = fleet_with_an_operator(&dir, |config| {
+        config.mqtt.broker = Some(first.clone());
+        config.mqtt.failover = failover.clone();
     })
     .await;
     overview_until(&web, &olga, "both robots online on the cluster", |o| {

@@ -6,5 +6,6 @@ mod support;
 
 mod faults;
 mod fleet;
+mod history;
 mod runs;
 mod site;
