@@ -274,6 +274,7 @@ mod tests {
     fn run(id: i64) -> RunSummary {
         RunSummary {
             id,
+            robot: None,
             started_by: "olga".into(),
             started_at: "2026-12-15T16:00:00+01:00".into(),
             ended_at: Some("2026-12-15T16:04:05+01:00".into()),

@@ -3,7 +3,7 @@
 //! the console and the API with the same users, tokens and throttles as `ddr serve`.
 
 use crate::config::{Config, MqttOverride, Overrides, WebOverride};
-use crate::fleet::postgres::{DatabaseError, SiteDatabase};
+use crate::fleet::postgres::{DatabaseError, SiteDatabase, SiteReader};
 use anyhow::Context;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -79,7 +79,12 @@ impl Fleet {
             }
             None => None,
         };
-        let (fleet, task) = crate::fleet::spawn(&site.name, key, &mqtt, shutdown.child_token());
+        let reader = config
+            .fleet
+            .as_ref()
+            .map(|fleet| std::sync::Arc::new(SiteReader::new(&fleet.database)));
+        let (fleet, task) =
+            crate::fleet::spawn(&site.name, key, &mqtt, reader, shutdown.child_token());
         let web = crate::web::start_fleet(fleet, &config)
             .await
             .context("cannot start the web server")?;

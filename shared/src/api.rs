@@ -205,6 +205,9 @@ pub const MAX_PAGE: u32 = 200;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
     pub id: i64,
+    /// On a fleet: the robot whose run it was; a gateway's own history leaves it out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<String>,
     pub started_by: String,
     /// Wall-clock start, RFC 3339 with the time zone offset the gateway had then.
     pub started_at: String,
@@ -249,6 +252,9 @@ pub struct RunsPage {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HistoryEvent {
     pub id: i64,
+    /// On a fleet: the robot it happened to; a gateway's own history leaves it out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<String>,
     /// Wall-clock time, RFC 3339 with the time zone offset the gateway had then.
     pub at: String,
     /// The run it happened in, if any.

@@ -133,11 +133,132 @@ fn history_file(dir: &Path, robot: &str) -> PathBuf {
     dir.join(robot).join(gateway::testing::history::FILE_NAME)
 }
 
-/// The fleet of the site `home` on `broker`, keeping the history in `postgres`.
+/// The password of the fleet's viewer `vic` in `dir`.
+fn viewer(dir: &Path) -> Login {
+    Login {
+        name: "vic",
+        password: std::fs::read_to_string(dir.join("fleet").join("vic-password")).unwrap(),
+    }
+}
+
+/// The fleet's history routes, read by a viewer: runs and events of every robot, each named,
+/// filtered by robot and by outcome, paged, one run whole and exported.
+async fn the_sites_history_is_read_as_a_gateways_with_its_robots(web: &WebClient, dir: &Path) {
+    use shared::api::{EventsPage, RunDetail, RunExport, RunsPage};
+    let vic = web.token(&viewer(dir)).await;
+    let get = |path: String| {
+        let vic = vic.clone();
+        async move {
+            let response = web.get(&path, Some(&vic)).await;
+            assert_eq!(response.status(), 200, "{path}");
+            response
+        }
+    };
+    let all: RunsPage = get("/api/runs".into()).await.json().await.unwrap();
+    let robots: BTreeSet<String> = all.runs.iter().map(|r| r.robot.clone().unwrap()).collect();
+    assert_eq!(
+        robots,
+        BTreeSet::from(["hall".to_owned(), "kitchen".to_owned()])
+    );
+    let hall: RunsPage = get("/api/runs?robot=hall".into())
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(hall.runs.len(), 1);
+    assert_eq!(hall.runs[0].robot.as_deref(), Some("hall"));
+    let stopped: RunsPage = get("/api/runs?outcome=stopped".into())
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(stopped.runs.len(), 2);
+    let none: RunsPage = get("/api/runs?outcome=completed&robot=hall".into())
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert!(none.runs.is_empty());
+    let first: RunsPage = get("/api/runs?limit=1".into()).await.json().await.unwrap();
+    let before = first.next_before.expect("a second page");
+    let second: RunsPage = get(format!("/api/runs?limit=1&before={before}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(second.runs.len(), 1);
+    assert_ne!(second.runs[0].id, first.runs[0].id);
+    assert_eq!(second.next_before, None);
+
+    let id = hall.runs[0].id;
+    let run: RunDetail = get(format!("/api/runs/{id}")).await.json().await.unwrap();
+    assert!(run.map.is_some() && !run.path.is_empty(), "{run:?}");
+    let export: RunExport = get(format!("/api/runs/{id}/export?format=json"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert!(!export.events.is_empty());
+    assert!(export
+        .events
+        .iter()
+        .all(|e| e.robot.as_deref() == Some("hall") && e.run == Some(id)));
+    let csv = get(format!("/api/runs/{id}/export?format=csv"))
+        .await
+        .text()
+        .await
+        .unwrap();
+    assert!(csv.starts_with("step,x,y,heading"), "{csv}");
+
+    let page: EventsPage = get("/api/events?robot=kitchen&limit=2".into())
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(page.events.len(), 2);
+    assert!(page
+        .events
+        .iter()
+        .all(|e| e.robot.as_deref() == Some("kitchen")));
+    let before = page.next_before.expect("more events");
+    let next: EventsPage = get(format!("/api/events?robot=kitchen&limit=2&before={before}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert!(!next.events.is_empty());
+    assert!(next
+        .events
+        .iter()
+        .all(|e| e.id != page.events[0].id && e.id != page.events[1].id));
+
+    for bad in [
+        "/api/runs?robot=a/b",
+        "/api/runs?outcome=DROP",
+        "/api/runs?limit=0",
+    ] {
+        let response = web.get(bad, Some(&vic)).await;
+        assert_eq!(response.status(), 400, "{bad}");
+    }
+    let response = web.get("/api/runs/999999", Some(&vic)).await;
+    assert_eq!(response.status(), 404);
+}
+
+/// A fleet of the site `home` on `broker`, keeping the history in `postgres`, with a viewer
+/// `vic` (see [`viewer`]).
 fn fleet_config(dir: &Path, broker: &BrokerAddress, postgres: &Postgres) -> Config {
+    use gateway::testing::web::users::{random_password, Role, Users};
     let fleet_dir = dir.join("fleet");
     std::fs::create_dir_all(&fleet_dir).unwrap();
     let mut config = web_config(calm_config(&fleet_dir), &fleet_dir);
+    let password_file = fleet_dir.join("vic-password");
+    if !password_file.exists() {
+        let password = random_password();
+        let mut users = Users::load(&config.web.users_file).unwrap();
+        users.add("vic", Role::Viewer, &password).unwrap();
+        users.save().unwrap();
+        std::fs::write(&password_file, password).unwrap();
+    }
     config.mqtt.broker = Some(broker.to_string());
     config.site = Some(site(dir, "fleet"));
     config.fleet = Some(FleetConfig {
@@ -244,6 +365,7 @@ async fn history_fault_the_database_down_mid_run_loses_and_doubles_nothing() {
         let held = until_the_fleet_has_it_all(&postgres, robot, &history_file(&dir, robot)).await;
         assert_eq!(held.runs.len(), 1, "{robot}: {held:?}");
     }
+    the_sites_history_is_read_as_a_gateways_with_its_robots(&web, &dir).await;
     fleet.shutdown().await;
     kitchen.shutdown().await;
     hall.shutdown().await;

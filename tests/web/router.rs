@@ -265,6 +265,17 @@ async fn r_auth_every_fleet_route_but_health_and_login_wants_a_current_token() {
         .call(Method::GET, route::FLEET_ROBOTS, Some(&probe.viewer))
         .await;
     assert_eq!(status, StatusCode::OK);
+    // The site's history is the viewer's to read too; this fleet keeps none.
+    for path in [
+        route::RUNS,
+        route::EVENTS,
+        "/api/runs/1",
+        "/api/runs/1/export",
+    ] {
+        let (status, body) = probe.call(Method::GET, path, Some(&probe.viewer)).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{path}: {body}");
+        assert!(body.contains("keeps no history"), "{path}: {body}");
+    }
     let start = concrete(route::FLEET_START);
     let (status, body) = probe.call(Method::POST, &start, Some(&probe.viewer)).await;
     assert_eq!(status, StatusCode::FORBIDDEN, "{body}");

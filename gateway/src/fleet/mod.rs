@@ -25,10 +25,12 @@ pub(crate) mod roster;
 
 use crate::mqtt::Mqtt;
 use crate::site::{Answer, Order, SiteCommand, SiteKey, Topics};
+use postgres::SiteReader;
 use roster::{Applied, Roster};
 use shared::api::FleetRobot;
 use shared::state::State;
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
@@ -65,11 +67,18 @@ pub(crate) struct FleetHandle {
     site: String,
     roster: watch::Receiver<Roster>,
     commands: mpsc::Sender<Outgoing>,
+    /// The site's history, with `[fleet] database`.
+    history: Option<Arc<SiteReader>>,
 }
 
 impl FleetHandle {
     pub(crate) fn site(&self) -> &str {
         &self.site
+    }
+
+    /// The site's history; `None` when the fleet keeps none.
+    pub(crate) fn history(&self) -> Option<&Arc<SiteReader>> {
+        self.history.as_ref()
     }
 
     /// The roster as it changes.
@@ -126,6 +135,7 @@ pub(crate) fn spawn(
     site: &str,
     key: SiteKey,
     mqtt: &Mqtt,
+    history: Option<Arc<SiteReader>>,
     shutdown: CancellationToken,
 ) -> (FleetHandle, tokio::task::JoinHandle<()>) {
     let (roster_tx, roster) = watch::channel(Roster::default());
@@ -154,6 +164,7 @@ pub(crate) fn spawn(
         site: site.to_owned(),
         roster,
         commands,
+        history,
     };
     (handle, task)
 }

@@ -13,6 +13,9 @@
 //! machine or its private network.
 
 use crate::history::outbox::{SentEvent, SentRun};
+use crate::history::sqlite::rfc3339;
+use shared::api::{EventsPage, HistoryEvent, RunDetail, RunSummary, RunsPage};
+use shared::state::{Level, LogEntry};
 use tokio_postgres::{Client, NoTls};
 
 /// The schema, one step per version: version `n` is the first `n` steps applied.
@@ -32,6 +35,8 @@ pub(crate) enum DatabaseError {
     Postgres(#[from] tokio_postgres::Error),
     #[error("the site's history database holds a row that cannot be read: {0}")]
     BadRow(String),
+    #[error("the site's history database did not answer within {0:?}")]
+    Slow(std::time::Duration),
 }
 
 impl DatabaseError {
@@ -240,4 +245,272 @@ async fn migrate(client: &mut Client) -> Result<(), DatabaseError> {
     tx.commit().await?;
     tracing::info!("the site's history database: at schema version {SCHEMA_VERSION} (was {found})");
     Ok(())
+}
+
+/// What the site's history is asked for: a page newest first, of one robot, of one outcome.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub(crate) struct Filter {
+    /// Only what is older than this id (the `next_before` of the page before).
+    pub(crate) before: Option<i64>,
+    pub(crate) limit: u32,
+    pub(crate) robot: Option<String>,
+    /// Runs only.
+    pub(crate) outcome: Option<String>,
+}
+
+const RUN_COLUMNS: &str = "id, robot, started_by, started_ms, started_offset, ended_ms,
+    ended_offset, outcome, reason, actions, bumps, tiles_cleaned, tiles_reachable, duration_ms";
+
+/// The SQL of a page of `table` (`runs` by `started_ms`, `events` by `wall_ms`) with the
+/// filter's conditions, and its parameters' order: each condition only when asked for, so
+/// each query is planned on the index it needs. Pure.
+fn page_sql(select: &str, table: &str, time: &str, filter: &Filter) -> String {
+    let mut conditions = Vec::new();
+    let mut n = 0;
+    let mut next = || {
+        n += 1;
+        n
+    };
+    if filter.before.is_some() {
+        let p = next();
+        conditions.push(format!(
+            "({time}, id) < (SELECT {time}, id FROM {table} WHERE id = ${p})"
+        ));
+    }
+    if filter.robot.is_some() {
+        let p = next();
+        conditions.push(format!("robot = ${p}"));
+    }
+    if filter.outcome.is_some() {
+        let p = next();
+        conditions.push(format!("outcome = ${p}"));
+    }
+    let limit = next();
+    let conditions = if conditions.is_empty() {
+        String::new()
+    } else {
+        format!("WHERE {}", conditions.join(" AND "))
+    };
+    format!("{select} {conditions} ORDER BY {time} DESC, id DESC LIMIT ${limit}")
+}
+
+/// The read side, for the web layer: a connection of its own, made when first needed and
+/// again after it went away, so readers never wait on the writer's transactions.
+pub(crate) struct SiteReader {
+    url: String,
+    client: tokio::sync::Mutex<Option<std::sync::Arc<SiteDatabase>>>,
+}
+
+/// How long a reader waits for the database's connection.
+const READ_CONNECT: std::time::Duration = std::time::Duration::from_secs(3);
+
+impl SiteReader {
+    pub(crate) fn new(url: &str) -> SiteReader {
+        SiteReader {
+            url: url.to_owned(),
+            client: tokio::sync::Mutex::new(None),
+        }
+    }
+
+    /// The connection, made if need be.
+    async fn connection(&self) -> Result<std::sync::Arc<SiteDatabase>, DatabaseError> {
+        let mut client = self.client.lock().await;
+        if let Some(db) = client.as_ref().filter(|db| !db.is_closed()) {
+            return Ok(db.clone());
+        }
+        let connect = async {
+            let (c, connection) = tokio_postgres::connect(&self.url, NoTls).await?;
+            let connection = tokio::spawn(async move {
+                connection.await.ok();
+            });
+            Ok::<_, DatabaseError>(SiteDatabase {
+                client: c,
+                connection,
+            })
+        };
+        let db = match tokio::time::timeout(READ_CONNECT, connect).await {
+            Ok(db) => std::sync::Arc::new(db?),
+            Err(_) => return Err(DatabaseError::Slow(READ_CONNECT)),
+        };
+        *client = Some(db.clone());
+        Ok(db)
+    }
+
+    /// A page of runs, newest first.
+    pub(crate) async fn runs(&self, filter: &Filter) -> Result<RunsPage, DatabaseError> {
+        let db = self.connection().await?;
+        let sql = page_sql(
+            &format!("SELECT {RUN_COLUMNS} FROM runs"),
+            "runs",
+            "started_ms",
+            filter,
+        );
+        let limit = i64::from(filter.limit) + 1;
+        let mut params: Vec<&(dyn tokio_postgres::types::ToSql + Sync)> = Vec::new();
+        if let Some(before) = &filter.before {
+            params.push(before);
+        }
+        if let Some(robot) = &filter.robot {
+            params.push(robot);
+        }
+        if let Some(outcome) = &filter.outcome {
+            params.push(outcome);
+        }
+        params.push(&limit);
+        let rows = db.client.query(&sql, &params).await?;
+        let runs = rows.iter().map(summary).collect::<Result<Vec<_>, _>>()?;
+        let (runs, next_before) = page(runs, filter.limit, |r| r.id);
+        Ok(RunsPage { runs, next_before })
+    }
+
+    /// One run with its map and path.
+    pub(crate) async fn run(&self, id: i64) -> Result<Option<RunDetail>, DatabaseError> {
+        let db = self.connection().await?;
+        let row = db
+            .client
+            .query_opt(
+                &format!("SELECT {RUN_COLUMNS}, map, path FROM runs WHERE id = $1"),
+                &[&id],
+            )
+            .await?;
+        let Some(row) = row else {
+            return Ok(None);
+        };
+        let summary = summary(&row)?;
+        let map = row
+            .try_get::<_, Option<String>>(14)?
+            .map(|text| shared::mapfile::parse(&text))
+            .transpose()
+            .map_err(|e| DatabaseError::BadRow(format!("run {id}'s map: {e}")))?;
+        let path = crate::history::sqlite::decode_path(&row.try_get::<_, String>(15)?)
+            .map_err(|e| DatabaseError::BadRow(format!("run {id}'s path: {e}")))?;
+        Ok(Some(RunDetail { summary, map, path }))
+    }
+
+    /// The events of run `id`, oldest first.
+    pub(crate) async fn run_events(&self, id: i64) -> Result<Vec<HistoryEvent>, DatabaseError> {
+        let db = self.connection().await?;
+        let rows = db
+            .client
+            .query(
+                "SELECT e.id, e.robot, e.wall_ms, e.wall_offset, e.gateway_ms, e.warning,
+                    e.text, r.id
+                 FROM runs r JOIN events e ON e.robot = r.robot AND e.origin = r.origin
+                    AND e.gateway_run = r.gateway_id
+                 WHERE r.id = $1 ORDER BY e.gateway_id",
+                &[&id],
+            )
+            .await?;
+        rows.iter().map(event).collect()
+    }
+
+    /// A page of events, newest first.
+    pub(crate) async fn events(&self, filter: &Filter) -> Result<EventsPage, DatabaseError> {
+        let db = self.connection().await?;
+        let select = "SELECT e.id, e.robot, e.wall_ms, e.wall_offset, e.gateway_ms, e.warning,
+                e.text, (SELECT r.id FROM runs r WHERE r.robot = e.robot
+                    AND r.origin = e.origin AND r.gateway_id = e.gateway_run) AS run_id
+            FROM events e";
+        let filter = Filter {
+            outcome: None,
+            ..filter.clone()
+        };
+        let sql = page_sql(select, "events", "wall_ms", &filter);
+        let limit = i64::from(filter.limit) + 1;
+        let mut params: Vec<&(dyn tokio_postgres::types::ToSql + Sync)> = Vec::new();
+        if let Some(before) = &filter.before {
+            params.push(before);
+        }
+        if let Some(robot) = &filter.robot {
+            params.push(robot);
+        }
+        params.push(&limit);
+        let rows = db.client.query(&sql, &params).await?;
+        let events = rows.iter().map(event).collect::<Result<Vec<_>, _>>()?;
+        let (events, next_before) = page(events, filter.limit, |e| e.id);
+        Ok(EventsPage {
+            events,
+            next_before,
+        })
+    }
+}
+
+fn summary(row: &tokio_postgres::Row) -> Result<RunSummary, DatabaseError> {
+    let ended_ms: Option<i64> = row.try_get(5)?;
+    let ended_offset: Option<i32> = row.try_get(6)?;
+    Ok(RunSummary {
+        id: row.try_get(0)?,
+        robot: Some(row.try_get(1)?),
+        started_by: row.try_get(2)?,
+        started_at: rfc3339(row.try_get(3)?, row.try_get(4)?),
+        ended_at: ended_ms.map(|ms| rfc3339(ms, ended_offset.unwrap_or(0))),
+        outcome: row.try_get(7)?,
+        reason: row.try_get(8)?,
+        actions: unsigned(row.try_get(9)?),
+        bumps: unsigned(row.try_get(10)?),
+        tiles_cleaned: u32::try_from(row.try_get::<_, i32>(11)?).unwrap_or(0),
+        tiles_reachable: u32::try_from(row.try_get::<_, i32>(12)?).unwrap_or(0),
+        duration_ms: row.try_get::<_, Option<i64>>(13)?.map(unsigned),
+    })
+}
+
+fn event(row: &tokio_postgres::Row) -> Result<HistoryEvent, DatabaseError> {
+    let wall_ms: i64 = row.try_get(2)?;
+    let warning: bool = row.try_get(5)?;
+    Ok(HistoryEvent {
+        id: row.try_get(0)?,
+        robot: Some(row.try_get(1)?),
+        at: rfc3339(wall_ms, row.try_get(3)?),
+        run: row.try_get(7)?,
+        entry: LogEntry {
+            at_ms: unsigned(row.try_get(4)?),
+            wall_ms: unsigned(wall_ms),
+            level: if warning { Level::Warning } else { Level::Info },
+            text: row.try_get(6)?,
+        },
+    })
+}
+
+/// A count back from a BIGINT column.
+fn unsigned(value: i64) -> u64 {
+    u64::try_from(value).unwrap_or(0)
+}
+
+/// The first `limit` of `rows` (which holds one more when there is a next page), and the
+/// cursor of the next page.
+fn page<T>(mut rows: Vec<T>, limit: u32, id: impl Fn(&T) -> i64) -> (Vec<T>, Option<i64>) {
+    let limit = limit as usize;
+    let more = rows.len() > limit;
+    rows.truncate(limit);
+    let next = more.then(|| rows.last().map(&id)).flatten();
+    (rows, next)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_page_asks_only_for_the_conditions_given_in_parameter_order() {
+        let all = Filter {
+            limit: 50,
+            ..Filter::default()
+        };
+        assert_eq!(
+            page_sql("SELECT id FROM runs", "runs", "started_ms", &all),
+            "SELECT id FROM runs  ORDER BY started_ms DESC, id DESC LIMIT $1"
+        );
+        let narrow = Filter {
+            before: Some(7),
+            limit: 50,
+            robot: Some("kitchen".into()),
+            outcome: Some("completed".into()),
+        };
+        assert_eq!(
+            page_sql("SELECT id FROM runs", "runs", "started_ms", &narrow),
+            "SELECT id FROM runs WHERE (started_ms, id) < (SELECT started_ms, id FROM runs \
+             WHERE id = $1) AND robot = $2 AND outcome = $3 ORDER BY started_ms DESC, id DESC \
+             LIMIT $4"
+        );
+    }
 }

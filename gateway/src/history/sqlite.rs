@@ -410,6 +410,7 @@ fn summary(row: &Row<'_>) -> rusqlite::Result<RunSummary> {
     let ended_offset: Option<i32> = row.get(5)?;
     Ok(RunSummary {
         id: row.get(0)?,
+        robot: None,
         started_by: row.get(1)?,
         started_at: rfc3339(row.get(2)?, row.get(3)?),
         ended_at: ended_ms.map(|ms| rfc3339(ms, ended_offset.unwrap_or(0))),
@@ -430,6 +431,7 @@ fn event(row: &Row<'_>) -> rusqlite::Result<HistoryEvent> {
     let warning: bool = row.get(4)?;
     Ok(HistoryEvent {
         id: row.get(0)?,
+        robot: None,
         at: rfc3339(wall_ms, row.get(2)?),
         run: row.get(6)?,
         entry: LogEntry {

@@ -31,7 +31,8 @@ pub(crate) enum ApiError {
     TooManyRequests(Duration),
     #[error("the gateway is shutting down")]
     Unavailable,
-    /// On a fleet: the robot is offline, or its gateway did not answer.
+    /// On a fleet: the robot is offline, or its gateway did not answer, or the site's history
+    /// database is away.
     #[error("{0}")]
     RobotUnavailable(String),
     #[error("too many logins at once; try again shortly")]

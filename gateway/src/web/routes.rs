@@ -361,16 +361,16 @@ pub(crate) async fn saved_map(
 #[into_params(parameter_in = Query)]
 pub(crate) struct PageQuery {
     /// Only what is older than this id: the `next_before` of the page before.
-    before: Option<i64>,
+    pub(crate) before: Option<i64>,
     /// How many, 1 to 200; 50 when not given.
-    limit: Option<u32>,
+    pub(crate) limit: Option<u32>,
 }
 
 /// The page size when `limit` is not given.
 const DEFAULT_PAGE: u32 = 50;
 
 impl PageQuery {
-    fn checked(&self) -> Result<(Option<i64>, u32), ApiError> {
+    pub(crate) fn checked(&self) -> Result<(Option<i64>, u32), ApiError> {
         let limit = self.limit.unwrap_or(DEFAULT_PAGE);
         if !(1..=MAX_PAGE).contains(&limit) {
             return Err(ApiError::BadRequest(format!(
@@ -437,6 +437,7 @@ pub(crate) async fn events(
         .take(limit as usize + 1)
         .map(|(i, entry)| HistoryEvent {
             id: i as i64 + 1,
+            robot: None,
             at: crate::history::wall_time(entry.wall_ms),
             run: None,
             entry: entry.clone(),
@@ -497,12 +498,12 @@ pub(crate) struct ExportQuery {
     /// `json` (the run, its map, path and events) or `csv` (its path, one pose a line);
     /// `json` when not given.
     #[param(value_type = Option<String>)]
-    format: Option<ExportFormat>,
+    pub(crate) format: Option<ExportFormat>,
 }
 
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
-enum ExportFormat {
+pub(crate) enum ExportFormat {
     Json,
     Csv,
 }
@@ -535,9 +536,18 @@ pub(crate) async fn run_export(
     })
     .await?;
     let export = found.ok_or_else(|| ApiError::NotFound(format!("no run {id}")))?;
+    export_file(id, &export, format)
+}
+
+/// An export as a file to download, `run-{id}.json` or `.csv`.
+pub(crate) fn export_file(
+    id: i64,
+    export: &RunExport,
+    format: ExportFormat,
+) -> Result<Response, ApiError> {
     let (body, kind, extension) = match format {
         ExportFormat::Json => (
-            serde_json::to_vec_pretty(&export).map_err(|_| ApiError::Internal)?,
+            serde_json::to_vec_pretty(export).map_err(|_| ApiError::Internal)?,
             "application/json",
             "json",
         ),
