@@ -10,9 +10,54 @@ use std::rc::Rc;
 /// small map, so this also bounds those.
 pub const PAGE: u32 = 10;
 
+/// What a fleet's History list is narrowed to: one robot's runs, runs that ended one way.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RunFilter {
+    pub robot: Option<String>,
+    pub outcome: Option<String>,
+}
+
+/// The ends a run may have, as a fleet's filter offers them (the kinds of the state's end
+/// reasons, and `interrupted`).
+pub const OUTCOMES: &[&str] = &[
+    "completed",
+    "stopped",
+    "too_hot",
+    "out_of_hours",
+    "sensor_lost",
+    "end_unreachable",
+    "robot_link_lost",
+    "robot_not_moving",
+    "not_confirmed",
+    "shutdown",
+    "interrupted",
+];
+
+impl RunFilter {
+    /// What it adds to a page's query (`&robot=…&outcome=…`). Names go only as the fleet
+    /// spells them (letters, digits, `_` and `-`), so nothing needs escaping; anything else
+    /// is left out.
+    pub fn query(&self) -> String {
+        let plain = |v: &str| {
+            !v.is_empty()
+                && v.bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+        };
+        let mut query = String::new();
+        for (key, value) in [("robot", &self.robot), ("outcome", &self.outcome)] {
+            if let Some(value) = value.as_deref().filter(|v| plain(v)) {
+                query.push_str(&format!("&{key}={value}"));
+            }
+        }
+        query
+    }
+}
+
 /// The runs listed so far, newest first, with the maps fetched for their pictures.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Runs {
+    /// What the list is narrowed to (on a fleet).
+    pub filter: RunFilter,
     pub runs: Vec<RunSummary>,
     /// The `before` of the next (older) page; `None` on the last page.
     pub next_before: Option<i64>,
@@ -36,6 +81,17 @@ impl Runs {
         self.loading = true;
         self.error = None;
         self.maps.retain(|(_, map)| map.is_some());
+    }
+
+    /// Narrows the list to `filter`; whether that changed it (then it is listed afresh, and
+    /// its first page is to be asked for).
+    pub fn filter_by(&mut self, filter: RunFilter) -> bool {
+        if filter == self.filter {
+            return false;
+        }
+        self.filter = filter;
+        self.reload();
+        true
     }
 
     /// Asks for the next page; `None` when there is none or one is on its way.
@@ -270,6 +326,30 @@ pub fn date_time(year: u32, month: u32, day: u32, hour: u32, minute: u32) -> Str
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_fleets_filter_lists_afresh_and_asks_only_for_plain_names() {
+        let mut runs = Runs::default();
+        runs.arrived(RunsPage {
+            runs: vec![run(2), run(1)],
+            next_before: None,
+        });
+        assert!(!runs.filter_by(RunFilter::default()), "the same filter");
+        assert_eq!(runs.runs.len(), 2);
+        let kitchen = RunFilter {
+            robot: Some("kitchen".into()),
+            outcome: Some("too_hot".into()),
+        };
+        assert!(runs.filter_by(kitchen.clone()));
+        assert!(runs.runs.is_empty() && runs.loading);
+        assert_eq!(kitchen.query(), "&robot=kitchen&outcome=too_hot");
+        let odd = RunFilter {
+            robot: Some("a&b=c".into()),
+            outcome: None,
+        };
+        assert_eq!(odd.query(), "");
+        assert!(OUTCOMES.contains(&"interrupted"));
+    }
 
     fn run(id: i64) -> RunSummary {
         RunSummary {

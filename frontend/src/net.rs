@@ -161,11 +161,18 @@ async fn answer<T: DeserializeOwned>(response: Response) -> Result<T, CallError>
     })
 }
 
-/// `GET /api/runs`: a page of `limit` runs older than `before` (the newest without it).
-pub async fn runs(token: &str, before: Option<i64>, limit: u32) -> Result<RunsPage, CallError> {
+/// `GET /api/runs`: a page of `limit` runs older than `before` (the newest without it); on a
+/// fleet, narrowed by `filter`.
+pub async fn runs(
+    token: &str,
+    before: Option<i64>,
+    limit: u32,
+    filter: &crate::history::RunFilter,
+) -> Result<RunsPage, CallError> {
+    let filter = filter.query();
     let path = match before {
-        Some(before) => format!("{}?limit={limit}&before={before}", route::RUNS),
-        None => format!("{}?limit={limit}", route::RUNS),
+        Some(before) => format!("{}?limit={limit}&before={before}{filter}", route::RUNS),
+        None => format!("{}?limit={limit}{filter}", route::RUNS),
     };
     answer(get(token, &path).await?).await
 }

@@ -81,8 +81,9 @@ impl<'a> SitePage<'a> {
         self.0.text(&css).await
     }
 
-    /// Whether the tabs of one robot (Live, Map preview, History) are absent.
+    /// Whether the tabs of one robot (Live, Map preview) are absent; the site's History is
+    /// the fleet's own.
     pub async fn has_no_robot_tabs(&self) -> bool {
-        self.0.count("#tab-live, #tab-preview, #tab-history").await == 0
+        self.0.count("#tab-live, #tab-preview").await == 0
     }
 }

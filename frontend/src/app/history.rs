@@ -4,7 +4,7 @@
 use super::page::{unless_refused, Env, Update};
 use super::replay;
 use super::App;
-use crate::history::{self, Runs};
+use crate::history::{self, RunFilter, Runs};
 use crate::net::{self, CallError};
 use crate::view::history::{self as history_list, history_tab};
 use shared::api::{RunDetail, RunsPage};
@@ -16,6 +16,8 @@ pub(crate) enum Msg {
     Runs(Result<RunsPage, CallError>),
     /// The next, older page of the history.
     More,
+    /// On a fleet: the list narrowed to one robot, one outcome.
+    Filter(RunFilter),
     /// A listed run's details arrived, for its map picture.
     Thumbnail(i64, Result<RunDetail, CallError>),
     /// Open a run's page.
@@ -67,6 +69,13 @@ impl Page {
                 }
                 Ok(true)
             }
+            Msg::Filter(filter) => {
+                if self.runs.filter_by(filter) {
+                    self.open = None;
+                    self.fetch_runs(env, None);
+                }
+                Ok(true)
+            }
             Msg::Thumbnail(id, result) => {
                 let map = match result {
                     Ok(detail) => detail.map,
@@ -100,22 +109,31 @@ impl Page {
         }
     }
 
-    pub(super) fn view(&self, resized: u32, link: &Scope<App>) -> Html {
+    /// `robots`: on a fleet, the site's robots, to filter by.
+    pub(super) fn view(
+        &self,
+        resized: u32,
+        robots: Option<Vec<String>>,
+        link: &Scope<App>,
+    ) -> Html {
         match &self.open {
             Some(run) => run.view(resized, link.callback(|()| Msg::Back), link),
             None => history_tab(&history_list::Props {
                 runs: &self.runs,
+                robots,
                 on_open: link.callback(Msg::Open),
                 on_more: link.callback(|()| Msg::More),
+                on_filter: link.callback(Msg::Filter),
             }),
         }
     }
 
     /// Asks for a page of the history: the newest, or those older than `before`.
     fn fetch_runs(&self, env: &Env<'_>, before: Option<i64>) {
-        env.call(
-            move |token| async move { Msg::Runs(net::runs(&token, before, history::PAGE).await) },
-        );
+        let filter = self.runs.filter.clone();
+        env.call(move |token| async move {
+            Msg::Runs(net::runs(&token, before, history::PAGE, &filter).await)
+        });
     }
 
     /// Fetches the next listed run's map for its picture, one at a time and only while the

@@ -165,9 +165,16 @@ impl Component for App {
         let Some(session) = &self.session else {
             return self.login.view(link);
         };
-        // A fleet's console: its site, and no tab of one robot.
+        // A fleet's console: its site and its history, and no tab of one robot.
         let fleet = self.socket.site().is_some();
         let body = match self.tab {
+            Tab::History if fleet => {
+                let robots = self
+                    .socket
+                    .site()
+                    .map(|site| site.robots.iter().map(|r| r.robot.clone()).collect());
+                self.history.view(self.resized, robots, link)
+            }
             _ if fleet => self.site.view(self.socket.site(), session.role, link),
             Tab::Live => self.live.view(
                 self.socket.state(),
@@ -177,7 +184,7 @@ impl Component for App {
                 link,
             ),
             Tab::Preview => self.preview.view(self.resized),
-            Tab::History => self.history.view(self.resized, link),
+            Tab::History => self.history.view(self.resized, None, link),
         };
         html! {
             <>

@@ -1,18 +1,24 @@
 //! The History tab's list: the runs, newest first, each with when it started, how long it
-//! took, how it ended, its tiles, who started it and a small picture of the map it learned.
+//! took, how it ended, its tiles, who started it and a small picture of the map it learned; on
+//! a fleet, the robot too, and the list narrowed by robot and by outcome.
 
 use crate::canvas::{Drawing, MapCanvas};
-use crate::history::{self, Runs};
+use crate::history::{self, RunFilter, Runs, OUTCOMES};
 use shared::api::RunSummary;
+use web_sys::HtmlSelectElement;
 use yew::prelude::*;
 
 /// What it shows and where what the user does goes.
 pub struct Props<'a> {
     pub runs: &'a Runs,
+    /// On a fleet: the site's robots, to filter by.
+    pub robots: Option<Vec<String>>,
     /// A run was picked: its id.
     pub on_open: Callback<i64>,
     /// The next, older page.
     pub on_more: Callback<()>,
+    /// The list narrowed otherwise.
+    pub on_filter: Callback<RunFilter>,
 }
 
 pub fn history_tab(props: &Props<'_>) -> Html {
@@ -31,6 +37,9 @@ pub fn history_tab(props: &Props<'_>) -> Html {
         <main class="grid single">
             <section class="card">
                 <h2>{ "History" }</h2>
+                if let Some(robots) = &props.robots {
+                    { filters(&runs.filter, robots, &props.on_filter) }
+                }
                 { list }
                 if runs.loading {
                     <p class="muted">{ "Reading the history…" }</p>
@@ -43,6 +52,47 @@ pub fn history_tab(props: &Props<'_>) -> Html {
                 }
             </section>
         </main>
+    }
+}
+
+/// A fleet's filters: a robot, an outcome, or all.
+fn filters(filter: &RunFilter, robots: &[String], on_filter: &Callback<RunFilter>) -> Html {
+    let choice = |id: &str,
+                  label: &str,
+                  all: &str,
+                  options: Vec<String>,
+                  chosen: &Option<String>,
+                  set: fn(&mut RunFilter, Option<String>)| {
+        let (filter, on_filter) = (filter.clone(), on_filter.clone());
+        let onchange = move |e: Event| {
+            let Some(select) = e.target_dyn_into::<HtmlSelectElement>() else {
+                return;
+            };
+            let value = select.value();
+            let mut next = filter.clone();
+            set(&mut next, (!value.is_empty()).then_some(value));
+            on_filter.emit(next);
+        };
+        html! {
+            <label>{ label }
+                <select id={id.to_string()} {onchange}>
+                    <option value="" selected={chosen.is_none()}>{ all }</option>
+                    { for options.into_iter().map(|o| {
+                        let selected = chosen.as_deref() == Some(o.as_str());
+                        html! { <option value={o.clone()} {selected}>{ o.replace('_', " ") }</option> }
+                    }) }
+                </select>
+            </label>
+        }
+    };
+    html! {
+        <div class="filters">
+            { choice("filter-robot", "Robot ", "every robot", robots.to_vec(), &filter.robot,
+                |f, v| f.robot = v) }
+            { choice("filter-outcome", "Outcome ", "any end",
+                OUTCOMES.iter().map(|o| o.to_string()).collect(), &filter.outcome,
+                |f, v| f.outcome = v) }
+        </div>
     }
 }
 
@@ -65,6 +115,9 @@ fn line(run: &RunSummary, runs: &Runs, on_open: &Callback<i64>) -> Html {
                 <span class="thumb" aria-hidden="true">{ picture }</span>
                 <span class="run-facts">
                     <span class="when">{ local_time(&run.started_at) }</span>
+                    if let Some(robot) = &run.robot {
+                        <span class="robot">{ robot }</span>
+                    }
                     <span class={outcome_class}>{ history::outcome(run) }</span>
                     <span class="muted">
                         { format!("{} · {} · started by {}", history::duration(run.duration_ms),

@@ -7,7 +7,7 @@ use yew::prelude::*;
 /// What it shows and where what the user does goes.
 pub struct Props {
     pub tab: Tab,
-    /// A fleet's console: one page, the site, and no tab of one robot.
+    /// A fleet's console: the site and its history, and no tab of one robot.
     pub fleet: bool,
     pub username: AttrValue,
     pub role: Role,
@@ -30,7 +30,11 @@ pub fn top_bar(props: &Props) -> Html {
         <header class="bar">
             <span class="brand">{ "ddr" }</span>
             if props.fleet {
-                <nav><span class="tab active" id="tab-site">{ "Site" }</span></nav>
+                <nav>
+                    // The site is the fleet's Live tab.
+                    { tab(Tab::Live, "Site", "tab-site") }
+                    { tab(Tab::History, "History", "tab-history") }
+                </nav>
             } else {
                 <nav>
                     { tab(Tab::Live, "Live", "tab-live") }
