@@ -3,7 +3,7 @@
 //! live overview. Every robot is started at once through the fleet; the soak ends when every
 //! run has ended, with one line:
 //!
-//! `robots N completed C view_p50 A ms view_p99 B ms viewers V fleet_mb F gateway_mb G`
+//! `robots N completed C view_p50 A ms view_p99 B ms viewers V fleet_mb F gateway_mb G lost L doubled D`
 //!
 //! View latency: from the moment a gateway's state changes (its cleaned-tile count, stamped by
 //! the gateway's process as its application publishes it) until a viewer has a frame with it,
@@ -14,6 +14,14 @@
 //! The broker is a mosquitto of the soak's own, or with `--kill-broker-node` a three-node NATS
 //! cluster (MQTT with JetStream) whose first node, the one every gateway starts on, is killed
 //! with SIGKILL once a third of the tiles are clean.
+//!
+//! With PostgreSQL installed, the fleet keeps the site's history in one of the soak's own, and
+//! once every run has ended and the outboxes are empty (or after two minutes more), `lost` is
+//! how many runs and events of the gateways' files are not in PostgreSQL and `doubled` how many
+//! rows it holds beyond one a record (`-` without PostgreSQL). `--kill-database` crashes
+//! PostgreSQL once a third of the tiles are clean and starts it again 3 s later;
+//! `--kill-fleet` kills the fleet with SIGKILL then and starts a new one (its viewers end with
+//! it: the view figures are theirs until then).
 //!
 //! `cargo run --release -p gateway --example fleet_soak -- --robots 50 --viewers 1000 --calm`
 //! (`--calm`: the default room without its cat; `--scale`: 10 by default). Not part of CI.
@@ -37,6 +45,11 @@ use tokio_tungstenite::tungstenite::Message;
 #[allow(dead_code)] // what the tests use beside it
 #[path = "../../tests/support/nats.rs"]
 mod nats;
+
+// The test suite's PostgreSQL of its own.
+#[allow(dead_code)]
+#[path = "../../tests/support/postgres.rs"]
+mod postgres;
 
 /// A site of N gateways and a fleet with V viewers.
 #[derive(clap::Parser)]
@@ -62,6 +75,12 @@ struct Options {
     /// runs test the site, not the cleaner's luck with a moving obstacle.
     #[arg(long)]
     calm: bool,
+    /// Crash the fleet's PostgreSQL mid-soak and start it again.
+    #[arg(long)]
+    kill_database: bool,
+    /// Kill the fleet with SIGKILL mid-soak and start a new one.
+    #[arg(long)]
+    kill_fleet: bool,
 }
 
 /// The processes the soak starts of itself.
@@ -92,6 +111,9 @@ enum Part {
         failover: Vec<String>,
         #[arg(long)]
         viewers: usize,
+        /// The site's history database.
+        #[arg(long)]
+        database: Option<String>,
     },
 }
 
@@ -203,9 +225,11 @@ async fn fleet_part(
     broker: String,
     failover: Vec<String>,
     viewers: usize,
+    database: Option<String>,
 ) -> anyhow::Result<()> {
     use rand::distributions::{Alphanumeric, DistString};
     let mut config = base_config(&dir, &broker, &failover);
+    config.fleet = database.map(|database| gateway::testing::fleet::FleetConfig { database });
     config.site = Some(site(dir.parent().unwrap_or(&dir), "fleet"));
     config.web.listen = SocketAddr::from(([127, 0, 0, 1], 0));
     config.web.users_file = dir.join("users.toml");
@@ -247,6 +271,12 @@ impl Process {
 
     fn pid(&self) -> u32 {
         self.child.id()
+    }
+
+    /// SIGKILL, as a crash.
+    fn kill(mut self) {
+        self.child.kill().ok();
+        self.child.wait().ok();
     }
 }
 
@@ -458,6 +488,18 @@ async fn soak(o: Options) -> anyhow::Result<()> {
         Broker::Nats(cluster) => cluster.starting_at(1),
         Broker::Mosquitto(_) => (first.clone(), Vec::new()),
     };
+    // The site's history, in a PostgreSQL of the soak's own when there is one.
+    let mut database = match postgres::postgres_binaries() {
+        Some(bin) => Some(postgres::Postgres::start(&bin).await),
+        None => {
+            anyhow::ensure!(
+                !o.kill_database,
+                "--kill-database needs PostgreSQL installed"
+            );
+            eprintln!("PostgreSQL is not installed: no site history, lost and doubled unknown");
+            None
+        }
+    };
     let mut args = vec![
         "fleet".to_owned(),
         "--dir".into(),
@@ -470,17 +512,10 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     for node in &fleet_failover {
         args.extend(["--failover".into(), node.clone()]);
     }
-    let (fleet, fleet_out) = Process::spawn(&args)?;
-    let mut lines = BufReader::new(fleet_out).lines();
-    let addr: SocketAddr = loop {
-        let line = lines
-            .next()
-            .ok_or_else(|| anyhow::anyhow!("the fleet ended"))??;
-        if let Some(addr) = line.strip_prefix("fleet ") {
-            break addr.parse()?;
-        }
-    };
-    eprintln!("fleet on {addr}");
+    if let Some(database) = &database {
+        args.extend(["--database".into(), database.url()]);
+    }
+    let (mut fleet, addr) = start_fleet(&args)?;
 
     // The gateways, each telling its changes.
     let changes: Changes = Arc::default();
@@ -525,27 +560,11 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     }
 
     let http = reqwest::Client::new();
-    let base = format!("http://{addr}");
-    let login: shared::api::LoginResponse = http
-        .post(format!("{base}/api/login"))
-        .json(&serde_json::json!({"username": "soak", "password": operator}))
-        .send()
-        .await?
-        .error_for_status()?
-        .json()
-        .await?;
-    let token = login.token;
-    let overview = || async {
-        let response = http
-            .get(format!("{base}/api/fleet/robots"))
-            .bearer_auth(&token)
-            .send()
-            .await?;
-        anyhow::Ok(response.json::<FleetOverview>().await?)
-    };
+    let mut base = format!("http://{addr}");
+    let mut token = login(&http, &base, &operator).await?;
     let deadline = Instant::now() + Duration::from_secs(o.secs);
     loop {
-        let seen = overview().await?;
+        let seen = overview(&http, &base, &token).await?;
         let online = seen.robots.iter().filter(|r| r.online).count();
         if online == robots {
             break;
@@ -598,9 +617,18 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     eprintln!("all started in {} ms", started.elapsed().as_millis());
 
     let mut killed_at = None;
+    let mut restarted = false;
     let outcome = loop {
         tokio::time::sleep(Duration::from_millis(500)).await;
-        let seen = overview().await?;
+        let seen = match overview(&http, &base, &token).await {
+            Ok(seen) => seen,
+            // A fleet just started again may not serve yet.
+            Err(e) if restarted => {
+                eprintln!("the fleet: {e}");
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let ended: Vec<&FleetRobot> = seen
             .robots
             .iter()
@@ -618,6 +646,26 @@ async fn soak(o: Options) -> anyhow::Result<()> {
                 cluster.kill(0);
                 killed_at = Some(wall_ms());
                 eprintln!("killed the first broker node at {cleaned} of {tiles} tiles");
+            }
+        }
+        if !restarted && cleaned * 3 >= tiles {
+            if let Some(db) = database.as_mut().filter(|_| o.kill_database) {
+                restarted = true;
+                db.crash();
+                eprintln!("crashed PostgreSQL at {cleaned} of {tiles} tiles");
+                // A pause long enough for batches to go unacknowledged meanwhile.
+                tokio::time::sleep(Duration::from_secs(3)).await;
+                db.go_on().await;
+                eprintln!("PostgreSQL is back");
+            }
+            if o.kill_fleet {
+                restarted = true;
+                fleet.kill();
+                eprintln!("killed the fleet at {cleaned} of {tiles} tiles");
+                let (again, addr) = start_fleet(&args)?;
+                fleet = again;
+                base = format!("http://{addr}");
+                token = login(&http, &base, &operator).await?;
             }
         }
         if Instant::now() > deadline {
@@ -680,8 +728,16 @@ async fn soak(o: Options) -> anyhow::Result<()> {
         100.0 * broker_cpu / soak_secs,
         latencies.len()
     );
+    // Every record of the gateways' files in PostgreSQL, once.
+    let (lost, doubled) = match &database {
+        Some(db) => {
+            let (lost, doubled) = history_drained(db, &root, robots).await?;
+            (lost.to_string(), doubled.to_string())
+        }
+        None => ("-".into(), "-".into()),
+    };
     println!(
-        "robots {} completed {} view_p50 {} ms view_p99 {} ms viewers {} fleet_mb {:.0} gateway_mb {:.0}",
+        "robots {} completed {} view_p50 {} ms view_p99 {} ms viewers {} fleet_mb {:.0} gateway_mb {:.0} lost {lost} doubled {doubled}",
         o.robots,
         completed,
         percentile(&latencies, 0.5),
@@ -693,7 +749,113 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     drop(gateways);
     drop(fleet);
     drop(broker);
+    drop(database);
     Ok(())
+}
+
+/// Starts the fleet process with `args` and waits for its address.
+fn start_fleet(args: &[String]) -> anyhow::Result<(Process, SocketAddr)> {
+    let (fleet, fleet_out) = Process::spawn(args)?;
+    let mut lines = BufReader::new(fleet_out).lines();
+    let addr: SocketAddr = loop {
+        let line = lines
+            .next()
+            .ok_or_else(|| anyhow::anyhow!("the fleet ended"))??;
+        if let Some(addr) = line.strip_prefix("fleet ") {
+            break addr.parse()?;
+        }
+    };
+    eprintln!("fleet on {addr}");
+    Ok((fleet, addr))
+}
+
+/// The operator's token on the fleet at `base`.
+async fn login(http: &reqwest::Client, base: &str, password: &str) -> anyhow::Result<String> {
+    let login: shared::api::LoginResponse = http
+        .post(format!("{base}/api/login"))
+        .json(&serde_json::json!({"username": "soak", "password": password}))
+        .send()
+        .await?
+        .error_for_status()?
+        .json()
+        .await?;
+    Ok(login.token)
+}
+
+async fn overview(
+    http: &reqwest::Client,
+    base: &str,
+    token: &str,
+) -> anyhow::Result<FleetOverview> {
+    let response = http
+        .get(format!("{base}/api/fleet/robots"))
+        .bearer_auth(token)
+        .send()
+        .await?;
+    anyhow::Ok(response.json::<FleetOverview>().await?)
+}
+
+/// How long the outboxes may take to drain once the runs have ended (a gateway waits up to a
+/// minute between sendings of a batch that went unacknowledged).
+const DRAIN_WITHIN: Duration = Duration::from_secs(120);
+
+/// Waits until every gateway's outbox is empty (at most [`DRAIN_WITHIN`]), then counts the
+/// records of the gateways' files missing from PostgreSQL (lost) and the rows it holds beyond
+/// one a record (doubled).
+async fn history_drained(
+    db: &postgres::Postgres,
+    root: &Path,
+    robots: usize,
+) -> anyhow::Result<(usize, usize)> {
+    let files: Vec<(String, PathBuf)> = (0..robots)
+        .map(|i| {
+            let robot = format!("r{i:03}");
+            let file = root.join(&robot).join(gateway::testing::history::FILE_NAME);
+            (robot, file)
+        })
+        .collect();
+    let read_only = rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY;
+    let deadline = Instant::now() + DRAIN_WITHIN;
+    loop {
+        let mut waiting = 0i64;
+        for (_, file) in &files {
+            let conn = rusqlite::Connection::open_with_flags(file, read_only)?;
+            waiting += conn.query_row("SELECT COUNT(*) FROM outbox", [], |r| r.get::<_, i64>(0))?;
+        }
+        if waiting == 0 {
+            break;
+        }
+        if Instant::now() > deadline {
+            eprintln!("{waiting} records still in the outboxes after {DRAIN_WITHIN:?}");
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    let client = db.client().await;
+    let (mut lost, mut doubled) = (0, 0);
+    for (robot, file) in &files {
+        let conn = rusqlite::Connection::open_with_flags(file, read_only)?;
+        for (table, held) in [
+            ("runs", "SELECT id FROM runs WHERE ended_ms IS NOT NULL"),
+            ("events", "SELECT id FROM events"),
+        ] {
+            let mut statement = conn.prepare(held)?;
+            let held: std::collections::BTreeSet<i64> = statement
+                .query_map([], |row| row.get(0))?
+                .collect::<Result<_, _>>()?;
+            let rows = client
+                .query(
+                    &format!("SELECT gateway_id FROM {table} WHERE robot = $1"),
+                    &[robot],
+                )
+                .await?;
+            let kept: Vec<i64> = rows.iter().map(|row| row.get(0)).collect();
+            let once: std::collections::BTreeSet<i64> = kept.iter().copied().collect();
+            lost += held.difference(&once).count();
+            doubled += kept.len() - once.intersection(&held).count();
+        }
+    }
+    Ok((lost, doubled))
 }
 
 fn main() -> anyhow::Result<()> {
@@ -713,7 +875,8 @@ fn main() -> anyhow::Result<()> {
             broker,
             failover,
             viewers,
-        }) => runtime.block_on(fleet_part(dir, broker, failover, viewers)),
+            database,
+        }) => runtime.block_on(fleet_part(dir, broker, failover, viewers, database)),
         None => runtime.block_on(soak(o)),
     }
 }

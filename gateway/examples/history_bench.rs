@@ -2,10 +2,11 @@
 //! 250 poses each) and `--events` events, through the store the gateway writes with, then
 //! reports the file's size, how long the pages the REST API serves take, and what recording
 //! costs the app (one `Writer::send`, the only history call on the supervisor's side), and a
-//! run's decision times with the history on and off, side by side.
+//! run's decision times with the history on and off, side by side. With `--outbox`, the store
+//! keeps the outbox of a gateway on a site too (each record also goes into it), to compare.
 //!
 //! ```sh
-//! cargo run --release -p gateway --example history_bench -- --runs 10000 --events 1000000
+//! cargo run --release -p gateway --example history_bench -- --runs 10000 --events 1000000 [--outbox]
 //! ```
 
 use gateway::testing::clock::WallTime;
@@ -26,19 +27,24 @@ use std::time::{Duration, Instant};
 fn main() -> anyhow::Result<()> {
     let mut runs: u64 = 10_000;
     let mut events: u64 = 1_000_000;
+    let mut outbox = false;
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
+        if arg == "--outbox" {
+            outbox = true;
+            continue;
+        }
         let value = args.next().and_then(|v| v.parse().ok());
         match (arg.as_str(), value) {
             ("--runs", Some(n)) => runs = n,
             ("--events", Some(n)) => events = n,
-            _ => anyhow::bail!("usage: history_bench [--runs N] [--events N]"),
+            _ => anyhow::bail!("usage: history_bench [--runs N] [--events N] [--outbox]"),
         }
     }
     let per_run = events / runs.max(1);
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("history.sqlite3");
-    let mut store = SqliteStore::open(&path)?;
+    let mut store = SqliteStore::open_with(&path, outbox)?;
 
     let map = learned_map();
     let path_poses = lawnmower(250);
@@ -79,9 +85,10 @@ fn main() -> anyhow::Result<()> {
     drop(store);
     let bytes = std::fs::metadata(&path)?.len();
     println!(
-        "filled {runs} runs and {} events in {:.1} s; file {:.1} MB ({:.1} KB per run with its {per_run} events)",
+        "filled {runs} runs and {} events in {:.1} s{}; file {:.1} MB ({:.1} KB per run with its {per_run} events)",
         runs * per_run,
         filled.as_secs_f64(),
+        if outbox { " with the outbox" } else { "" },
         bytes as f64 / 1e6,
         bytes as f64 / 1e3 / runs.max(1) as f64,
     );
@@ -109,7 +116,7 @@ fn main() -> anyhow::Result<()> {
     // What the app pays per record while the writer runs: one try_send.
     let runtime = tokio::runtime::Runtime::new()?;
     runtime.block_on(async {
-        let store = SqliteStore::open(&path)?;
+        let store = SqliteStore::open_with(&path, outbox)?;
         let reader = Arc::new(SqliteReader::open(&path)?);
         let history = gateway::testing::history::spawn(Box::new(store), reader, 4096, 365);
         let mut times = Vec::with_capacity(100_000);
@@ -145,7 +152,7 @@ fn main() -> anyhow::Result<()> {
     // through whole runs of a furnished room, and with the history on each step's records
     // made and sent as the app does.
     runtime.block_on(async {
-        let store = SqliteStore::open(&path)?;
+        let store = SqliteStore::open_with(&path, outbox)?;
         let reader = Arc::new(SqliteReader::open(&path)?);
         let history = gateway::testing::history::spawn(Box::new(store), reader, 4096, 365);
         let (mut off, mut on) = (Vec::new(), Vec::new());

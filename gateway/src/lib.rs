@@ -88,6 +88,7 @@ pub mod testing {
     }
     pub mod fleet {
         pub use crate::fleet::config::FleetConfig;
+        pub use crate::fleet::postgres::{DatabaseError, Filter, SiteDatabase, SiteReader};
         pub use crate::fleet_cmd::Fleet;
     }
     pub mod history {
@@ -97,6 +98,9 @@ pub mod testing {
         };
         pub mod sqlite {
             pub use crate::history::sqlite::{SqliteReader, SqliteStore};
+        }
+        pub mod outbox {
+            pub use crate::history::outbox::{OutboxFile, SentEvent, SentRun};
         }
     }
     pub mod homeassistant {

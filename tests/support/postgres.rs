@@ -1,10 +1,14 @@
 //! A PostgreSQL of a test's own (Debian's, 15 or later): a new cluster in a temporary folder,
 //! on a free loopback port, trusting local logins. PostgreSQL refuses to run as root, so as
-//! root (CI) it runs as the `postgres` user, which owns its folder.
+//! root (CI) it runs as the `postgres` user, which owns its folder. Self-contained, so the
+//! soak of the fleet uses it too.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
+
+/// How long the server may take to take connections.
+const READY_WITHIN: Duration = Duration::from_secs(60);
 
 /// The folder of PostgreSQL's programs, if installed: Debian's newest under
 /// /usr/lib/postgresql, else `initdb` on PATH.
@@ -77,7 +81,10 @@ pub struct Postgres {
 impl Postgres {
     /// Makes a cluster with a database `ddr` and starts it.
     pub async fn start(bin: &Path) -> Postgres {
-        let port = super::free_port();
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map(|a| a.port())
+            .expect("a free port");
         let dir = std::env::temp_dir().join(format!("ddr-postgres-{}-{port}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let user = unprivileged();
@@ -154,18 +161,17 @@ impl Postgres {
             .expect("postgres runs");
         self.child = Some(child);
         let url = self.url_of("postgres");
-        super::within("PostgreSQL takes connections", async {
-            loop {
-                if tokio_postgres::connect(&url, tokio_postgres::NoTls)
-                    .await
-                    .is_ok()
-                {
-                    return;
-                }
+        let ready = async {
+            while tokio_postgres::connect(&url, tokio_postgres::NoTls)
+                .await
+                .is_err()
+            {
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
-        })
-        .await;
+        };
+        tokio::time::timeout(READY_WITHIN, ready)
+            .await
+            .expect("PostgreSQL takes connections");
     }
 
     /// Stops the server as a crash would (every process at once, no checkpoint): what was

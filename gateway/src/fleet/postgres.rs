@@ -28,7 +28,7 @@ pub(crate) const SCHEMA_VERSION: i32 = MIGRATIONS.len() as i32;
 const MIGRATION_LOCK: i64 = 0x0064_6472_6869_7374;
 
 #[derive(Debug, thiserror::Error)]
-pub(crate) enum DatabaseError {
+pub enum DatabaseError {
     #[error("the site's history database has schema version {found}, newer than this fleet knows ({known}); it was left untouched: run a newer ddr, or name another database")]
     TooNew { found: i32, known: i32 },
     #[error("the site's history database: {0}")]
@@ -50,7 +50,7 @@ impl DatabaseError {
 }
 
 /// A connection to the site's history, migrated.
-pub(crate) struct SiteDatabase {
+pub struct SiteDatabase {
     pub(crate) client: Client,
     connection: tokio::task::JoinHandle<()>,
 }
@@ -63,7 +63,7 @@ impl Drop for SiteDatabase {
 
 impl SiteDatabase {
     /// Connects to `url` and migrates the schema; a newer schema is refused untouched.
-    pub(crate) async fn connect(url: &str) -> Result<SiteDatabase, DatabaseError> {
+    pub async fn connect(url: &str) -> Result<SiteDatabase, DatabaseError> {
         let (mut client, connection) = tokio_postgres::connect(url, NoTls).await?;
         let connection = tokio::spawn(async move {
             if let Err(e) = connection.await {
@@ -81,7 +81,7 @@ impl SiteDatabase {
 
     /// Keeps `runs` and `events` of `robot`'s file `origin`, all in one transaction; those
     /// kept already stay as they are.
-    pub(crate) async fn insert(
+    pub async fn insert(
         &mut self,
         robot: &str,
         origin: &str,
@@ -249,13 +249,13 @@ async fn migrate(client: &mut Client) -> Result<(), DatabaseError> {
 
 /// What the site's history is asked for: a page newest first, of one robot, of one outcome.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub(crate) struct Filter {
+pub struct Filter {
     /// Only what is older than this id (the `next_before` of the page before).
-    pub(crate) before: Option<i64>,
-    pub(crate) limit: u32,
-    pub(crate) robot: Option<String>,
+    pub before: Option<i64>,
+    pub limit: u32,
+    pub robot: Option<String>,
     /// Runs only.
-    pub(crate) outcome: Option<String>,
+    pub outcome: Option<String>,
 }
 
 const RUN_COLUMNS: &str = "id, robot, started_by, started_ms, started_offset, ended_ms,
@@ -296,7 +296,7 @@ fn page_sql(select: &str, table: &str, time: &str, filter: &Filter) -> String {
 
 /// The read side, for the web layer: a connection of its own, made when first needed and
 /// again after it went away, so readers never wait on the writer's transactions.
-pub(crate) struct SiteReader {
+pub struct SiteReader {
     url: String,
     client: tokio::sync::Mutex<Option<std::sync::Arc<SiteDatabase>>>,
 }
@@ -305,7 +305,7 @@ pub(crate) struct SiteReader {
 const READ_CONNECT: std::time::Duration = std::time::Duration::from_secs(3);
 
 impl SiteReader {
-    pub(crate) fn new(url: &str) -> SiteReader {
+    pub fn new(url: &str) -> SiteReader {
         SiteReader {
             url: url.to_owned(),
             client: tokio::sync::Mutex::new(None),
@@ -337,7 +337,7 @@ impl SiteReader {
     }
 
     /// A page of runs, newest first.
-    pub(crate) async fn runs(&self, filter: &Filter) -> Result<RunsPage, DatabaseError> {
+    pub async fn runs(&self, filter: &Filter) -> Result<RunsPage, DatabaseError> {
         let db = self.connection().await?;
         let sql = page_sql(
             &format!("SELECT {RUN_COLUMNS} FROM runs"),
@@ -364,7 +364,7 @@ impl SiteReader {
     }
 
     /// One run with its map and path.
-    pub(crate) async fn run(&self, id: i64) -> Result<Option<RunDetail>, DatabaseError> {
+    pub async fn run(&self, id: i64) -> Result<Option<RunDetail>, DatabaseError> {
         let db = self.connection().await?;
         let row = db
             .client
@@ -388,7 +388,7 @@ impl SiteReader {
     }
 
     /// The events of run `id`, oldest first.
-    pub(crate) async fn run_events(&self, id: i64) -> Result<Vec<HistoryEvent>, DatabaseError> {
+    pub async fn run_events(&self, id: i64) -> Result<Vec<HistoryEvent>, DatabaseError> {
         let db = self.connection().await?;
         let rows = db
             .client
@@ -405,7 +405,7 @@ impl SiteReader {
     }
 
     /// A page of events, newest first.
-    pub(crate) async fn events(&self, filter: &Filter) -> Result<EventsPage, DatabaseError> {
+    pub async fn events(&self, filter: &Filter) -> Result<EventsPage, DatabaseError> {
         let db = self.connection().await?;
         let select = "SELECT e.id, e.robot, e.wall_ms, e.wall_offset, e.gateway_ms, e.warning,
                 e.text, (SELECT r.id FROM runs r WHERE r.robot = e.robot
