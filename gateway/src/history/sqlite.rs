@@ -216,9 +216,14 @@ impl HistoryStore for SqliteStore {
             match record {
                 Record::RunStarted { by, wall_ms } => {
                     if let Some(id) = open_run {
-                        // Its end was dropped: it cannot stay "going" for ever.
+                        // Its end was dropped: it cannot stay "going" for ever, and it ends
+                        // with its last event, as a run the gateway never ended.
                         tx.prepare_cached(
-                            "UPDATE runs SET outcome = ?2, reason = 'its end was not recorded'
+                            "UPDATE runs SET outcome = ?2, reason = 'its end was not recorded',
+                                ended_ms = COALESCE(
+                                    (SELECT MAX(wall_ms) FROM events WHERE run_id = runs.id),
+                                    started_ms),
+                                ended_offset = started_offset
                              WHERE id = ?1 AND ended_ms IS NULL",
                         )?
                         .execute(params![id, INTERRUPTED])?;

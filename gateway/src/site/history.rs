@@ -121,6 +121,57 @@ pub fn open_ack(payload: &[u8], robot: &str, key: &SiteKey) -> Result<Ack, Rejec
     unseal(key, ACK, robot, &sealed.ack, &sealed.signature)
 }
 
+/// The longest text of a record that cannot otherwise fit in a batch, in bytes.
+const SHORTENED: usize = 1024;
+
+/// `pending` made to fit in one batch of `robot` once sealed (at most [`MAX_BATCH_LEN`]
+/// bytes, escaping and all): its second half left for later, again and again, and a single
+/// record too big alone shortened (its text cut, a run's path and map left out) rather than
+/// never sent. Pure.
+pub fn fit(mut pending: Pending, origin: &str, robot: &str, key: &SiteKey) -> Pending {
+    loop {
+        let candidate = Batch {
+            origin: origin.to_owned(),
+            // A nonce's length: the size does not depend on its value.
+            nonce: "0".repeat(24),
+            runs: pending.runs.clone(),
+            events: pending.events.clone(),
+        };
+        let size = serde_json::to_vec(&candidate.seal(robot, key)).map_or(usize::MAX, |j| j.len());
+        if size <= MAX_BATCH_LEN {
+            return pending;
+        }
+        let records = pending.runs.len() + pending.events.len();
+        if records > 1 {
+            let keep = records / 2;
+            pending
+                .events
+                .truncate(keep.saturating_sub(pending.runs.len()));
+            pending.runs.truncate(keep);
+            continue;
+        }
+        let shortened = |text: &mut String| {
+            let mut end = SHORTENED.min(text.len());
+            while !text.is_char_boundary(end) {
+                end -= 1;
+            }
+            text.truncate(end);
+        };
+        for event in &mut pending.events {
+            shortened(&mut event.text);
+        }
+        for run in &mut pending.runs {
+            run.path.clear();
+            run.map = None;
+            shortened(&mut run.started_by);
+            if let Some(reason) = &mut run.reason {
+                shortened(reason);
+            }
+        }
+        return pending;
+    }
+}
+
 /// How long the first wait for an acknowledgement is; each batch sent again without one waits
 /// twice as long, up to [`ACK_WAIT_MAX`].
 pub const ACK_WAIT_MIN: Duration = Duration::from_secs(2);
@@ -279,6 +330,41 @@ mod tests {
         assert_eq!(outbox.wake_at(), Some(8 * S));
         outbox.reconnected();
         assert!(outbox.may_send(6 * S));
+    }
+
+    #[test]
+    fn a_batch_too_big_once_sealed_is_halved_and_a_record_too_big_alone_shortened() {
+        let quotes = |id: i64, n: usize| SentEvent {
+            text: "\"".repeat(n),
+            ..event(id)
+        };
+        // Quotes are escaped twice (in the batch's JSON, then in the sealed one's).
+        let big = Pending {
+            runs: Vec::new(),
+            events: (1..=100).map(|id| quotes(id, 400)).collect(),
+        };
+        let fitted = fit(big, "o1", "kitchen", &key());
+        assert!(!fitted.events.is_empty() && fitted.events.len() < 100);
+        assert_eq!(fitted.events[0].id, 1, "the oldest first");
+        let sealed = Batch {
+            origin: "o1".into(),
+            nonce: "n".repeat(24),
+            runs: Vec::new(),
+            events: fitted.events,
+        }
+        .seal("kitchen", &key());
+        assert!(serde_json::to_vec(&sealed).unwrap().len() <= MAX_BATCH_LEN);
+        let alone = fit(pending_of(quotes(7, 60_000)), "o1", "kitchen", &key());
+        assert_eq!(alone.events[0].text.len(), SHORTENED);
+        let small = pending(&[1, 2, 3]);
+        assert_eq!(fit(small.clone(), "o1", "kitchen", &key()), small);
+    }
+
+    fn pending_of(event: SentEvent) -> Pending {
+        Pending {
+            runs: Vec::new(),
+            events: vec![event],
+        }
     }
 
     #[test]

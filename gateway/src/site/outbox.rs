@@ -3,7 +3,7 @@
 //! that batch comes back. It only moves messages: [`Outbox`] decides.
 
 use super::command::SiteKey;
-use super::history::{open_ack, Outbox, MAX_BATCH_BYTES, MAX_BATCH_RECORDS};
+use super::history::{fit, open_ack, Outbox, MAX_BATCH_BYTES, MAX_BATCH_RECORDS};
 use super::Topics;
 use crate::history::outbox::{OutboxFile, Pending};
 use crate::history::HistoryError;
@@ -59,7 +59,8 @@ async fn run(
     mut session: crate::mqtt::MqttSession,
     shutdown: CancellationToken,
 ) {
-    let mut outbox = Outbox::new(file.origin());
+    let origin = file.origin().to_owned();
+    let mut outbox = Outbox::new(&origin);
     let file = Arc::new(Mutex::new(file));
     let began = tokio::time::Instant::now();
     // Whether the file may hold records not sent yet.
@@ -71,6 +72,7 @@ async fn run(
             match read(&file).await {
                 Ok(pending) if pending.is_empty() => more = false,
                 Ok(pending) => {
+                    let pending = fit(pending, &origin, &robot, &key);
                     let batch = outbox.send(pending, nonce(), now, rand::random());
                     let sealed = batch.seal(&robot, &key);
                     match serde_json::to_vec(&sealed) {
