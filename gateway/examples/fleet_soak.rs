@@ -282,6 +282,10 @@ impl Process {
 
 impl Drop for Process {
     fn drop(&mut self) {
+        // Ended already (killed): nothing to stop.
+        if matches!(self.child.try_wait(), Ok(Some(_))) {
+            return;
+        }
         // SIGINT: the part shuts down as it would at Ctrl-C; killed if it has not within 10 s.
         let pid = self.child.id().to_string();
         Command::new("kill").args(["-INT", &pid]).status().ok();

@@ -57,6 +57,32 @@ impl<'a> HistoryPage<'a> {
             .await;
     }
 
+    /// On a fleet: narrows the list to `robot` (`""`: every robot), once it is listed again.
+    pub async fn filter_by_robot(&self, robot: &str) {
+        self.0
+            .js(&format!(
+                "const s = document.getElementById('filter-robot'); s.value = '{robot}'; \
+                 s.dispatchEvent(new Event('change'));"
+            ))
+            .await;
+        self.0
+            .until(
+                "the list narrowed",
+                "document.querySelector('#runs[data-loading=\"false\"]') \
+                 || document.getElementById('no-runs')",
+            )
+            .await;
+    }
+
+    /// How many runs are listed.
+    pub async fn listed(&self) -> usize {
+        let n = self
+            .0
+            .js("return document.querySelectorAll('#runs li').length")
+            .await;
+        n.as_u64().unwrap_or(0) as usize
+    }
+
     /// Opens the newest run's page, its replay.
     pub async fn open_newest_run(&self) -> ReplayPage<'a> {
         self.0.click("#runs li button").await;

@@ -469,6 +469,16 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
     config.mqtt.broker = Some(broker.address().to_string());
     config.site = Some(site("fleet"));
     config.web.static_dir = harness::bundle();
+    // With PostgreSQL, the fleet keeps the site's history, and its History tab shows it.
+    let postgres = match support::postgres::postgres_or_skip("the fleet console's History") {
+        Some(bin) => Some(support::postgres::Postgres::start(&bin).await),
+        None => None,
+    };
+    config.fleet = postgres
+        .as_ref()
+        .map(|postgres| gateway::testing::fleet::FleetConfig {
+            database: postgres.url(),
+        });
     const KAI: harness::User = harness::User {
         name: "kai",
         role: "operator",
@@ -507,6 +517,23 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
     desk.screenshot("site-cleaning").await;
     site.press_stop("kitchen").await;
     site.wait_phase("kitchen", "ended").await;
+    if postgres.is_some() {
+        // The site's History: the kitchen's run with its robot named; narrowed to the hall,
+        // none; the kitchen's replayed as on its gateway.
+        let history = Shell(&desk).open_history().await;
+        let newest = history.newest_run_once_it_is("stopped").await;
+        assert_eq!(newest.outcome, "stopped", "{}", newest.text);
+        assert!(newest.text.contains("kitchen"), "{}", newest.text);
+        desk.screenshot("site-history").await;
+        history.filter_by_robot("hall").await;
+        assert_eq!(history.listed().await, 0, "the hall has run nothing");
+        history.filter_by_robot("kitchen").await;
+        assert_eq!(history.listed().await, 1);
+        history.open_newest_run().await;
+        desk.screenshot("site-replay").await;
+        desk.click("#tab-site").await;
+        site.wait_phase("kitchen", "ended").await;
+    }
     Shell(&desk).log_out().await;
 
     // ---- An operator of the kitchen only: the hall refuses, and the card says so.
