@@ -29,14 +29,15 @@ impl<'a> Shell<'a> {
         PreviewPage(self.0)
     }
 
-    /// Opens the History (it lists afresh each time), once its first page is listed or it
-    /// says why not.
+    /// Opens the History (it lists afresh each time), once its first page is listed, it says
+    /// there is no run yet, or it says why not.
     pub async fn open_history(&self) -> HistoryPage<'a> {
         self.0.click("#tab-history").await;
         self.0
             .until(
                 "the history's first page",
                 "document.querySelector('#runs[data-loading=\"false\"]') \
+                 || document.getElementById('no-runs') \
                  || document.getElementById('history-error')",
             )
             .await;
