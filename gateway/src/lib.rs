@@ -163,7 +163,7 @@ pub mod testing {
     }
     pub mod site {
         pub use crate::site::command::Signed;
-        pub use crate::site::history::{open_batch, Ack, Batch};
+        pub use crate::site::history::{open_ack, open_batch, Ack, Batch};
         pub use crate::site::{
             load_or_create_key, Order, SignedAnswer, SiteCommand, SiteConfig, SiteKey, Topics,
         };

@@ -641,3 +641,184 @@ async fn history_attack_a_forged_acknowledgement_removes_nothing_from_the_outbox
     assert_eq!(state.run.phase, Phase::Ended);
     kitchen.shutdown().await;
 }
+
+/// The next acknowledgement for the kitchen, opened with the site's key.
+async fn next_ack(acks: &mut gateway::testing::mqtt::MqttSession, key: &SiteKey) -> Ack {
+    let message = within("an acknowledgement", acks.messages.recv())
+        .await
+        .unwrap();
+    assert_eq!(message.topic, "ddr/home/kitchen/history-ack");
+    gateway::testing::site::open_ack(&message.payload, "kitchen", key).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn history_attack_a_forged_batch_puts_nothing_in_the_fleets_database() {
+    use gateway::testing::history::outbox::SentEvent;
+    use gateway::testing::site::Batch;
+    let Some(bin) = postgres_or_skip("the site's history tests") else {
+        return;
+    };
+    let _turn = my_turn().await;
+    let dir = temp_dir("history-forged-batch");
+    let postgres = Postgres::start(&bin).await;
+    let broker = start_embedded_broker(SocketAddr::from(([127, 0, 0, 1], 0)), None)
+        .await
+        .unwrap();
+    let fleet = Fleet::start(fleet_config(&dir, &broker.address(), &postgres))
+        .await
+        .unwrap();
+    let key = load_or_create_key(&dir.join("site-key")).unwrap();
+    let (mut acks, _end) = listener(&broker.address(), &["ddr/home/+/history-ack"]).await;
+    let batch = |id: i64, text: &str| Batch {
+        origin: "0123456789abcdef".into(),
+        nonce: format!("nonce-{id}"),
+        runs: Vec::new(),
+        events: vec![SentEvent {
+            id,
+            wall_ms: 1_800_000_000_000,
+            wall_offset: 0,
+            gateway_ms: 1,
+            warning: false,
+            text: text.into(),
+            run: None,
+        }],
+    };
+    let other = SiteKey::new(b"not the site's key, but long enough").unwrap();
+    let attacker = Mqtt::new(&MqttConfig::default(), broker.address()).unwrap();
+    let end = tokio_util::sync::CancellationToken::new();
+    let publisher = attacker.session("attacker", Vec::new(), end.clone());
+    let mut connected = publisher.connected.clone();
+    within("the attacker connects", connected.wait_for(|c| *c))
+        .await
+        .unwrap();
+    let sealed = |batch: &Batch, robot: &str, key: &SiteKey| {
+        serde_json::to_vec(&batch.seal(robot, key)).unwrap()
+    };
+    let topic = "ddr/home/kitchen/history";
+    // A batch of the kitchen's first: once it is acknowledged, the fleet reads the topic.
+    let first = batch(1, "the kitchen's first");
+    within("the fleet to take a batch", async {
+        loop {
+            assert!(publisher.publisher.publish_reliably(
+                topic,
+                sealed(&first, "kitchen", &key),
+                false
+            ));
+            let wait = tokio::time::timeout(Duration::from_millis(500), acks.messages.recv());
+            if let Ok(Some(message)) = wait.await {
+                let ack = gateway::testing::site::open_ack(&message.payload, "kitchen", &key);
+                assert_eq!(ack.unwrap(), first.ack());
+                return;
+            }
+        }
+    })
+    .await;
+    // Made up, signed with another key, signed as another robot, or not a batch at all:
+    for payload in [
+        sealed(&batch(7, "forged"), "kitchen", &other),
+        sealed(&batch(8, "the hall's"), "hall", &key),
+        b"{\"batch\":\"{}\",\"signature\":\"00\"}".to_vec(),
+        b"garbage".to_vec(),
+    ] {
+        assert!(publisher.publisher.publish_reliably(topic, payload, false));
+    }
+    // Then the kitchen's own, after them on the same connection: once it is kept and
+    // acknowledged, the others have been read and refused.
+    let genuine = batch(3, "the kitchen's own");
+    assert!(publisher
+        .publisher
+        .publish_reliably(topic, sealed(&genuine, "kitchen", &key), false));
+    // (The first batch may have been acknowledged more than once.)
+    loop {
+        let ack = next_ack(&mut acks, &key).await;
+        if ack != first.ack() {
+            assert_eq!(ack, genuine.ack());
+            break;
+        }
+    }
+    let client = postgres.client().await;
+    let rows = client
+        .query(
+            "SELECT robot, gateway_id, text FROM events ORDER BY id",
+            &[],
+        )
+        .await
+        .unwrap();
+    let kept: Vec<(String, i64, String)> = rows
+        .iter()
+        .map(|row| (row.get(0), row.get(1), row.get(2)))
+        .collect();
+    assert_eq!(
+        kept,
+        [
+            ("kitchen".into(), 1, "the kitchen's first".into()),
+            ("kitchen".into(), 3, "the kitchen's own".into())
+        ]
+    );
+    end.cancel();
+    fleet.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn history_keep_days_deletes_only_what_is_older_from_postgres() {
+    use gateway::testing::fleet::SiteDatabase;
+    use gateway::testing::history::outbox::{SentEvent, SentRun};
+    let Some(bin) = postgres_or_skip("the site's history tests") else {
+        return;
+    };
+    let postgres = Postgres::start(&bin).await;
+    let mut db = SiteDatabase::connect(&postgres.url()).await.unwrap();
+    let run = |id: i64, started_ms: i64| SentRun {
+        id,
+        started_by: "ada".into(),
+        started_ms,
+        started_offset: 0,
+        ended_ms: Some(started_ms + 10),
+        ended_offset: Some(0),
+        outcome: Some("stopped".into()),
+        reason: None,
+        actions: 1,
+        bumps: 0,
+        tiles_cleaned: 1,
+        tiles_reachable: 1,
+        duration_ms: Some(10),
+        map: None,
+        path: String::new(),
+    };
+    let event = |id: i64, wall_ms: i64| SentEvent {
+        id,
+        wall_ms,
+        wall_offset: 0,
+        gateway_ms: 0,
+        warning: false,
+        text: "e".into(),
+        run: None,
+    };
+    db.insert(
+        "kitchen",
+        "00aa",
+        &[run(1, 1_000), run(2, 5_000)],
+        &[event(1, 1_000), event(2, 4_999), event(3, 5_000)],
+    )
+    .await
+    .unwrap();
+    assert_eq!(db.prune(5_000).await.unwrap(), (1, 2));
+    let client = postgres.client().await;
+    let left = |table: &'static str| {
+        let client = &client;
+        async move {
+            let rows = client
+                .query(&format!("SELECT gateway_id FROM {table} ORDER BY 1"), &[])
+                .await
+                .unwrap();
+            rows.iter().map(|r| r.get::<_, i64>(0)).collect::<Vec<_>>()
+        }
+    };
+    assert_eq!(left("runs").await, [2]);
+    assert_eq!(left("events").await, [3]);
+    // Sent again after the prune, a record is kept again: retention is the gateways' too.
+    db.insert("kitchen", "00aa", &[], &[event(3, 5_000)])
+        .await
+        .unwrap();
+    assert_eq!(left("events").await, [3]);
+}

@@ -172,7 +172,7 @@ impl SiteDatabase {
 
     /// Deletes the runs that started and the events that happened before `before_ms`; how
     /// many of each.
-    pub(crate) async fn prune(&mut self, before_ms: i64) -> Result<(u64, u64), DatabaseError> {
+    pub async fn prune(&mut self, before_ms: i64) -> Result<(u64, u64), DatabaseError> {
         let tx = self.client.transaction().await?;
         let events = tx
             .execute("DELETE FROM events WHERE wall_ms < $1", &[&before_ms])
