@@ -89,6 +89,8 @@ async fn run(
                         tracing::info!(attempts = backoff.attempts(), "the site's history database is back");
                         backoff.reset();
                         database = Some(db);
+                        // What fell out of keep_days while it was away goes now.
+                        prune.reset_immediately();
                     }
                     Err(e) => {
                         let wait = backoff.next_wait(rand::random());

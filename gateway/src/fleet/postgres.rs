@@ -16,6 +16,7 @@ use crate::history::outbox::{SentEvent, SentRun};
 use crate::history::sqlite::rfc3339;
 use shared::api::{EventsPage, HistoryEvent, RunDetail, RunSummary, RunsPage};
 use shared::state::{Level, LogEntry};
+use std::time::Duration;
 use tokio_postgres::{Client, NoTls};
 
 /// The schema, one step per version: version `n` is the first `n` steps applied.
@@ -40,13 +41,31 @@ pub enum DatabaseError {
 }
 
 impl DatabaseError {
-    /// Whether the connection is gone, and a new one is needed.
+    /// Whether the connection is gone (or stuck), and a new one is needed.
     pub(crate) fn is_closed(&self) -> bool {
         match self {
             DatabaseError::Postgres(e) => e.is_closed(),
+            DatabaseError::Slow(_) => true,
             _ => false,
         }
     }
+}
+
+/// How long connecting (with the migrations) and each write may take: a database that stops
+/// answering is taken for gone, so nothing waits on it for ever (a shutdown least of all).
+const WRITE_WAIT: Duration = Duration::from_secs(10);
+
+/// How long a read for the web may take.
+const READ_WAIT: Duration = Duration::from_secs(5);
+
+/// `work`, or [`DatabaseError::Slow`] after `wait`.
+async fn within<T>(
+    wait: Duration,
+    work: impl std::future::Future<Output = Result<T, DatabaseError>>,
+) -> Result<T, DatabaseError> {
+    tokio::time::timeout(wait, work)
+        .await
+        .unwrap_or(Err(DatabaseError::Slow(wait)))
 }
 
 /// A connection to the site's history, migrated.
@@ -64,6 +83,10 @@ impl Drop for SiteDatabase {
 impl SiteDatabase {
     /// Connects to `url` and migrates the schema; a newer schema is refused untouched.
     pub async fn connect(url: &str) -> Result<SiteDatabase, DatabaseError> {
+        within(WRITE_WAIT, Self::connect_now(url)).await
+    }
+
+    async fn connect_now(url: &str) -> Result<SiteDatabase, DatabaseError> {
         let (mut client, connection) = tokio_postgres::connect(url, NoTls).await?;
         let connection = tokio::spawn(async move {
             if let Err(e) = connection.await {
@@ -82,6 +105,16 @@ impl SiteDatabase {
     /// Keeps `runs` and `events` of `robot`'s file `origin`, all in one transaction; those
     /// kept already stay as they are.
     pub async fn insert(
+        &mut self,
+        robot: &str,
+        origin: &str,
+        runs: &[SentRun],
+        events: &[SentEvent],
+    ) -> Result<(), DatabaseError> {
+        within(WRITE_WAIT, self.insert_now(robot, origin, runs, events)).await
+    }
+
+    async fn insert_now(
         &mut self,
         robot: &str,
         origin: &str,
@@ -173,6 +206,11 @@ impl SiteDatabase {
     /// Deletes the runs that started and the events that happened before `before_ms`; how
     /// many of each.
     pub async fn prune(&mut self, before_ms: i64) -> Result<(u64, u64), DatabaseError> {
+        // Deleting a year's worth may take longer than a batch.
+        within(WRITE_WAIT * 6, self.prune_now(before_ms)).await
+    }
+
+    async fn prune_now(&mut self, before_ms: i64) -> Result<(u64, u64), DatabaseError> {
         let tx = self.client.transaction().await?;
         let events = tx
             .execute("DELETE FROM events WHERE wall_ms < $1", &[&before_ms])
@@ -301,9 +339,6 @@ pub struct SiteReader {
     client: tokio::sync::Mutex<Option<std::sync::Arc<SiteDatabase>>>,
 }
 
-/// How long a reader waits for the database's connection.
-const READ_CONNECT: std::time::Duration = std::time::Duration::from_secs(3);
-
 impl SiteReader {
     pub fn new(url: &str) -> SiteReader {
         SiteReader {
@@ -328,16 +363,44 @@ impl SiteReader {
                 connection,
             })
         };
-        let db = match tokio::time::timeout(READ_CONNECT, connect).await {
-            Ok(db) => std::sync::Arc::new(db?),
-            Err(_) => return Err(DatabaseError::Slow(READ_CONNECT)),
-        };
+        let db = std::sync::Arc::new(within(READ_WAIT, connect).await?);
         *client = Some(db.clone());
         Ok(db)
     }
 
+    /// `read`, within [`READ_WAIT`]; a connection that did not answer is made anew next time.
+    async fn timed<T>(
+        &self,
+        read: impl std::future::Future<Output = Result<T, DatabaseError>>,
+    ) -> Result<T, DatabaseError> {
+        let result = within(READ_WAIT, read).await;
+        if result.as_ref().is_err_and(DatabaseError::is_closed) {
+            *self.client.lock().await = None;
+        }
+        result
+    }
+
     /// A page of runs, newest first.
     pub async fn runs(&self, filter: &Filter) -> Result<RunsPage, DatabaseError> {
+        self.timed(self.runs_now(filter)).await
+    }
+
+    /// One run with its map and path.
+    pub async fn run(&self, id: i64) -> Result<Option<RunDetail>, DatabaseError> {
+        self.timed(self.run_now(id)).await
+    }
+
+    /// The events of run `id`, oldest first.
+    pub async fn run_events(&self, id: i64) -> Result<Vec<HistoryEvent>, DatabaseError> {
+        self.timed(self.run_events_now(id)).await
+    }
+
+    /// A page of events, newest first.
+    pub async fn events(&self, filter: &Filter) -> Result<EventsPage, DatabaseError> {
+        self.timed(self.events_now(filter)).await
+    }
+
+    async fn runs_now(&self, filter: &Filter) -> Result<RunsPage, DatabaseError> {
         let db = self.connection().await?;
         let sql = page_sql(
             &format!("SELECT {RUN_COLUMNS} FROM runs"),
@@ -363,8 +426,7 @@ impl SiteReader {
         Ok(RunsPage { runs, next_before })
     }
 
-    /// One run with its map and path.
-    pub async fn run(&self, id: i64) -> Result<Option<RunDetail>, DatabaseError> {
+    async fn run_now(&self, id: i64) -> Result<Option<RunDetail>, DatabaseError> {
         let db = self.connection().await?;
         let row = db
             .client
@@ -387,8 +449,7 @@ impl SiteReader {
         Ok(Some(RunDetail { summary, map, path }))
     }
 
-    /// The events of run `id`, oldest first.
-    pub async fn run_events(&self, id: i64) -> Result<Vec<HistoryEvent>, DatabaseError> {
+    async fn run_events_now(&self, id: i64) -> Result<Vec<HistoryEvent>, DatabaseError> {
         let db = self.connection().await?;
         let rows = db
             .client
@@ -404,8 +465,7 @@ impl SiteReader {
         rows.iter().map(event).collect()
     }
 
-    /// A page of events, newest first.
-    pub async fn events(&self, filter: &Filter) -> Result<EventsPage, DatabaseError> {
+    async fn events_now(&self, filter: &Filter) -> Result<EventsPage, DatabaseError> {
         let db = self.connection().await?;
         let select = "SELECT e.id, e.robot, e.wall_ms, e.wall_offset, e.gateway_ms, e.warning,
                 e.text, (SELECT r.id FROM runs r WHERE r.robot = e.robot
