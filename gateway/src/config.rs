@@ -457,4 +457,35 @@ mod tests {
             Ok(())
         });
     }
+
+    #[test]
+    #[allow(clippy::result_large_err)] // figment's Jail decides the closure's error type
+    fn the_fleets_database_comes_from_its_table_or_the_environment_and_must_parse() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file(
+                "fleet.toml",
+                "[fleet]\ndatabase = \"postgres://ddr@localhost/ddr\"\n",
+            )?;
+            let load = |file: &str| Config::load(Some(Path::new(file)), &Overrides::default());
+            let c = load("fleet.toml").map_err(|e| e.to_string())?;
+            let url = c.fleet.as_ref().map(|f| f.database.clone());
+            assert_eq!(url.as_deref(), Some("postgres://ddr@localhost/ddr"));
+            jail.create_file("odd.toml", "[fleet]\ndatabase = \"x\"\nspeed = 3\n")?;
+            assert!(load("odd.toml").is_err(), "an unknown key");
+            jail.create_file("bad.toml", "[fleet]\ndatabase = \"postgres://x@h:port/\"\n")?;
+            let bad = load("bad.toml").map_err(|e| e.to_string());
+            assert!(bad.is_err_and(|e| e.contains("fleet")));
+            jail.set_env(
+                "DDR_FLEET__DATABASE",
+                "postgres://ddr:s3cret@db.lan:5433/site",
+            );
+            let c = load("fleet.toml").map_err(|e| e.to_string())?;
+            let url = c.fleet.as_ref().map(|f| f.database.clone());
+            assert_eq!(
+                url.as_deref(),
+                Some("postgres://ddr:s3cret@db.lan:5433/site")
+            );
+            Ok(())
+        });
+    }
 }
