@@ -262,7 +262,10 @@ mod tests {
         let alone = dir.path().join("alone.sqlite3");
         let mut store = SqliteStore::open(&alone).unwrap();
         store.append(&[entry(1), entry(2)]).unwrap();
-        assert_eq!(OutboxFile::open(&alone).unwrap().backlog().unwrap(), 0);
+        assert!(
+            OutboxFile::open(&alone).is_err(),
+            "a file without a site has no outbox"
+        );
 
         let path = dir.path().join("site.sqlite3");
         let mut store = SqliteStore::open_with(&path, true).unwrap();

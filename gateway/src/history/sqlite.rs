@@ -72,6 +72,10 @@ pub(crate) const KIND_EVENT: i64 = 1;
 /// The schema version this gateway writes.
 pub(crate) const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
 
+/// The version a gateway without a site needs: it has no outbox, so its file is not migrated
+/// past it (and a gateway that predates the outbox can still read it).
+const WITHOUT_OUTBOX: i64 = 1;
+
 /// How long a statement waits for the other connection's lock.
 const BUSY: Duration = Duration::from_secs(5);
 
@@ -121,7 +125,15 @@ impl SqliteStore {
         conn.pragma_update(None, "journal_mode", "WAL")
             .map_err(corrupt)?;
         conn.pragma_update(None, "synchronous", "NORMAL")?;
-        migrate(&mut conn, path)?;
+        migrate(
+            &mut conn,
+            path,
+            if outbox {
+                SCHEMA_VERSION
+            } else {
+                WITHOUT_OUTBOX
+            },
+        )?;
         if outbox {
             conn.execute(
                 "INSERT OR IGNORE INTO outbox (kind, id)
@@ -189,7 +201,8 @@ fn corrupt(path: &Path, e: rusqlite::Error) -> HistoryError {
     }
 }
 
-fn migrate(conn: &mut Connection, path: &Path) -> Result<(), HistoryError> {
+/// Migrates the file to version `target` at least (it may be newer, up to [`SCHEMA_VERSION`]).
+fn migrate(conn: &mut Connection, path: &Path, target: i64) -> Result<(), HistoryError> {
     let found: i64 = conn.query_row("PRAGMA user_version", [], |row| row.get(0))?;
     if found > SCHEMA_VERSION {
         return Err(HistoryError::TooNew {
@@ -198,7 +211,8 @@ fn migrate(conn: &mut Connection, path: &Path) -> Result<(), HistoryError> {
             known: SCHEMA_VERSION,
         });
     }
-    for (done, step) in MIGRATIONS.iter().enumerate().skip(found.max(0) as usize) {
+    let steps = MIGRATIONS.iter().take(target.max(0) as usize);
+    for (done, step) in steps.enumerate().skip(found.max(0) as usize) {
         let tx = conn.transaction()?;
         tx.execute_batch(step)?;
         tx.pragma_update(None, "user_version", done as i64 + 1)?;
@@ -286,17 +300,19 @@ impl HistoryStore for SqliteStore {
 
     fn prune(&mut self, before_ms: u64) -> Result<Pruned, HistoryError> {
         let tx = self.conn.transaction()?;
-        // What is deleted will never be sent: its place in the outbox goes with it.
-        tx.execute(
-            "DELETE FROM outbox WHERE kind = ?1
-                AND id IN (SELECT id FROM events WHERE wall_ms < ?2)",
-            params![KIND_EVENT, int(before_ms)],
-        )?;
-        tx.execute(
-            "DELETE FROM outbox WHERE kind = ?1
-                AND id IN (SELECT id FROM runs WHERE started_ms < ?2 AND id IS NOT ?3)",
-            params![KIND_RUN, int(before_ms), self.open_run],
-        )?;
+        if self.outbox {
+            // What is deleted will never be sent: its place in the outbox goes with it.
+            tx.execute(
+                "DELETE FROM outbox WHERE kind = ?1
+                    AND id IN (SELECT id FROM events WHERE wall_ms < ?2)",
+                params![KIND_EVENT, int(before_ms)],
+            )?;
+            tx.execute(
+                "DELETE FROM outbox WHERE kind = ?1
+                    AND id IN (SELECT id FROM runs WHERE started_ms < ?2 AND id IS NOT ?3)",
+                params![KIND_RUN, int(before_ms), self.open_run],
+            )?;
+        }
         let events = tx.execute("DELETE FROM events WHERE wall_ms < ?1", [int(before_ms)])?;
         let runs = tx.execute(
             "DELETE FROM runs WHERE started_ms < ?1 AND id IS NOT ?2",

@@ -50,10 +50,39 @@ fn a_run(store: &mut SqliteStore, at: u64, events: u64) {
 }
 
 #[test]
+fn a_gateway_without_a_site_keeps_its_file_at_the_schema_before_the_outbox() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("history.sqlite3");
+    let version = |path: &Path| -> i64 {
+        Connection::open(path)
+            .unwrap()
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap()
+    };
+    let mut store = SqliteStore::open(&path).unwrap();
+    a_run(&mut store, 1_000, 2);
+    assert_eq!(store.prune(0).unwrap(), Pruned::default());
+    drop(store);
+    assert_eq!(
+        version(&path),
+        1,
+        "readable by a gateway without the outbox"
+    );
+    // Joining a site migrates it; leaving the site again keeps what it has.
+    drop(SqliteStore::open_with(&path, true).unwrap());
+    assert_eq!(version(&path), SCHEMA_VERSION);
+    let mut store = SqliteStore::open(&path).unwrap();
+    a_run(&mut store, 2_000, 1);
+    store.prune(1_500).unwrap();
+    drop(store);
+    assert_eq!(version(&path), SCHEMA_VERSION);
+}
+
+#[test]
 fn a_new_file_is_created_at_the_latest_schema_and_opens_again_unchanged() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("sub/history.sqlite3");
-    let mut store = SqliteStore::open(&path).unwrap();
+    let mut store = SqliteStore::open_with(&path, true).unwrap();
     a_run(&mut store, 1_000, 2);
     drop(store);
     let conn = Connection::open(&path).unwrap();
@@ -67,7 +96,7 @@ fn a_new_file_is_created_at_the_latest_schema_and_opens_again_unchanged() {
     assert_eq!(mode, "wal");
     drop(conn);
     // Opening again migrates nothing and keeps what was there.
-    SqliteStore::open(&path).unwrap();
+    SqliteStore::open_with(&path, true).unwrap();
     let reader = SqliteReader::open(&path).unwrap();
     assert_eq!(reader.runs(None, 10).unwrap().runs.len(), 1);
 }
