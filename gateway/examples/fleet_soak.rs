@@ -346,13 +346,22 @@ fn robots_seq(text: &str) -> Option<u64> {
     digits.parse().ok()
 }
 
+/// How many `robots` frames the probe had, and their bytes.
+#[derive(Default)]
+struct FrameSizes {
+    frames: usize,
+    bytes: usize,
+    /// What the same frames would have been with whole cards.
+    whole_bytes: usize,
+}
+
 /// The probe: decodes every frame, and says which gateway changes (robot, cleaned) each
 /// frame delivered first.
 async fn probe(
     addr: SocketAddr,
     token: String,
     end: tokio_util::sync::CancellationToken,
-) -> anyhow::Result<HashMap<u64, Vec<(String, usize)>>> {
+) -> anyhow::Result<(HashMap<u64, Vec<(String, usize)>>, FrameSizes)> {
     let mut request = format!("ws://{addr}/ws").into_client_request()?;
     request.headers_mut().insert(
         "sec-websocket-protocol",
@@ -360,6 +369,8 @@ async fn probe(
     );
     let (mut socket, _) = tokio_tungstenite::connect_async(request).await?;
     let mut delivered: HashMap<u64, Vec<(String, usize)>> = HashMap::new();
+    let mut sizes = FrameSizes::default();
+    let mut cards: HashMap<String, FleetRobot> = HashMap::new();
     // Each robot's cleaned count as the probe last had it.
     let mut last: HashMap<String, usize> = HashMap::new();
     loop {
@@ -372,29 +383,42 @@ async fn probe(
             continue;
         };
         match serde_json::from_str::<ServerMessage>(&text) {
-            Ok(ServerMessage::Robots { seq, robots }) => {
-                for card in robots {
-                    let before = last.get(&card.robot).copied().unwrap_or(0);
-                    for cleaned in before + 1..=card.cleaned {
+            Ok(ServerMessage::Robots { seq, changes }) => {
+                sizes.frames += 1;
+                sizes.bytes += text.len();
+                let mut whole = Vec::new();
+                for change in changes {
+                    if let Ok(card) = change.apply(cards.get(&change.robot)) {
+                        whole.push(card.clone());
+                        cards.insert(change.robot.clone(), card);
+                    }
+                    let Some(cleaned) = change.cleaned else {
+                        continue;
+                    };
+                    let before = last.get(&change.robot).copied().unwrap_or(0);
+                    for count in before + 1..=cleaned {
                         delivered
                             .entry(seq)
                             .or_default()
-                            .push((card.robot.clone(), cleaned));
+                            .push((change.robot.clone(), count));
                     }
-                    last.insert(card.robot, card.cleaned.max(before));
+                    last.insert(change.robot, cleaned.max(before));
                 }
+                // The same frame with the whole cards that changed, for comparison.
+                sizes.whole_bytes += serde_json::to_string(&whole).map_or(0, |t| t.len()) + 30;
             }
             // The overview first (or after falling behind): what it shows counts from here.
             Ok(ServerMessage::Fleet { robots, .. }) => {
                 for card in robots {
                     let before = last.get(&card.robot).copied().unwrap_or(0);
-                    last.insert(card.robot, card.cleaned.max(before));
+                    last.insert(card.robot.clone(), card.cleaned.max(before));
+                    cards.insert(card.robot.clone(), card);
                 }
             }
             _ => {}
         }
     }
-    Ok(delivered)
+    Ok((delivered, sizes))
 }
 
 fn percentile(sorted: &[u64], p: f64) -> u64 {
@@ -601,11 +625,25 @@ async fn soak(o: Options) -> anyhow::Result<()> {
         starts.push(tokio::spawn(async move {
             let robot = format!("r{i:03}");
             loop {
-                let response = http
+                anyhow::ensure!(
+                    Instant::now() < deadline,
+                    "START {robot}: no answer in time"
+                );
+                let sent = http
                     .post(format!("{base}/api/fleet/robots/{robot}/start"))
                     .bearer_auth(&token)
                     .send()
-                    .await?;
+                    .await;
+                // With thousands of viewers on two cores a request can time out: again.
+                let response = match sent {
+                    Ok(response) => response,
+                    Err(e) if e.is_timeout() || e.is_connect() || e.is_request() => {
+                        eprintln!("START {robot}: {e}; again");
+                        tokio::time::sleep(Duration::from_millis(300)).await;
+                        continue;
+                    }
+                    Err(e) => return Err(e.into()),
+                };
                 match response.status().as_u16() {
                     202 => return anyhow::Ok(()),
                     // Not ready yet (its sensors' first readings), or busy: again soon.
@@ -622,8 +660,16 @@ async fn soak(o: Options) -> anyhow::Result<()> {
 
     let mut killed_at = None;
     let mut restarted = false;
+    // After the kill, when each robot was first heard from again (fleet wall ms).
+    let mut heard_again: HashMap<String, u64> = HashMap::new();
     let outcome = loop {
-        tokio::time::sleep(Duration::from_millis(500)).await;
+        // Every tenth of a second while robots are still to be heard from after the kill.
+        let every = if killed_at.is_some() && heard_again.len() < robots {
+            100
+        } else {
+            500
+        };
+        tokio::time::sleep(Duration::from_millis(every)).await;
         let seen = match overview(&http, &base, &token).await {
             Ok(seen) => seen,
             // A fleet just started again may not serve yet.
@@ -633,6 +679,11 @@ async fn soak(o: Options) -> anyhow::Result<()> {
             }
             Err(e) => return Err(e),
         };
+        if let Some(at) = killed_at {
+            for r in seen.robots.iter().filter(|r| r.seen_ms > at) {
+                heard_again.entry(r.robot.clone()).or_insert(r.seen_ms);
+            }
+        }
         let ended: Vec<&FleetRobot> = seen
             .robots
             .iter()
@@ -678,9 +729,20 @@ async fn soak(o: Options) -> anyhow::Result<()> {
         }
     };
     if let Some(at) = killed_at {
-        // Heard from after the kill: every card's news is newer than the node's death.
-        let heard = outcome.robots.iter().filter(|r| r.seen_ms > at).count();
-        eprintln!("after the kill, {heard} of {robots} robots were heard from again");
+        // Heard from after the kill: a state of the robot's, newer than the node's death, has
+        // reached the fleet, so its gateway and the fleet are both connected again.
+        let mut again: Vec<u64> = heard_again
+            .values()
+            .map(|&t| t.saturating_sub(at))
+            .collect();
+        again.sort_unstable();
+        let within = again.iter().filter(|&&ms| ms <= 5_000).count();
+        eprintln!(
+            "after the kill, {} of {robots} robots were heard from again, {within} within 5 s; p50 {} ms, max {} ms",
+            again.len(),
+            percentile(&again, 0.5),
+            again.last().copied().unwrap_or(0),
+        );
     }
     let fleet_mb = rss_mb(fleet.pid());
     let mut gateway_mb: Vec<f64> = gateways.iter().map(|g| rss_mb(g.pid())).collect();
@@ -690,7 +752,16 @@ async fn soak(o: Options) -> anyhow::Result<()> {
     let soak_secs = started.elapsed().as_secs_f64();
     end.cancel();
 
-    let delivered = probe_task.await??;
+    let (delivered, sizes) = probe_task.await??;
+    if sizes.frames > 0 {
+        eprintln!(
+            "frames: {} a viewer, {} bytes each on average ({} as whole cards), {:.1} MB/s to all viewers",
+            sizes.frames,
+            sizes.bytes / sizes.frames,
+            sizes.whole_bytes / sizes.frames,
+            (sizes.bytes * o.viewers) as f64 / soak_secs / 1e6,
+        );
+    }
     let changes = changes
         .lock()
         .map_err(|_| anyhow::anyhow!("poisoned"))?

@@ -461,6 +461,10 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
         let mut config = support::calm_config(&own);
         config.mqtt.broker = Some(broker.address().to_string());
         config.site = Some(site(robot));
+        if robot == "hall" {
+            // Its thermometer reads more than its limit: its gateway refuses START.
+            config.cleaning.max_temperature = -40.0;
+        }
         gateways.push(System::start(config).await.unwrap());
     }
     let fleet_dir = dir.join("fleet");
@@ -504,6 +508,11 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
         site.has_no_robot_tabs().await,
         "a fleet has no robot of its own"
     );
+    site.wait_card_map("hall").await;
+    site.wait_card_map("kitchen").await;
+    // The hall's own rules refuse START, and its card says why.
+    let why = site.why_not("hall").await;
+    assert!(why.contains("°C"), "{why}");
     site.wait_start_possible("kitchen").await;
     desk.screenshot("site").await;
     site.press_start("kitchen").await;
@@ -515,7 +524,19 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
         "the hall was not started"
     );
     desk.screenshot("site-cleaning").await;
-    site.press_stop("kitchen").await;
+    // Choosing the kitchen opens its live view through the fleet: the run, its map, its
+    // conditions and events; STOP there stops it.
+    let kitchen = site.open("kitchen").await;
+    kitchen.wait_phase("cleaning").await;
+    assert!(kitchen.has_start().await && kitchen.has_stop().await);
+    assert!(
+        !kitchen.events().await.is_empty(),
+        "its events come with it"
+    );
+    desk.screenshot("site-robot").await;
+    kitchen.press_stop().await;
+    kitchen.wait_phase("ended").await;
+    site.back().await;
     site.wait_phase("kitchen", "ended").await;
     if postgres.is_some() {
         // The site's History: the kitchen's run with its robot named; narrowed to the hall,
@@ -536,21 +557,37 @@ async fn r_start_r_stop_a_fleets_console_starts_the_robot_chosen_and_only_it() {
     }
     Shell(&desk).log_out().await;
 
-    // ---- An operator of the kitchen only: the hall refuses, and the card says so.
-    SitePage::log_in(&desk, KAI, 2).await;
-    site.wait_start_possible("hall").await;
-    site.press_start("hall").await;
-    let refused = site.error("hall").await;
-    assert!(!refused.is_empty(), "the refusal is said");
-    assert_eq!(site.phase("hall").await.as_deref(), Some("idle"));
+    // ---- An operator of the kitchen only: no START or STOP for the hall, on its card or in
+    // its live view.
+    let site = SitePage::log_in(&desk, KAI, 2).await;
+    site.wait_commands("kitchen").await;
+    assert_eq!(
+        site.commands_of("hall").await,
+        0,
+        "kai does not operate the hall"
+    );
+    let hall = site.open("hall").await;
+    assert!(!hall.has_start().await && !hall.has_stop().await);
+    assert_eq!(hall.viewer_notes().await, 1);
+    site.back().await;
     desk.close().await;
 
-    // ---- A viewer on a phone: both robots, no START or STOP, nothing wider than the phone.
+    // ---- A viewer on a phone: both robots, no START or STOP, nothing wider than the phone,
+    // also in a robot's live view.
     let phone = Browser::open(&driver, Screen::Phone, &url).await;
     let site = SitePage::log_in(&phone, VIC, 2).await;
     assert_eq!(site.commands().await, 0, "a viewer commands nothing");
+    site.wait_card_map("kitchen").await;
     assert_eq!(phone.widths().await, [360, 360], "the site fits the phone");
     phone.screenshot("site").await;
+    let kitchen = site.open("kitchen").await;
+    assert!(!kitchen.has_start().await);
+    assert_eq!(
+        phone.widths().await,
+        [360, 360],
+        "a robot's view fits the phone"
+    );
+    phone.screenshot("site-robot").await;
     phone.close().await;
 
     fleet.shutdown().await;

@@ -48,6 +48,22 @@ async fn overview_until(
 
 type Socket = LiveSocket;
 
+/// POSTs `path` until the robot answers: while a cluster's nodes elect new leaders they may
+/// drop a client again for a moment, and a command sent then is answered 503 (offline, or no
+/// answer in time), as a user would see and try again.
+async fn post_until_answered(web: &WebClient, path: &str, token: &str) -> reqwest::Response {
+    within(&format!("an answer to {path}"), async {
+        loop {
+            let response = web.post(path, Some(token)).await;
+            if response.status() != 503 {
+                return response;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        }
+    })
+    .await
+}
+
 /// The fleet's live overview, as `token` sees it: its first message.
 async fn live_view(web: &WebClient, token: &str) -> (Socket, ServerMessage) {
     let addr = web.base.trim_start_matches("http://").parse().unwrap();
@@ -71,14 +87,32 @@ async fn next_frame(socket: &mut Socket) -> ServerMessage {
     .await
 }
 
-/// Reads the live overview until `robot`'s card satisfies `done`.
-async fn card_until(socket: &mut Socket, robot: &str, done: impl Fn(&FleetRobot) -> bool) {
+/// Reads the live overview, keeping `cards` (as of the overview first read) current with what
+/// changes, until `robot`'s card satisfies `done`.
+async fn card_until(
+    socket: &mut Socket,
+    cards: &mut Vec<FleetRobot>,
+    robot: &str,
+    done: impl Fn(&FleetRobot) -> bool,
+) {
     loop {
-        let robots = match next_frame(socket).await {
-            ServerMessage::Robots { robots, .. } | ServerMessage::Fleet { robots, .. } => robots,
+        match next_frame(socket).await {
+            ServerMessage::Fleet { robots, .. } => *cards = robots,
+            ServerMessage::Robots { changes, .. } => {
+                for change in changes {
+                    let known = cards.iter().position(|c| c.robot == change.robot);
+                    let card = change
+                        .apply(known.map(|i| &cards[i]))
+                        .expect("a change makes a card");
+                    match known {
+                        Some(i) => cards[i] = card,
+                        None => cards.push(card),
+                    }
+                }
+            }
             _ => continue,
-        };
-        if robots.iter().any(|card| card.robot == robot && done(card)) {
+        }
+        if cards.iter().any(|card| card.robot == robot && done(card)) {
             return;
         }
     }
@@ -160,14 +194,15 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
     wait_ready(&kitchen).await;
     // A viewer follows the site live: the whole overview first, then what changes.
     let (mut live, first) = live_view(&web, &vic).await;
-    match first {
+    let mut cards = match first {
         ServerMessage::Fleet { site, robots, .. } => {
             assert_eq!(site, "home");
             let names: Vec<&str> = robots.iter().map(|r| r.robot.as_str()).collect();
             assert_eq!(names, ["hall", "kitchen"]);
+            robots
         }
         other => panic!("the first frame is the overview: {other:?}"),
-    }
+    };
 
     // R-NoManual on the fleet too: its only commands are START and STOP of one robot.
     let response = web.get("/api/openapi.json", Some(&vic)).await;
@@ -218,7 +253,7 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
     assert_eq!(hall.app.state().state.run.phase, Phase::Idle);
     within(
         "the kitchen cleaning, live on the fleet",
-        card_until(&mut live, "kitchen", |card| {
+        card_until(&mut live, &mut cards, "kitchen", |card| {
             card.phase == Some(Phase::Cleaning)
         }),
     )
@@ -229,6 +264,42 @@ async fn fleet_r_start_r_stop_reach_the_robot_named_and_only_it_by_role() {
             .any(|r| r.robot == "kitchen" && r.phase == Some(Phase::Cleaning))
     })
     .await;
+    // A viewer follows the kitchen's whole live view through the fleet: its map, run,
+    // conditions and events, as the kitchen's own console would show them.
+    let addr = web.base.trim_start_matches("http://").parse().unwrap();
+    let (mut robot_view, _) =
+        open_live_socket_at(addr, &route::fleet_robot_ws("kitchen"), &vic).await;
+    let (seq, first) = match next_frame(&mut robot_view).await {
+        ServerMessage::Snapshot { seq, state } => (seq, state),
+        other => panic!("a robot's view starts with its state: {other:?}"),
+    };
+    assert_eq!(first.run.phase, Phase::Cleaning);
+    assert_eq!(first.map.len(), kitchen.app.state().state.map.len());
+    assert!(!first.events.is_empty(), "its events come with it");
+    within(
+        "the kitchen's run going on, live through the fleet",
+        async {
+            loop {
+                match next_frame(&mut robot_view).await {
+                    ServerMessage::Snapshot { seq: later, state }
+                        if state.run.actions > first.run.actions =>
+                    {
+                        assert!(later > seq, "newer states come with higher numbers");
+                        break;
+                    }
+                    ServerMessage::Snapshot { .. } => {}
+                    other => panic!("a robot's view sends its states: {other:?}"),
+                }
+            }
+        },
+    )
+    .await;
+    // A robot the site does not know: said after the token, then closed.
+    let (mut nobody, _) = open_live_socket_at(addr, &route::fleet_robot_ws("attic"), &vic).await;
+    match next_frame(&mut nobody).await {
+        ServerMessage::Error { error, .. } => assert_eq!(error, ErrorCode::NotFound),
+        other => panic!("an unknown robot is refused: {other:?}"),
+    }
     let again = web
         .post("/api/fleet/robots/kitchen/start", Some(&olga))
         .await;
@@ -691,9 +762,7 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
     // The kitchen's run may have ended by itself while its thermometer could not reach it (a
     // sensor that goes quiet stops a run): STOP is then answered `not running`, an answer all
     // the same. START and STOP of the hall, which stayed at its start-point, go through too.
-    let stopped = web
-        .post("/api/fleet/robots/kitchen/stop", Some(&olga))
-        .await;
+    let stopped = post_until_answered(&web, "/api/fleet/robots/kitchen/stop", &olga).await;
     match stopped.status().as_u16() {
         202 => {}
         409 => assert_ne!(kitchen.app.state().state.run.phase, Phase::Cleaning),
@@ -701,7 +770,7 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
     }
     wait_ended(kitchen).await;
     wait_ready(hall).await;
-    let started = web.post("/api/fleet/robots/hall/start", Some(&olga)).await;
+    let started = post_until_answered(&web, "/api/fleet/robots/hall/start", &olga).await;
     assert_eq!(
         started.status(),
         202,
@@ -711,7 +780,7 @@ async fn fleet_on_a_nats_cluster_keeps_going_when_a_node_dies() {
         s.run.phase == Phase::Cleaning
     })
     .await;
-    let stopped = web.post("/api/fleet/robots/hall/stop", Some(&olga)).await;
+    let stopped = post_until_answered(&web, "/api/fleet/robots/hall/stop", &olga).await;
     assert_eq!(
         stopped.status(),
         202,

@@ -12,6 +12,8 @@ pub struct Props {
     pub username: AttrValue,
     pub role: Role,
     pub on_show: Callback<Tab>,
+    /// On a fleet's console, back to the site from a robot's live view.
+    pub on_site: Callback<()>,
     pub on_logout: Callback<()>,
 }
 
@@ -26,13 +28,17 @@ pub fn top_bar(props: &Props) -> Html {
         }
     };
     let on_logout = props.on_logout.clone();
+    let on_site = props.on_site.clone();
     html! {
         <header class="bar">
             <span class="brand">{ "ddr" }</span>
             if props.fleet {
                 <nav>
-                    // The site is the fleet's Live tab.
-                    { tab(Tab::Live, "Site", "tab-site") }
+                    // The site, and a robot's live view from it, are the fleet's Live tab.
+                    <button id="tab-site" class={if props.tab == Tab::Live { "tab active" } else { "tab" }}
+                        onclick={move |_| on_site.emit(())}>
+                        { "Site" }
+                    </button>
                     { tab(Tab::History, "History", "tab-history") }
                 </nav>
             } else {

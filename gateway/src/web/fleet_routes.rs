@@ -40,6 +40,7 @@ pub(crate) fn api() -> (Router<Shared>, utoipa::openapi::OpenApi) {
         .routes(routes!(run_export))
         .routes(routes!(events))
         .routes(routes!(super::ws::upgrade))
+        .routes(routes!(super::ws::robot_upgrade))
         .routes(routes!(super::routes::openapi))
         .split_for_parts();
     let router = router.route(
