@@ -5,6 +5,7 @@
 //! `DDR_CLEANING__MAX_TEMPERATURE=28` or `DDR_ROBOT__ADDRESS=10.0.0.5:8999`. `ddr.example.toml`
 //! at the repository's root documents every key.
 
+use crate::fleet::config::FleetConfig;
 use crate::history::config::HistoryConfig;
 use crate::homeassistant::config::HomeAssistantConfig;
 use crate::lamp::config::LampConfig;
@@ -45,6 +46,9 @@ pub struct Config {
     /// The site this gateway joins, if any (`[site]`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub site: Option<SiteConfig>,
+    /// What `ddr fleet` keeps (`[fleet]`): the site's history.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fleet: Option<FleetConfig>,
 }
 
 impl Default for Config {
@@ -63,6 +67,7 @@ impl Default for Config {
             homeassistant: HomeAssistantConfig::default(),
             history: HistoryConfig::default(),
             site: None,
+            fleet: None,
         }
     }
 }
@@ -270,6 +275,9 @@ impl Config {
         if let Some(Err(e)) = self.site.as_ref().map(SiteConfig::validate) {
             return invalid("site", e.to_string());
         }
+        if let Some(Err(problem)) = self.fleet.as_ref().map(FleetConfig::validate) {
+            return invalid("fleet", problem);
+        }
         if let Err(e) = self.robot.validate() {
             return invalid("robot", e.to_string());
         }
@@ -446,6 +454,37 @@ mod tests {
             jail.create_file("typo.toml", "[cleaning]\nmax_temprature = 3\n")?;
             assert!(Config::load(Some(Path::new("typo.toml")), &Overrides::default()).is_err());
             assert!(Config::load(Some(Path::new("missing.toml")), &Overrides::default()).is_err());
+            Ok(())
+        });
+    }
+
+    #[test]
+    #[allow(clippy::result_large_err)] // figment's Jail decides the closure's error type
+    fn the_fleets_database_comes_from_its_table_or_the_environment_and_must_parse() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file(
+                "fleet.toml",
+                "[fleet]\ndatabase = \"postgres://ddr@localhost/ddr\"\n",
+            )?;
+            let load = |file: &str| Config::load(Some(Path::new(file)), &Overrides::default());
+            let c = load("fleet.toml").map_err(|e| e.to_string())?;
+            let url = c.fleet.as_ref().map(|f| f.database.clone());
+            assert_eq!(url.as_deref(), Some("postgres://ddr@localhost/ddr"));
+            jail.create_file("odd.toml", "[fleet]\ndatabase = \"x\"\nspeed = 3\n")?;
+            assert!(load("odd.toml").is_err(), "an unknown key");
+            jail.create_file("bad.toml", "[fleet]\ndatabase = \"postgres://x@h:port/\"\n")?;
+            let bad = load("bad.toml").map_err(|e| e.to_string());
+            assert!(bad.is_err_and(|e| e.contains("fleet")));
+            jail.set_env(
+                "DDR_FLEET__DATABASE",
+                "postgres://ddr:s3cret@db.lan:5433/site",
+            );
+            let c = load("fleet.toml").map_err(|e| e.to_string())?;
+            let url = c.fleet.as_ref().map(|f| f.database.clone());
+            assert_eq!(
+                url.as_deref(),
+                Some("postgres://ddr:s3cret@db.lan:5433/site")
+            );
             Ok(())
         });
     }

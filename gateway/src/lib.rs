@@ -87,6 +87,8 @@ pub mod testing {
         pub use crate::config::Config;
     }
     pub mod fleet {
+        pub use crate::fleet::config::FleetConfig;
+        pub use crate::fleet::postgres::{DatabaseError, Filter, SiteDatabase, SiteReader};
         pub use crate::fleet_cmd::Fleet;
     }
     pub mod history {
@@ -96,6 +98,9 @@ pub mod testing {
         };
         pub mod sqlite {
             pub use crate::history::sqlite::{SqliteReader, SqliteStore};
+        }
+        pub mod outbox {
+            pub use crate::history::outbox::{OutboxFile, SentEvent, SentRun};
         }
     }
     pub mod homeassistant {
@@ -158,6 +163,7 @@ pub mod testing {
     }
     pub mod site {
         pub use crate::site::command::Signed;
+        pub use crate::site::history::{open_ack, open_batch, Ack, Batch};
         pub use crate::site::{
             load_or_create_key, Order, SignedAnswer, SiteCommand, SiteConfig, SiteKey, Topics,
         };

@@ -195,9 +195,16 @@ impl Component for App {
         let Some(session) = &self.session else {
             return self.login.view(link);
         };
-        // A fleet's console: its site, and no tab of one robot.
+        // A fleet's console: its site and its history, and no tab of one robot.
         let fleet = self.socket.site().is_some();
         let body = match (&self.chosen, self.tab) {
+            (_, Tab::History) if fleet => {
+                let robots = self
+                    .socket
+                    .site()
+                    .map(|site| site.robots.iter().map(|r| r.robot.clone()).collect());
+                self.history.view(self.resized, robots, link)
+            }
             (Some((robot, socket)), _) if fleet => {
                 self.site
                     .robot_view(robot, &self.live, socket, session.role, self.resized, link)
@@ -213,7 +220,7 @@ impl Component for App {
                 link,
             ),
             (_, Tab::Preview) => self.preview.view(self.resized),
-            (_, Tab::History) => self.history.view(self.resized, link),
+            (_, Tab::History) => self.history.view(self.resized, None, link),
         };
         html! {
             <>
@@ -223,7 +230,8 @@ impl Component for App {
                 username: AttrValue::from(session.username.clone()),
                 role: session.role,
                 on_show: link.callback(Msg::Show),
-                on_site: link.callback(|()| Msg::Choose(None)),
+                // Back to the site: from a robot's live view, or from the History.
+                on_site: link.batch_callback(|()| vec![Msg::Choose(None), Msg::Show(Tab::Live)]),
                 on_logout: link.callback(|()| Msg::Logout),
             }) }
             { banner(self.socket.link()) }

@@ -7,7 +7,7 @@ use yew::prelude::*;
 /// What it shows and where what the user does goes.
 pub struct Props {
     pub tab: Tab,
-    /// A fleet's console: one page, the site, and no tab of one robot.
+    /// A fleet's console: the site and its history, and no tab of one robot.
     pub fleet: bool,
     pub username: AttrValue,
     pub role: Role,
@@ -34,9 +34,12 @@ pub fn top_bar(props: &Props) -> Html {
             <span class="brand">{ "ddr" }</span>
             if props.fleet {
                 <nav>
-                    <button id="tab-site" class="tab active" onclick={move |_| on_site.emit(())}>
+                    // The site, and a robot's live view from it, are the fleet's Live tab.
+                    <button id="tab-site" class={if props.tab == Tab::Live { "tab active" } else { "tab" }}
+                        onclick={move |_| on_site.emit(())}>
                         { "Site" }
                     </button>
+                    { tab(Tab::History, "History", "tab-history") }
                 </nav>
             } else {
                 <nav>

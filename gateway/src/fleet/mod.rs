@@ -8,18 +8,29 @@
 //! what the user is told. Who may send what is decided by the web layer before a command is
 //! made; the gateway trusts the signature, not the broker.
 //!
+//! With `[fleet] database`, it also keeps the site's history: every robot's runs and events,
+//! sent by their gateways' outboxes, in PostgreSQL ([`history`]).
+//!
 //! # Layout
+//! - [`config`]: the `[fleet]` table (a leaf: the configuration imports it).
 //! - [`roster`]: the robots as last heard, pure.
+//! - [`postgres`]: the site's history database: migrations, inserts kept once, pruning.
+//! - [`history`]: the task that keeps each gateway's batches and acknowledges them.
 //! - this file: the task that keeps the roster and carries commands and answers.
 
+pub(crate) mod config;
+pub(crate) mod history;
+pub(crate) mod postgres;
 pub(crate) mod roster;
 
 use crate::mqtt::Mqtt;
 use crate::site::{Answer, Order, SiteCommand, SiteKey, Topics};
+use postgres::SiteReader;
 use roster::{Applied, Roster};
 use shared::api::FleetRobot;
 use shared::state::State;
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
@@ -56,11 +67,18 @@ pub(crate) struct FleetHandle {
     site: String,
     roster: watch::Receiver<Roster>,
     commands: mpsc::Sender<Outgoing>,
+    /// The site's history, with `[fleet] database`.
+    history: Option<Arc<SiteReader>>,
 }
 
 impl FleetHandle {
     pub(crate) fn site(&self) -> &str {
         &self.site
+    }
+
+    /// The site's history; `None` when the fleet keeps none.
+    pub(crate) fn history(&self) -> Option<&Arc<SiteReader>> {
+        self.history.as_ref()
     }
 
     /// The roster as it changes.
@@ -117,6 +135,7 @@ pub(crate) fn spawn(
     site: &str,
     key: SiteKey,
     mqtt: &Mqtt,
+    history: Option<Arc<SiteReader>>,
     shutdown: CancellationToken,
 ) -> (FleetHandle, tokio::task::JoinHandle<()>) {
     let (roster_tx, roster) = watch::channel(Roster::default());
@@ -145,6 +164,7 @@ pub(crate) fn spawn(
         site: site.to_owned(),
         roster,
         commands,
+        history,
     };
     (handle, task)
 }

@@ -52,10 +52,29 @@ const MIGRATIONS: &[&str] = &[
     );
     CREATE INDEX events_wall ON events (wall_ms);
     CREATE INDEX events_run ON events (run_id) WHERE run_id IS NOT NULL;",
+    // 2: the outbox of a gateway on a site (the records its fleet has not acknowledged), and
+    // the file's origin, a random name that keeps its ids apart from those of a file made
+    // anew.
+    "CREATE TABLE outbox (
+        kind INTEGER NOT NULL,
+        id INTEGER NOT NULL,
+        PRIMARY KEY (kind, id)
+    ) WITHOUT ROWID;
+    CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+    INSERT INTO meta (key, value) VALUES ('origin', lower(hex(randomblob(8))));",
 ];
+
+/// The outbox's `kind` of a run.
+pub(crate) const KIND_RUN: i64 = 0;
+/// The outbox's `kind` of an event.
+pub(crate) const KIND_EVENT: i64 = 1;
 
 /// The schema version this gateway writes.
 pub(crate) const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
+
+/// The version a gateway without a site needs: it has no outbox, so its file is not migrated
+/// past it (and a gateway that predates the outbox can still read it).
+const WITHOUT_OUTBOX: i64 = 1;
 
 /// How long a statement waits for the other connection's lock.
 const BUSY: Duration = Duration::from_secs(5);
@@ -68,6 +87,8 @@ pub struct SqliteStore {
     conn: Connection,
     /// The run going: the events written meanwhile are its.
     open_run: Option<i64>,
+    /// Whether each event, and each run as it ends, goes into the outbox for the fleet.
+    outbox: bool,
 }
 
 impl SqliteStore {
@@ -75,6 +96,12 @@ impl SqliteStore {
     /// [`SCHEMA_VERSION`]. Runs that never ended (the gateway was killed) are closed as
     /// [`INTERRUPTED`].
     pub fn open(path: &Path) -> Result<SqliteStore, HistoryError> {
+        Self::open_with(path, false)
+    }
+
+    /// [`SqliteStore::open`] for a gateway on a site when `outbox`: every event written, and
+    /// every run as it ends, is also put in the outbox until the fleet has it.
+    pub fn open_with(path: &Path, outbox: bool) -> Result<SqliteStore, HistoryError> {
         inspect(path)?;
         // Created 0600 in a 0700 folder before SQLite opens it: SQLite gives the -wal and -shm
         // files the database's own permissions. An older file is made 0600 too.
@@ -98,7 +125,22 @@ impl SqliteStore {
         conn.pragma_update(None, "journal_mode", "WAL")
             .map_err(corrupt)?;
         conn.pragma_update(None, "synchronous", "NORMAL")?;
-        migrate(&mut conn, path)?;
+        migrate(
+            &mut conn,
+            path,
+            if outbox {
+                SCHEMA_VERSION
+            } else {
+                WITHOUT_OUTBOX
+            },
+        )?;
+        if outbox {
+            conn.execute(
+                "INSERT OR IGNORE INTO outbox (kind, id)
+                 SELECT ?1, id FROM runs WHERE ended_ms IS NULL",
+                [KIND_RUN],
+            )?;
+        }
         let interrupted = conn.execute(
             "UPDATE runs SET outcome = ?1, reason = 'the gateway stopped during the run',
                 ended_ms = COALESCE(
@@ -115,6 +157,7 @@ impl SqliteStore {
         Ok(SqliteStore {
             conn,
             open_run: None,
+            outbox,
         })
     }
 }
@@ -158,7 +201,8 @@ fn corrupt(path: &Path, e: rusqlite::Error) -> HistoryError {
     }
 }
 
-fn migrate(conn: &mut Connection, path: &Path) -> Result<(), HistoryError> {
+/// Migrates the file to version `target` at least (it may be newer, up to [`SCHEMA_VERSION`]).
+fn migrate(conn: &mut Connection, path: &Path, target: i64) -> Result<(), HistoryError> {
     let found: i64 = conn.query_row("PRAGMA user_version", [], |row| row.get(0))?;
     if found > SCHEMA_VERSION {
         return Err(HistoryError::TooNew {
@@ -167,7 +211,8 @@ fn migrate(conn: &mut Connection, path: &Path) -> Result<(), HistoryError> {
             known: SCHEMA_VERSION,
         });
     }
-    for (done, step) in MIGRATIONS.iter().enumerate().skip(found.max(0) as usize) {
+    let steps = MIGRATIONS.iter().take(target.max(0) as usize);
+    for (done, step) in steps.enumerate().skip(found.max(0) as usize) {
         let tx = conn.transaction()?;
         tx.execute_batch(step)?;
         tx.pragma_update(None, "user_version", done as i64 + 1)?;
@@ -185,12 +230,20 @@ impl HistoryStore for SqliteStore {
             match record {
                 Record::RunStarted { by, wall_ms } => {
                     if let Some(id) = open_run {
-                        // Its end was dropped: it cannot stay "going" for ever.
+                        // Its end was dropped: it cannot stay "going" for ever, and it ends
+                        // with its last event, as a run the gateway never ended.
                         tx.prepare_cached(
-                            "UPDATE runs SET outcome = ?2, reason = 'its end was not recorded'
+                            "UPDATE runs SET outcome = ?2, reason = 'its end was not recorded',
+                                ended_ms = COALESCE(
+                                    (SELECT MAX(wall_ms) FROM events WHERE run_id = runs.id),
+                                    started_ms),
+                                ended_offset = started_offset
                              WHERE id = ?1 AND ended_ms IS NULL",
                         )?
                         .execute(params![id, INTERRUPTED])?;
+                        if self.outbox {
+                            to_outbox(&tx, KIND_RUN, id)?;
+                        }
                     }
                     tx.prepare_cached(
                         "INSERT INTO runs (started_by, started_ms, started_offset)
@@ -217,6 +270,9 @@ impl HistoryStore for SqliteStore {
                         entry.text,
                         open_run
                     ])?;
+                    if self.outbox {
+                        to_outbox(&tx, KIND_EVENT, tx.last_insert_rowid())?;
+                    }
                 }
                 Record::RunMoved { poses } => {
                     if let Some(id) = open_run {
@@ -230,7 +286,10 @@ impl HistoryStore for SqliteStore {
                 }
                 Record::RunEnded(run) => {
                     let id = open_run.take();
-                    write_end(&tx, id, run)?;
+                    let id = write_end(&tx, id, run)?;
+                    if self.outbox {
+                        to_outbox(&tx, KIND_RUN, id)?;
+                    }
                 }
             }
         }
@@ -241,6 +300,19 @@ impl HistoryStore for SqliteStore {
 
     fn prune(&mut self, before_ms: u64) -> Result<Pruned, HistoryError> {
         let tx = self.conn.transaction()?;
+        if self.outbox {
+            // What is deleted will never be sent: its place in the outbox goes with it.
+            tx.execute(
+                "DELETE FROM outbox WHERE kind = ?1
+                    AND id IN (SELECT id FROM events WHERE wall_ms < ?2)",
+                params![KIND_EVENT, int(before_ms)],
+            )?;
+            tx.execute(
+                "DELETE FROM outbox WHERE kind = ?1
+                    AND id IN (SELECT id FROM runs WHERE started_ms < ?2 AND id IS NOT ?3)",
+                params![KIND_RUN, int(before_ms), self.open_run],
+            )?;
+        }
         let events = tx.execute("DELETE FROM events WHERE wall_ms < ?1", [int(before_ms)])?;
         let runs = tx.execute(
             "DELETE FROM runs WHERE started_ms < ?1 AND id IS NOT ?2",
@@ -251,12 +323,20 @@ impl HistoryStore for SqliteStore {
     }
 }
 
+/// Puts record `id` of `kind` in the outbox (once: a second time changes nothing).
+fn to_outbox(tx: &rusqlite::Transaction<'_>, kind: i64, id: i64) -> Result<(), HistoryError> {
+    tx.prepare_cached("INSERT OR IGNORE INTO outbox (kind, id) VALUES (?1, ?2)")?
+        .execute(params![kind, id])?;
+    Ok(())
+}
+
 /// Writes a run's end: onto its row when its start was written (`id`), else the whole run.
+/// The run's id.
 fn write_end(
     tx: &rusqlite::Transaction<'_>,
     id: Option<i64>,
     run: &FinishedRun,
-) -> Result<(), HistoryError> {
+) -> Result<i64, HistoryError> {
     let (outcome, reason) = (outcome(&run.reason), run.reason.to_string());
     let (map, path) = (shared::mapfile::render(&run.map), encode_path(&run.path));
     let (started, ended) = (int(run.started_ms), int(run.ended_ms));
@@ -299,8 +379,9 @@ fn write_end(
              VALUES (NULL, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
         )?
         .execute(values)?;
+        return Ok(tx.last_insert_rowid());
     }
-    Ok(())
+    Ok(id.unwrap_or_default())
 }
 
 /// The `kind` of an end reason, as the state's JSON says it (`completed`, `too_hot`, …).
@@ -350,6 +431,7 @@ fn summary(row: &Row<'_>) -> rusqlite::Result<RunSummary> {
     let ended_offset: Option<i32> = row.get(5)?;
     Ok(RunSummary {
         id: row.get(0)?,
+        robot: None,
         started_by: row.get(1)?,
         started_at: rfc3339(row.get(2)?, row.get(3)?),
         ended_at: ended_ms.map(|ms| rfc3339(ms, ended_offset.unwrap_or(0))),
@@ -370,6 +452,7 @@ fn event(row: &Row<'_>) -> rusqlite::Result<HistoryEvent> {
     let warning: bool = row.get(4)?;
     Ok(HistoryEvent {
         id: row.get(0)?,
+        robot: None,
         at: rfc3339(wall_ms, row.get(2)?),
         run: row.get(6)?,
         entry: LogEntry {
