@@ -124,27 +124,13 @@ async fn get(token: &str, path: &str) -> Result<Response, CallError> {
 
 /// `GET /api/fleet/robots`: a fleet's robots, and which of them the user may START and STOP.
 pub async fn fleet_robots(token: &str) -> Result<FleetOverview, CallError> {
-    let response = get(token, route::FLEET_ROBOTS).await?;
-    if !response.ok() {
-        return Err(error_of(response).await);
-    }
-    response
-        .json()
-        .await
-        .map_err(|e| CallError::Failed(e.to_string()))
+    answer(get(token, route::FLEET_ROBOTS).await?).await
 }
 
 /// `GET /api/config`: the time scale, for the elapsed time between updates, and how many
 /// events the gateway keeps, so the console keeps as many.
 pub async fn config(token: &str) -> Result<ConfigView, CallError> {
-    let response = get(token, route::CONFIG).await?;
-    if !response.ok() {
-        return Err(error_of(response).await);
-    }
-    response
-        .json()
-        .await
-        .map_err(|e| CallError::Failed(e.to_string()))
+    answer(get(token, route::CONFIG).await?).await
 }
 
 /// `GET /api/maps/saved`: `None` until a run has completed.
