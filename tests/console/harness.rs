@@ -4,6 +4,7 @@
 use crate::support;
 use std::io::{BufRead, BufReader, Write};
 use std::net::SocketAddr;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
@@ -48,11 +49,17 @@ pub fn chromium_here() -> bool {
     here
 }
 
-/// A child process that is killed with the test, pass or fail.
+/// A child process that is killed with the test, pass or fail, and with it every process of
+/// its group when it leads one (chromedriver's browsers: killed alone, it would leave them
+/// running after a test that failed before closing its browser).
 pub struct Killed(Child);
 
 impl Drop for Killed {
     fn drop(&mut self) {
+        if let Ok(pid) = i32::try_from(self.0.id()) {
+            // Only a group it leads: `kill(-pid)` fails harmlessly for one it does not.
+            unsafe { libc::kill(-pid, libc::SIGKILL) };
+        }
         self.0.kill().ok();
         self.0.wait().ok();
     }
@@ -178,7 +185,9 @@ impl Gateway {
 /// A chromedriver on a free port, and its address.
 pub fn start_chromedriver() -> (Killed, String) {
     let port = support::free_port();
+    // A group of its own, so the browsers it starts go with it (see `Killed`).
     let mut child = Command::new(CHROMEDRIVER)
+        .process_group(0)
         .arg(format!("--port={port}"))
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
