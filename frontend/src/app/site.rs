@@ -39,12 +39,16 @@ impl Page {
     /// The site as the socket last heard it: asks which of its robots the user operates when
     /// the fleet has not said yet for these robots.
     pub(super) fn follow(&mut self, site: &Site, env: &Env<'_>) {
-        let robots: BTreeSet<String> = site.robots.iter().map(|r| r.robot.clone()).collect();
-        if self.asked_for.as_ref() == Some(&robots) {
+        // Both in name order: compared without a copy, at every frame of the site.
+        let same = self.asked_for.as_ref().is_some_and(|asked| {
+            asked.len() == site.robots.len()
+                && asked.iter().eq(site.robots.iter().map(|r| &r.robot))
+        });
+        if same {
             return;
         }
         if env.call(|token| async move { Msg::Operates(net::fleet_robots(&token).await) }) {
-            self.asked_for = Some(robots);
+            self.asked_for = Some(site.robots.iter().map(|r| r.robot.clone()).collect());
         }
     }
 

@@ -14,6 +14,7 @@
 
 use crate::history::outbox::{SentEvent, SentRun};
 use crate::history::sqlite::rfc3339;
+use crate::history::store::{count, page};
 use shared::api::{EventsPage, HistoryEvent, RunDetail, RunSummary, RunsPage};
 use shared::state::{Level, LogEntry};
 use std::time::Duration;
@@ -134,8 +135,8 @@ impl SiteDatabase {
             let ended_offset: Vec<Option<i32>> = runs.iter().map(|r| r.ended_offset).collect();
             let outcome: Vec<Option<&str>> = runs.iter().map(|r| r.outcome.as_deref()).collect();
             let reason: Vec<Option<&str>> = runs.iter().map(|r| r.reason.as_deref()).collect();
-            let cleaned: Vec<i32> = runs.iter().map(|r| count(r.tiles_cleaned)).collect();
-            let reachable: Vec<i32> = runs.iter().map(|r| count(r.tiles_reachable)).collect();
+            let cleaned: Vec<i32> = runs.iter().map(|r| integer(r.tiles_cleaned)).collect();
+            let reachable: Vec<i32> = runs.iter().map(|r| integer(r.tiles_reachable)).collect();
             let duration: Vec<Option<i64>> = runs.iter().map(|r| r.duration_ms).collect();
             let map: Vec<Option<&str>> = runs.iter().map(|r| r.map.as_deref()).collect();
             let path: Vec<&str> = runs.iter().map(|r| r.path.as_str()).collect();
@@ -224,7 +225,7 @@ impl SiteDatabase {
 }
 
 /// A count for an INTEGER column.
-fn count(n: u32) -> i32 {
+fn integer(n: u32) -> i32 {
     i32::try_from(n).unwrap_or(i32::MAX)
 }
 
@@ -409,18 +410,7 @@ impl SiteReader {
             filter,
         );
         let limit = i64::from(filter.limit) + 1;
-        let mut params: Vec<&(dyn tokio_postgres::types::ToSql + Sync)> = Vec::new();
-        if let Some(before) = &filter.before {
-            params.push(before);
-        }
-        if let Some(robot) = &filter.robot {
-            params.push(robot);
-        }
-        if let Some(outcome) = &filter.outcome {
-            params.push(outcome);
-        }
-        params.push(&limit);
-        let rows = db.client.query(&sql, &params).await?;
+        let rows = db.client.query(&sql, &page_params(filter, &limit)).await?;
         let runs = rows.iter().map(summary).collect::<Result<Vec<_>, _>>()?;
         let (runs, next_before) = page(runs, filter.limit, |r| r.id);
         Ok(RunsPage { runs, next_before })
@@ -477,15 +467,7 @@ impl SiteReader {
         };
         let sql = page_sql(select, "events", "wall_ms", &filter);
         let limit = i64::from(filter.limit) + 1;
-        let mut params: Vec<&(dyn tokio_postgres::types::ToSql + Sync)> = Vec::new();
-        if let Some(before) = &filter.before {
-            params.push(before);
-        }
-        if let Some(robot) = &filter.robot {
-            params.push(robot);
-        }
-        params.push(&limit);
-        let rows = db.client.query(&sql, &params).await?;
+        let rows = db.client.query(&sql, &page_params(&filter, &limit)).await?;
         let events = rows.iter().map(event).collect::<Result<Vec<_>, _>>()?;
         let (events, next_before) = page(events, filter.limit, |e| e.id);
         Ok(EventsPage {
@@ -506,11 +488,11 @@ fn summary(row: &tokio_postgres::Row) -> Result<RunSummary, DatabaseError> {
         ended_at: ended_ms.map(|ms| rfc3339(ms, ended_offset.unwrap_or(0))),
         outcome: row.try_get(7)?,
         reason: row.try_get(8)?,
-        actions: unsigned(row.try_get(9)?),
-        bumps: unsigned(row.try_get(10)?),
+        actions: count(row.try_get(9)?),
+        bumps: count(row.try_get(10)?),
         tiles_cleaned: u32::try_from(row.try_get::<_, i32>(11)?).unwrap_or(0),
         tiles_reachable: u32::try_from(row.try_get::<_, i32>(12)?).unwrap_or(0),
-        duration_ms: row.try_get::<_, Option<i64>>(13)?.map(unsigned),
+        duration_ms: row.try_get::<_, Option<i64>>(13)?.map(count),
     })
 }
 
@@ -523,27 +505,31 @@ fn event(row: &tokio_postgres::Row) -> Result<HistoryEvent, DatabaseError> {
         at: rfc3339(wall_ms, row.try_get(3)?),
         run: row.try_get(7)?,
         entry: LogEntry {
-            at_ms: unsigned(row.try_get(4)?),
-            wall_ms: unsigned(wall_ms),
+            at_ms: count(row.try_get(4)?),
+            wall_ms: count(wall_ms),
             level: if warning { Level::Warning } else { Level::Info },
             text: row.try_get(6)?,
         },
     })
 }
 
-/// A count back from a BIGINT column.
-fn unsigned(value: i64) -> u64 {
-    u64::try_from(value).unwrap_or(0)
-}
-
-/// The first `limit` of `rows` (which holds one more when there is a next page), and the
-/// cursor of the next page.
-fn page<T>(mut rows: Vec<T>, limit: u32, id: impl Fn(&T) -> i64) -> (Vec<T>, Option<i64>) {
-    let limit = limit as usize;
-    let more = rows.len() > limit;
-    rows.truncate(limit);
-    let next = more.then(|| rows.last().map(&id)).flatten();
-    (rows, next)
+/// The parameters of [`page_sql`]'s query for `filter`, in its order, ending with `limit`.
+fn page_params<'a>(
+    filter: &'a Filter,
+    limit: &'a i64,
+) -> Vec<&'a (dyn tokio_postgres::types::ToSql + Sync)> {
+    let mut params: Vec<&(dyn tokio_postgres::types::ToSql + Sync)> = Vec::new();
+    if let Some(before) = &filter.before {
+        params.push(before);
+    }
+    if let Some(robot) = &filter.robot {
+        params.push(robot);
+    }
+    if let Some(outcome) = &filter.outcome {
+        params.push(outcome);
+    }
+    params.push(limit);
+    params
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@
 //! that moment, and given out as RFC 3339. A run's path is compact text, `x,yH` per pose
 //! (`0,0N 0,0E 1,0E`), its map the saved map's text format with every tile state.
 
+use super::store::{count, page};
 use super::{FinishedRun, HistoryError, HistoryReader, HistoryStore, Pruned, Record};
 use chrono::{FixedOffset, Local, Offset, SecondsFormat, TimeZone};
 use rusqlite::{params, Connection, OpenFlags, OptionalExtension, Row};
@@ -540,24 +541,9 @@ impl HistoryReader for SqliteReader {
     }
 }
 
-/// The first `limit` of `rows` (which holds one more when there is a next page), and the
-/// cursor of the next page.
-fn page<T>(mut rows: Vec<T>, limit: u32, id: impl Fn(&T) -> i64) -> (Vec<T>, Option<i64>) {
-    let limit = limit as usize;
-    let more = rows.len() > limit;
-    rows.truncate(limit);
-    let next = more.then(|| rows.last().map(&id)).flatten();
-    (rows, next)
-}
-
 /// A value for an INTEGER column (SQLite's are signed 64-bit).
 fn int(value: u64) -> i64 {
     i64::try_from(value).unwrap_or(i64::MAX)
-}
-
-/// A count back from an INTEGER column.
-fn count(value: i64) -> u64 {
-    u64::try_from(value).unwrap_or(0)
 }
 
 /// The local time zone's offset from UTC at `wall_ms`, in seconds east.

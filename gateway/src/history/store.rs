@@ -88,6 +88,25 @@ pub trait HistoryReader: Send + Sync + std::fmt::Debug + 'static {
     fn events(&self, before: Option<i64>, limit: u32) -> Result<EventsPage, HistoryError>;
 }
 
+/// The first `limit` of `rows` (which holds one more when there is a next page), and the
+/// cursor of the next page: how either database's page of runs or events is cut.
+pub(crate) fn page<T>(
+    mut rows: Vec<T>,
+    limit: u32,
+    id: impl Fn(&T) -> i64,
+) -> (Vec<T>, Option<i64>) {
+    let limit = limit as usize;
+    let more = rows.len() > limit;
+    rows.truncate(limit);
+    let next = more.then(|| rows.last().map(&id)).flatten();
+    (rows, next)
+}
+
+/// A count back from a signed 64-bit column (SQLite's INTEGER, PostgreSQL's BIGINT).
+pub(crate) fn count(value: i64) -> u64 {
+    u64::try_from(value).unwrap_or(0)
+}
+
 /// `wall_ms` (ms since the Unix epoch) as RFC 3339 in the local time zone, as the history
 /// gives times out.
 pub(crate) fn wall_time(wall_ms: u64) -> String {

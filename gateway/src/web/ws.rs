@@ -275,21 +275,18 @@ impl Updates {
                     _ = tokio::time::sleep_until(next_at) => {}
                 }
                 let cards = roster.borrow_and_update().cards();
-                let changes: Vec<CardChange> = cards
-                    .iter()
-                    .filter(|card| last.get(&card.robot) != Some(*card))
-                    .map(|card| CardChange::between(last.get(&card.robot), card))
-                    .collect();
+                let mut changes = Vec::new();
+                for card in &cards {
+                    if last.get(&card.robot) != Some(card) {
+                        changes.push(CardChange::between(last.get(&card.robot), card));
+                        last.insert(card.robot.clone(), card.clone());
+                    }
+                }
                 if changes.is_empty() {
                     continue;
                 }
                 seq += 1;
                 next_at = Instant::now() + fleet_frame_every(viewers.connected());
-                for card in &cards {
-                    if last.get(&card.robot) != Some(card) {
-                        last.insert(card.robot.clone(), card.clone());
-                    }
-                }
                 if let Some(frame) = overview(seq, cards) {
                     latest_tx.send_replace(Arc::new((seq, frame)));
                 }
