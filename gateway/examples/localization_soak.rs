@@ -2,7 +2,8 @@
 //! original environment's physics, to measure how well the gateway knows where the robot is.
 //!
 //! `cargo run --release -p gateway --example localization_soak -- --runs N [--seed S] [--scale X]`
-//! (`--only K` runs only the K-th of them, to look into it with `RUST_LOG`;
+//! (`--only K` runs only the K-th of them, to look into it with `RUST_LOG`, and `--trace`
+//! prints every tile's change with the tile the gateway believes the robot on and where it is;
 //! `--default-room` runs the shipped default room instead, as `cargo xtask run` starts it)
 //!
 //! Each run picks the next of a set of scenes (empty; single boxes at most 1 unit wide, each on
@@ -205,6 +206,10 @@ struct Options {
     /// configuration at `--scale`, as a new user starts it, and count the runs that complete.
     #[arg(long)]
     default_room: bool,
+    /// Print every change of a tile as it happens, with the tile the gateway believes the
+    /// robot on and where the room has it: how a wrong map came about.
+    #[arg(long)]
+    trace: bool,
 }
 
 fn options() -> anyhow::Result<Options> {
@@ -413,6 +418,30 @@ async fn wait_for(system: &System, done: impl Fn(&State) -> bool) -> anyhow::Res
     }
 }
 
+/// Prints the tiles that changed since `before`, with the tile the gateway believes the robot
+/// on and the room's own tile and position for it.
+fn trace_tiles(before: &shared::TileMap, state: &State, room: Option<&room::RoomHandle>) {
+    let truth = room.map(|r| r.snapshot().robot.position);
+    for (pos, tile) in state.map.iter() {
+        if before.get(pos) == Some(tile) {
+            continue;
+        }
+        let (tx, ty) = truth.map_or((f64::NAN, f64::NAN), |p| (p.x, p.y));
+        let side = 24.0 / f64::from(TILES);
+        eprintln!(
+            "tile ({},{}) {:?} -> {:?}: believed on ({},{}), truly on ({},{}) at ({tx:.2}, {ty:.2})",
+            pos.x,
+            pos.y,
+            before.get(pos),
+            tile,
+            state.pose.pos.x,
+            state.pose.pos.y,
+            (tx / side).floor(),
+            (ty / side).floor(),
+        );
+    }
+}
+
 fn tile_center(pos: Pos) -> (f64, f64) {
     let tile = 24.0 / f64::from(TILES);
     (
@@ -427,6 +456,7 @@ async fn one_run(
     seed: u64,
     scale: f64,
     correction: bool,
+    trace: bool,
 ) -> anyhow::Result<Finding> {
     let began = Instant::now();
     let dir = tempfile::tempdir()?;
@@ -485,9 +515,14 @@ async fn one_run(
         // against where the room has it.
         let mut watch = system.app.watch();
         let mut last = None;
+        let mut map_before = watch.borrow().state.map.clone();
         loop {
             let (phase, estimate) = {
                 let published = watch.borrow_and_update();
+                if trace {
+                    trace_tiles(&map_before, &published.state, system.room.as_ref());
+                    map_before = published.state.map.clone();
+                }
                 (published.state.run.phase, published.state.estimate)
             };
             if phase == Phase::Ended {
@@ -659,6 +694,7 @@ fn main() -> anyhow::Result<()> {
             seed,
             options.scale,
             options.correction,
+            options.trace,
         ))?;
         println!(
             "run {run} scene {} {} tile_ms {} ({}) outcome {} confirmed {} map {} \

@@ -25,6 +25,13 @@
 //! span outweighs all those before it together: a rate that halves is followed within a lane
 //! or two, not averaged away.
 //!
+//! A span cut by an obstacle (a bump, timed only by when its collision came) measures no speed,
+//! but still how far the robot was from where it was believed, at the next wall stop. One that
+//! ends at the wall it began at went as far out as back: at a steady speed, right or wrong,
+//! that took as long both ways, so such a span tells nothing of the speed, except when the way
+//! back took longer. Then the robot slowed on the way (a move can be lost, never gained), by at
+//! most the ratio of the two, and the estimate takes that.
+//!
 //! Headings are exact: the original turns by a tween of exactly ±90°, and a real robot's heading
 //! error does not show in any signal the protocol has, so the estimate keeps the tile heading.
 //!
@@ -166,6 +173,9 @@ pub struct Correction {
     /// less how far its moves were believed to take it, unclamped by the walls, which hide
     /// a robot that drove much less than it was timed for; else `by`.
     pub drift: f64,
+    /// Whether it measured the speed: a wall stop ending a span long enough and not cut
+    /// short by an obstacle, or a way back to the wall it left slower than the way out.
+    pub speed_measured: bool,
 }
 
 /// One coordinate: a mean and its variance.
@@ -204,6 +214,16 @@ struct Span {
     nominal: f64,
     /// The signed distance moved since as believed when it was moved.
     believed: f64,
+    /// The sign of a move away from the wall the span began at.
+    away_sign: f64,
+    /// How far the moves since went away from that wall and back towards it, as the
+    /// uncorrected speed would time them: a span that ends at the wall it began at went as
+    /// far out as back, whatever the speed, unless the speed changed on the way.
+    away: f64,
+    back: f64,
+    /// Whether an obstacle stopped a move of the span: how far that move got is known only
+    /// from when the collision came, so the span still measures drift but not the speed.
+    cut: bool,
 }
 
 /// Spans shorter than this many tiles say more about the timing of their last move than
@@ -232,6 +252,9 @@ pub struct PoseEstimator {
     heading: Heading,
     /// Per axis (x, y), the span under way, if the last absolute signal on it was a wall stop.
     spans: [Option<Span>; 2],
+    /// Per axis, where the last absolute signal on it (a wall, a sonar, the robot placed on
+    /// its tile) left the centre.
+    anchors: [f64; 2],
     /// Σ real × nominal and Σ nominal² over the spans measured, each older span weighed down by
     /// [`SPEED_MEMORY`]: a least-squares ratio that forgets.
     real_by_nominal: f64,
@@ -262,6 +285,7 @@ impl PoseEstimator {
             },
             heading,
             spans: [None, None],
+            anchors: [cx, cy],
             real_by_nominal: 0.0,
             nominal_squared: 0.0,
             prior: SPEED_PRIOR,
@@ -290,6 +314,7 @@ impl PoseEstimator {
         self.heading = heading;
         // Placed by hand, not stopped by a wall: no span starts here.
         self.spans = [None, None];
+        self.anchors = [self.x.mean, self.y.mean];
     }
 
     /// How much faster than calibrated the robot has shown itself to be between wall stops:
@@ -297,6 +322,14 @@ impl PoseEstimator {
     pub fn speed_factor(&self) -> f64 {
         let factor = (self.prior + self.real_by_nominal) / (self.prior + self.nominal_squared);
         factor.clamp(SPEED_LIMITS.0, SPEED_LIMITS.1)
+    }
+
+    /// Adds a measurement to the speed's least squares (`real × nominal` and `nominal²`),
+    /// everything before it forgotten by [`SPEED_MEMORY`].
+    fn learn_speed(&mut self, real_by_nominal: f64, nominal_squared: f64) {
+        self.prior *= SPEED_MEMORY;
+        self.real_by_nominal = SPEED_MEMORY * self.real_by_nominal + real_by_nominal;
+        self.nominal_squared = SPEED_MEMORY * self.nominal_squared + nominal_squared;
     }
 
     fn span(&mut self, axis: Axis) -> &mut Option<Span> {
@@ -348,6 +381,21 @@ impl PoseEstimator {
         (self.coord_ref(axis).mean - centre) * sign_of(self.heading)
     }
 
+    /// How far the centre is believed to be, along the axis of travel, from where the last
+    /// absolute signal on that axis left it: the distance over which a speed misjudged
+    /// misplaces the robot, whatever it drove on the way.
+    pub fn from_fix(&self) -> f64 {
+        let axis = axis_of(self.heading);
+        (self.coord_ref(axis).mean - self.anchors[Self::index(axis)]).abs()
+    }
+
+    fn index(axis: Axis) -> usize {
+        match axis {
+            Axis::X => 0,
+            Axis::Y => 1,
+        }
+    }
+
     /// One standard deviation along the current heading.
     pub fn sigma_along(&self) -> f64 {
         self.coord_ref(axis_of(self.heading)).var.sqrt()
@@ -357,20 +405,43 @@ impl PoseEstimator {
     /// `sigma` units, timed at [`PoseEstimator::speed_factor`] times the calibrated speed.
     pub fn moved(&mut self, distance: f64, sigma: f64) {
         let sign = sign_of(self.heading);
-        let axis = axis_of(self.heading);
-        let factor = self.speed_factor();
-        if let Some(span) = self.span(axis) {
-            span.nominal += sign * distance / factor;
-            span.believed += sign * distance;
-        }
+        self.count(sign * distance);
         self.shift(distance, sigma);
     }
 
-    /// A move cut short by an obstacle, or by anything but a wall: how far it got is known
-    /// only from when the collision came, with a clamp where that is implausible, so the span
-    /// under way says nothing of the speed any more.
+    /// Adds a signed move of `along` units (as believed) to the span under way on the axis
+    /// of travel.
+    fn count(&mut self, along: f64) {
+        let factor = self.speed_factor();
+        if let Some(span) = self.span(axis_of(self.heading)) {
+            span.nominal += along / factor;
+            span.believed += along;
+            if along * span.away_sign > 0.0 {
+                span.away += along.abs() / factor;
+            } else {
+                span.back += along.abs() / factor;
+            }
+        }
+    }
+
+    /// A move stopped where nothing says how far it got (an alarm mid-move): the span under
+    /// way says nothing any more, of the speed or of drift.
     pub fn moved_until_stopped(&mut self, distance: f64, sigma: f64) {
         *self.span(axis_of(self.heading)) = None;
+        self.shift(distance, sigma);
+    }
+
+    /// A move stopped by an obstacle after `timed` units by when the collision came, of
+    /// which the estimate takes `distance` (the timing clamped where it is implausible). The
+    /// span under way keeps the timing, so the next wall stop still measures how far the
+    /// robot really was from where it was believed, across the bump; it no longer measures
+    /// the speed.
+    pub fn moved_until_blocked(&mut self, distance: f64, timed: f64, sigma: f64) {
+        let sign = sign_of(self.heading);
+        if let Some(span) = self.span(axis_of(self.heading)) {
+            span.cut = true;
+        }
+        self.count(sign * timed);
         self.shift(distance, sigma);
     }
 
@@ -431,29 +502,49 @@ impl PoseEstimator {
         c.mean = (near + far) / 2.0;
         c.var = (step * step / 12.0).max(1e-4);
         let at = c.mean;
-        let min_span = MIN_SPAN_TILES * self.geometry.tile_along(heading);
+        let side = self.geometry.tile_along(heading);
+        let min_span = MIN_SPAN_TILES * side;
         let drift = match *self.span(axis) {
             Some(span) => (at - span.start) - span.believed,
             None => at - before,
         };
+        let mut speed_measured = false;
         if let Some(span) = *self.span(axis) {
-            if span.nominal.abs() >= min_span {
-                self.prior *= SPEED_MEMORY;
-                self.real_by_nominal =
-                    SPEED_MEMORY * self.real_by_nominal + (at - span.start) * span.nominal;
-                self.nominal_squared =
-                    SPEED_MEMORY * self.nominal_squared + span.nominal * span.nominal;
+            if !span.cut && span.nominal.abs() >= min_span {
+                self.learn_speed(
+                    (at - span.start) * span.nominal,
+                    span.nominal * span.nominal,
+                );
+                speed_measured = true;
+            }
+            let home = sign_of(heading) == -span.away_sign && (at - span.start).abs() < side / 2.0;
+            if home && drift.abs() >= side / 2.0 && span.back > span.away && span.away >= side {
+                // Back at the wall it left, and it took longer to come back than to go out:
+                // the robot slowed down on the way (a move is lost, never gained, so this is
+                // the only way). How much is known only at most: had it slowed just before
+                // turning back, by away / back.
+                let slower = self.speed_factor() * span.away / span.back;
+                // It counts four times as much as everything measured before.
+                let weight = self.prior + self.nominal_squared;
+                self.learn_speed(slower * weight, weight);
+                speed_measured = true;
             }
         }
+        self.anchors[Self::index(axis)] = at;
         *self.span(axis) = Some(Span {
             start: at,
             nominal: 0.0,
             believed: 0.0,
+            away_sign: -sign_of(heading),
+            away: 0.0,
+            back: 0.0,
+            cut: false,
         });
         Correction {
             by: at - before,
             axis,
             drift,
+            speed_measured,
         }
     }
 
@@ -467,6 +558,7 @@ impl PoseEstimator {
         let (lo, hi) = sonar_interval(place, distance);
         let c = self.coord(along);
         let moved = c.measure((lo + hi) / 2.0, (hi - lo) * (hi - lo) / 12.0) + c.bound(lo, hi);
+        self.anchors[Self::index(along)] = self.coord_ref(along).mean;
         let band = self.geometry.sonar_band;
         // A span goes on: it measures wall to wall against the moves sent, whatever the mean
         // was corrected to on the way.
@@ -475,6 +567,7 @@ impl PoseEstimator {
             by: moved,
             axis: along,
             drift: moved,
+            speed_measured: false,
         }
     }
 }
@@ -741,6 +834,73 @@ mod tests {
         lane_there_and_back(&mut e, 0.5);
         let learned = e.speed_factor();
         assert!((0.49..=0.52).contains(&learned), "{learned}");
+    }
+
+    /// From the west wall, `out` moves of a tile east (timed at the speed believed), the
+    /// first `fast` of them at the calibrated speed and the rest at `real` times it, then a
+    /// bump at once and the back-up to the west wall, timed by when the wall stopped it.
+    fn out_bump_and_back(e: &mut PoseEstimator, out: usize, fast: usize, real: f64) -> Correction {
+        e.turned(Heading::West);
+        e.at_wall(0.2);
+        e.turned(Heading::East);
+        let mut truth = 0.1;
+        for k in 0..out {
+            e.moved(3.0, 0.05);
+            truth += 3.0 / e.speed_factor() * if k < fast { 1.0 } else { real };
+        }
+        e.moved_until_blocked(0.0, 0.0, 0.5);
+        // The way back, at the speed it goes now, as the speed believed would time it.
+        e.moved(-(truth - 0.1) / real * e.speed_factor(), 0.3);
+        e.at_wall_behind(0.2)
+    }
+
+    #[test]
+    fn r_floor_clean_a_way_back_to_the_wall_slower_than_the_way_out_teaches_a_slower_speed() {
+        // Out four tiles from the west wall, the page halving its rate after two; a box.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 2), Heading::East);
+        let c = out_bump_and_back(&mut e, 4, 2, 0.5);
+        assert!(c.speed_measured);
+        assert!(
+            c.drift > 1.5,
+            "the robot was far from where it was believed: {c:?}"
+        );
+        // Had it slowed just before the bump, to 12 / 18 of the speed: that far at most.
+        let learned = e.speed_factor();
+        assert!((0.7..=0.76).contains(&learned), "{learned}");
+    }
+
+    #[test]
+    fn r_avoid_fix_a_way_back_as_long_as_the_way_out_or_shorter_teaches_nothing() {
+        // At a steady speed, even a wrong one, out and back to one wall take the same time.
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 2), Heading::East);
+        let c = out_bump_and_back(&mut e, 4, 0, 0.5);
+        assert!(!c.speed_measured && c.drift.abs() < 0.2, "{c:?}");
+        assert_eq!(e.speed_factor(), 1.0);
+        // A way back shorter than the way out: a move lost (a stalled page), or a faster page;
+        // which, it cannot tell.
+        let c = out_bump_and_back(&mut e, 4, 2, 2.0);
+        assert!(!c.speed_measured && c.drift < -1.5, "{c:?}");
+        assert_eq!(e.speed_factor(), 1.0);
+    }
+
+    #[test]
+    fn r_floor_clean_how_far_from_its_last_fix_the_robot_is_believed_is_kept_per_axis() {
+        let mut e = PoseEstimator::new(geometry(), Pos::new(0, 2), Heading::East);
+        assert_eq!(e.from_fix(), 0.0, "placed on the tile's centre");
+        e.turned(Heading::West);
+        e.at_wall(0.2);
+        e.turned(Heading::East);
+        e.moved(3.0, 0.05);
+        e.moved(3.0, 0.05);
+        assert!(close(e.from_fix(), 6.0, 1e-9));
+        e.turned(Heading::South);
+        e.moved(3.0, 0.05);
+        assert!(
+            close(e.from_fix(), 3.0, 1e-9),
+            "from where it was placed, on y"
+        );
+        e.sonar(&sonar1(), 0);
+        assert_eq!(e.from_fix(), 0.0, "a sonar fixes y");
     }
 
     #[test]

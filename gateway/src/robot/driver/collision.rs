@@ -168,7 +168,8 @@ impl Driver {
         if (learned - factor).abs() > 0.002 {
             debug!(factor = learned, "speed learned from a wall stop");
         }
-        self.fixed(c.axis, c.drift, out);
+        let speed = c.speed_measured.then_some((factor, learned));
+        self.fixed_at_speed(c.axis, c.drift, speed, out);
         Some(PoseCorrection {
             by: c.by,
             axis: c.axis,
@@ -216,9 +217,11 @@ impl Driver {
             // The obstacle's edge is unknown; the robot got no further than a tile and a
             // half, less the clearance the obstacle keeps.
             let limit = 1.5 * geometry.tile_along(pose.heading) - tracker.locale.obstacle_clearance;
-            tracker
-                .estimate
-                .moved_until_stopped(got.clamp(0.0, limit.max(0.0)), jitter);
+            tracker.estimate.moved_until_blocked(
+                got.clamp(0.0, limit.max(0.0)),
+                got.max(0.0),
+                jitter,
+            );
         }
         info!(object, moved = ?stop.moved, "forward move blocked");
         self.note(correction, out);
@@ -247,10 +250,8 @@ impl Driver {
         if !wall {
             if let Some(tracker) = self.tracker.as_mut() {
                 // Stopped by something else (a moving obstacle): timed only.
-                let got = got.max(0.0);
-                tracker
-                    .estimate
-                    .moved_until_stopped(if behind { -got } else { got }, jitter);
+                let got = if behind { -got.max(0.0) } else { got.max(0.0) };
+                tracker.estimate.moved_until_blocked(got, got, jitter);
             }
         }
         self.note(correction, out);

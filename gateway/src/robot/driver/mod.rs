@@ -27,6 +27,13 @@
 //!   and that meets none in the time to cross the room at the slowest speed the estimate
 //!   learns means the robot does not move: the driver stops it and reports
 //!   [`RobotEvent::Stalled`];
+//! - a fix that finds the robot far from where it was believed puts the tiles it entered
+//!   since the last fix on that axis in doubt (cleaned again, what was found on them found
+//!   again); a wall stop that finds the speed other than moves were timed with also puts in
+//!   doubt every tile entered since the speed was last confirmed that the difference, times
+//!   how far from its axis's last fix the robot was, misplaced by half a tile: a robot that
+//!   drove out from a wall and back to it at a misjudged speed comes back where it is
+//!   believed, having cleaned the wrong tiles at the far end, so that fix alone cannot tell;
 //! - a correction stopped by an obstacle is not tried again;
 //! - one action sends at most [`MAX_COMMANDS_PER_ACTION`] commands, its own and every
 //!   correction together; what is left undone then is reported as [`Unsure`], with the count,
@@ -252,6 +259,7 @@ impl Driver {
             visited: Vec::new(),
             since_fix: [Vec::new(), Vec::new()],
             doubted: Vec::new(),
+            since_speed: Vec::new(),
             locale,
             pose: None,
             backing: 0.0,
@@ -461,6 +469,7 @@ impl Driver {
         let (across, down) = tracker.locale.geometry.tiles;
         tracker.visited = vec![false; usize::from(across) * usize::from(down)];
         tracker.since_fix = [Vec::new(), Vec::new()];
+        tracker.since_speed = Vec::new();
         tracker.doubted = vec![0; tracker.visited.len()];
         tracker.visit();
         let estimate = tracker.estimate.estimate();
@@ -599,15 +608,43 @@ impl Driver {
     /// Tells the tiles in doubt when a fix along `axis` found the robot `drift` units from
     /// where it was believed (see [`Tracker::fixed`]).
     fn fixed(&mut self, axis: shared::pose::Axis, drift: f64, out: &mut Vec<Output>) {
+        self.fixed_at_speed(axis, drift, None, out);
+    }
+
+    /// As [`Driver::fixed`], for a wall stop that also learned the speed: `speed` is the
+    /// factor moves were timed with before it and the one learned. The tiles entered since
+    /// the speed was last confirmed that the difference misplaced are in doubt too.
+    fn fixed_at_speed(
+        &mut self,
+        axis: shared::pose::Axis,
+        drift: f64,
+        speed: Option<(f64, f64)>,
+        out: &mut Vec<Output>,
+    ) {
         let Some(tracker) = self.tracker.as_mut() else {
             return;
         };
-        if let Some(tiles) = tracker.fixed(axis, drift) {
+        let mut tiles = tracker.fixed(axis, drift).unwrap_or_default();
+        if !tiles.is_empty() {
             info!(
                 drift,
                 tiles = tiles.len(),
                 "the robot was far from where it was believed: its last tiles in doubt"
             );
+        }
+        if let Some((before, learned)) = speed {
+            let misplaced = tracker.speed_learned(before, learned, &tiles);
+            if !misplaced.is_empty() {
+                info!(
+                    before,
+                    learned,
+                    tiles = misplaced.len(),
+                    "the speed was misjudged: the tiles entered far from their walls in doubt"
+                );
+            }
+            tiles.extend(misplaced);
+        }
+        if !tiles.is_empty() {
             out.push(Output::Emit(RobotEvent::Doubt { tiles }));
         }
     }

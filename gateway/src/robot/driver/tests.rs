@@ -545,6 +545,37 @@ fn r_floor_clean_only_the_tiles_the_drift_had_reached_are_in_doubt() {
 }
 
 #[test]
+fn r_floor_clean_a_speed_misjudged_puts_in_doubt_the_tiles_it_misplaced_since_it_was_confirmed() {
+    use super::tracker::Entered;
+    use shared::pose::Axis;
+    let (mut d, _) = tracking(pose(0, 0, Heading::East));
+    let t = d.tracker.as_mut().unwrap();
+    let entered = |x: u16, from_fix: f64| Entered {
+        pos: Pos::new(x, 2),
+        axis: Axis::X,
+        from_fix,
+        factor: 1.0,
+    };
+    // Entered 3, 9 and 18 units from the west wall; then a wall stop finds the robot ran at
+    // 0.8 of the speed believed: 0.6, 1.8 and 3.6 units off.
+    t.since_speed = vec![entered(1, 3.0), entered(3, 9.0), entered(6, 18.0)];
+    let doubted = t.speed_learned(1.0, 0.8, &[Pos::new(6, 2)]);
+    assert_eq!(doubted, vec![Pos::new(3, 2)], "(6, 2) is in doubt already");
+    // Not confirmed: the first stays, to be judged by the next speed learned.
+    assert_eq!(t.since_speed, vec![entered(1, 3.0)]);
+    assert_eq!(t.speed_learned(1.0, 0.5, &[]), vec![Pos::new(1, 2)]);
+    t.since_speed = vec![entered(1, 3.0)];
+    assert_eq!(t.speed_learned(1.0, 0.5, &[]), vec![Pos::new(1, 2)]);
+    // Twice in doubt is as often as a tile may be.
+    t.since_speed = vec![entered(1, 3.0)];
+    assert!(t.speed_learned(1.0, 0.5, &[]).is_empty());
+    // A speed learned within 5% of the one moves were timed with confirms it.
+    t.since_speed = vec![entered(2, 6.0)];
+    assert!(t.speed_learned(1.0, 1.03, &[]).is_empty());
+    assert!(t.since_speed.is_empty());
+}
+
+#[test]
 fn r_avoid_fix_a_tile_found_blocked_before_the_robot_was_found_far_off_is_in_doubt() {
     let (mut d, _) = tracking(pose(2, 0, Heading::East));
     let mut out = Vec::new();

@@ -2,8 +2,23 @@
 //! blocked since each axis was last fixed, for the doubt a far-off fix casts on them.
 
 use super::{Locale, MAX_DOUBTS_PER_TILE};
-use shared::pose::PoseEstimator;
+use shared::pose::{axis_of, Axis, PoseEstimator};
 use shared::{Pos, Pose};
+
+/// A speed learned within this fraction of the one moves were timed with confirms it: the
+/// tiles entered before are no longer in doubt for it.
+const SPEED_CONFIRMED: f64 = 0.05;
+
+/// A tile entered (or found blocked) while the speed was not yet confirmed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Entered {
+    pub(super) pos: Pos,
+    pub(super) axis: Axis,
+    /// How far from where its axis was last fixed the robot was believed to be.
+    pub(super) from_fix: f64,
+    /// The speed factor the moves there were timed with.
+    pub(super) factor: f64,
+}
 
 /// The estimate, and the tile pose it is kept to.
 #[derive(Debug)]
@@ -24,6 +39,13 @@ pub(super) struct Tracker {
     /// [`MAX_DOUBTS_PER_TILE`] times at most, so a page whose rate keeps swinging cannot keep
     /// the run re-cleaning for ever.
     pub(super) doubted: Vec<u8>,
+    /// The tiles entered since the speed was last confirmed, oldest first: when a wall stop
+    /// finds the speed other than the moves were timed with, a tile entered far from where
+    /// its axis was last fixed was misplaced by the difference times that distance. A fix in
+    /// between does not clear them: a robot that drove out from a wall and back to it at a
+    /// misjudged speed comes back where it is believed, having cleaned the wrong tiles at the
+    /// far end.
+    pub(super) since_speed: Vec<Entered>,
 }
 
 impl Tracker {
@@ -50,6 +72,60 @@ impl Tracker {
             if tiles.len() < most && tiles.last() != Some(&pos) {
                 tiles.push(pos);
             }
+        }
+        if self.since_speed.len() >= 2 * most {
+            self.since_speed.remove(0);
+        }
+        self.since_speed.push(Entered {
+            pos,
+            axis: axis_of(self.estimate.heading()),
+            from_fix: self.estimate.from_fix(),
+            factor: self.estimate.speed_factor(),
+        });
+    }
+
+    /// A wall stop found the speed factor to be `learned` (the moves before it timed with
+    /// `before`): the tiles entered since it was last confirmed where the difference, times
+    /// how far from its last fix the robot was, misplaced it by half a tile or more are in
+    /// doubt (but for those in `already`), and no longer count as visited. A speed within
+    /// [`SPEED_CONFIRMED`] of `before` confirms it.
+    pub(super) fn speed_learned(&mut self, before: f64, learned: f64, already: &[Pos]) -> Vec<Pos> {
+        let (w, h) = self.locale.geometry.tile();
+        let mut tiles = Vec::new();
+        let mut kept = Vec::new();
+        for entered in std::mem::take(&mut self.since_speed) {
+            let side = match entered.axis {
+                Axis::X => w,
+                Axis::Y => h,
+            };
+            let off = (learned / entered.factor.max(f64::EPSILON) - 1.0).abs() * entered.from_fix;
+            if off < side / 2.0 {
+                kept.push(entered);
+            } else if !tiles.contains(&entered.pos)
+                && !already.contains(&entered.pos)
+                && self.doubt(entered.pos)
+            {
+                tiles.push(entered.pos);
+            }
+        }
+        if (learned / before.max(f64::EPSILON) - 1.0).abs() >= SPEED_CONFIRMED {
+            self.since_speed = kept;
+        }
+        for &pos in &tiles {
+            self.unvisit(pos);
+        }
+        tiles
+    }
+
+    /// Counts a doubt of `pos`: `false` once it was in doubt [`MAX_DOUBTS_PER_TILE`] times.
+    fn doubt(&mut self, pos: Pos) -> bool {
+        let j = self.index(pos);
+        match self.doubted.get_mut(j) {
+            Some(times) if *times < MAX_DOUBTS_PER_TILE => {
+                *times += 1;
+                true
+            }
+            _ => false,
         }
     }
 
@@ -81,16 +157,7 @@ impl Tracker {
             .enumerate()
             .filter(|&(k, _)| by.abs() * (k as f64 + 1.0) / n >= side / 2.0)
             .map(|(_, pos)| pos)
-            .filter(|pos| {
-                let j = self.index(*pos);
-                match self.doubted.get_mut(j) {
-                    Some(times) if *times < MAX_DOUBTS_PER_TILE => {
-                        *times += 1;
-                        true
-                    }
-                    _ => false,
-                }
-            })
+            .filter(|&pos| self.doubt(pos))
             .collect();
         for &pos in &tiles {
             self.unvisit(pos);
