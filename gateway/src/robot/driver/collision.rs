@@ -2,7 +2,10 @@
 //! fixes the estimate, a moving obstacle to give way to, or something in the way of a
 //! correction.
 
-use super::{Driver, Output, Running, Step, FRAME, MAX_GIVE_WAY, TOUCH_QUIET, TOUCH_RECENT};
+use super::{
+    Driver, Output, Running, Step, FRAME, LONGEST_MOVER_NAME, MAX_GIVE_WAY, MOST_MOVERS,
+    TOUCH_QUIET, TOUCH_RECENT,
+};
 use crate::supervisor::{PoseCorrection, RobotEvent, Unsure};
 use shared::{Action, Pose};
 use std::time::Duration;
@@ -14,8 +17,15 @@ impl Driver {
     pub(crate) fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
         let wall = object == crate::protocol::FLOOR_BORDER;
         let Some(running) = self.running else {
+            self.learn_mover(object, wall);
             return self.brushed(now, object, wall, "standing still");
         };
+        if matches!(running.action, Action::TurnLeft | Action::TurnRight)
+            && running.step == Step::Action
+        {
+            // A turn does not move the robot's centre: as standing still.
+            self.learn_mover(object, wall);
+        }
         let forward = match running.step {
             Step::Nudge => return self.nudge_stopped(running, out),
             Step::GiveWay { since } => {
@@ -33,7 +43,8 @@ impl Driver {
         let touched = self
             .touched_at
             .is_some_and(|t| t + TOUCH_RECENT >= running.started);
-        if at_once && touched && !wall && running.step == Step::Action {
+        let mover = self.movers.iter().any(|m| m == object);
+        if at_once && (touched || mover) && !wall && running.step == Step::Action {
             return self.give_way(now, object, running);
         }
         // A collision heard within two frames and the latency of sending the command is one
@@ -80,6 +91,23 @@ impl Driver {
         debug!(object, why, "collision ignored");
     }
 
+    /// Remembers `object` as one that moves: it touched the robot while its centre stood
+    /// still, which nothing fixed can do.
+    fn learn_mover(&mut self, object: &str, wall: bool) {
+        if wall
+            || object.len() > LONGEST_MOVER_NAME
+            || self.movers.len() >= MOST_MOVERS
+            || self.movers.iter().any(|m| m == object)
+        {
+            return;
+        }
+        info!(
+            object,
+            "a moving obstacle: it touched the robot standing still"
+        );
+        self.movers.push(object.to_owned());
+    }
+
     /// A measuring nudge met something: forward, that is its answer.
     fn nudge_stopped(&mut self, running: Running, out: &mut Vec<Output>) {
         if running.action == Action::Forward {
@@ -88,8 +116,8 @@ impl Driver {
         }
     }
 
-    /// A moving obstacle touched the robot just as it set off: it waits for the obstacle to go
-    /// rather than take it for the tile ahead.
+    /// A moving obstacle touched the robot just as it set off, or one known to move blocked it
+    /// at once: it waits for the obstacle to go rather than take it for the tile ahead.
     fn give_way(&mut self, now: Duration, object: &str, running: Running) {
         info!(
             object,

@@ -34,6 +34,10 @@
 //!   how far from its axis's last fix the robot was, misplaced by half a tile: a robot that
 //!   drove out from a wall and back to it at a misjudged speed comes back where it is
 //!   believed, having cleaned the wrong tiles at the far end, so that fix alone cannot tell;
+//! - an object that touched the robot while it stood still or turned moves (nothing fixed
+//!   can): a forward move it blocks at once gives way, as to one touching the robot, and is
+//!   sent again when it has gone, within the action's command budget, rather than marking the
+//!   tile ahead; a cat sitting across the way to the end-point is waited for, not walled in;
 //! - a correction stopped by an obstacle is not tried again;
 //! - one action sends at most [`MAX_COMMANDS_PER_ACTION`] commands, its own and every
 //!   correction together; what is left undone then is reported as [`Unsure`], with the count,
@@ -62,6 +66,11 @@ pub(crate) const FRAME: Duration = Duration::from_micros(16_667);
 /// moving obstacle touching the robot (it sends one every frame while in reach, at 25 fps and
 /// up): a collision right after the command is then more of the same, not the tile ahead.
 const TOUCH_RECENT: Duration = Duration::from_millis(100);
+
+/// The most moving obstacles the driver remembers by name, and the longest name it keeps: the
+/// names come from the robot, and a room has a few.
+const MOST_MOVERS: usize = 16;
+const LONGEST_MOVER_NAME: usize = 64;
 
 /// How long without a touch before a move the robot gave way with is sent again.
 const TOUCH_QUIET: Duration = Duration::from_millis(250);
@@ -229,6 +238,9 @@ pub(crate) struct Driver {
     alarm_after_turn: bool,
     /// The last collision heard with no forward move under way (a moving obstacle in reach).
     touched_at: Option<Duration>,
+    /// The objects that touched the robot while it stood still or turned: only something that
+    /// moves can, so a forward move one of them blocks at once waits for it to go.
+    movers: Vec<String>,
     tracker: Option<Tracker>,
     /// The commands sent for the action under way, or the last one.
     commands: u32,
@@ -245,6 +257,7 @@ impl Driver {
             blocked_after: None,
             alarm_after_turn: false,
             touched_at: None,
+            movers: Vec::new(),
             tracker: None,
             commands: 0,
             unsure: None,

@@ -33,8 +33,11 @@ impl Harness {
         self.request(at, RobotRequest::Act(action))
     }
     fn collision(&mut self, at: u64) -> Vec<Output> {
+        self.collision_with(at, "table")
+    }
+    fn collision_with(&mut self, at: u64, object: &str) -> Vec<Output> {
         let mut out = Vec::new();
-        self.driver.collision(ms(at), "table", &mut out);
+        self.driver.collision(ms(at), object, &mut out);
         strip(out)
     }
     fn tick(&mut self, at: u64) -> Vec<Output> {
@@ -185,10 +188,55 @@ fn r_avoid_mobile_a_mover_that_stays_in_reach_blocks_the_move_in_the_end() {
 #[test]
 fn a_collision_at_once_with_no_touch_before_still_blocks() {
     let mut h = Harness::new();
-    h.collision(0);
+    h.collision_with(0, "cat");
     h.act(500, Action::Forward);
     assert_eq!(
         h.collision(510),
+        vec![Output::Emit(RobotEvent::Blocked { wall: false })]
+    );
+}
+
+#[test]
+fn r_avoid_mobile_a_move_blocked_at_once_by_what_touched_the_robot_standing_still_waits_for_it() {
+    let mut h = Harness::new();
+    // The cat brushed the robot while it stood still, long ago: the cat moves.
+    assert_eq!(h.collision_with(0, "cat"), vec![]);
+    h.act(2_000, Action::Forward);
+    // Now it stands on the tile ahead: the move waits for it to go rather than mark the tile.
+    assert_eq!(h.collision_with(2_010, "cat"), vec![]);
+    assert_eq!(
+        h.tick(2_260),
+        vec![Output::Send(Command::MoveForward(250))],
+        "gone: the move again"
+    );
+    // Still there, time after time: the action's command budget ends it, blocked.
+    let mut at = 2_270;
+    let blocked = loop {
+        let out = h.collision_with(at, "cat");
+        if !out.is_empty() {
+            break out;
+        }
+        at += 250;
+        let again = h.tick(at);
+        if again.iter().any(|o| matches!(o, Output::Emit(_))) {
+            break again;
+        }
+        assert!(
+            matches!(again.as_slice(), [Output::Send(Command::MoveForward(_))]),
+            "{again:?}"
+        );
+        at += 10;
+        assert!(at < 10_000, "waited without end");
+    };
+    assert_eq!(
+        blocked.last(),
+        Some(&Output::Emit(RobotEvent::Blocked { wall: false })),
+        "{blocked:?}"
+    );
+    // A box that never touched the robot standing still blocks at once, as before.
+    h.act(20_000, Action::Forward);
+    assert_eq!(
+        h.collision_with(20_010, "box"),
         vec![Output::Emit(RobotEvent::Blocked { wall: false })]
     );
 }
