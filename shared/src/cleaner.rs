@@ -33,7 +33,10 @@
 //! 4. **Finish.** Then it drives to the end-point and finishes [`Outcome::Completed`], with the
 //!    map to save. If the end-point cannot be reached, the obstacles this run found on the
 //!    shortest way to it are tried once more (a moving obstacle may have gone); only then does
-//!    it finish [`Outcome::EndUnreachable`]. `0` tiles it could not reach are left as they are.
+//!    it finish [`Outcome::EndUnreachable`]. Before it completes with `0` or `p` tiles it
+//!    cannot reach, the obstacles cutting them off that the robot stood on earlier in the run
+//!    are tried again the same way (it was not where it was believed, or what blocked them
+//!    moved); other `0` tiles it could not reach are left as they are.
 //!
 //! A tile that blocks a third time in one run becomes `x` at once, so a robot among obstacles
 //! that keep moving still finishes.
@@ -547,6 +550,9 @@ impl Cleaner {
             }
             let end = self.map.end();
             if self.pose.pos == end {
+                if self.reopen_towards_leftovers(out) {
+                    continue;
+                }
                 self.finish(Outcome::Completed, out);
                 return;
             }
@@ -591,6 +597,69 @@ impl Cleaner {
             .planner
             .plan(&free, self.pose, Goal::Tile(end), passable)
         {
+            Some((_, path)) => path.to_vec(),
+            None => return false,
+        };
+        let (width, height) = (self.map.width(), self.map.height());
+        let mut pose = self.pose;
+        let mut reopened = false;
+        for action in path {
+            let Some(next) = pose.after(action, width, height) else {
+                break;
+            };
+            pose = next;
+            if may_reopen(self, pose.pos) {
+                let i = self.map.index(pose.pos);
+                self.reopened[i] += 1;
+                self.set(pose.pos, Tile::Rechecking, out);
+                reopened = true;
+            }
+        }
+        if reopened {
+            self.exhausted = false;
+            self.plan_tour();
+        }
+        reopened
+    }
+
+    /// Before a run completes with tiles left that it cannot reach (`0`, or `p` still to try),
+    /// the obstacles that cut them off and that the robot stood on earlier in the run are tried
+    /// again, as `p`, on the shortest way to the nearest of them: a tile the robot has been on
+    /// is no fixed obstacle, so what blocked it moved, or the robot was not where it was
+    /// believed (a gap in a wall marked blocked after the robot went through it). Each at most
+    /// [`REOPEN_MOVING`] times a run, as on the way to the end-point. Whether any was reopened.
+    fn reopen_towards_leftovers(&mut self, out: &mut Vec<Output>) -> bool {
+        let may_reopen = |c: &Cleaner, pos: Pos| {
+            let i = c.map.index(pos);
+            c.map.get(pos) == Some(Tile::Obstacle)
+                && c.was_free[i]
+                && c.blocks[i] > 0
+                && c.reopened[i] < REOPEN_MOVING
+        };
+        let left = |t: Tile| matches!(t, Tile::Uncleaned | Tile::Rechecking);
+        if !self.map.iter().any(|(_, t)| left(t)) {
+            return false;
+        }
+        let candidates: Vec<Pos> = self
+            .map
+            .iter()
+            .map(|(pos, _)| pos)
+            .filter(|&pos| may_reopen(self, pos))
+            .collect();
+        if candidates.is_empty() {
+            return false;
+        }
+        let mut free = self.map.clone();
+        for &pos in &candidates {
+            free.set(pos, Tile::Cleaned);
+        }
+        let path = match self.planner.plan_best(
+            &free,
+            self.pose,
+            |_, t| left(t),
+            |_| 0,
+            |t| passable(t) || t == Tile::Rechecking,
+        ) {
             Some((_, path)) => path.to_vec(),
             None => return false,
         };
@@ -1298,6 +1367,64 @@ mod tests {
         assert_eq!(outcome, Outcome::Completed, "{:?}", c.map());
         assert_eq!(bumps, 2);
         assert_eq!(c.map().get(cat), Some(Tile::Cleaned));
+    }
+
+    #[test]
+    fn r_floor_clean_a_gap_found_blocked_after_the_robot_went_through_it_is_tried_again_before_completing(
+    ) {
+        // 3×3 with a wall over (0, 1) and (1, 1): the only way between the rows is the gap at
+        // (2, 1). Once the robot is through it, the first row is found in doubt, and the gap
+        // blocks the next two tries (the robot was a row off), then no more.
+        let wall = [Pos::new(0, 1), Pos::new(1, 1)];
+        let gap = Pos::new(2, 1);
+        let first_row: Vec<Pos> = (0..3).map(|x| Pos::new(x, 0)).collect();
+        let mut c = Cleaner::new(3, 3).unwrap();
+        let mut out = c.handle(Input::Start { saved: None }).unwrap();
+        let (mut doubted, mut gap_bumps) = (false, 0);
+        let mut outcome = None;
+        for _ in 0..500 {
+            if let Some(Output::Finished { outcome: o, .. }) =
+                out.iter().find(|o| matches!(o, Output::Finished { .. }))
+            {
+                outcome = Some(*o);
+                break;
+            }
+            if !doubted && c.pose().pos == Pos::new(0, 2) {
+                doubted = true;
+                out = c
+                    .handle(Input::Doubt {
+                        tiles: first_row.clone(),
+                    })
+                    .unwrap();
+                continue;
+            }
+            let pose = c.pose();
+            let ahead = pose.pos.step(pose.heading, 3, 3);
+            let forward = c.pending() == Some(Action::Forward);
+            let blocked = forward
+                && ahead
+                    .is_some_and(|a| wall.contains(&a) || (a == gap && doubted && gap_bumps < 2));
+            if blocked && ahead == Some(gap) {
+                gap_bumps += 1;
+            }
+            out = c
+                .handle(if blocked { Input::Blocked } else { Input::Done })
+                .unwrap();
+        }
+        assert!(
+            doubted,
+            "the robot never got through the gap: {:?}",
+            c.map()
+        );
+        assert_eq!(outcome, Some(Outcome::Completed), "{:?}", c.map());
+        assert_eq!(gap_bumps, 2);
+        assert_eq!(c.map().get(gap), Some(Tile::Cleaned), "{:?}", c.map());
+        for pos in first_row {
+            assert_eq!(c.map().get(pos), Some(Tile::Cleaned), "{:?}", c.map());
+        }
+        for pos in wall {
+            assert_eq!(c.map().get(pos), Some(Tile::Obstacle), "{:?}", c.map());
+        }
     }
 
     #[test]
