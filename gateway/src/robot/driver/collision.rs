@@ -16,16 +16,15 @@ impl Driver {
     /// ahead is blocked; any other is a moving obstacle brushing a robot that is not advancing.
     pub(crate) fn collision(&mut self, now: Duration, object: &str, out: &mut Vec<Output>) {
         let wall = object == crate::protocol::FLOOR_BORDER;
-        self.note_moving(now);
         let Some(running) = self.running else {
-            self.learn_mover(now, object, wall);
+            self.learn_mover(object, wall);
             return self.brushed(now, object, wall, "standing still");
         };
         if matches!(running.action, Action::TurnLeft | Action::TurnRight)
             && running.step == Step::Action
         {
             // A turn does not move the robot's centre: as standing still.
-            self.learn_mover(now, object, wall);
+            self.learn_mover(object, wall);
         }
         let forward = match running.step {
             Step::Nudge => return self.nudge_stopped(running, out),
@@ -93,10 +92,9 @@ impl Driver {
     }
 
     /// Remembers `object` as one that moves: it touched the robot while its centre stood
-    /// still, which nothing fixed can do; unless the last move may have been its cause.
-    fn learn_mover(&mut self, now: Duration, object: &str, wall: bool) {
+    /// still, which nothing fixed can do.
+    fn learn_mover(&mut self, object: &str, wall: bool) {
         if wall
-            || self.may_be_late(now)
             || object.len() > LONGEST_MOVER_NAME
             || self.movers.len() >= MOST_MOVERS
             || self.movers.iter().any(|m| m == object)

@@ -72,12 +72,6 @@ const TOUCH_RECENT: Duration = Duration::from_millis(100);
 const MOST_MOVERS: usize = 16;
 const LONGEST_MOVER_NAME: usize = 64;
 
-/// How long after a move of the robot's centre ended a collision may still be that move's own:
-/// the original's relay was seen to deliver a command up to 300 ms late, and its collision comes
-/// back as late, so one heard this soon (and the round trip's latency) says nothing about a
-/// moving obstacle.
-const LATE_COLLISION: Duration = Duration::from_millis(300);
-
 /// How long without a touch before a move the robot gave way with is sent again.
 const TOUCH_QUIET: Duration = Duration::from_millis(250);
 
@@ -247,8 +241,6 @@ pub(crate) struct Driver {
     /// The objects that touched the robot while it stood still or turned: only something that
     /// moves can, so a forward move one of them blocks at once waits for it to go.
     movers: Vec<String>,
-    /// When a move of the robot's centre was last seen under way (see [`LATE_COLLISION`]).
-    moving_at: Option<Duration>,
     tracker: Option<Tracker>,
     /// The commands sent for the action under way, or the last one.
     commands: u32,
@@ -266,7 +258,6 @@ impl Driver {
             alarm_after_turn: false,
             touched_at: None,
             movers: Vec::new(),
-            moving_at: None,
             tracker: None,
             commands: 0,
             unsure: None,
@@ -287,23 +278,6 @@ impl Driver {
             backing: 0.0,
         });
         driver
-    }
-
-    /// Remembers `now` as a moment a move of the robot's centre was under way, if one is: a
-    /// turn's own command and waiting for a moving obstacle move nothing.
-    fn note_moving(&mut self, now: Duration) {
-        let Some(running) = self.running else { return };
-        let turning = matches!(running.action, Action::TurnLeft | Action::TurnRight)
-            && running.step == Step::Action;
-        if !turning && !matches!(running.step, Step::GiveWay { .. }) {
-            self.moving_at = Some(now);
-        }
-    }
-
-    /// Whether a collision heard at `now` may still be the last move's own, late.
-    fn may_be_late(&self, now: Duration) -> bool {
-        self.moving_at
-            .is_some_and(|at| now < at + LATE_COLLISION + self.timing.latency)
     }
 
     /// When [`Driver::tick`] must be called next, if an action is under way.
@@ -718,7 +692,6 @@ impl Driver {
         if now < running.done_at {
             return;
         }
-        self.note_moving(now);
         self.running = None;
         if running.step == Step::Nudge {
             out.push(Output::Emit(RobotEvent::Nudged { blocked: false }));

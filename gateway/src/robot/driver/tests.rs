@@ -242,30 +242,6 @@ fn r_avoid_mobile_a_move_blocked_at_once_by_what_touched_the_robot_standing_stil
 }
 
 #[test]
-fn r_avoid_fix_a_collision_late_after_a_move_is_not_taken_for_a_moving_obstacle() {
-    let mut h = Harness::new();
-    h.act(0, Action::Forward);
-    assert_eq!(h.tick(280), done(Action::Forward));
-    // The page ran the move late and its collision with the table comes after the move is
-    // over, the robot standing still: it may be the move's own, so the table is not a mover.
-    assert_eq!(h.collision(400), vec![]);
-    h.act(2_000, Action::Forward);
-    assert_eq!(
-        h.collision(2_010),
-        vec![Output::Emit(RobotEvent::Blocked { wall: false })],
-        "a table blocks at once"
-    );
-    // Long after any move, a touch standing still is a mover's.
-    assert_eq!(h.collision_with(5_000, "cat"), vec![]);
-    h.act(6_000, Action::Forward);
-    assert_eq!(
-        h.collision_with(6_010, "cat"),
-        vec![],
-        "it waits for the cat"
-    );
-}
-
-#[test]
 fn a_collision_during_a_forward_move_blocks_it_and_the_back_up_undoes_it() {
     let mut h = Harness::new();
     h.act(0, Action::Forward);
