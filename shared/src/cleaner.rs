@@ -579,47 +579,12 @@ impl Cleaner {
             let most = if c.was_free[i] { REOPEN_MOVING } else { 1 };
             c.map.get(pos) == Some(Tile::Obstacle) && c.blocks[i] > 0 && c.reopened[i] < most
         };
-        let mut free = self.map.clone();
-        let candidates: Vec<Pos> = self
-            .map
-            .iter()
-            .map(|(pos, _)| pos)
-            .filter(|&pos| may_reopen(self, pos))
-            .collect();
-        if candidates.is_empty() {
-            return false;
-        }
-        for &pos in &candidates {
-            free.set(pos, Tile::Cleaned);
-        }
         let end = self.map.end();
-        let path = match self
-            .planner
-            .plan(&free, self.pose, Goal::Tile(end), passable)
-        {
-            Some((_, path)) => path.to_vec(),
-            None => return false,
-        };
-        let (width, height) = (self.map.width(), self.map.height());
-        let mut pose = self.pose;
-        let mut reopened = false;
-        for action in path {
-            let Some(next) = pose.after(action, width, height) else {
-                break;
-            };
-            pose = next;
-            if may_reopen(self, pose.pos) {
-                let i = self.map.index(pose.pos);
-                self.reopened[i] += 1;
-                self.set(pose.pos, Tile::Rechecking, out);
-                reopened = true;
-            }
-        }
-        if reopened {
-            self.exhausted = false;
-            self.plan_tour();
-        }
-        reopened
+        self.reopen_on_the_way(may_reopen, out, |planner, free, from| {
+            planner
+                .plan(free, from, Goal::Tile(end), passable)
+                .map(|(_, path)| path.to_vec())
+        })
     }
 
     /// Before a run completes with tiles left that it cannot reach (`0`, or `p` still to try),
@@ -640,6 +605,28 @@ impl Cleaner {
         if !self.map.iter().any(|(_, t)| left(t)) {
             return false;
         }
+        self.reopen_on_the_way(may_reopen, out, |planner, free, from| {
+            planner
+                .plan_best(
+                    free,
+                    from,
+                    |_, t| left(t),
+                    |_| 0,
+                    |t| passable(t) || t == Tile::Rechecking,
+                )
+                .map(|(_, path)| path.to_vec())
+        })
+    }
+
+    /// Makes `p` of the obstacles `may_reopen` allows that lie on the path `plan` finds over
+    /// the map with all of them free, from the robot, and counts them reopened; then plans the
+    /// round's tour. Whether any was reopened.
+    fn reopen_on_the_way(
+        &mut self,
+        may_reopen: impl Fn(&Cleaner, Pos) -> bool,
+        out: &mut Vec<Output>,
+        plan: impl FnOnce(&mut Planner, &TileMap, Pose) -> Option<Vec<Action>>,
+    ) -> bool {
         let candidates: Vec<Pos> = self
             .map
             .iter()
@@ -653,15 +640,8 @@ impl Cleaner {
         for &pos in &candidates {
             free.set(pos, Tile::Cleaned);
         }
-        let path = match self.planner.plan_best(
-            &free,
-            self.pose,
-            |_, t| left(t),
-            |_| 0,
-            |t| passable(t) || t == Tile::Rechecking,
-        ) {
-            Some((_, path)) => path.to_vec(),
-            None => return false,
+        let Some(path) = plan(&mut self.planner, &free, self.pose) else {
+            return false;
         };
         let (width, height) = (self.map.width(), self.map.height());
         let mut pose = self.pose;
