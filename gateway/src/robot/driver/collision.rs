@@ -20,9 +20,7 @@ impl Driver {
             self.learn_mover(object, wall);
             return self.brushed(now, object, wall, "standing still");
         };
-        if matches!(running.action, Action::TurnLeft | Action::TurnRight)
-            && running.step == Step::Action
-        {
+        if self.is_turning() {
             // A turn does not move the robot's centre: as standing still.
             self.learn_mover(object, wall);
         }
@@ -43,8 +41,7 @@ impl Driver {
         let touched = self
             .touched_at
             .is_some_and(|t| t + TOUCH_RECENT >= running.started);
-        let mover = self.movers.iter().any(|m| m == object);
-        if at_once && (touched || mover) && !wall && running.step == Step::Action {
+        if at_once && (touched || self.is_mover(object)) && !wall && running.step == Step::Action {
             return self.give_way(now, object, running);
         }
         // A collision heard within two frames and the latency of sending the command is one
@@ -97,7 +94,7 @@ impl Driver {
         if wall
             || object.len() > LONGEST_MOVER_NAME
             || self.movers.len() >= MOST_MOVERS
-            || self.movers.iter().any(|m| m == object)
+            || self.is_mover(object)
         {
             return;
         }
@@ -106,6 +103,10 @@ impl Driver {
             "a moving obstacle: it touched the robot standing still"
         );
         self.movers.push(object.to_owned());
+    }
+
+    fn is_mover(&self, object: &str) -> bool {
+        self.movers.iter().any(|m| m == object)
     }
 
     /// A measuring nudge met something: forward, that is its answer.
